@@ -1,0 +1,168 @@
+//! The demonstration data model: one written word, and a corpus of them.
+
+use std::collections::HashSet;
+
+use serde::{Deserialize, Serialize};
+
+use crate::{Error, Pattern, Split};
+
+/// The paper's sample period: 20 Hz.
+pub const SAMPLE_PERIOD: f64 = 0.05;
+
+/// Fewer samples than this cannot be a demonstration: the synergies, the policy and
+/// the success rule all need some length to work with.
+pub const MIN_SAMPLES: usize = 5;
+
+/// Where a demonstration came from, kept for the record.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, Default)]
+pub struct Provenance {
+    /// Free text: "synthetic seed=… ", a CSV path, a capture session.
+    pub source: String,
+    /// Rate of the raw capture before resampling, if known.
+    pub capture_hz: Option<f64>,
+    /// Frames in the raw capture, and how many of them had no pen marker.
+    pub raw_frames: Option<usize>,
+    pub dropped_frames: Option<usize>,
+}
+
+/// One trial of one pattern: pen positions on the paper, sampled every `dt` seconds.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Demonstration {
+    pub pattern: Pattern,
+    pub trial: u32,
+    pub split: Split,
+    /// Sample period in seconds.
+    pub dt: f64,
+    /// Pen-tip positions (x, y) in metres, relative to the paper.
+    pub positions: Vec<[f64; 2]>,
+    pub provenance: Option<Provenance>,
+}
+
+impl Demonstration {
+    pub fn len(&self) -> usize {
+        self.positions.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.positions.is_empty()
+    }
+
+    /// Time from the first sample to the last, in seconds.
+    pub fn duration(&self) -> f64 {
+        self.len().saturating_sub(1) as f64 * self.dt
+    }
+
+    pub fn task_signal(&self) -> Vec<f64> {
+        self.pattern.task_signal()
+    }
+
+    /// A short name for messages and file names: `jqk#2`.
+    pub fn label(&self) -> String {
+        format!("{}#{}", self.pattern, self.trial)
+    }
+
+    /// Checks the invariants every consumer relies on.
+    pub fn validate(&self) -> Result<(), Error> {
+        if !(self.dt.is_finite() && self.dt > 0.0) {
+            return Err(Error::Invalid(format!(
+                "{}: sample period {} is not positive",
+                self.label(),
+                self.dt
+            )));
+        }
+        if self.len() < MIN_SAMPLES {
+            return Err(Error::Invalid(format!(
+                "{}: {} samples, fewer than the {MIN_SAMPLES} a demonstration needs",
+                self.label(),
+                self.len()
+            )));
+        }
+        if let Some(i) = self
+            .positions
+            .iter()
+            .position(|p| !(p[0].is_finite() && p[1].is_finite()))
+        {
+            return Err(Error::Invalid(format!(
+                "{}: sample {i} is not finite",
+                self.label()
+            )));
+        }
+        Ok(())
+    }
+}
+
+/// Demonstrations with their split. Built through [`Corpus::new`], which checks them.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Corpus {
+    demos: Vec<Demonstration>,
+}
+
+impl Corpus {
+    /// Checks every demonstration, that (pattern, trial) pairs are unique and that all
+    /// share one sample period. Keeps the given order.
+    pub fn new(demos: Vec<Demonstration>) -> Result<Self, Error> {
+        if demos.is_empty() {
+            return Err(Error::Invalid("the corpus has no demonstrations".into()));
+        }
+        let mut seen = HashSet::new();
+        for d in &demos {
+            d.validate()?;
+            if !seen.insert((d.pattern.clone(), d.trial)) {
+                return Err(Error::Invalid(format!(
+                    "duplicate demonstration {} (pattern and trial must be unique)",
+                    d.label()
+                )));
+            }
+            if (d.dt - demos[0].dt).abs() > 1e-12 {
+                return Err(Error::Invalid(format!(
+                    "{} has sample period {} s but {} has {} s",
+                    d.label(),
+                    d.dt,
+                    demos[0].label(),
+                    demos[0].dt
+                )));
+            }
+        }
+        Ok(Corpus { demos })
+    }
+
+    pub fn demos(&self) -> &[Demonstration] {
+        &self.demos
+    }
+
+    pub fn into_demos(self) -> Vec<Demonstration> {
+        self.demos
+    }
+
+    pub fn len(&self) -> usize {
+        self.demos.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.demos.is_empty()
+    }
+
+    pub fn dt(&self) -> f64 {
+        self.demos[0].dt
+    }
+
+    pub fn with_split(&self, split: Split) -> impl Iterator<Item = &Demonstration> {
+        self.demos.iter().filter(move |d| d.split == split)
+    }
+
+    /// Distinct patterns in order of first appearance.
+    pub fn patterns(&self) -> Vec<Pattern> {
+        let mut out: Vec<Pattern> = Vec::new();
+        for d in &self.demos {
+            if !out.contains(&d.pattern) {
+                out.push(d.pattern.clone());
+            }
+        }
+        out
+    }
+
+    /// Length in samples of the longest demonstration.
+    pub fn max_len(&self) -> usize {
+        self.demos.iter().map(|d| d.len()).max().unwrap_or(0)
+    }
+}

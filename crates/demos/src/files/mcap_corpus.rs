@@ -1,0 +1,142 @@
+//! A corpus in MCAP: one channel per demonstration, `/demos/<pattern>/<trial>/pen`,
+//! carrying `{"t", "x", "y"}` messages (seconds, metres) stamped with their time; the
+//! channel metadata holds the pattern, trial, split, sample period, sample count and
+//! provenance (as JSON). Positions are stored exactly (shortest round-trip decimals).
+
+use std::collections::BTreeMap;
+use std::path::Path;
+
+use serde::{Deserialize, Serialize};
+
+use crate::files::mcap_json::{read_json_messages, JsonMcapWriter};
+use crate::{Corpus, Demonstration, Error, Provenance};
+
+/// The file name a corpus gets inside a folder written by `tvsyn demos generate`.
+pub const CORPUS_FILE: &str = "corpus.mcap";
+const SCHEMA_NAME: &str = "tvsyn.PenSample";
+const FORMAT: &str = "tvsyn-corpus/1";
+
+#[derive(Serialize, Deserialize)]
+struct PenSample {
+    t: f64,
+    x: f64,
+    y: f64,
+}
+
+fn schema() -> serde_json::Value {
+    serde_json::json!({
+        "title": SCHEMA_NAME,
+        "description": "Pen-tip position on the paper at time t of a demonstration",
+        "type": "object",
+        "properties": {
+            "t": {"type": "number", "description": "seconds since the demonstration's first sample"},
+            "x": {"type": "number", "description": "metres"},
+            "y": {"type": "number", "description": "metres"}
+        },
+        "required": ["t", "x", "y"]
+    })
+}
+
+pub fn write_corpus(corpus: &Corpus, path: &Path) -> Result<(), Error> {
+    let mut writer = JsonMcapWriter::create(path)?;
+    for d in corpus.demos() {
+        let mut metadata = BTreeMap::new();
+        metadata.insert("format".into(), FORMAT.into());
+        metadata.insert("pattern".into(), d.pattern.to_string());
+        metadata.insert("trial".into(), d.trial.to_string());
+        metadata.insert("split".into(), d.split.to_string());
+        metadata.insert("dt".into(), d.dt.to_string());
+        metadata.insert("samples".into(), d.len().to_string());
+        if let Some(p) = &d.provenance {
+            metadata.insert(
+                "provenance".into(),
+                serde_json::to_string(p).expect("provenance serialises"),
+            );
+        }
+        let topic = format!("/demos/{}/{}/pen", d.pattern, d.trial);
+        let channel = writer.add_channel(&topic, SCHEMA_NAME, &schema(), &metadata)?;
+        for (k, p) in d.positions.iter().enumerate() {
+            let t = k as f64 * d.dt;
+            writer.write(
+                channel,
+                t,
+                &PenSample {
+                    t,
+                    x: p[0],
+                    y: p[1],
+                },
+            )?;
+        }
+    }
+    writer.finish()
+}
+
+pub fn read_corpus(path: &Path) -> Result<Corpus, Error> {
+    let messages = read_json_messages(path)?;
+    // Channels in order of first message; each becomes one demonstration.
+    let mut order: Vec<String> = Vec::new();
+    let mut by_topic: BTreeMap<String, (BTreeMap<String, String>, Vec<[f64; 2]>)> = BTreeMap::new();
+    for m in messages {
+        if !by_topic.contains_key(&m.topic) {
+            order.push(m.topic.clone());
+        }
+        let entry = by_topic
+            .entry(m.topic.clone())
+            .or_insert_with(|| (m.metadata.clone(), Vec::new()));
+        let sample: PenSample = serde_json::from_value(m.body).map_err(|e| {
+            Error::file(path, format!("{}: message {}: {e}", m.topic, entry.1.len()))
+        })?;
+        entry.1.push([sample.x, sample.y]);
+    }
+    let mut demos = Vec::new();
+    for topic in order {
+        let (metadata, positions) = by_topic.remove(&topic).expect("topic recorded");
+        let field = |key: &str| {
+            metadata.get(key).ok_or_else(|| {
+                Error::file(
+                    path,
+                    format!("channel {topic} has no {key:?} metadata: not a tvsyn corpus"),
+                )
+            })
+        };
+        let bad = |key: &str, e: String| {
+            Error::file(path, format!("channel {topic}: bad {key:?} metadata: {e}"))
+        };
+        let samples: usize = field("samples")?
+            .parse()
+            .map_err(|e: std::num::ParseIntError| bad("samples", e.to_string()))?;
+        if samples != positions.len() {
+            return Err(Error::file(
+                path,
+                format!(
+                    "channel {topic}: {} samples stored, {samples} expected (damaged file)",
+                    positions.len()
+                ),
+            ));
+        }
+        let provenance = match metadata.get("provenance") {
+            Some(json) => Some(
+                serde_json::from_str::<Provenance>(json)
+                    .map_err(|e| bad("provenance", e.to_string()))?,
+            ),
+            None => None,
+        };
+        demos.push(Demonstration {
+            pattern: field("pattern")?
+                .parse()
+                .map_err(|e: Error| bad("pattern", e.to_string()))?,
+            trial: field("trial")?
+                .parse()
+                .map_err(|e: std::num::ParseIntError| bad("trial", e.to_string()))?,
+            split: field("split")?
+                .parse()
+                .map_err(|e: Error| bad("split", e.to_string()))?,
+            dt: field("dt")?
+                .parse()
+                .map_err(|e: std::num::ParseFloatError| bad("dt", e.to_string()))?,
+            positions,
+            provenance,
+        });
+    }
+    Corpus::new(demos).map_err(|e| e.in_file(path))
+}

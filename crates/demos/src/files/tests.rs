@@ -1,0 +1,239 @@
+//! Round trips and bad input for both file forms.
+
+use std::path::{Path, PathBuf};
+
+use super::*;
+use crate::synth::{generate_demo, SynthConfig};
+use crate::{Demonstration, Pattern, Split};
+
+struct TempDir(PathBuf);
+
+impl TempDir {
+    fn new(name: &str) -> Self {
+        let dir = std::env::temp_dir().join(format!("tvsyn-files-{name}-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        TempDir(dir)
+    }
+    fn path(&self) -> &Path {
+        &self.0
+    }
+}
+
+impl Drop for TempDir {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.0);
+    }
+}
+
+fn small_corpus() -> Corpus {
+    let config = SynthConfig::default();
+    let demos: Vec<Demonstration> = ["jqk", "kkj"]
+        .iter()
+        .flat_map(|p| {
+            let pattern: Pattern = p.parse().unwrap();
+            let config = &config;
+            (1..=2).map(move |t| generate_demo(&pattern, t, config).unwrap().0)
+        })
+        .collect();
+    Corpus::new(demos).unwrap()
+}
+
+fn error_of(result: Result<Corpus, Error>) -> String {
+    result.expect_err("expected an error").to_string()
+}
+
+#[test]
+fn mcap_round_trip_is_exact() {
+    let dir = TempDir::new("mcap-rt");
+    let corpus = small_corpus();
+    let path = dir.path().join("c.mcap");
+    mcap_corpus::write_corpus(&corpus, &path).unwrap();
+    assert_eq!(load(&path).unwrap(), corpus);
+    // No temporary is left beside it.
+    assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 1);
+}
+
+#[test]
+fn csv_round_trip_is_exact_up_to_provenance() {
+    let dir = TempDir::new("csv-rt");
+    let corpus = small_corpus();
+    csv::write_corpus(&corpus, dir.path()).unwrap();
+    let back = load(dir.path()).unwrap();
+    assert_eq!(back.len(), corpus.len());
+    for (a, b) in corpus.demos().iter().zip(back.demos()) {
+        assert_eq!(
+            (&a.pattern, a.trial, a.split, a.dt),
+            (&b.pattern, b.trial, b.split, b.dt)
+        );
+        assert_eq!(a.positions, b.positions, "{}", a.label());
+    }
+}
+
+#[test]
+fn csv_import_resamples_any_rate_and_defaults_the_split() {
+    let dir = TempDir::new("csv-rate");
+    // 100 Hz samples of a straight line, columns in another order, a comment line.
+    let mut text = String::from("# my capture\ny,t,x\n");
+    for i in 0..=100 {
+        let t = i as f64 * 0.01;
+        text.push_str(&format!("{},{},{}\n", -t, t, 0.5 * t));
+    }
+    std::fs::write(dir.path().join("a.csv"), text).unwrap();
+    std::fs::write(
+        dir.path().join("index.csv"),
+        "file,pattern,trial\na.csv,j-q-k,1\n",
+    )
+    .unwrap();
+    let corpus = load(dir.path()).unwrap();
+    let d = &corpus.demos()[0];
+    assert_eq!(d.len(), 21);
+    assert_eq!(d.split, Split::Unlearned);
+    for (k, p) in d.positions.iter().enumerate() {
+        let t = k as f64 * 0.05;
+        assert!((p[0] - 0.5 * t).abs() < 1e-12 && (p[1] + t).abs() < 1e-12);
+    }
+    let rate = d.provenance.as_ref().unwrap().capture_hz.unwrap();
+    assert!((rate - 100.0).abs() < 1e-9);
+}
+
+fn csv_case(name: &str, index: &str, files: &[(&str, &str)]) -> (TempDir, String) {
+    let dir = TempDir::new(name);
+    std::fs::write(dir.path().join("index.csv"), index).unwrap();
+    for (file, text) in files {
+        std::fs::write(dir.path().join(file), text).unwrap();
+    }
+    let e = error_of(load(dir.path()));
+    (dir, e)
+}
+
+const GOOD: &str =
+    "t,x,y\n0,0,0\n0.05,0.001,0\n0.1,0.002,0\n0.15,0.003,0\n0.2,0.004,0\n0.25,0.005,0\n";
+
+#[test]
+fn malformed_csv_names_file_and_line() {
+    let (_d, e) = csv_case(
+        "bad-number",
+        "file,pattern,trial\na.csv,jqk,1\n",
+        &[("a.csv", "t,x,y\n0,0,0\n0.05,abc,0\n")],
+    );
+    assert!(e.contains("a.csv:3") && e.contains("\"abc\""), "{e}");
+    let (_d, e) = csv_case(
+        "nan",
+        "file,pattern,trial\na.csv,jqk,1\n",
+        &[("a.csv", "t,x,y\n0,0,0\n0.05,NaN,0\n")],
+    );
+    assert!(e.contains("a.csv:3") && e.contains("finite"), "{e}");
+    let (_d, e) = csv_case(
+        "fields",
+        "file,pattern,trial\na.csv,jqk,1\n",
+        &[("a.csv", "t,x,y\n0,0\n")],
+    );
+    assert!(e.contains("a.csv:2") && e.contains("2 fields"), "{e}");
+}
+
+#[test]
+fn missing_columns_are_named() {
+    let (_d, e) = csv_case(
+        "no-y",
+        "file,pattern,trial\na.csv,jqk,1\n",
+        &[("a.csv", "t,x\n0,0\n")],
+    );
+    assert!(
+        e.contains("a.csv:1") && e.contains("missing column \"y\""),
+        "{e}"
+    );
+    let (_d, e) = csv_case("no-trial", "file,pattern\na.csv,jqk\n", &[]);
+    assert!(e.contains("index.csv:1") && e.contains("\"trial\""), "{e}");
+}
+
+#[test]
+fn time_must_increase() {
+    let (_d, e) = csv_case(
+        "time",
+        "file,pattern,trial\na.csv,jqk,1\n",
+        &[("a.csv", "t,x,y\n0,0,0\n0.1,0,0\n0.1,0,0\n")],
+    );
+    assert!(
+        e.contains("a.csv:4") && e.contains("does not increase"),
+        "{e}"
+    );
+}
+
+#[test]
+fn too_short_unknown_letter_and_duplicates_are_rejected() {
+    let (_d, e) = csv_case(
+        "short",
+        "file,pattern,trial\na.csv,jqk,1\n",
+        &[("a.csv", "t,x,y\n0,0,0\n0.05,0,0\n")],
+    );
+    assert!(e.contains("a.csv") && e.contains("fewer than"), "{e}");
+    let (_d, e) = csv_case(
+        "letter",
+        "file,pattern,trial\na.csv,jxk,1\n",
+        &[("a.csv", GOOD)],
+    );
+    assert!(e.contains("index.csv:2") && e.contains("'x'"), "{e}");
+    let (_d, e) = csv_case(
+        "dup",
+        "file,pattern,trial\na.csv,jqk,1\nb.csv,jqk,1\n",
+        &[("a.csv", GOOD), ("b.csv", GOOD)],
+    );
+    assert!(
+        e.contains("index.csv") && e.contains("duplicate demonstration jqk#1"),
+        "{e}"
+    );
+    let (_d, e) = csv_case("missing-file", "file,pattern,trial\nnope.csv,jqk,1\n", &[]);
+    assert!(e.contains("index.csv:2") && e.contains("nope.csv"), "{e}");
+    let (_d, e) = csv_case(
+        "split",
+        "file,pattern,trial,split\na.csv,jqk,1,maybe\n",
+        &[("a.csv", GOOD)],
+    );
+    assert!(e.contains("index.csv:2") && e.contains("maybe"), "{e}");
+}
+
+#[test]
+fn truncated_and_corrupt_mcap_are_errors() {
+    let dir = TempDir::new("mcap-bad");
+    let path = dir.path().join("c.mcap");
+    mcap_corpus::write_corpus(&small_corpus(), &path).unwrap();
+    let bytes = std::fs::read(&path).unwrap();
+
+    let cut = dir.path().join("cut.mcap");
+    std::fs::write(&cut, &bytes[..bytes.len() / 2]).unwrap();
+    let e = error_of(load(&cut));
+    assert!(e.contains("cut.mcap") && e.contains("truncated"), "{e}");
+
+    // Flip bytes in the middle of the data section (inside a chunk: its CRC catches it).
+    let mut damaged = bytes.clone();
+    for b in &mut damaged[bytes.len() / 3..bytes.len() / 3 + 16] {
+        *b ^= 0x5A;
+    }
+    let bad = dir.path().join("bad.mcap");
+    std::fs::write(&bad, &damaged).unwrap();
+    let e = error_of(load(&bad));
+    assert!(
+        e.contains("bad.mcap") && e.to_lowercase().contains("corrupt"),
+        "{e}"
+    );
+
+    let text = dir.path().join("text.mcap");
+    std::fs::write(&text, "t,x,y\n").unwrap();
+    let e = error_of(load(&text));
+    assert!(e.contains("not an MCAP file"), "{e}");
+}
+
+#[test]
+fn unfinished_mcap_writer_leaves_nothing() {
+    let dir = TempDir::new("mcap-unfinished");
+    let path = dir.path().join("x.mcap");
+    {
+        let mut w = mcap_json::JsonMcapWriter::create(&path).unwrap();
+        let c = w
+            .add_channel("/a", "s", &serde_json::json!({}), &Default::default())
+            .unwrap();
+        w.write(c, 0.0, &serde_json::json!({"v": 1})).unwrap();
+    }
+    assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 0);
+}

@@ -1,0 +1,20 @@
+//! Demonstrations for tvsyn: the data model (a word, its trial, its pen positions),
+//! the paper's preprocessing, the project's two file forms (MCAP and a CSV folder),
+//! a generator of human-like synthetic cursive words, and the paper's success rule.
+//!
+//! Boundary: this crate knows nothing of synergies, neural networks or robots, and
+//! depends on no numeric or learning library; everything above it reads demonstrations
+//! through this crate's types.
+
+mod demo;
+mod error;
+pub mod files;
+mod pattern;
+pub mod preprocess;
+pub mod similarity;
+pub mod stats;
+pub mod synth;
+
+pub use demo::{Corpus, Demonstration, Provenance, MIN_SAMPLES, SAMPLE_PERIOD};
+pub use error::Error;
+pub use pattern::{Letter, Pattern, Split, UNLEARNED};

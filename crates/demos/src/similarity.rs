@@ -1,0 +1,127 @@
+//! The paper's success rule (method.md section 5): a trajectory is compared with every
+//! demonstration by the mean squared difference after aligning the starts and
+//! truncating to the shorter one; it succeeds when the two closest demonstrations
+//! have the commanded pattern (one of them, or both, see [`TopTwoRule`]).
+
+use serde::{Deserialize, Serialize};
+
+use crate::Pattern;
+
+/// Mean over samples and both coordinates of the squared difference between `g`,
+/// shifted so that it starts where `d` starts, and `d`, over the shorter length.
+pub fn aligned_mse(g: &[[f64; 2]], d: &[[f64; 2]]) -> f64 {
+    let n = g.len().min(d.len());
+    if n == 0 {
+        return f64::INFINITY;
+    }
+    let shift = [d[0][0] - g[0][0], d[0][1] - g[0][1]];
+    let mut sum = 0.0;
+    for (a, b) in g[..n].iter().zip(&d[..n]) {
+        let ex = a[0] + shift[0] - b[0];
+        let ey = a[1] + shift[1] - b[1];
+        sum += ex * ex + ey * ey;
+    }
+    sum / (2 * n) as f64
+}
+
+/// The two readings of "more than half of the top-two similarity demonstrations are correct".
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum TopTwoRule {
+    /// At least one of the two nearest has the commanded pattern: the authors'
+    /// implementation, and the project's default.
+    AtLeastOne,
+    /// Both of the two nearest do: the paper's words read literally.
+    Both,
+}
+
+/// Indices of `references` sorted by increasing [`aligned_mse`] from `g`, skipping `exclude`.
+pub fn rank(
+    g: &[[f64; 2]],
+    references: &[&[[f64; 2]]],
+    exclude: Option<usize>,
+) -> Vec<(usize, f64)> {
+    let mut scores: Vec<(usize, f64)> = references
+        .iter()
+        .enumerate()
+        .filter(|(i, _)| Some(*i) != exclude)
+        .map(|(i, d)| (i, aligned_mse(g, d)))
+        .collect();
+    // Ties are broken by index so that the ranking is deterministic.
+    scores.sort_by(|a, b| a.1.total_cmp(&b.1).then(a.0.cmp(&b.0)));
+    scores
+}
+
+/// Applies the rule to a ranking given the pattern of each reference.
+pub fn is_success(
+    commanded: &Pattern,
+    ranking: &[(usize, f64)],
+    patterns: &[&Pattern],
+    rule: TopTwoRule,
+) -> bool {
+    let hits = ranking
+        .iter()
+        .take(2)
+        .filter(|(i, _)| patterns[*i] == commanded)
+        .count();
+    match rule {
+        TopTwoRule::AtLeastOne => hits >= 1,
+        TopTwoRule::Both => hits == 2,
+    }
+}
+
+/// The chance level of the rule: the probability that a random ranking of `total`
+/// references, `correct` of them right, puts a right one in the top two.
+pub fn chance_level(total: usize, correct: usize, rule: TopTwoRule) -> f64 {
+    let (n, c) = (total as f64, correct as f64);
+    match rule {
+        TopTwoRule::AtLeastOne => 1.0 - ((n - c) / n) * ((n - c - 1.0) / (n - 1.0)),
+        TopTwoRule::Both => (c / n) * ((c - 1.0) / (n - 1.0)),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn mse_aligns_starts_and_truncates() {
+        let g = [[10.0, 10.0], [11.0, 10.0], [12.0, 10.0], [99.0, 99.0]];
+        let d = [[0.0, 0.0], [1.0, 0.0], [2.0, 1.0]];
+        // After shifting g by (-10, -10): differences 0, 0, (0, -1) over 3 samples.
+        assert!((aligned_mse(&g, &d) - 1.0 / 6.0).abs() < 1e-15);
+        assert_eq!(aligned_mse(&g, &g), 0.0);
+    }
+
+    #[test]
+    fn rule_readings_differ_when_one_of_two_is_right() {
+        let (a, b): (Pattern, Pattern) = ("jjj".parse().unwrap(), "kkk".parse().unwrap());
+        let patterns = [&a, &b, &a];
+        let ranking = vec![(0, 0.1), (1, 0.2), (2, 0.3)];
+        assert!(is_success(&a, &ranking, &patterns, TopTwoRule::AtLeastOne));
+        assert!(!is_success(&a, &ranking, &patterns, TopTwoRule::Both));
+        assert!(!is_success(
+            &"qqq".parse().unwrap(),
+            &ranking,
+            &patterns,
+            TopTwoRule::AtLeastOne
+        ));
+    }
+
+    #[test]
+    fn ranking_excludes_and_sorts() {
+        let d0 = [[0.0, 0.0], [1.0, 0.0]];
+        let d1 = [[0.0, 0.0], [3.0, 0.0]];
+        let d2 = [[0.0, 0.0], [1.1, 0.0]];
+        let refs: Vec<&[[f64; 2]]> = vec![&d0, &d1, &d2];
+        let r = rank(&d0, &refs, Some(0));
+        assert_eq!(r.iter().map(|x| x.0).collect::<Vec<_>>(), vec![2, 1]);
+    }
+
+    #[test]
+    fn chance_level_matches_the_paper_figure() {
+        // 81 demos, 3 of the commanded pattern: 1 - (78/81)(77/80) = 7.3 %.
+        let p = chance_level(81, 3, TopTwoRule::AtLeastOne);
+        assert!((p - 0.0731).abs() < 5e-4, "{p}");
+    }
+}

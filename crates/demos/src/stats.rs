@@ -1,0 +1,202 @@
+//! Corpus figures: counts, durations, sizes, speeds, and how readable the words are
+//! by the paper's own success rule.
+
+use serde::{Deserialize, Serialize};
+
+use crate::similarity::{is_success, rank, TopTwoRule};
+use crate::{Corpus, Demonstration, Pattern, Split};
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct MeanSd {
+    pub mean: f64,
+    pub sd: f64,
+    pub min: f64,
+    pub max: f64,
+}
+
+impl MeanSd {
+    /// Sample statistics (sd with n - 1); `values` must not be empty.
+    pub fn of(values: &[f64]) -> MeanSd {
+        let n = values.len() as f64;
+        let mean = values.iter().sum::<f64>() / n;
+        let var = if values.len() > 1 {
+            values.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / (n - 1.0)
+        } else {
+            0.0
+        };
+        MeanSd {
+            mean,
+            sd: var.sqrt(),
+            min: values.iter().copied().fold(f64::INFINITY, f64::min),
+            max: values.iter().copied().fold(f64::NEG_INFINITY, f64::max),
+        }
+    }
+}
+
+/// Success rates, in [0, 1], of one readability test under both readings of the rule.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Readability {
+    pub trials: usize,
+    pub at_least_one: f64,
+    pub both: f64,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct CorpusStats {
+    pub demos: usize,
+    pub patterns: usize,
+    pub learned: usize,
+    pub unlearned: usize,
+    pub sample_hz: f64,
+    pub samples: MeanSd,
+    pub duration_s: MeanSd,
+    /// Word width (x extent) and letter height (y extent of the whole word divided by
+    /// nothing: the tallest letter sets it), metres.
+    pub width_m: MeanSd,
+    pub height_m: MeanSd,
+    /// Peak pen speed per demo, metres per second.
+    pub peak_speed_m_s: MeanSd,
+    /// Root-mean-square distance between two trials of one pattern (start-aligned),
+    /// and between demos of different patterns, metres: trials must differ visibly
+    /// but less than words do.
+    pub rms_same_pattern_m: f64,
+    pub rms_other_pattern_m: f64,
+    /// Each pattern's mean trial, started at each demo's start point, against all demos.
+    pub ceiling: Readability,
+    /// Each demo against all the others.
+    pub leave_one_out: Readability,
+}
+
+fn extent(d: &Demonstration, axis: usize) -> f64 {
+    let (lo, hi) = d
+        .positions
+        .iter()
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), p| {
+            (lo.min(p[axis]), hi.max(p[axis]))
+        });
+    hi - lo
+}
+
+fn peak_speed(d: &Demonstration) -> f64 {
+    d.positions
+        .windows(2)
+        .map(|w| (w[1][0] - w[0][0]).hypot(w[1][1] - w[0][1]) / d.dt)
+        .fold(0.0, f64::max)
+}
+
+/// Linear resampling of a start-relative trajectory onto `len` points spread over
+/// the same normalised time.
+fn time_normalised(d: &Demonstration, len: usize) -> Vec<[f64; 2]> {
+    let p = &d.positions;
+    let last = (p.len() - 1) as f64;
+    (0..len)
+        .map(|k| {
+            let u = if len > 1 {
+                k as f64 / (len - 1) as f64 * last
+            } else {
+                0.0
+            };
+            let i = (u.floor() as usize).min(p.len() - 2);
+            let w = u - i as f64;
+            [
+                p[i][0] + w * (p[i + 1][0] - p[i][0]) - p[0][0],
+                p[i][1] + w * (p[i + 1][1] - p[i][1]) - p[0][1],
+            ]
+        })
+        .collect()
+}
+
+/// A pattern's mean trial: its trials averaged after normalising their duration to
+/// the mean length; starts at the origin.
+pub fn mean_trial(trials: &[&Demonstration]) -> Vec<[f64; 2]> {
+    let len = (trials.iter().map(|d| d.len()).sum::<usize>() as f64 / trials.len() as f64).round()
+        as usize;
+    let normalised: Vec<Vec<[f64; 2]>> = trials.iter().map(|d| time_normalised(d, len)).collect();
+    (0..len)
+        .map(|k| {
+            let n = trials.len() as f64;
+            [
+                normalised.iter().map(|t| t[k][0]).sum::<f64>() / n,
+                normalised.iter().map(|t| t[k][1]).sum::<f64>() / n,
+            ]
+        })
+        .collect()
+}
+
+fn readability(corpus: &Corpus, leave_one_out: bool) -> Readability {
+    let demos = corpus.demos();
+    let refs: Vec<&[[f64; 2]]> = demos.iter().map(|d| d.positions.as_slice()).collect();
+    let patterns: Vec<&Pattern> = demos.iter().map(|d| &d.pattern).collect();
+    let means: Vec<(Pattern, Vec<[f64; 2]>)> = corpus
+        .patterns()
+        .into_iter()
+        .map(|p| {
+            let trials: Vec<&Demonstration> = demos.iter().filter(|d| d.pattern == p).collect();
+            let m = mean_trial(&trials);
+            (p, m)
+        })
+        .collect();
+    let (mut one, mut both) = (0, 0);
+    for (i, d) in demos.iter().enumerate() {
+        let ranking = if leave_one_out {
+            rank(&d.positions, &refs, Some(i))
+        } else {
+            let mean = &means
+                .iter()
+                .find(|(p, _)| *p == d.pattern)
+                .expect("pattern of a demo")
+                .1;
+            let g: Vec<[f64; 2]> = mean
+                .iter()
+                .map(|q| [q[0] + d.positions[0][0], q[1] + d.positions[0][1]])
+                .collect();
+            rank(&g, &refs, None)
+        };
+        one += is_success(&d.pattern, &ranking, &patterns, TopTwoRule::AtLeastOne) as usize;
+        both += is_success(&d.pattern, &ranking, &patterns, TopTwoRule::Both) as usize;
+    }
+    let n = demos.len();
+    Readability {
+        trials: n,
+        at_least_one: one as f64 / n as f64,
+        both: both as f64 / n as f64,
+    }
+}
+
+impl CorpusStats {
+    pub fn of(corpus: &Corpus) -> CorpusStats {
+        let demos = corpus.demos();
+        let collect = |f: &dyn Fn(&Demonstration) -> f64| {
+            MeanSd::of(&demos.iter().map(f).collect::<Vec<_>>())
+        };
+        let (mut same, mut same_n, mut other, mut other_n) = (0.0, 0usize, 0.0, 0usize);
+        for (i, a) in demos.iter().enumerate() {
+            for b in &demos[i + 1..] {
+                let mse = crate::similarity::aligned_mse(&a.positions, &b.positions) * 2.0;
+                if a.pattern == b.pattern {
+                    same += mse;
+                    same_n += 1;
+                } else {
+                    other += mse;
+                    other_n += 1;
+                }
+            }
+        }
+        CorpusStats {
+            demos: demos.len(),
+            patterns: corpus.patterns().len(),
+            learned: corpus.with_split(Split::Learned).count(),
+            unlearned: corpus.with_split(Split::Unlearned).count(),
+            sample_hz: 1.0 / corpus.dt(),
+            samples: collect(&|d| d.len() as f64),
+            duration_s: collect(&|d| d.duration()),
+            width_m: collect(&|d| extent(d, 0)),
+            height_m: collect(&|d| extent(d, 1)),
+            peak_speed_m_s: collect(&peak_speed),
+            rms_same_pattern_m: (same / same_n.max(1) as f64).sqrt(),
+            rms_other_pattern_m: (other / other_n.max(1) as f64).sqrt(),
+            ceiling: readability(corpus, false),
+            leave_one_out: readability(corpus, true),
+        }
+    }
+}

@@ -1,0 +1,448 @@
+//! A generator of human-like cursive j-q-k demonstrations (models.md part A).
+//!
+//! Each word is planned as one pen-down path through the Hershey via-points of its
+//! letters and the connectors between them; every segment of that path becomes one
+//! sigma-lognormal stroke, and consecutive strokes overlap in time, so corners are cut
+//! smoothly and neighbouring letters shape each other. A trial perturbs the plan the
+//! way one writer varies (a shared speed factor and per-stroke jitter within a
+//! fraction of the published intra-writer ranges), a 30 Hz camera samples it with
+//! marker jitter and dropped frames, and the paper's preprocessing brings it to 20 Hz.
+
+pub mod glyphs;
+pub mod lognormal;
+
+use serde::{Deserialize, Serialize};
+use tvsyn_rng::Rng;
+
+pub use lognormal::Stroke;
+
+use crate::preprocess::RawCapture;
+use crate::{Corpus, Demonstration, Error, Letter, Pattern, Provenance, SAMPLE_PERIOD};
+
+/// Everything that shapes the synthetic corpus. The defaults make the canonical corpus.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct SynthConfig {
+    pub seed: u64,
+    pub trials_per_pattern: u32,
+    /// Horizontal and vertical scale, metres per font unit (the font's letters are 21
+    /// units tall; cursive is written wider than the font draws it).
+    pub scale_x: f64,
+    pub scale_y: f64,
+    /// Horizontal font units from one letter's exit to the next letter's entry; q's
+    /// entry sits on the right of its bowl, so it needs more room.
+    pub connector_units: f64,
+    pub q_connector_units: f64,
+    /// Time scale of a stroke of `reference_length` metres: exp(mu).
+    pub stroke_time: f64,
+    pub reference_length: f64,
+    /// Stroke time grows with length to this power (longer strokes take longer, less than proportionally).
+    pub length_exponent: f64,
+    pub sigma: f64,
+    /// Time between consecutive stroke commands, as a multiple of the earlier stroke's exp(mu).
+    pub onset_spacing: f64,
+    /// Fraction of the published Gaussian intra-writer spreads a trial draws from
+    /// (sd 10 % for D, mu, sigma; 0.025 s for t0; 0.1 rad for angles; clipped at 2 sd).
+    pub variability: f64,
+    /// Standard deviations of the speed factor shared by all strokes of a word: one
+    /// drawn per pattern (its trials were written in one sitting, at one pace) and one
+    /// per trial on top of it.
+    pub session_speed_sd: f64,
+    pub speed_sd: f64,
+    /// Standard deviations of the start point (metres) and baseline angle (radians) of a trial.
+    pub start_sd: f64,
+    pub rotation_sd: f64,
+    /// Capture: camera rate, marker jitter (metres, per axis), probability that a
+    /// frame loses the pen marker, and probability that a burst of 2-4 losses starts.
+    pub capture_hz: f64,
+    pub jitter: f64,
+    pub drop_probability: f64,
+    pub burst_probability: f64,
+    /// Stillness recorded before the first stroke and after the last.
+    pub rest: f64,
+}
+
+impl Default for SynthConfig {
+    fn default() -> Self {
+        SynthConfig {
+            seed: 2024,
+            trials_per_pattern: 3,
+            scale_x: 0.0025,
+            scale_y: 0.0012,
+            connector_units: 7.0,
+            q_connector_units: 13.0,
+            stroke_time: 0.22,
+            reference_length: 0.005,
+            length_exponent: 0.5,
+            sigma: 0.3,
+            onset_spacing: 0.6,
+            variability: 0.35,
+            session_speed_sd: 0.10,
+            speed_sd: 0.04,
+            start_sd: 0.003,
+            rotation_sd: 0.01,
+            capture_hz: 30.0,
+            jitter: 0.0003,
+            drop_probability: 0.02,
+            burst_probability: 0.004,
+            rest: 0.15,
+        }
+    }
+}
+
+/// A word's motor plan: where the pen starts and the strokes that move it.
+#[derive(Clone, Debug, PartialEq)]
+pub struct WordPlan {
+    pub start: [f64; 2],
+    pub strokes: Vec<Stroke>,
+    /// Index of the first stroke of each letter (connectors belong to the letter they lead into).
+    pub letter_starts: Vec<usize>,
+}
+
+impl WordPlan {
+    pub fn position(&self, t: f64) -> [f64; 2] {
+        let mut p = self.start;
+        for s in &self.strokes {
+            let d = s.displacement(t);
+            p[0] += d[0];
+            p[1] += d[1];
+        }
+        p
+    }
+
+    pub fn velocity(&self, t: f64) -> [f64; 2] {
+        self.strokes.iter().fold([0.0, 0.0], |v, s| {
+            let w = s.velocity(t);
+            [v[0] + w[0], v[1] + w[1]]
+        })
+    }
+
+    pub fn first_onset(&self) -> f64 {
+        self.strokes
+            .iter()
+            .map(|s| s.t0)
+            .fold(f64::INFINITY, f64::min)
+    }
+
+    pub fn end_time(&self) -> f64 {
+        self.strokes
+            .iter()
+            .map(|s| s.end_time())
+            .fold(f64::NEG_INFINITY, f64::max)
+    }
+}
+
+/// The word's via-points in metres, starting at the origin, and where each letter starts.
+pub fn word_path(pattern: &Pattern, config: &SynthConfig) -> (Vec<[f64; 2]>, Vec<usize>) {
+    let mut path: Vec<[f64; 2]> = Vec::new();
+    let mut letter_starts = Vec::new();
+    for &letter in pattern.letters() {
+        let glyph = glyphs::letter_path(letter);
+        let offset = match path.last() {
+            None => [-glyph[0][0], -glyph[0][1]],
+            Some(exit) => {
+                let gap = if letter == Letter::Q {
+                    config.q_connector_units
+                } else {
+                    config.connector_units
+                };
+                [exit[0] + gap - glyph[0][0], 0.0]
+            }
+        };
+        letter_starts.push(path.len().saturating_sub(1));
+        path.extend(glyph.iter().map(|p| [p[0] + offset[0], p[1] + offset[1]]));
+    }
+    let origin = path[0];
+    let metres = path
+        .iter()
+        .map(|p| {
+            [
+                (p[0] - origin[0]) * config.scale_x,
+                (p[1] - origin[1]) * config.scale_y,
+            ]
+        })
+        .collect();
+    (metres, letter_starts)
+}
+
+/// The writer's nominal plan for a word: one straight stroke per segment of its path.
+pub fn plan_word(pattern: &Pattern, config: &SynthConfig) -> WordPlan {
+    let (path, letter_points) = word_path(pattern, config);
+    let mut strokes = Vec::with_capacity(path.len());
+    let mut t0 = 0.0;
+    for w in path.windows(2) {
+        let (dx, dy) = (w[1][0] - w[0][0], w[1][1] - w[0][1]);
+        let d = dx.hypot(dy);
+        let theta = dy.atan2(dx);
+        let tau = config.stroke_time * (d / config.reference_length).powf(config.length_exponent);
+        strokes.push(Stroke {
+            t0,
+            d,
+            mu: tau.ln(),
+            sigma: config.sigma,
+            theta_s: theta,
+            theta_e: theta,
+        });
+        t0 += config.onset_spacing * tau;
+    }
+    WordPlan {
+        start: [0.0, 0.0],
+        strokes,
+        letter_starts: letter_points,
+    }
+}
+
+/// One trial of the writer: the nominal plan perturbed within a fraction of the
+/// published intra-writer ranges, sped up or slowed down as a whole, placed on the page.
+pub fn perturb(
+    plan: &WordPlan,
+    session_speed: f64,
+    config: &SynthConfig,
+    rng: &mut Rng,
+) -> WordPlan {
+    let v = config.variability;
+    let speed = session_speed * (1.0 + rng.normal_clipped(config.speed_sd, 2.0));
+    let rotation = rng.normal_clipped(config.rotation_sd, 2.0);
+    let start = [
+        rng.normal_clipped(config.start_sd, 2.0),
+        rng.normal_clipped(config.start_sd, 2.0),
+    ];
+    let strokes = plan
+        .strokes
+        .iter()
+        .map(|s| Stroke {
+            t0: s.t0 * speed + rng.normal_clipped(0.025 * v, 2.0),
+            d: s.d * (1.0 + rng.normal_clipped(0.10 * v, 2.0)),
+            mu: (s.mu + speed.ln()) + rng.normal_clipped(0.10 * v * s.mu.abs(), 2.0),
+            sigma: s.sigma * (1.0 + rng.normal_clipped(0.10 * v, 2.0)),
+            theta_s: s.theta_s + rotation + rng.normal_clipped(0.1 * v, 2.0),
+            theta_e: s.theta_e + rotation + rng.normal_clipped(0.1 * v, 2.0),
+        })
+        .collect();
+    WordPlan {
+        start,
+        strokes,
+        letter_starts: plan.letter_starts.clone(),
+    }
+}
+
+/// What the camera sees: the pen and paper markers at `capture_hz` with jitter, the
+/// pen marker sometimes lost. The first and last frames are always kept.
+pub fn capture(plan: &WordPlan, config: &SynthConfig, rng: &mut Rng) -> RawCapture {
+    let t_start = plan.first_onset() - config.rest;
+    let t_end = plan.end_time() + config.rest;
+    let frames = ((t_end - t_start) * config.capture_hz).ceil() as usize + 1;
+    // The paper lies somewhere in the camera's view; positions are taken relative to it.
+    let paper_origin = [
+        0.3 + rng.uniform_in(-0.05, 0.05),
+        0.2 + rng.uniform_in(-0.05, 0.05),
+    ];
+    let word_origin = [-0.06, 0.0];
+    let mut raw = RawCapture {
+        times: Vec::with_capacity(frames),
+        pen: Vec::with_capacity(frames),
+        paper: Vec::with_capacity(frames),
+    };
+    let mut burst = 0;
+    for i in 0..frames {
+        let t = t_start + i as f64 / config.capture_hz;
+        let p = plan.position(t);
+        let lost = if i == 0 || i + 1 == frames {
+            false
+        } else if burst > 0 {
+            burst -= 1;
+            true
+        } else if rng.uniform() < config.burst_probability {
+            burst = 1 + rng.below(3);
+            true
+        } else {
+            rng.uniform() < config.drop_probability
+        };
+        let jitter = |rng: &mut Rng| [rng.normal() * config.jitter, rng.normal() * config.jitter];
+        let pen_noise = jitter(rng);
+        let paper_noise = jitter(rng);
+        raw.times.push(t - t_start);
+        raw.pen.push((!lost).then(|| {
+            [
+                paper_origin[0] + word_origin[0] + p[0] + pen_noise[0],
+                paper_origin[1] + word_origin[1] + p[1] + pen_noise[1],
+            ]
+        }));
+        raw.paper.push(Some([
+            paper_origin[0] + paper_noise[0],
+            paper_origin[1] + paper_noise[1],
+        ]));
+    }
+    raw
+}
+
+/// One synthetic demonstration, with the trial's plan for figures and checks.
+pub fn generate_demo(
+    pattern: &Pattern,
+    trial: u32,
+    config: &SynthConfig,
+) -> Result<(Demonstration, WordPlan), Error> {
+    let key = pattern
+        .letters()
+        .iter()
+        .fold(0u64, |k, l| k * 4 + 1 + *l as u64);
+    let session_speed = 1.0
+        + Rng::new(config.seed)
+            .fork(key * 1000)
+            .normal_clipped(config.session_speed_sd, 2.0);
+    let mut rng = Rng::new(config.seed).fork(key * 1000 + trial as u64);
+    let plan = perturb(&plan_word(pattern, config), session_speed, config, &mut rng);
+    let raw = capture(&plan, config, &mut rng);
+    let (positions, mut provenance) = raw.to_positions(SAMPLE_PERIOD)?;
+    provenance = Provenance {
+        source: format!("synthetic sigma-lognormal, seed {}", config.seed),
+        ..provenance
+    };
+    let demo = Demonstration {
+        split: pattern.default_split(),
+        pattern: pattern.clone(),
+        trial,
+        dt: SAMPLE_PERIOD,
+        positions,
+        provenance: Some(provenance),
+    };
+    Ok((demo, plan))
+}
+
+/// The synthetic corpus: every three-letter pattern, `trials_per_pattern` trials each,
+/// split as the paper's Table 1.
+pub fn generate_corpus(config: &SynthConfig) -> Result<Corpus, Error> {
+    let mut demos = Vec::new();
+    for pattern in Pattern::all_three_letter() {
+        for trial in 1..=config.trials_per_pattern {
+            demos.push(generate_demo(&pattern, trial, config)?.0);
+        }
+    }
+    Corpus::new(demos)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::stats::CorpusStats;
+
+    #[test]
+    fn same_seed_same_corpus_other_seed_other_corpus() {
+        let config = SynthConfig::default();
+        let p: Pattern = "kqj".parse().unwrap();
+        let a = generate_demo(&p, 2, &config).unwrap().0;
+        assert_eq!(a, generate_demo(&p, 2, &config).unwrap().0);
+        let other = SynthConfig {
+            seed: config.seed + 1,
+            ..config.clone()
+        };
+        assert_ne!(
+            a.positions,
+            generate_demo(&p, 2, &other).unwrap().0.positions
+        );
+    }
+
+    #[test]
+    fn nominal_plan_ends_where_the_path_ends() {
+        let config = SynthConfig::default();
+        let p: Pattern = "jqk".parse().unwrap();
+        let (path, _) = word_path(&p, &config);
+        let plan = plan_word(&p, &config);
+        let end = plan.position(plan.end_time() * 10.0);
+        let last = path[path.len() - 1];
+        assert!((end[0] - last[0]).abs() < 1e-9 && (end[1] - last[1]).abs() < 1e-9);
+    }
+
+    #[test]
+    fn letters_are_two_to_three_centimetres_tall() {
+        let config = SynthConfig::default();
+        for pattern in ["jqk", "kkk", "qjq"] {
+            let p: Pattern = pattern.parse().unwrap();
+            for trial in 1..=3 {
+                let (_, plan) = generate_demo(&p, trial, &config).unwrap();
+                let mut bounds = plan.letter_starts.clone();
+                bounds.push(plan.strokes.len());
+                for w in bounds.windows(2) {
+                    // Skip the connector: the letter's body starts with its second stroke.
+                    let strokes = &plan.strokes[w[0] + usize::from(w[0] > 0)..w[1]];
+                    let (t_a, t_b) = (
+                        strokes[0].peak_time(),
+                        strokes[strokes.len() - 1].peak_time(),
+                    );
+                    let ys: Vec<f64> = (0..=200)
+                        .map(|i| plan.position(t_a + (t_b - t_a) * i as f64 / 200.0)[1])
+                        .collect();
+                    let height = ys.iter().copied().fold(f64::NEG_INFINITY, f64::max)
+                        - ys.iter().copied().fold(f64::INFINITY, f64::min);
+                    assert!(
+                        (0.02..=0.03).contains(&height),
+                        "{pattern}#{trial}: letter height {height}"
+                    );
+                }
+            }
+        }
+    }
+
+    /// The canonical corpus must match the paper's corpus figures and be readable by
+    /// the paper's success rule (issue: foundation).
+    #[test]
+    fn canonical_corpus_matches_the_paper_and_is_readable() {
+        let corpus = generate_corpus(&SynthConfig::default()).unwrap();
+        let s = CorpusStats::of(&corpus);
+        assert_eq!(
+            (s.demos, s.patterns, s.learned, s.unlearned),
+            (81, 27, 48, 33)
+        );
+        assert!(
+            (s.duration_s.mean - 9.57).abs() < 0.3,
+            "duration mean {}",
+            s.duration_s.mean
+        );
+        assert!(
+            (s.duration_s.sd - 1.69).abs() < 0.4,
+            "duration sd {}",
+            s.duration_s.sd
+        );
+        assert!(
+            s.width_m.min >= 0.10 && s.width_m.max <= 0.15,
+            "widths {:?}",
+            s.width_m
+        );
+        // Human peak speeds: tens of mm/s (70-100 typical).
+        assert!(
+            s.peak_speed_m_s.mean > 0.04 && s.peak_speed_m_s.max < 0.2,
+            "{:?}",
+            s.peak_speed_m_s
+        );
+        assert!(s.ceiling.at_least_one >= 0.98, "ceiling {:?}", s.ceiling);
+        assert!(
+            s.leave_one_out.at_least_one >= 0.75,
+            "leave-one-out {:?}",
+            s.leave_one_out
+        );
+        // Trials differ visibly (millimetres, not copies) yet less than words do.
+        assert!(
+            s.rms_same_pattern_m > 0.003,
+            "same-pattern rms {}",
+            s.rms_same_pattern_m
+        );
+        assert!(s.rms_same_pattern_m < 0.6 * s.rms_other_pattern_m);
+    }
+
+    #[test]
+    fn capture_drops_frames_and_preprocessing_brings_it_to_20_hz() {
+        let corpus = generate_corpus(&SynthConfig::default()).unwrap();
+        let dropped: usize = corpus
+            .demos()
+            .iter()
+            .map(|d| d.provenance.as_ref().unwrap().dropped_frames.unwrap())
+            .sum();
+        let frames: usize = corpus
+            .demos()
+            .iter()
+            .map(|d| d.provenance.as_ref().unwrap().raw_frames.unwrap())
+            .sum();
+        let rate = dropped as f64 / frames as f64;
+        assert!((0.01..0.06).contains(&rate), "dropped-frame rate {rate}");
+        assert!(corpus.demos().iter().all(|d| d.dt == SAMPLE_PERIOD));
+    }
+}
