@@ -64,11 +64,7 @@ impl Demonstration {
     /// Checks the invariants every consumer relies on.
     pub fn validate(&self) -> Result<(), Error> {
         if !(self.dt.is_finite() && self.dt > 0.0) {
-            return Err(Error::Invalid(format!(
-                "{}: sample period {} is not positive",
-                self.label(),
-                self.dt
-            )));
+            return Err(Error::Invalid(format!("{}: sample period {} is not positive", self.label(), self.dt)));
         }
         if self.len() < MIN_SAMPLES {
             return Err(Error::Invalid(format!(
@@ -77,15 +73,8 @@ impl Demonstration {
                 self.len()
             )));
         }
-        if let Some(i) = self
-            .positions
-            .iter()
-            .position(|p| !(p[0].is_finite() && p[1].is_finite()))
-        {
-            return Err(Error::Invalid(format!(
-                "{}: sample {i} is not finite",
-                self.label()
-            )));
+        if let Some(i) = self.positions.iter().position(|p| !(p[0].is_finite() && p[1].is_finite())) {
+            return Err(Error::Invalid(format!("{}: sample {i} is not finite", self.label())));
         }
         Ok(())
     }

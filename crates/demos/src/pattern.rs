@@ -92,9 +92,7 @@ impl Pattern {
 }
 
 /// Table 1 of the paper: the 11 patterns held out of extraction and training.
-pub const UNLEARNED: [&str; 11] = [
-    "jjq", "jqk", "jkj", "qjj", "qqj", "qkq", "qkk", "kjk", "kqj", "kqq", "kkk",
-];
+pub const UNLEARNED: [&str; 11] = ["jjq", "jqk", "jkj", "qjj", "qqj", "qkq", "qkk", "kjk", "kqj", "kqq", "kkk"];
 
 impl fmt::Display for Pattern {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
@@ -160,9 +158,7 @@ impl FromStr for Split {
         match s.trim() {
             "learned" => Ok(Split::Learned),
             "unlearned" => Ok(Split::Unlearned),
-            other => Err(Error::Invalid(format!(
-                "unknown split {other:?} (expected learned or unlearned)"
-            ))),
+            other => Err(Error::Invalid(format!("unknown split {other:?} (expected learned or unlearned)"))),
         }
     }
 }
@@ -175,19 +171,10 @@ mod tests {
     fn table1_has_16_learned_and_11_unlearned() {
         let all = Pattern::all_three_letter();
         assert_eq!(all.len(), 27);
-        let unlearned = all
-            .iter()
-            .filter(|p| p.default_split() == Split::Unlearned)
-            .count();
+        let unlearned = all.iter().filter(|p| p.default_split() == Split::Unlearned).count();
         assert_eq!(unlearned, 11);
-        assert_eq!(
-            Pattern::from_str("j-q-k").unwrap().default_split(),
-            Split::Unlearned
-        );
-        assert_eq!(
-            Pattern::from_str("jqj").unwrap().default_split(),
-            Split::Learned
-        );
+        assert_eq!(Pattern::from_str("j-q-k").unwrap().default_split(), Split::Unlearned);
+        assert_eq!(Pattern::from_str("jqj").unwrap().default_split(), Split::Learned);
     }
 
     #[test]

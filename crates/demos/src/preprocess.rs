@@ -31,9 +31,7 @@ impl RawCapture {
         }
         let paper: Vec<[f64; 2]> = self.paper.iter().flatten().copied().collect();
         if paper.is_empty() {
-            return Err(Error::Invalid(
-                "the paper marker is missing in every frame".into(),
-            ));
+            return Err(Error::Invalid("the paper marker is missing in every frame".into()));
         }
         let origin = [
             paper.iter().map(|p| p[0]).sum::<f64>() / paper.len() as f64,
@@ -48,17 +46,9 @@ impl RawCapture {
         }
         let dropped = n - times.len();
         let positions = resample(&times, &pen, dt)?;
-        let capture_hz = if n > 1 {
-            Some((n - 1) as f64 / (self.times[n - 1] - self.times[0]))
-        } else {
-            None
-        };
-        let provenance = Provenance {
-            source: "raw capture".into(),
-            capture_hz,
-            raw_frames: Some(n),
-            dropped_frames: Some(dropped),
-        };
+        let capture_hz = if n > 1 { Some((n - 1) as f64 / (self.times[n - 1] - self.times[0])) } else { None };
+        let provenance =
+            Provenance { source: "raw capture".into(), capture_hz, raw_frames: Some(n), dropped_frames: Some(dropped) };
         Ok((positions, provenance))
     }
 }
@@ -68,16 +58,10 @@ impl RawCapture {
 /// between their neighbours. A sample that falls on a grid point is copied exactly.
 pub fn resample(times: &[f64], values: &[[f64; 2]], dt: f64) -> Result<Vec<[f64; 2]>, Error> {
     if times.len() != values.len() {
-        return Err(Error::Invalid(format!(
-            "{} times but {} positions",
-            times.len(),
-            values.len()
-        )));
+        return Err(Error::Invalid(format!("{} times but {} positions", times.len(), values.len())));
     }
     if !(dt.is_finite() && dt > 0.0) {
-        return Err(Error::Invalid(format!(
-            "sample period {dt} is not positive"
-        )));
+        return Err(Error::Invalid(format!("sample period {dt} is not positive")));
     }
     if times.is_empty() {
         return Ok(Vec::new());
@@ -115,10 +99,7 @@ pub fn resample(times: &[f64], values: &[[f64; 2]], dt: f64) -> Result<Vec<[f64;
 
 /// x[t] = p[t+1] - p[t], with a zero appended so that x has the length of p.
 pub fn displacement(positions: &[[f64; 2]]) -> Vec<[f64; 2]> {
-    let mut x: Vec<[f64; 2]> = positions
-        .windows(2)
-        .map(|w| [w[1][0] - w[0][0], w[1][1] - w[0][1]])
-        .collect();
+    let mut x: Vec<[f64; 2]> = positions.windows(2).map(|w| [w[1][0] - w[0][0], w[1][1] - w[0][1]]).collect();
     if !positions.is_empty() {
         x.push([0.0, 0.0]);
     }
@@ -192,10 +173,7 @@ impl Biquad {
         let q = std::f64::consts::SQRT_2;
         let norm = 1.0 / (1.0 + q * k + k * k);
         let b0 = k * k * norm;
-        Biquad {
-            b: [b0, 2.0 * b0, b0],
-            a: [2.0 * (k * k - 1.0) * norm, (1.0 - q * k + k * k) * norm],
-        }
+        Biquad { b: [b0, 2.0 * b0, b0], a: [2.0 * (k * k - 1.0) * norm, (1.0 - q * k + k * k) * norm] }
     }
 
     fn run(&self, x: &mut [f64]) {
@@ -218,11 +196,7 @@ impl Biquad {
 /// phi(x) = [max(x, 0); -min(x, 0)]: T x M real values (row-major) become T x 2M
 /// non-negative ones, the positive parts first.
 pub fn nonnegative(x: &[f64], m: usize) -> Vec<f64> {
-    assert!(
-        m > 0 && x.len() % m == 0,
-        "nonnegative: {} values are not rows of {m}",
-        x.len()
-    );
+    assert!(m > 0 && x.len() % m == 0, "nonnegative: {} values are not rows of {m}", x.len());
     let mut y = Vec::with_capacity(2 * x.len());
     for row in x.chunks_exact(m) {
         y.extend(row.iter().map(|&v| v.max(0.0)));
@@ -233,12 +207,7 @@ pub fn nonnegative(x: &[f64], m: usize) -> Vec<f64> {
 
 /// phi^-1(y) = y[:M] - y[M:], row by row.
 pub fn from_nonnegative(y: &[f64], m: usize) -> Vec<f64> {
-    assert!(
-        m > 0 && y.len() % (2 * m) == 0,
-        "from_nonnegative: {} values are not rows of {}",
-        y.len(),
-        2 * m
-    );
+    assert!(m > 0 && y.len() % (2 * m) == 0, "from_nonnegative: {} values are not rows of {}", y.len(), 2 * m);
     let mut x = Vec::with_capacity(y.len() / 2);
     for row in y.chunks_exact(2 * m) {
         x.extend((0..m).map(|c| row[c] - row[m + c]));
@@ -267,19 +236,14 @@ mod tests {
         assert_eq!(out.len(), 21);
         for (k, p) in out.iter().enumerate() {
             let t = k as f64 * 0.05;
-            assert!(
-                (p[0] - 2.0 * t).abs() < 1e-12 && (p[1] + t).abs() < 1e-12,
-                "k={k} {p:?}"
-            );
+            assert!((p[0] - 2.0 * t).abs() < 1e-12 && (p[1] + t).abs() < 1e-12, "k={k} {p:?}");
         }
     }
 
     #[test]
     fn samples_on_the_grid_are_copied_bit_exactly() {
         let times: Vec<f64> = (0..10).map(|i| i as f64 * 0.05).collect();
-        let values: Vec<[f64; 2]> = (0..10)
-            .map(|i| [(i as f64).sin(), (i as f64 * 0.3).cos()])
-            .collect();
+        let values: Vec<[f64; 2]> = (0..10).map(|i| [(i as f64).sin(), (i as f64 * 0.3).cos()]).collect();
         assert_eq!(resample(&times, &values, 0.05).unwrap(), values);
     }
 
@@ -289,19 +253,9 @@ mod tests {
         let pen: Vec<Option<[f64; 2]>> = times
             .iter()
             .enumerate()
-            .map(|(i, &t)| {
-                if (10..14).contains(&i) {
-                    None
-                } else {
-                    Some([t, 3.0 * t])
-                }
-            })
+            .map(|(i, &t)| if (10..14).contains(&i) { None } else { Some([t, 3.0 * t]) })
             .collect();
-        let raw = RawCapture {
-            times: times.clone(),
-            pen,
-            paper: vec![Some([0.0, 0.0]); 30],
-        };
+        let raw = RawCapture { times: times.clone(), pen, paper: vec![Some([0.0, 0.0]); 30] };
         let (p, prov) = raw.to_positions(0.05).unwrap();
         assert_eq!(prov.dropped_frames, Some(4));
         for (k, q) in p.iter().enumerate() {
@@ -325,9 +279,7 @@ mod tests {
 
     #[test]
     fn non_increasing_time_is_an_error() {
-        let e = resample(&[0.0, 0.1, 0.1], &[[0.0; 2]; 3], 0.05)
-            .unwrap_err()
-            .to_string();
+        let e = resample(&[0.0, 0.1, 0.1], &[[0.0; 2]; 3], 0.05).unwrap_err().to_string();
         assert!(e.contains("sample 2"), "{e}");
     }
 
@@ -340,16 +292,10 @@ mod tests {
     #[test]
     fn iir_step_response_is_analytic() {
         let s = 5;
-        let x: Vec<[f64; 2]> = (0..30)
-            .map(|t| if t >= s { [1.0, -2.0] } else { [0.0, 0.0] })
-            .collect();
+        let x: Vec<[f64; 2]> = (0..30).map(|t| if t >= s { [1.0, -2.0] } else { [0.0, 0.0] }).collect();
         let v = DisplacementFilter::Iir { tau: 0.5 }.apply(&x, 0.05);
         for t in 0..30 {
-            let expected = if t >= s {
-                1.0 - 0.5f64.powi((t - s + 1) as i32)
-            } else {
-                0.0
-            };
+            let expected = if t >= s { 1.0 - 0.5f64.powi((t - s + 1) as i32) } else { 0.0 };
             assert!((v[t][0] - expected).abs() < 1e-15, "t={t}");
             assert!((v[t][1] + 2.0 * expected).abs() < 1e-15);
         }
@@ -380,9 +326,7 @@ mod tests {
         let amp = mid.iter().map(|v| v[0].abs()).fold(0.0, f64::max);
         assert!((amp - 0.5).abs() < 0.01, "amplitude at cut-off {amp}");
         // Zero phase: the output peaks where the input does.
-        let peak_in = (500..1500)
-            .max_by(|&a, &b| x[a][0].total_cmp(&x[b][0]))
-            .unwrap();
+        let peak_in = (500..1500).max_by(|&a, &b| x[a][0].total_cmp(&x[b][0])).unwrap();
         assert!(y[peak_in][0] > 0.49);
     }
 

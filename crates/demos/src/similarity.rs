@@ -36,11 +36,7 @@ pub enum TopTwoRule {
 }
 
 /// Indices of `references` sorted by increasing [`aligned_mse`] from `g`, skipping `exclude`.
-pub fn rank(
-    g: &[[f64; 2]],
-    references: &[&[[f64; 2]]],
-    exclude: Option<usize>,
-) -> Vec<(usize, f64)> {
+pub fn rank(g: &[[f64; 2]], references: &[&[[f64; 2]]], exclude: Option<usize>) -> Vec<(usize, f64)> {
     let mut scores: Vec<(usize, f64)> = references
         .iter()
         .enumerate()
@@ -53,17 +49,8 @@ pub fn rank(
 }
 
 /// Applies the rule to a ranking given the pattern of each reference.
-pub fn is_success(
-    commanded: &Pattern,
-    ranking: &[(usize, f64)],
-    patterns: &[&Pattern],
-    rule: TopTwoRule,
-) -> bool {
-    let hits = ranking
-        .iter()
-        .take(2)
-        .filter(|(i, _)| patterns[*i] == commanded)
-        .count();
+pub fn is_success(commanded: &Pattern, ranking: &[(usize, f64)], patterns: &[&Pattern], rule: TopTwoRule) -> bool {
+    let hits = ranking.iter().take(2).filter(|(i, _)| patterns[*i] == commanded).count();
     match rule {
         TopTwoRule::AtLeastOne => hits >= 1,
         TopTwoRule::Both => hits == 2,
@@ -100,12 +87,7 @@ mod tests {
         let ranking = vec![(0, 0.1), (1, 0.2), (2, 0.3)];
         assert!(is_success(&a, &ranking, &patterns, TopTwoRule::AtLeastOne));
         assert!(!is_success(&a, &ranking, &patterns, TopTwoRule::Both));
-        assert!(!is_success(
-            &"qqq".parse().unwrap(),
-            &ranking,
-            &patterns,
-            TopTwoRule::AtLeastOne
-        ));
+        assert!(!is_success(&"qqq".parse().unwrap(), &ranking, &patterns, TopTwoRule::AtLeastOne));
     }
 
     #[test]

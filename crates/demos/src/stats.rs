@@ -19,11 +19,8 @@ impl MeanSd {
     pub fn of(values: &[f64]) -> MeanSd {
         let n = values.len() as f64;
         let mean = values.iter().sum::<f64>() / n;
-        let var = if values.len() > 1 {
-            values.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / (n - 1.0)
-        } else {
-            0.0
-        };
+        let var =
+            if values.len() > 1 { values.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / (n - 1.0) } else { 0.0 };
         MeanSd {
             mean,
             sd: var.sqrt(),
@@ -68,20 +65,13 @@ pub struct CorpusStats {
 }
 
 fn extent(d: &Demonstration, axis: usize) -> f64 {
-    let (lo, hi) = d
-        .positions
-        .iter()
-        .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), p| {
-            (lo.min(p[axis]), hi.max(p[axis]))
-        });
+    let (lo, hi) =
+        d.positions.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), p| (lo.min(p[axis]), hi.max(p[axis])));
     hi - lo
 }
 
 fn peak_speed(d: &Demonstration) -> f64 {
-    d.positions
-        .windows(2)
-        .map(|w| (w[1][0] - w[0][0]).hypot(w[1][1] - w[0][1]) / d.dt)
-        .fold(0.0, f64::max)
+    d.positions.windows(2).map(|w| (w[1][0] - w[0][0]).hypot(w[1][1] - w[0][1]) / d.dt).fold(0.0, f64::max)
 }
 
 /// Linear resampling of a start-relative trajectory onto `len` points spread over
@@ -91,17 +81,10 @@ fn time_normalised(d: &Demonstration, len: usize) -> Vec<[f64; 2]> {
     let last = (p.len() - 1) as f64;
     (0..len)
         .map(|k| {
-            let u = if len > 1 {
-                k as f64 / (len - 1) as f64 * last
-            } else {
-                0.0
-            };
+            let u = if len > 1 { k as f64 / (len - 1) as f64 * last } else { 0.0 };
             let i = (u.floor() as usize).min(p.len() - 2);
             let w = u - i as f64;
-            [
-                p[i][0] + w * (p[i + 1][0] - p[i][0]) - p[0][0],
-                p[i][1] + w * (p[i + 1][1] - p[i][1]) - p[0][1],
-            ]
+            [p[i][0] + w * (p[i + 1][0] - p[i][0]) - p[0][0], p[i][1] + w * (p[i + 1][1] - p[i][1]) - p[0][1]]
         })
         .collect()
 }
@@ -109,16 +92,12 @@ fn time_normalised(d: &Demonstration, len: usize) -> Vec<[f64; 2]> {
 /// A pattern's mean trial: its trials averaged after normalising their duration to
 /// the mean length; starts at the origin.
 pub fn mean_trial(trials: &[&Demonstration]) -> Vec<[f64; 2]> {
-    let len = (trials.iter().map(|d| d.len()).sum::<usize>() as f64 / trials.len() as f64).round()
-        as usize;
+    let len = (trials.iter().map(|d| d.len()).sum::<usize>() as f64 / trials.len() as f64).round() as usize;
     let normalised: Vec<Vec<[f64; 2]>> = trials.iter().map(|d| time_normalised(d, len)).collect();
     (0..len)
         .map(|k| {
             let n = trials.len() as f64;
-            [
-                normalised.iter().map(|t| t[k][0]).sum::<f64>() / n,
-                normalised.iter().map(|t| t[k][1]).sum::<f64>() / n,
-            ]
+            [normalised.iter().map(|t| t[k][0]).sum::<f64>() / n, normalised.iter().map(|t| t[k][1]).sum::<f64>() / n]
         })
         .collect()
 }
@@ -141,34 +120,21 @@ fn readability(corpus: &Corpus, leave_one_out: bool) -> Readability {
         let ranking = if leave_one_out {
             rank(&d.positions, &refs, Some(i))
         } else {
-            let mean = &means
-                .iter()
-                .find(|(p, _)| *p == d.pattern)
-                .expect("pattern of a demo")
-                .1;
-            let g: Vec<[f64; 2]> = mean
-                .iter()
-                .map(|q| [q[0] + d.positions[0][0], q[1] + d.positions[0][1]])
-                .collect();
+            let mean = &means.iter().find(|(p, _)| *p == d.pattern).expect("pattern of a demo").1;
+            let g: Vec<[f64; 2]> = mean.iter().map(|q| [q[0] + d.positions[0][0], q[1] + d.positions[0][1]]).collect();
             rank(&g, &refs, None)
         };
         one += is_success(&d.pattern, &ranking, &patterns, TopTwoRule::AtLeastOne) as usize;
         both += is_success(&d.pattern, &ranking, &patterns, TopTwoRule::Both) as usize;
     }
     let n = demos.len();
-    Readability {
-        trials: n,
-        at_least_one: one as f64 / n as f64,
-        both: both as f64 / n as f64,
-    }
+    Readability { trials: n, at_least_one: one as f64 / n as f64, both: both as f64 / n as f64 }
 }
 
 impl CorpusStats {
     pub fn of(corpus: &Corpus) -> CorpusStats {
         let demos = corpus.demos();
-        let collect = |f: &dyn Fn(&Demonstration) -> f64| {
-            MeanSd::of(&demos.iter().map(f).collect::<Vec<_>>())
-        };
+        let collect = |f: &dyn Fn(&Demonstration) -> f64| MeanSd::of(&demos.iter().map(f).collect::<Vec<_>>());
         let (mut same, mut same_n, mut other, mut other_n) = (0.0, 0usize, 0.0, 0usize);
         for (i, a) in demos.iter().enumerate() {
             for b in &demos[i + 1..] {

@@ -22,21 +22,14 @@ fn splitmix64(x: &mut u64) -> u64 {
 impl Rng {
     pub fn new(seed: u64) -> Self {
         let mut s = seed;
-        let state = [
-            splitmix64(&mut s),
-            splitmix64(&mut s),
-            splitmix64(&mut s),
-            splitmix64(&mut s),
-        ];
+        let state = [splitmix64(&mut s), splitmix64(&mut s), splitmix64(&mut s), splitmix64(&mut s)];
         Rng { state }
     }
 
     /// An independent generator for a named sub-task (a demo, a trial, a stage), so
     /// that adding draws to one sub-task never shifts the numbers of another.
     pub fn fork(&self, stream: u64) -> Self {
-        let mut s = self.state[0]
-            ^ self.state[2].rotate_left(17)
-            ^ stream.wrapping_mul(0xD1B5_4A32_D192_ED03);
+        let mut s = self.state[0] ^ self.state[2].rotate_left(17) ^ stream.wrapping_mul(0xD1B5_4A32_D192_ED03);
         Rng::new(splitmix64(&mut s))
     }
 
@@ -118,10 +111,7 @@ mod tests {
         let z: Vec<f64> = (0..n).map(|_| r.normal()).collect();
         let m = z.iter().sum::<f64>() / n as f64;
         let v = z.iter().map(|x| (x - m).powi(2)).sum::<f64>() / n as f64;
-        assert!(
-            m.abs() < 0.01 && (v - 1.0).abs() < 0.02,
-            "normal mean {m} var {v}"
-        );
+        assert!(m.abs() < 0.01 && (v - 1.0).abs() < 0.02, "normal mean {m} var {v}");
     }
 
     #[test]

@@ -8,10 +8,7 @@ use std::path::{Path, PathBuf};
 use crate::Error;
 
 fn temporary_path(path: &Path) -> PathBuf {
-    let name = path
-        .file_name()
-        .map(|n| n.to_string_lossy().into_owned())
-        .unwrap_or_default();
+    let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
     path.with_file_name(format!(".{name}.tmp-{}", std::process::id()))
 }
 
@@ -29,10 +26,7 @@ where
         let mut writer = BufWriter::new(file);
         fill(&mut writer)?;
         writer.flush().map_err(|e| Error::io(&tmp, e))?;
-        writer
-            .get_ref()
-            .sync_all()
-            .map_err(|e| Error::io(&tmp, e))?;
+        writer.get_ref().sync_all().map_err(|e| Error::io(&tmp, e))?;
         std::fs::rename(&tmp, path).map_err(|e| Error::io(path, e))
     })();
     if result.is_err() {

@@ -22,19 +22,10 @@ struct Table {
 
 fn read_table(path: &Path, required: &[&str], optional: &[&str]) -> Result<Table, Error> {
     let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
-    let mut lines = text
-        .lines()
-        .enumerate()
-        .map(|(i, l)| (i + 1, l.trim()))
-        .filter(|(_, l)| !l.is_empty() && !l.starts_with('#'));
+    let mut lines =
+        text.lines().enumerate().map(|(i, l)| (i + 1, l.trim())).filter(|(_, l)| !l.is_empty() && !l.starts_with('#'));
     let Some((header_line, header)) = lines.next() else {
-        return Err(Error::file(
-            path,
-            format!(
-                "empty file: expected a header with columns {}",
-                required.join(",")
-            ),
-        ));
+        return Err(Error::file(path, format!("empty file: expected a header with columns {}", required.join(","))));
     };
     let names: Vec<&str> = header.split(',').map(str::trim).collect();
     let position = |name: &str| names.iter().position(|n| n.eq_ignore_ascii_case(name));
@@ -46,10 +37,7 @@ fn read_table(path: &Path, required: &[&str], optional: &[&str]) -> Result<Table
                 return Err(Error::Parse {
                     path: path.into(),
                     line: header_line,
-                    message: format!(
-                        "missing column {name:?} (header is {header:?}, expected {})",
-                        required.join(",")
-                    ),
+                    message: format!("missing column {name:?} (header is {header:?}, expected {})", required.join(",")),
                 })
             }
         }
@@ -62,11 +50,7 @@ fn read_table(path: &Path, required: &[&str], optional: &[&str]) -> Result<Table
                 return Err(Error::Parse {
                     path: path.into(),
                     line,
-                    message: format!(
-                        "{} fields, but the header has {}",
-                        fields.len(),
-                        names.len()
-                    ),
+                    message: format!("{} fields, but the header has {}", fields.len(), names.len()),
                 });
             }
             Ok((line, fields))
@@ -78,27 +62,19 @@ fn read_table(path: &Path, required: &[&str], optional: &[&str]) -> Result<Table
 fn parse_number(path: &Path, line: usize, column: &str, field: &str) -> Result<f64, Error> {
     match field.parse::<f64>() {
         Ok(v) if v.is_finite() => Ok(v),
-        Ok(v) => Err(Error::Parse {
-            path: path.into(),
-            line,
-            message: format!("{column} is {v}, expected a finite number"),
-        }),
-        Err(_) => Err(Error::Parse {
-            path: path.into(),
-            line,
-            message: format!("{column} is {field:?}, expected a number"),
-        }),
+        Ok(v) => {
+            Err(Error::Parse { path: path.into(), line, message: format!("{column} is {v}, expected a finite number") })
+        }
+        Err(_) => {
+            Err(Error::Parse { path: path.into(), line, message: format!("{column} is {field:?}, expected a number") })
+        }
     }
 }
 
 /// Reads one `t,x,y` file and resamples it onto the 20 Hz grid starting at its first time.
 pub fn read_trajectory(path: &Path) -> Result<(Vec<[f64; 2]>, Option<f64>), Error> {
     let table = read_table(path, &["t", "x", "y"], &[])?;
-    let (ct, cx, cy) = (
-        table.columns[0].unwrap(),
-        table.columns[1].unwrap(),
-        table.columns[2].unwrap(),
-    );
+    let (ct, cx, cy) = (table.columns[0].unwrap(), table.columns[1].unwrap(), table.columns[2].unwrap());
     let mut times: Vec<f64> = Vec::with_capacity(table.rows.len());
     let mut values = Vec::with_capacity(table.rows.len());
     for (line, fields) in &table.rows {
@@ -113,19 +89,12 @@ pub fn read_trajectory(path: &Path) -> Result<(Vec<[f64; 2]>, Option<f64>), Erro
             }
         }
         times.push(t);
-        values.push([
-            parse_number(path, *line, "x", &fields[cx])?,
-            parse_number(path, *line, "y", &fields[cy])?,
-        ]);
+        values.push([parse_number(path, *line, "x", &fields[cx])?, parse_number(path, *line, "y", &fields[cy])?]);
     }
     if times.len() < crate::MIN_SAMPLES {
         return Err(Error::file(
             path,
-            format!(
-                "{} samples, fewer than the {} a demonstration needs",
-                times.len(),
-                crate::MIN_SAMPLES
-            ),
+            format!("{} samples, fewer than the {} a demonstration needs", times.len(), crate::MIN_SAMPLES),
         ));
     }
     let rate = (times.len() - 1) as f64 / (times[times.len() - 1] - times[0]);
@@ -139,32 +108,19 @@ pub fn read_corpus(dir: &Path) -> Result<Corpus, Error> {
     let table = read_table(&index, &["file", "pattern", "trial"], &["split"])?;
     let mut demos = Vec::with_capacity(table.rows.len());
     for (line, fields) in &table.rows {
-        let at = |message: String| Error::Parse {
-            path: index.clone(),
-            line: *line,
-            message,
-        };
+        let at = |message: String| Error::Parse { path: index.clone(), line: *line, message };
         let file = &fields[table.columns[0].unwrap()];
-        let pattern: Pattern = fields[table.columns[1].unwrap()]
-            .parse()
-            .map_err(|e: Error| at(e.to_string()))?;
+        let pattern: Pattern = fields[table.columns[1].unwrap()].parse().map_err(|e: Error| at(e.to_string()))?;
         let trial_text = &fields[table.columns[2].unwrap()];
-        let trial: u32 = trial_text
-            .parse()
-            .map_err(|_| at(format!("trial is {trial_text:?}, expected a whole number")))?;
-        let split = match table.columns[3]
-            .map(|c| fields[c].as_str())
-            .filter(|s| !s.is_empty())
-        {
+        let trial: u32 =
+            trial_text.parse().map_err(|_| at(format!("trial is {trial_text:?}, expected a whole number")))?;
+        let split = match table.columns[3].map(|c| fields[c].as_str()).filter(|s| !s.is_empty()) {
             Some(s) => s.parse::<Split>().map_err(|e| at(e.to_string()))?,
             None => pattern.default_split(),
         };
         let path = dir.join(file);
         if !path.is_file() {
-            return Err(at(format!(
-                "file {file:?} does not exist in {}",
-                dir.display()
-            )));
+            return Err(at(format!("file {file:?} does not exist in {}", dir.display())));
         }
         let (positions, capture_hz) = read_trajectory(&path)?;
         demos.push(Demonstration {
@@ -173,11 +129,7 @@ pub fn read_corpus(dir: &Path) -> Result<Corpus, Error> {
             split,
             dt: SAMPLE_PERIOD,
             positions,
-            provenance: Some(Provenance {
-                source: path.display().to_string(),
-                capture_hz,
-                ..Provenance::default()
-            }),
+            provenance: Some(Provenance { source: path.display().to_string(), capture_hz, ..Provenance::default() }),
         });
     }
     Corpus::new(demos).map_err(|e| e.in_file(&index))
@@ -201,22 +153,9 @@ pub fn write_corpus(corpus: &Corpus, dir: &Path) -> Result<(), Error> {
             let _ = writeln!(text, "{},{},{}", k as f64 * d.dt, p[0], p[1]);
         }
         let path = dir.join(&name);
-        write_atomically(&path, |w| {
-            w.write_all(text.as_bytes())
-                .map_err(|e| Error::io(&path, e))
-        })?;
-        let _ = writeln!(
-            index,
-            "{},{},{},{}",
-            name.display(),
-            d.pattern,
-            d.trial,
-            d.split
-        );
+        write_atomically(&path, |w| w.write_all(text.as_bytes()).map_err(|e| Error::io(&path, e)))?;
+        let _ = writeln!(index, "{},{},{},{}", name.display(), d.pattern, d.trial, d.split);
     }
     let path = dir.join(INDEX);
-    write_atomically(&path, |w| {
-        w.write_all(index.as_bytes())
-            .map_err(|e| Error::io(&path, e))
-    })
+    write_atomically(&path, |w| w.write_all(index.as_bytes()).map_err(|e| Error::io(&path, e)))
 }

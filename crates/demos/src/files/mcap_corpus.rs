@@ -48,24 +48,13 @@ pub fn write_corpus(corpus: &Corpus, path: &Path) -> Result<(), Error> {
         metadata.insert("dt".into(), d.dt.to_string());
         metadata.insert("samples".into(), d.len().to_string());
         if let Some(p) = &d.provenance {
-            metadata.insert(
-                "provenance".into(),
-                serde_json::to_string(p).expect("provenance serialises"),
-            );
+            metadata.insert("provenance".into(), serde_json::to_string(p).expect("provenance serialises"));
         }
         let topic = format!("/demos/{}/{}/pen", d.pattern, d.trial);
         let channel = writer.add_channel(&topic, SCHEMA_NAME, &schema(), &metadata)?;
         for (k, p) in d.positions.iter().enumerate() {
             let t = k as f64 * d.dt;
-            writer.write(
-                channel,
-                t,
-                &PenSample {
-                    t,
-                    x: p[0],
-                    y: p[1],
-                },
-            )?;
+            writer.write(channel, t, &PenSample { t, x: p[0], y: p[1] })?;
         }
     }
     writer.finish()
@@ -80,12 +69,9 @@ pub fn read_corpus(path: &Path) -> Result<Corpus, Error> {
         if !by_topic.contains_key(&m.topic) {
             order.push(m.topic.clone());
         }
-        let entry = by_topic
-            .entry(m.topic.clone())
-            .or_insert_with(|| (m.metadata.clone(), Vec::new()));
-        let sample: PenSample = serde_json::from_value(m.body).map_err(|e| {
-            Error::file(path, format!("{}: message {}: {e}", m.topic, entry.1.len()))
-        })?;
+        let entry = by_topic.entry(m.topic.clone()).or_insert_with(|| (m.metadata.clone(), Vec::new()));
+        let sample: PenSample = serde_json::from_value(m.body)
+            .map_err(|e| Error::file(path, format!("{}: message {}: {e}", m.topic, entry.1.len())))?;
         entry.1.push([sample.x, sample.y]);
     }
     let mut demos = Vec::new();
@@ -93,47 +79,27 @@ pub fn read_corpus(path: &Path) -> Result<Corpus, Error> {
         let (metadata, positions) = by_topic.remove(&topic).expect("topic recorded");
         let field = |key: &str| {
             metadata.get(key).ok_or_else(|| {
-                Error::file(
-                    path,
-                    format!("channel {topic} has no {key:?} metadata: not a tvsyn corpus"),
-                )
+                Error::file(path, format!("channel {topic} has no {key:?} metadata: not a tvsyn corpus"))
             })
         };
-        let bad = |key: &str, e: String| {
-            Error::file(path, format!("channel {topic}: bad {key:?} metadata: {e}"))
-        };
-        let samples: usize = field("samples")?
-            .parse()
-            .map_err(|e: std::num::ParseIntError| bad("samples", e.to_string()))?;
+        let bad = |key: &str, e: String| Error::file(path, format!("channel {topic}: bad {key:?} metadata: {e}"));
+        let samples: usize =
+            field("samples")?.parse().map_err(|e: std::num::ParseIntError| bad("samples", e.to_string()))?;
         if samples != positions.len() {
             return Err(Error::file(
                 path,
-                format!(
-                    "channel {topic}: {} samples stored, {samples} expected (damaged file)",
-                    positions.len()
-                ),
+                format!("channel {topic}: {} samples stored, {samples} expected (damaged file)", positions.len()),
             ));
         }
         let provenance = match metadata.get("provenance") {
-            Some(json) => Some(
-                serde_json::from_str::<Provenance>(json)
-                    .map_err(|e| bad("provenance", e.to_string()))?,
-            ),
+            Some(json) => Some(serde_json::from_str::<Provenance>(json).map_err(|e| bad("provenance", e.to_string()))?),
             None => None,
         };
         demos.push(Demonstration {
-            pattern: field("pattern")?
-                .parse()
-                .map_err(|e: Error| bad("pattern", e.to_string()))?,
-            trial: field("trial")?
-                .parse()
-                .map_err(|e: std::num::ParseIntError| bad("trial", e.to_string()))?,
-            split: field("split")?
-                .parse()
-                .map_err(|e: Error| bad("split", e.to_string()))?,
-            dt: field("dt")?
-                .parse()
-                .map_err(|e: std::num::ParseFloatError| bad("dt", e.to_string()))?,
+            pattern: field("pattern")?.parse().map_err(|e: Error| bad("pattern", e.to_string()))?,
+            trial: field("trial")?.parse().map_err(|e: std::num::ParseIntError| bad("trial", e.to_string()))?,
+            split: field("split")?.parse().map_err(|e: Error| bad("split", e.to_string()))?,
+            dt: field("dt")?.parse().map_err(|e: std::num::ParseFloatError| bad("dt", e.to_string()))?,
             positions,
             provenance,
         });

@@ -30,26 +30,12 @@ impl JsonMcapWriter {
         if let Some(parent) = path.parent().filter(|p| !p.as_os_str().is_empty()) {
             std::fs::create_dir_all(parent).map_err(|e| Error::io(parent, e))?;
         }
-        let name = path
-            .file_name()
-            .map(|n| n.to_string_lossy().into_owned())
-            .unwrap_or_default();
+        let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
         let tmp = path.with_file_name(format!(".{name}.tmp-{}", std::process::id()));
         let file = File::create(&tmp).map_err(|e| Error::io(&tmp, e))?;
-        let options = mcap::WriteOptions::new()
-            .compression(None)
-            .profile("")
-            .library("tvsyn");
-        let writer = options
-            .create(BufWriter::new(file))
-            .map_err(|e| mcap_error(&tmp, e))?;
-        Ok(JsonMcapWriter {
-            path: path.into(),
-            tmp,
-            writer: Some(writer),
-            schemas: BTreeMap::new(),
-            sequence: 0,
-        })
+        let options = mcap::WriteOptions::new().compression(None).profile("").library("tvsyn");
+        let writer = options.create(BufWriter::new(file)).map_err(|e| mcap_error(&tmp, e))?;
+        Ok(JsonMcapWriter { path: path.into(), tmp, writer: Some(writer), schemas: BTreeMap::new(), sequence: 0 })
     }
 
     fn inner(&mut self) -> &mut mcap::Writer<BufWriter<File>> {
@@ -69,26 +55,16 @@ impl JsonMcapWriter {
             Some(&id) => id,
             None => {
                 let data = serde_json::to_vec(schema).expect("a JSON value serialises");
-                let id = self
-                    .inner()
-                    .add_schema(schema_name, "jsonschema", &data)
-                    .map_err(|e| mcap_error(&tmp, e))?;
+                let id = self.inner().add_schema(schema_name, "jsonschema", &data).map_err(|e| mcap_error(&tmp, e))?;
                 self.schemas.insert(schema_name.to_string(), id);
                 id
             }
         };
-        self.inner()
-            .add_channel(schema_id, topic, "json", metadata)
-            .map_err(|e| mcap_error(&tmp, e))
+        self.inner().add_channel(schema_id, topic, "json", metadata).map_err(|e| mcap_error(&tmp, e))
     }
 
     /// Writes one message stamped `time_s` seconds after the recording's zero.
-    pub fn write<T: serde::Serialize>(
-        &mut self,
-        channel: u16,
-        time_s: f64,
-        message: &T,
-    ) -> Result<(), Error> {
+    pub fn write<T: serde::Serialize>(&mut self, channel: u16, time_s: f64, message: &T) -> Result<(), Error> {
         let tmp = self.tmp.clone();
         let data = serde_json::to_vec(message).map_err(|e| Error::file(&tmp, e.to_string()))?;
         let log_time = (time_s.max(0.0) * 1e9).round() as u64;
@@ -99,19 +75,14 @@ impl JsonMcapWriter {
             log_time,
             publish_time: log_time,
         };
-        self.inner()
-            .write_to_known_channel(&header, &data)
-            .map_err(|e| mcap_error(&tmp, e))
+        self.inner().write_to_known_channel(&header, &data).map_err(|e| mcap_error(&tmp, e))
     }
 
     /// Writes the summary and footer, and moves the file into place.
     pub fn finish(mut self) -> Result<(), Error> {
         let mut writer = self.writer.take().expect("finish called once");
         writer.finish().map_err(|e| mcap_error(&self.tmp, e))?;
-        let file = writer
-            .into_inner()
-            .into_inner()
-            .map_err(|e| Error::io(&self.tmp, e.into_error()))?;
+        let file = writer.into_inner().into_inner().map_err(|e| Error::io(&self.tmp, e.into_error()))?;
         file.sync_all().map_err(|e| Error::io(&self.tmp, e))?;
         std::fs::rename(&self.tmp, &self.path).map_err(|e| Error::io(&self.path, e))
     }
@@ -139,16 +110,10 @@ pub struct JsonMessage {
 pub fn read_json_messages(path: &Path) -> Result<Vec<JsonMessage>, Error> {
     let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
     if !bytes.starts_with(MAGIC) {
-        return Err(Error::file(
-            path,
-            "not an MCAP file (it does not start with the MCAP magic)",
-        ));
+        return Err(Error::file(path, "not an MCAP file (it does not start with the MCAP magic)"));
     }
     if bytes.len() < 2 * MAGIC.len() || !bytes.ends_with(MAGIC) {
-        return Err(Error::file(
-            path,
-            "truncated or unfinished MCAP file (no footer magic at the end)",
-        ));
+        return Err(Error::file(path, "truncated or unfinished MCAP file (no footer magic at the end)"));
     }
     // Chunk CRCs are checked so that a damaged byte cannot pass as a changed number.
     let options = mcap::read::Options::ValidateChunkCrcs.into();
@@ -156,9 +121,8 @@ pub fn read_json_messages(path: &Path) -> Result<Vec<JsonMessage>, Error> {
         .map_err(|e| Error::file(path, format!("corrupt MCAP file: {e}")))?;
     // The CRC of a chunk is checked after its messages are yielded: read everything
     // first, then decode, so that damage is reported as damage rather than bad JSON.
-    let messages = stream
-        .collect::<Result<Vec<_>, _>>()
-        .map_err(|e| Error::file(path, format!("corrupt MCAP file: {e}")))?;
+    let messages =
+        stream.collect::<Result<Vec<_>, _>>().map_err(|e| Error::file(path, format!("corrupt MCAP file: {e}")))?;
     let mut out = Vec::with_capacity(messages.len());
     for message in messages {
         if message.channel.message_encoding != "json" {
@@ -171,13 +135,7 @@ pub fn read_json_messages(path: &Path) -> Result<Vec<JsonMessage>, Error> {
             ));
         }
         let body = serde_json::from_slice(&message.data).map_err(|e| {
-            Error::file(
-                path,
-                format!(
-                    "message {} on {}: invalid JSON: {e}",
-                    message.sequence, message.channel.topic
-                ),
-            )
+            Error::file(path, format!("message {} on {}: invalid JSON: {e}", message.sequence, message.channel.topic))
         })?;
         out.push(JsonMessage {
             topic: message.channel.topic.clone(),

@@ -28,11 +28,7 @@ pub fn load(path: &Path) -> Result<Corpus, Error> {
         }
         return Err(Error::file(
             path,
-            format!(
-                "folder has neither {} nor {}: not a corpus",
-                csv::INDEX,
-                mcap_corpus::CORPUS_FILE
-            ),
+            format!("folder has neither {} nor {}: not a corpus", csv::INDEX, mcap_corpus::CORPUS_FILE),
         ));
     }
     if !path.exists() {

@@ -62,10 +62,7 @@ fn csv_round_trip_is_exact_up_to_provenance() {
     let back = load(dir.path()).unwrap();
     assert_eq!(back.len(), corpus.len());
     for (a, b) in corpus.demos().iter().zip(back.demos()) {
-        assert_eq!(
-            (&a.pattern, a.trial, a.split, a.dt),
-            (&b.pattern, b.trial, b.split, b.dt)
-        );
+        assert_eq!((&a.pattern, a.trial, a.split, a.dt), (&b.pattern, b.trial, b.split, b.dt));
         assert_eq!(a.positions, b.positions, "{}", a.label());
     }
 }
@@ -80,11 +77,7 @@ fn csv_import_resamples_any_rate_and_defaults_the_split() {
         text.push_str(&format!("{},{},{}\n", -t, t, 0.5 * t));
     }
     std::fs::write(dir.path().join("a.csv"), text).unwrap();
-    std::fs::write(
-        dir.path().join("index.csv"),
-        "file,pattern,trial\na.csv,j-q-k,1\n",
-    )
-    .unwrap();
+    std::fs::write(dir.path().join("index.csv"), "file,pattern,trial\na.csv,j-q-k,1\n").unwrap();
     let corpus = load(dir.path()).unwrap();
     let d = &corpus.demos()[0];
     assert_eq!(d.len(), 21);
@@ -107,89 +100,46 @@ fn csv_case(name: &str, index: &str, files: &[(&str, &str)]) -> (TempDir, String
     (dir, e)
 }
 
-const GOOD: &str =
-    "t,x,y\n0,0,0\n0.05,0.001,0\n0.1,0.002,0\n0.15,0.003,0\n0.2,0.004,0\n0.25,0.005,0\n";
+const GOOD: &str = "t,x,y\n0,0,0\n0.05,0.001,0\n0.1,0.002,0\n0.15,0.003,0\n0.2,0.004,0\n0.25,0.005,0\n";
 
 #[test]
 fn malformed_csv_names_file_and_line() {
-    let (_d, e) = csv_case(
-        "bad-number",
-        "file,pattern,trial\na.csv,jqk,1\n",
-        &[("a.csv", "t,x,y\n0,0,0\n0.05,abc,0\n")],
-    );
+    let (_d, e) =
+        csv_case("bad-number", "file,pattern,trial\na.csv,jqk,1\n", &[("a.csv", "t,x,y\n0,0,0\n0.05,abc,0\n")]);
     assert!(e.contains("a.csv:3") && e.contains("\"abc\""), "{e}");
-    let (_d, e) = csv_case(
-        "nan",
-        "file,pattern,trial\na.csv,jqk,1\n",
-        &[("a.csv", "t,x,y\n0,0,0\n0.05,NaN,0\n")],
-    );
+    let (_d, e) = csv_case("nan", "file,pattern,trial\na.csv,jqk,1\n", &[("a.csv", "t,x,y\n0,0,0\n0.05,NaN,0\n")]);
     assert!(e.contains("a.csv:3") && e.contains("finite"), "{e}");
-    let (_d, e) = csv_case(
-        "fields",
-        "file,pattern,trial\na.csv,jqk,1\n",
-        &[("a.csv", "t,x,y\n0,0\n")],
-    );
+    let (_d, e) = csv_case("fields", "file,pattern,trial\na.csv,jqk,1\n", &[("a.csv", "t,x,y\n0,0\n")]);
     assert!(e.contains("a.csv:2") && e.contains("2 fields"), "{e}");
 }
 
 #[test]
 fn missing_columns_are_named() {
-    let (_d, e) = csv_case(
-        "no-y",
-        "file,pattern,trial\na.csv,jqk,1\n",
-        &[("a.csv", "t,x\n0,0\n")],
-    );
-    assert!(
-        e.contains("a.csv:1") && e.contains("missing column \"y\""),
-        "{e}"
-    );
+    let (_d, e) = csv_case("no-y", "file,pattern,trial\na.csv,jqk,1\n", &[("a.csv", "t,x\n0,0\n")]);
+    assert!(e.contains("a.csv:1") && e.contains("missing column \"y\""), "{e}");
     let (_d, e) = csv_case("no-trial", "file,pattern\na.csv,jqk\n", &[]);
     assert!(e.contains("index.csv:1") && e.contains("\"trial\""), "{e}");
 }
 
 #[test]
 fn time_must_increase() {
-    let (_d, e) = csv_case(
-        "time",
-        "file,pattern,trial\na.csv,jqk,1\n",
-        &[("a.csv", "t,x,y\n0,0,0\n0.1,0,0\n0.1,0,0\n")],
-    );
-    assert!(
-        e.contains("a.csv:4") && e.contains("does not increase"),
-        "{e}"
-    );
+    let (_d, e) =
+        csv_case("time", "file,pattern,trial\na.csv,jqk,1\n", &[("a.csv", "t,x,y\n0,0,0\n0.1,0,0\n0.1,0,0\n")]);
+    assert!(e.contains("a.csv:4") && e.contains("does not increase"), "{e}");
 }
 
 #[test]
 fn too_short_unknown_letter_and_duplicates_are_rejected() {
-    let (_d, e) = csv_case(
-        "short",
-        "file,pattern,trial\na.csv,jqk,1\n",
-        &[("a.csv", "t,x,y\n0,0,0\n0.05,0,0\n")],
-    );
+    let (_d, e) = csv_case("short", "file,pattern,trial\na.csv,jqk,1\n", &[("a.csv", "t,x,y\n0,0,0\n0.05,0,0\n")]);
     assert!(e.contains("a.csv") && e.contains("fewer than"), "{e}");
-    let (_d, e) = csv_case(
-        "letter",
-        "file,pattern,trial\na.csv,jxk,1\n",
-        &[("a.csv", GOOD)],
-    );
+    let (_d, e) = csv_case("letter", "file,pattern,trial\na.csv,jxk,1\n", &[("a.csv", GOOD)]);
     assert!(e.contains("index.csv:2") && e.contains("'x'"), "{e}");
-    let (_d, e) = csv_case(
-        "dup",
-        "file,pattern,trial\na.csv,jqk,1\nb.csv,jqk,1\n",
-        &[("a.csv", GOOD), ("b.csv", GOOD)],
-    );
-    assert!(
-        e.contains("index.csv") && e.contains("duplicate demonstration jqk#1"),
-        "{e}"
-    );
+    let (_d, e) =
+        csv_case("dup", "file,pattern,trial\na.csv,jqk,1\nb.csv,jqk,1\n", &[("a.csv", GOOD), ("b.csv", GOOD)]);
+    assert!(e.contains("index.csv") && e.contains("duplicate demonstration jqk#1"), "{e}");
     let (_d, e) = csv_case("missing-file", "file,pattern,trial\nnope.csv,jqk,1\n", &[]);
     assert!(e.contains("index.csv:2") && e.contains("nope.csv"), "{e}");
-    let (_d, e) = csv_case(
-        "split",
-        "file,pattern,trial,split\na.csv,jqk,1,maybe\n",
-        &[("a.csv", GOOD)],
-    );
+    let (_d, e) = csv_case("split", "file,pattern,trial,split\na.csv,jqk,1,maybe\n", &[("a.csv", GOOD)]);
     assert!(e.contains("index.csv:2") && e.contains("maybe"), "{e}");
 }
 
@@ -213,10 +163,7 @@ fn truncated_and_corrupt_mcap_are_errors() {
     let bad = dir.path().join("bad.mcap");
     std::fs::write(&bad, &damaged).unwrap();
     let e = error_of(load(&bad));
-    assert!(
-        e.contains("bad.mcap") && e.to_lowercase().contains("corrupt"),
-        "{e}"
-    );
+    assert!(e.contains("bad.mcap") && e.to_lowercase().contains("corrupt"), "{e}");
 
     let text = dir.path().join("text.mcap");
     std::fs::write(&text, "t,x,y\n").unwrap();
@@ -230,9 +177,7 @@ fn unfinished_mcap_writer_leaves_nothing() {
     let path = dir.path().join("x.mcap");
     {
         let mut w = mcap_json::JsonMcapWriter::create(&path).unwrap();
-        let c = w
-            .add_channel("/a", "s", &serde_json::json!({}), &Default::default())
-            .unwrap();
+        let c = w.add_channel("/a", "s", &serde_json::json!({}), &Default::default()).unwrap();
         w.write(c, 0.0, &serde_json::json!({"v": 1})).unwrap();
     }
     assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 0);

@@ -24,10 +24,7 @@ fn decode(glyph: &str) -> Vec<Vec<[f64; 2]>> {
         }
         let x = a as f64 - b'R' as f64;
         let y = b as f64 - b'R' as f64;
-        segments
-            .last_mut()
-            .expect("at least one segment")
-            .push([x, -y]);
+        segments.last_mut().expect("at least one segment").push([x, -y]);
     }
     segments
 }
@@ -80,18 +77,8 @@ mod tests {
 
     #[test]
     fn j_and_q_descend_and_k_ascends() {
-        let ymin = |l| {
-            letter_path(l)
-                .iter()
-                .map(|p| p[1])
-                .fold(f64::INFINITY, f64::min)
-        };
-        let ymax = |l| {
-            letter_path(l)
-                .iter()
-                .map(|p| p[1])
-                .fold(f64::NEG_INFINITY, f64::max)
-        };
+        let ymin = |l| letter_path(l).iter().map(|p| p[1]).fold(f64::INFINITY, f64::min);
+        let ymax = |l| letter_path(l).iter().map(|p| p[1]).fold(f64::NEG_INFINITY, f64::max);
         // Baseline at -9: j and q go 12 below it; k rises to +12.
         assert_eq!(ymin(Letter::J), -21.0);
         assert_eq!(ymin(Letter::Q), -21.0);

@@ -21,8 +21,7 @@ impl Stroke {
         if t <= self.t0 {
             return 0.0;
         }
-        0.5 * (1.0
-            + libm::erf(((t - self.t0).ln() - self.mu) / (self.sigma * std::f64::consts::SQRT_2)))
+        0.5 * (1.0 + libm::erf(((t - self.t0).ln() - self.mu) / (self.sigma * std::f64::consts::SQRT_2)))
     }
 
     /// Speed |v(t)|, metres per second.
@@ -62,10 +61,7 @@ impl Stroke {
         }
         let phi = self.theta_s + turn * f;
         let r = self.d / turn;
-        [
-            r * (phi.sin() - self.theta_s.sin()),
-            r * (self.theta_s.cos() - phi.cos()),
-        ]
+        [r * (phi.sin() - self.theta_s.sin()), r * (self.theta_s.cos() - phi.cos())]
     }
 
     /// The time of peak speed, t0 + exp(mu - sigma^2).
@@ -84,14 +80,7 @@ mod tests {
     use super::*;
 
     fn stroke(theta_e: f64) -> Stroke {
-        Stroke {
-            t0: 0.1,
-            d: 0.02,
-            mu: -1.5,
-            sigma: 0.3,
-            theta_s: 0.3,
-            theta_e,
-        }
+        Stroke { t0: 0.1, d: 0.02, mu: -1.5, sigma: 0.3, theta_s: 0.3, theta_e }
     }
 
     fn integrate_velocity(s: &Stroke, t_end: f64) -> [f64; 2] {
@@ -113,10 +102,7 @@ mod tests {
             let s = stroke(theta_e);
             let t = 0.45;
             let (a, b) = (s.displacement(t), integrate_velocity(&s, t));
-            assert!(
-                (a[0] - b[0]).abs() < 1e-9 && (a[1] - b[1]).abs() < 1e-9,
-                "{theta_e}: {a:?} vs {b:?}"
-            );
+            assert!((a[0] - b[0]).abs() < 1e-9 && (a[1] - b[1]).abs() < 1e-9, "{theta_e}: {a:?} vs {b:?}");
         }
     }
 
@@ -126,9 +112,7 @@ mod tests {
         let n = 100_000;
         let t_end = s.end_time() * 3.0;
         let h = (t_end - s.t0) / n as f64;
-        let length: f64 = (0..n)
-            .map(|i| s.speed(s.t0 + (i as f64 + 0.5) * h) * h)
-            .sum();
+        let length: f64 = (0..n).map(|i| s.speed(s.t0 + (i as f64 + 0.5) * h) * h).sum();
         assert!((length - s.d).abs() < 1e-6 * s.d * 100.0, "{length}");
         let tp = s.peak_time();
         assert!(s.speed(tp) > s.speed(tp - 1e-3) && s.speed(tp) > s.speed(tp + 1e-3));

@@ -38,8 +38,10 @@ pub struct SynthConfig {
     /// Stroke time grows with length to this power (longer strokes take longer, less than proportionally).
     pub length_exponent: f64,
     pub sigma: f64,
-    /// Time between consecutive stroke commands, as a multiple of the earlier stroke's exp(mu).
+    /// Time between the speed peaks of consecutive strokes, as a multiple of their
+    /// mean exp(mu); longer at a cusp, where the pen nearly stops to reverse.
     pub onset_spacing: f64,
+    pub cusp_spacing: f64,
     /// Fraction of the published Gaussian intra-writer spreads a trial draws from
     /// (sd 10 % for D, mu, sigma; 0.025 s for t0; 0.1 rad for angles; clipped at 2 sd).
     pub variability: f64,
@@ -66,15 +68,16 @@ impl Default for SynthConfig {
         SynthConfig {
             seed: 2024,
             trials_per_pattern: 3,
-            scale_x: 0.0025,
-            scale_y: 0.0012,
-            connector_units: 7.0,
-            q_connector_units: 13.0,
-            stroke_time: 0.22,
+            scale_x: 0.0019,
+            scale_y: 0.0013,
+            connector_units: 14.0,
+            q_connector_units: 20.0,
+            stroke_time: 0.177,
             reference_length: 0.005,
-            length_exponent: 0.5,
-            sigma: 0.3,
-            onset_spacing: 0.6,
+            length_exponent: 0.7,
+            sigma: 0.35,
+            onset_spacing: 0.7,
+            cusp_spacing: 1.1,
             variability: 0.35,
             session_speed_sd: 0.10,
             speed_sd: 0.04,
@@ -117,17 +120,11 @@ impl WordPlan {
     }
 
     pub fn first_onset(&self) -> f64 {
-        self.strokes
-            .iter()
-            .map(|s| s.t0)
-            .fold(f64::INFINITY, f64::min)
+        self.strokes.iter().map(|s| s.t0).fold(f64::INFINITY, f64::min)
     }
 
     pub fn end_time(&self) -> f64 {
-        self.strokes
-            .iter()
-            .map(|s| s.end_time())
-            .fold(f64::NEG_INFINITY, f64::max)
+        self.strokes.iter().map(|s| s.end_time()).fold(f64::NEG_INFINITY, f64::max)
     }
 }
 
@@ -136,15 +133,17 @@ pub fn word_path(pattern: &Pattern, config: &SynthConfig) -> (Vec<[f64; 2]>, Vec
     let mut path: Vec<[f64; 2]> = Vec::new();
     let mut letter_starts = Vec::new();
     for &letter in pattern.letters() {
-        let glyph = glyphs::letter_path(letter);
+        let mut glyph = glyphs::letter_path(letter);
+        if letter == Letter::Q && !path.is_empty() {
+            // After another letter, the joining stroke rises to the top right of q's
+            // bowl before the bowl turns left, as a hand does, instead of cutting
+            // through the bowl's middle to the font's starting point.
+            glyph[0] = [glyph[0][0] + 0.5, glyph[0][1] + 2.5];
+        }
         let offset = match path.last() {
             None => [-glyph[0][0], -glyph[0][1]],
             Some(exit) => {
-                let gap = if letter == Letter::Q {
-                    config.q_connector_units
-                } else {
-                    config.connector_units
-                };
+                let gap = if letter == Letter::Q { config.q_connector_units } else { config.connector_units };
                 [exit[0] + gap - glyph[0][0], 0.0]
             }
         };
@@ -152,60 +151,68 @@ pub fn word_path(pattern: &Pattern, config: &SynthConfig) -> (Vec<[f64; 2]>, Vec
         path.extend(glyph.iter().map(|p| [p[0] + offset[0], p[1] + offset[1]]));
     }
     let origin = path[0];
-    let metres = path
-        .iter()
-        .map(|p| {
-            [
-                (p[0] - origin[0]) * config.scale_x,
-                (p[1] - origin[1]) * config.scale_y,
-            ]
-        })
-        .collect();
+    let metres =
+        path.iter().map(|p| [(p[0] - origin[0]) * config.scale_x, (p[1] - origin[1]) * config.scale_y]).collect();
     (metres, letter_starts)
 }
 
-/// The writer's nominal plan for a word: one straight stroke per segment of its path.
+/// Signed angle from direction `a` to direction `b`, in (-pi, pi].
+fn turn(a: f64, b: f64) -> f64 {
+    let d = (b - a).rem_euclid(std::f64::consts::TAU);
+    if d > std::f64::consts::PI {
+        d - std::f64::consts::TAU
+    } else {
+        d
+    }
+}
+
+/// Turns sharper than this are cusps (the pen reverses): strokes run straight into them.
+const CUSP: f64 = 2.0;
+
+/// The writer's nominal plan for a word: one stroke per segment of its path, each an
+/// arc that turns by the mean of the path's turns at its two ends (so neighbouring
+/// strokes meet tangentially, except at cusps) while its chord stays the segment.
 pub fn plan_word(pattern: &Pattern, config: &SynthConfig) -> WordPlan {
     let (path, letter_points) = word_path(pattern, config);
-    let mut strokes = Vec::with_capacity(path.len());
-    let mut t0 = 0.0;
-    for w in path.windows(2) {
-        let (dx, dy) = (w[1][0] - w[0][0], w[1][1] - w[0][1]);
-        let d = dx.hypot(dy);
-        let theta = dy.atan2(dx);
+    let directions: Vec<f64> = path.windows(2).map(|w| (w[1][1] - w[0][1]).atan2(w[1][0] - w[0][0])).collect();
+    let is_cusp = |i: usize, j: usize| turn(directions[i], directions[j]).abs() > CUSP;
+    let turn_at = |i: usize, j: usize| if is_cusp(i, j) { 0.0 } else { turn(directions[i], directions[j]) };
+    let mut strokes: Vec<Stroke> = Vec::with_capacity(directions.len());
+    for (k, w) in path.windows(2).enumerate() {
+        let chord = (w[1][0] - w[0][0]).hypot(w[1][1] - w[0][1]);
+        let before = if k > 0 { turn_at(k - 1, k) } else { 0.0 };
+        let after = if k + 1 < directions.len() { turn_at(k, k + 1) } else { 0.0 };
+        let bend = 0.5 * (before + after);
+        // An arc turning by `bend` with this chord has length chord * (bend/2) / sin(bend/2).
+        let d = if bend.abs() < 1e-9 { chord } else { chord * (0.5 * bend) / (0.5 * bend).sin() };
         let tau = config.stroke_time * (d / config.reference_length).powf(config.length_exponent);
-        strokes.push(Stroke {
-            t0,
+        let mut stroke = Stroke {
+            t0: 0.0,
             d,
             mu: tau.ln(),
             sigma: config.sigma,
-            theta_s: theta,
-            theta_e: theta,
-        });
-        t0 += config.onset_spacing * tau;
+            theta_s: directions[k] - 0.5 * bend,
+            theta_e: directions[k] + 0.5 * bend,
+        };
+        // Spacing the peaks (not the commands) keeps a short stroke after a long one
+        // from being over before the long one is well under way.
+        if let Some(prev) = strokes.last() {
+            let spacing = if is_cusp(k - 1, k) { config.cusp_spacing } else { config.onset_spacing };
+            let peak = prev.peak_time() + spacing * 0.5 * (prev.mu.exp() + tau);
+            stroke.t0 = peak - (stroke.mu - stroke.sigma * stroke.sigma).exp();
+        }
+        strokes.push(stroke);
     }
-    WordPlan {
-        start: [0.0, 0.0],
-        strokes,
-        letter_starts: letter_points,
-    }
+    WordPlan { start: [0.0, 0.0], strokes, letter_starts: letter_points }
 }
 
 /// One trial of the writer: the nominal plan perturbed within a fraction of the
 /// published intra-writer ranges, sped up or slowed down as a whole, placed on the page.
-pub fn perturb(
-    plan: &WordPlan,
-    session_speed: f64,
-    config: &SynthConfig,
-    rng: &mut Rng,
-) -> WordPlan {
+pub fn perturb(plan: &WordPlan, session_speed: f64, config: &SynthConfig, rng: &mut Rng) -> WordPlan {
     let v = config.variability;
     let speed = session_speed * (1.0 + rng.normal_clipped(config.speed_sd, 2.0));
     let rotation = rng.normal_clipped(config.rotation_sd, 2.0);
-    let start = [
-        rng.normal_clipped(config.start_sd, 2.0),
-        rng.normal_clipped(config.start_sd, 2.0),
-    ];
+    let start = [rng.normal_clipped(config.start_sd, 2.0), rng.normal_clipped(config.start_sd, 2.0)];
     let strokes = plan
         .strokes
         .iter()
@@ -218,11 +225,7 @@ pub fn perturb(
             theta_e: s.theta_e + rotation + rng.normal_clipped(0.1 * v, 2.0),
         })
         .collect();
-    WordPlan {
-        start,
-        strokes,
-        letter_starts: plan.letter_starts.clone(),
-    }
+    WordPlan { start, strokes, letter_starts: plan.letter_starts.clone() }
 }
 
 /// What the camera sees: the pen and paper markers at `capture_hz` with jitter, the
@@ -232,10 +235,7 @@ pub fn capture(plan: &WordPlan, config: &SynthConfig, rng: &mut Rng) -> RawCaptu
     let t_end = plan.end_time() + config.rest;
     let frames = ((t_end - t_start) * config.capture_hz).ceil() as usize + 1;
     // The paper lies somewhere in the camera's view; positions are taken relative to it.
-    let paper_origin = [
-        0.3 + rng.uniform_in(-0.05, 0.05),
-        0.2 + rng.uniform_in(-0.05, 0.05),
-    ];
+    let paper_origin = [0.3 + rng.uniform_in(-0.05, 0.05), 0.2 + rng.uniform_in(-0.05, 0.05)];
     let word_origin = [-0.06, 0.0];
     let mut raw = RawCapture {
         times: Vec::with_capacity(frames),
@@ -267,36 +267,20 @@ pub fn capture(plan: &WordPlan, config: &SynthConfig, rng: &mut Rng) -> RawCaptu
                 paper_origin[1] + word_origin[1] + p[1] + pen_noise[1],
             ]
         }));
-        raw.paper.push(Some([
-            paper_origin[0] + paper_noise[0],
-            paper_origin[1] + paper_noise[1],
-        ]));
+        raw.paper.push(Some([paper_origin[0] + paper_noise[0], paper_origin[1] + paper_noise[1]]));
     }
     raw
 }
 
 /// One synthetic demonstration, with the trial's plan for figures and checks.
-pub fn generate_demo(
-    pattern: &Pattern,
-    trial: u32,
-    config: &SynthConfig,
-) -> Result<(Demonstration, WordPlan), Error> {
-    let key = pattern
-        .letters()
-        .iter()
-        .fold(0u64, |k, l| k * 4 + 1 + *l as u64);
-    let session_speed = 1.0
-        + Rng::new(config.seed)
-            .fork(key * 1000)
-            .normal_clipped(config.session_speed_sd, 2.0);
+pub fn generate_demo(pattern: &Pattern, trial: u32, config: &SynthConfig) -> Result<(Demonstration, WordPlan), Error> {
+    let key = pattern.letters().iter().fold(0u64, |k, l| k * 4 + 1 + *l as u64);
+    let session_speed = 1.0 + Rng::new(config.seed).fork(key * 1000).normal_clipped(config.session_speed_sd, 2.0);
     let mut rng = Rng::new(config.seed).fork(key * 1000 + trial as u64);
     let plan = perturb(&plan_word(pattern, config), session_speed, config, &mut rng);
     let raw = capture(&plan, config, &mut rng);
     let (positions, mut provenance) = raw.to_positions(SAMPLE_PERIOD)?;
-    provenance = Provenance {
-        source: format!("synthetic sigma-lognormal, seed {}", config.seed),
-        ..provenance
-    };
+    provenance = Provenance { source: format!("synthetic sigma-lognormal, seed {}", config.seed), ..provenance };
     let demo = Demonstration {
         split: pattern.default_split(),
         pattern: pattern.clone(),
@@ -331,14 +315,8 @@ mod tests {
         let p: Pattern = "kqj".parse().unwrap();
         let a = generate_demo(&p, 2, &config).unwrap().0;
         assert_eq!(a, generate_demo(&p, 2, &config).unwrap().0);
-        let other = SynthConfig {
-            seed: config.seed + 1,
-            ..config.clone()
-        };
-        assert_ne!(
-            a.positions,
-            generate_demo(&p, 2, &other).unwrap().0.positions
-        );
+        let other = SynthConfig { seed: config.seed + 1, ..config.clone() };
+        assert_ne!(a.positions, generate_demo(&p, 2, &other).unwrap().0.positions);
     }
 
     #[test]
@@ -352,31 +330,31 @@ mod tests {
         assert!((end[0] - last[0]).abs() < 1e-9 && (end[1] - last[1]).abs() < 1e-9);
     }
 
+    /// Height of each letter of a trial: the y extent of the pen from the first
+    /// command of the letter's body until its last stroke is done.
+    fn letter_heights(plan: &WordPlan) -> Vec<f64> {
+        let mut bounds = plan.letter_starts.clone();
+        bounds.push(plan.strokes.len());
+        bounds
+            .windows(2)
+            .map(|w| {
+                // Skip the joining stroke: the letter's body starts with its second stroke.
+                let strokes = &plan.strokes[w[0] + usize::from(w[0] > 0)..w[1]];
+                let (t_a, t_b) = (strokes[0].t0, strokes[strokes.len() - 1].end_time());
+                let ys: Vec<f64> = (0..=400).map(|i| plan.position(t_a + (t_b - t_a) * i as f64 / 400.0)[1]).collect();
+                ys.iter().copied().fold(f64::NEG_INFINITY, f64::max) - ys.iter().copied().fold(f64::INFINITY, f64::min)
+            })
+            .collect()
+    }
+
     #[test]
     fn letters_are_two_to_three_centimetres_tall() {
         let config = SynthConfig::default();
-        for pattern in ["jqk", "kkk", "qjq"] {
-            let p: Pattern = pattern.parse().unwrap();
+        for p in Pattern::all_three_letter() {
             for trial in 1..=3 {
                 let (_, plan) = generate_demo(&p, trial, &config).unwrap();
-                let mut bounds = plan.letter_starts.clone();
-                bounds.push(plan.strokes.len());
-                for w in bounds.windows(2) {
-                    // Skip the connector: the letter's body starts with its second stroke.
-                    let strokes = &plan.strokes[w[0] + usize::from(w[0] > 0)..w[1]];
-                    let (t_a, t_b) = (
-                        strokes[0].peak_time(),
-                        strokes[strokes.len() - 1].peak_time(),
-                    );
-                    let ys: Vec<f64> = (0..=200)
-                        .map(|i| plan.position(t_a + (t_b - t_a) * i as f64 / 200.0)[1])
-                        .collect();
-                    let height = ys.iter().copied().fold(f64::NEG_INFINITY, f64::max)
-                        - ys.iter().copied().fold(f64::INFINITY, f64::min);
-                    assert!(
-                        (0.02..=0.03).contains(&height),
-                        "{pattern}#{trial}: letter height {height}"
-                    );
+                for h in letter_heights(&plan) {
+                    assert!((0.02..=0.03).contains(&h), "{p}#{trial}: letter height {h}");
                 }
             }
         }
@@ -388,59 +366,25 @@ mod tests {
     fn canonical_corpus_matches_the_paper_and_is_readable() {
         let corpus = generate_corpus(&SynthConfig::default()).unwrap();
         let s = CorpusStats::of(&corpus);
-        assert_eq!(
-            (s.demos, s.patterns, s.learned, s.unlearned),
-            (81, 27, 48, 33)
-        );
-        assert!(
-            (s.duration_s.mean - 9.57).abs() < 0.3,
-            "duration mean {}",
-            s.duration_s.mean
-        );
-        assert!(
-            (s.duration_s.sd - 1.69).abs() < 0.4,
-            "duration sd {}",
-            s.duration_s.sd
-        );
-        assert!(
-            s.width_m.min >= 0.10 && s.width_m.max <= 0.15,
-            "widths {:?}",
-            s.width_m
-        );
+        assert_eq!((s.demos, s.patterns, s.learned, s.unlearned), (81, 27, 48, 33));
+        assert!((s.duration_s.mean - 9.57).abs() < 0.3, "duration mean {}", s.duration_s.mean);
+        assert!((s.duration_s.sd - 1.69).abs() < 0.4, "duration sd {}", s.duration_s.sd);
+        assert!(s.width_m.min >= 0.10 && s.width_m.max <= 0.15, "widths {:?}", s.width_m);
         // Human peak speeds: tens of mm/s (70-100 typical).
-        assert!(
-            s.peak_speed_m_s.mean > 0.04 && s.peak_speed_m_s.max < 0.2,
-            "{:?}",
-            s.peak_speed_m_s
-        );
+        assert!(s.peak_speed_m_s.mean > 0.04 && s.peak_speed_m_s.max < 0.2, "{:?}", s.peak_speed_m_s);
         assert!(s.ceiling.at_least_one >= 0.98, "ceiling {:?}", s.ceiling);
-        assert!(
-            s.leave_one_out.at_least_one >= 0.75,
-            "leave-one-out {:?}",
-            s.leave_one_out
-        );
+        assert!(s.leave_one_out.at_least_one >= 0.75, "leave-one-out {:?}", s.leave_one_out);
         // Trials differ visibly (millimetres, not copies) yet less than words do.
-        assert!(
-            s.rms_same_pattern_m > 0.003,
-            "same-pattern rms {}",
-            s.rms_same_pattern_m
-        );
+        assert!(s.rms_same_pattern_m > 0.003, "same-pattern rms {}", s.rms_same_pattern_m);
         assert!(s.rms_same_pattern_m < 0.6 * s.rms_other_pattern_m);
     }
 
     #[test]
     fn capture_drops_frames_and_preprocessing_brings_it_to_20_hz() {
         let corpus = generate_corpus(&SynthConfig::default()).unwrap();
-        let dropped: usize = corpus
-            .demos()
-            .iter()
-            .map(|d| d.provenance.as_ref().unwrap().dropped_frames.unwrap())
-            .sum();
-        let frames: usize = corpus
-            .demos()
-            .iter()
-            .map(|d| d.provenance.as_ref().unwrap().raw_frames.unwrap())
-            .sum();
+        let dropped: usize =
+            corpus.demos().iter().map(|d| d.provenance.as_ref().unwrap().dropped_frames.unwrap()).sum();
+        let frames: usize = corpus.demos().iter().map(|d| d.provenance.as_ref().unwrap().raw_frames.unwrap()).sum();
         let rate = dropped as f64 / frames as f64;
         assert!((0.01..0.06).contains(&rate), "dropped-frame rate {rate}");
         assert!(corpus.demos().iter().all(|d| d.dt == SAMPLE_PERIOD));

@@ -1,0 +1,42 @@
+//! The `tvsyn` command line: every user-facing job of the project, one subcommand
+//! each, and the figures they draw. `xtask` and the end-to-end tests drive it
+//! through [`run`], in process.
+//!
+//! Boundary: this crate only wires the library crates to files, flags and figures;
+//! methods live below it, and nothing below it depends on it.
+
+pub mod demos;
+pub mod figures;
+
+use std::ffi::OsString;
+
+use anyhow::Result;
+use clap::{Parser, Subcommand};
+
+/// Imitation learning with time-varying synergies (Kutsuzawa et al.): demonstrations,
+/// synergy extraction, policies, evaluation and a simulated arm.
+#[derive(Parser, Debug)]
+#[command(name = "tvsyn", version, about, long_about = None)]
+pub struct Cli {
+    #[command(subcommand)]
+    pub command: Command,
+}
+
+#[derive(Subcommand, Debug)]
+pub enum Command {
+    /// Demonstrations: generate the synthetic corpus, import and export files, statistics, figures.
+    #[command(subcommand)]
+    Demos(demos::DemosCommand),
+}
+
+/// Parses `args` (the first one is the program name) and runs the command.
+pub fn run<I, T>(args: I) -> Result<()>
+where
+    I: IntoIterator<Item = T>,
+    T: Into<OsString> + Clone,
+{
+    let cli = Cli::try_parse_from(args)?;
+    match cli.command {
+        Command::Demos(c) => demos::run(c),
+    }
+}
