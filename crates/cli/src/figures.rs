@@ -212,7 +212,9 @@ impl Figure for StrokesFigure<'_> {
             .map_err(plot_error)?;
         for (k, stroke) in self.plan.strokes.iter().enumerate() {
             let colour = Palette99::pick(k).mix(0.8);
-            let series = times.iter().map(|&t| (t - t_start, stroke.speed(t) * 1000.0));
+            // Only where the stroke moves, so the SVG stays small.
+            let active = times.iter().filter(|&&t| t >= stroke.t0 && t <= stroke.end_time());
+            let series = active.map(|&t| (t - t_start, stroke.speed(t) * 1000.0));
             speed.draw_series(LineSeries::new(series, colour.stroke_width(1))).map_err(plot_error)?;
         }
         speed.draw_series(LineSeries::new(total, BLACK.stroke_width(2))).map_err(plot_error)?;

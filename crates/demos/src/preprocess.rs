@@ -67,7 +67,7 @@ pub fn resample(times: &[f64], values: &[[f64; 2]], dt: f64) -> Result<Vec<[f64;
         return Ok(Vec::new());
     }
     for (i, w) in times.windows(2).enumerate() {
-        if !(w[1] > w[0]) {
+        if w[1].partial_cmp(&w[0]) != Some(std::cmp::Ordering::Greater) {
             return Err(Error::Invalid(format!(
                 "time is not increasing at sample {} ({} after {})",
                 i + 1,
@@ -196,7 +196,7 @@ impl Biquad {
 /// phi(x) = [max(x, 0); -min(x, 0)]: T x M real values (row-major) become T x 2M
 /// non-negative ones, the positive parts first.
 pub fn nonnegative(x: &[f64], m: usize) -> Vec<f64> {
-    assert!(m > 0 && x.len() % m == 0, "nonnegative: {} values are not rows of {m}", x.len());
+    assert!(m > 0 && x.len().is_multiple_of(m), "nonnegative: {} values are not rows of {m}", x.len());
     let mut y = Vec::with_capacity(2 * x.len());
     for row in x.chunks_exact(m) {
         y.extend(row.iter().map(|&v| v.max(0.0)));
@@ -207,7 +207,7 @@ pub fn nonnegative(x: &[f64], m: usize) -> Vec<f64> {
 
 /// phi^-1(y) = y[:M] - y[M:], row by row.
 pub fn from_nonnegative(y: &[f64], m: usize) -> Vec<f64> {
-    assert!(m > 0 && y.len() % (2 * m) == 0, "from_nonnegative: {} values are not rows of {}", y.len(), 2 * m);
+    assert!(m > 0 && y.len().is_multiple_of(2 * m), "from_nonnegative: {} values are not rows of {}", y.len(), 2 * m);
     let mut x = Vec::with_capacity(y.len() / 2);
     for row in y.chunks_exact(2 * m) {
         x.extend((0..m).map(|c| row[c] - row[m + c]));
@@ -294,10 +294,10 @@ mod tests {
         let s = 5;
         let x: Vec<[f64; 2]> = (0..30).map(|t| if t >= s { [1.0, -2.0] } else { [0.0, 0.0] }).collect();
         let v = DisplacementFilter::Iir { tau: 0.5 }.apply(&x, 0.05);
-        for t in 0..30 {
+        for (t, v) in v.iter().enumerate() {
             let expected = if t >= s { 1.0 - 0.5f64.powi((t - s + 1) as i32) } else { 0.0 };
-            assert!((v[t][0] - expected).abs() < 1e-15, "t={t}");
-            assert!((v[t][1] + 2.0 * expected).abs() < 1e-15);
+            assert!((v[0] - expected).abs() < 1e-15, "t={t}");
+            assert!((v[1] + 2.0 * expected).abs() < 1e-15);
         }
     }
 

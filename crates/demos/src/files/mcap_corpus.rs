@@ -64,7 +64,8 @@ pub fn read_corpus(path: &Path) -> Result<Corpus, Error> {
     let messages = read_json_messages(path)?;
     // Channels in order of first message; each becomes one demonstration.
     let mut order: Vec<String> = Vec::new();
-    let mut by_topic: BTreeMap<String, (BTreeMap<String, String>, Vec<[f64; 2]>)> = BTreeMap::new();
+    type ChannelSamples = (BTreeMap<String, String>, Vec<[f64; 2]>);
+    let mut by_topic: BTreeMap<String, ChannelSamples> = BTreeMap::new();
     for m in messages {
         if !by_topic.contains_key(&m.topic) {
             order.push(m.topic.clone());

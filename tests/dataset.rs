@@ -1,0 +1,49 @@
+//! The committed canonical corpus is exactly what `cargo xtask gen-dataset` makes.
+
+use tvsyn_demos::synth::SynthConfig;
+use tvsyn_e2e::{root, TempDir};
+
+fn files_under(dir: &std::path::Path) -> Vec<std::path::PathBuf> {
+    let mut out = Vec::new();
+    for entry in std::fs::read_dir(dir).unwrap() {
+        let path = entry.unwrap().path();
+        if path.is_dir() {
+            out.extend(files_under(&path));
+        } else {
+            out.push(path);
+        }
+    }
+    out.sort();
+    out
+}
+
+#[test]
+fn committed_corpus_regenerates_byte_for_byte() {
+    let committed = root().join("datasets/jqk-synthetic");
+    let fresh = TempDir::new("dataset");
+    tvsyn_cli::demos::write_synthetic_corpus(&SynthConfig::default(), fresh.path(), false).unwrap();
+    let made = files_under(fresh.path());
+    assert!(made.len() > 80, "expected corpus.mcap, synth.json and 82 CSV files, got {}", made.len());
+    for path in made {
+        let relative = path.strip_prefix(fresh.path()).unwrap();
+        let expected = std::fs::read(committed.join(relative))
+            .unwrap_or_else(|e| panic!("{} is not committed ({e}); run `cargo xtask gen-dataset`", relative.display()));
+        assert!(
+            std::fs::read(&path).unwrap() == expected,
+            "{} differs from the committed file; run `cargo xtask gen-dataset` if the change is intended",
+            relative.display()
+        );
+    }
+}
+
+#[test]
+fn both_committed_forms_hold_the_same_corpus() {
+    let dir = root().join("datasets/jqk-synthetic");
+    let mcap = tvsyn_demos::files::load(&dir.join("corpus.mcap")).unwrap();
+    let csv = tvsyn_demos::files::load(&dir.join("csv")).unwrap();
+    assert_eq!(mcap.len(), 81);
+    for (a, b) in mcap.demos().iter().zip(csv.demos()) {
+        assert_eq!((&a.pattern, a.trial, a.split), (&b.pattern, b.trial, b.split));
+        assert_eq!(a.positions, b.positions);
+    }
+}

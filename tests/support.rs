@@ -1,0 +1,47 @@
+//! Helpers for the end-to-end tests: temporary folders and running the CLI in process.
+
+use std::path::{Path, PathBuf};
+
+/// The repository root.
+pub fn root() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).parent().expect("tests/ is inside the workspace").to_path_buf()
+}
+
+/// A folder removed when dropped.
+pub struct TempDir(PathBuf);
+
+impl TempDir {
+    pub fn new(name: &str) -> Self {
+        let dir = std::env::temp_dir().join(format!("tvsyn-e2e-{name}-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).expect("creating a temporary folder");
+        TempDir(dir)
+    }
+
+    pub fn path(&self) -> &Path {
+        &self.0
+    }
+
+    pub fn join(&self, p: &str) -> String {
+        self.0.join(p).display().to_string()
+    }
+}
+
+impl Drop for TempDir {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.0);
+    }
+}
+
+/// Runs `tvsyn ARGS...` in process.
+pub fn tvsyn(args: &[&str]) -> anyhow::Result<()> {
+    tvsyn_cli::run(std::iter::once("tvsyn").chain(args.iter().copied()))
+}
+
+/// The error `tvsyn ARGS...` fails with, with its causes, as the binary prints it.
+pub fn tvsyn_error(args: &[&str]) -> String {
+    match tvsyn(args) {
+        Ok(()) => panic!("tvsyn {args:?} succeeded but should have failed"),
+        Err(e) => format!("{e:#}"),
+    }
+}
