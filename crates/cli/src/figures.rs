@@ -221,3 +221,177 @@ impl Figure for StrokesFigure<'_> {
         Ok(())
     }
 }
+
+/// Pink and grey for the positive and negative parts, as the paper's Fig. 8.
+const POSITIVE: RGBColor = RGBColor(231, 84, 128);
+const NEGATIVE: RGBColor = RGBColor(128, 128, 128);
+
+/// Like the paper's Fig. 8: for each synergy its x and y waveforms (positive part up,
+/// negative part down) and the path it draws; on the right, activity rasters of a few
+/// patterns (trials overlaid, marker size by amplitude).
+pub struct SynergyFigure<'a> {
+    pub synergies: &'a tvsyn_synergy::Synergies,
+    pub rasters: Vec<Vec<(&'a Demonstration, &'a tvsyn_synergy::Encoding)>>,
+    pub title: String,
+}
+
+const SYNERGY_COLUMN: u32 = 260;
+const RASTER_WIDTH: u32 = 700;
+
+impl Figure for SynergyFigure<'_> {
+    fn size(&self) -> (u32, u32) {
+        (SYNERGY_COLUMN * self.synergies.n() as u32 + RASTER_WIDTH, 760)
+    }
+
+    fn draw<DB: DrawingBackend>(&self, root: &DrawingArea<DB, Shift>) -> Result<()> {
+        let syn = self.synergies;
+        let (n, k, c) = (syn.n(), syn.k(), syn.channels());
+        let m = c / 2;
+        let (title, body) = root.split_vertically(36);
+        title.titled(&self.title, ("sans-serif", 20)).map_err(plot_error)?;
+        let (left, right) = body.split_horizontally(SYNERGY_COLUMN * n as u32);
+        let columns = left.split_evenly((3, n));
+        let peak = syn.as_slice().iter().copied().fold(0.0, f64::max) * 1.1;
+        let dims = ["x", "y"];
+        for i in 0..n {
+            let w = syn.get(i);
+            for (d, name) in dims.iter().enumerate().take(m) {
+                let area = &columns[d * n + i];
+                let mut chart = ChartBuilder::on(area)
+                    .caption(format!("synergy {} {name}", i + 1), ("sans-serif", 14))
+                    .margin(6)
+                    .x_label_area_size(18)
+                    .y_label_area_size(30)
+                    .build_cartesian_2d(0.0..(k - 1).max(1) as f64, -peak..peak)
+                    .map_err(plot_error)?;
+                chart
+                    .configure_mesh()
+                    .disable_mesh()
+                    .x_labels(4)
+                    .y_labels(3)
+                    .label_style(("sans-serif", 10))
+                    .draw()
+                    .map_err(plot_error)?;
+                let positive = (0..k).map(|t| (t as f64, w[t * c + d]));
+                let negative = (0..k).map(|t| (t as f64, -w[t * c + m + d]));
+                chart
+                    .draw_series(AreaSeries::new(positive, 0.0, POSITIVE.mix(0.5)).border_style(POSITIVE))
+                    .map_err(plot_error)?;
+                chart
+                    .draw_series(AreaSeries::new(negative, 0.0, NEGATIVE.mix(0.5)).border_style(NEGATIVE))
+                    .map_err(plot_error)?;
+            }
+            // The path the synergy draws at unit amplitude: the running sum of phi^-1(W).
+            let mut p = (0.0, 0.0);
+            let mut path = vec![p];
+            for t in 0..k {
+                p = (p.0 + w[t * c] - w[t * c + m], p.1 + w[t * c + 1] - w[t * c + m + 1]);
+                path.push(p);
+            }
+            let bounds = path.iter().fold((0.0f64, 0.0f64, 0.0f64, 0.0f64), |(a, b, cc, d), q| {
+                (a.min(q.0), b.max(q.0), cc.min(q.1), d.max(q.1))
+            });
+            let span = (bounds.1 - bounds.0).max(bounds.3 - bounds.2).max(1e-9) * 0.6;
+            let (cx, cy) = ((bounds.0 + bounds.1) / 2.0, (bounds.2 + bounds.3) / 2.0);
+            let mut chart = ChartBuilder::on(&columns[2 * n + i])
+                .caption(format!("path of synergy {}", i + 1), ("sans-serif", 14))
+                .margin(6)
+                .build_cartesian_2d(cx - span..cx + span, cy - span..cy + span)
+                .map_err(plot_error)?;
+            chart.configure_mesh().disable_mesh().disable_x_axis().disable_y_axis().draw().map_err(plot_error)?;
+            chart.draw_series(LineSeries::new(path.iter().copied(), BLACK.stroke_width(2))).map_err(plot_error)?;
+            chart.draw_series(std::iter::once(Circle::new(path[0], 4, BLACK.filled()))).map_err(plot_error)?;
+        }
+        let panels = right.split_evenly((self.rasters.len().max(1), 1));
+        let largest =
+            self.rasters.iter().flatten().flat_map(|(_, e)| e.events.iter().map(|ev| ev.amplitude)).fold(0.0, f64::max);
+        for (trials, panel) in self.rasters.iter().zip(panels) {
+            let d0 = trials[0].0;
+            let duration = trials.iter().map(|(d, _)| d.duration()).fold(0.0, f64::max);
+            let mut chart = ChartBuilder::on(&panel)
+                .caption(
+                    format!("activities of {} ({}), {} trials", d0.pattern, d0.split, trials.len()),
+                    ("sans-serif", 15),
+                )
+                .margin(8)
+                .x_label_area_size(30)
+                .y_label_area_size(40)
+                .build_cartesian_2d(0.0..duration, 0.5..n as f64 + 0.5)
+                .map_err(plot_error)?;
+            chart
+                .configure_mesh()
+                .x_desc("time (s)")
+                .y_desc("synergy")
+                .y_labels(n)
+                .label_style(("sans-serif", 11))
+                .draw()
+                .map_err(plot_error)?;
+            for (t, (d, e)) in trials.iter().enumerate() {
+                let colour = Palette99::pick(t);
+                let offset = (t as f64 - (trials.len() - 1) as f64 / 2.0) * 0.15;
+                chart
+                    .draw_series(e.events.iter().map(|ev| {
+                        let r = (2.0 + 8.0 * (ev.amplitude / largest).sqrt()) as i32;
+                        Circle::new((ev.onset as f64 * d.dt, ev.synergy as f64 + 1.0 + offset), r, colour.filled())
+                    }))
+                    .map_err(plot_error)?;
+            }
+        }
+        Ok(())
+    }
+}
+
+/// R2 against N x K from `tvsyn synergy sweep`: learned and held out, mean +- sd over seeds.
+pub struct SweepFigure<'a> {
+    pub cells: &'a [crate::synergy::SweepCell],
+}
+
+impl Figure for SweepFigure<'_> {
+    fn size(&self) -> (u32, u32) {
+        (1000, 600)
+    }
+
+    fn draw<DB: DrawingBackend>(&self, root: &DrawingArea<DB, Shift>) -> Result<()> {
+        let x_max = self.cells.iter().map(|c| (c.n * c.k) as f64).fold(1.0, f64::max) * 1.1;
+        let y_min = self.cells.iter().map(|c| c.held_out_mean.min(c.learned_mean) - 0.05).fold(1.0, f64::min).max(0.0);
+        let mut chart = ChartBuilder::on(root)
+            .caption(
+                "R2 (grand mean) against N x K: learned (blue) and held-out (orange) demonstrations",
+                ("sans-serif", 18),
+            )
+            .margin(12)
+            .x_label_area_size(40)
+            .y_label_area_size(50)
+            .build_cartesian_2d(0.0..x_max, y_min..1.0)
+            .map_err(plot_error)?;
+        chart
+            .configure_mesh()
+            .x_desc("N x K (synergy samples)")
+            .y_desc("R2")
+            .label_style(("sans-serif", 12))
+            .draw()
+            .map_err(plot_error)?;
+        for (colour, pick) in [(LEARNED, true), (UNLEARNED, false)] {
+            let points = self.cells.iter().map(|c| {
+                let (mean, sd) = if pick { (c.learned_mean, c.learned_sd) } else { (c.held_out_mean, c.held_out_sd) };
+                ((c.n * c.k) as f64 + if pick { -1.0 } else { 1.0 }, mean, sd)
+            });
+            chart
+                .draw_series(
+                    points.clone().map(|(x, m, s)| ErrorBar::new_vertical(x, m - s, m, m + s, colour.filled(), 6)),
+                )
+                .map_err(plot_error)?;
+            chart.draw_series(points.map(|(x, m, _)| Circle::new((x, m), 4, colour.filled()))).map_err(plot_error)?;
+        }
+        for c in self.cells {
+            chart
+                .draw_series(std::iter::once(Text::new(
+                    format!("{},{}", c.n, c.k),
+                    ((c.n * c.k) as f64 + 3.0, c.learned_mean + 0.01),
+                    ("sans-serif", 11),
+                )))
+                .map_err(plot_error)?;
+        }
+        Ok(())
+    }
+}

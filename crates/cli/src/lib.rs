@@ -7,6 +7,8 @@
 
 pub mod demos;
 pub mod figures;
+pub mod synergy;
+pub mod synergy_files;
 
 use std::ffi::OsString;
 
@@ -27,6 +29,9 @@ pub enum Command {
     /// Demonstrations: generate the synthetic corpus, import and export files, statistics, figures.
     #[command(subcommand)]
     Demos(demos::DemosCommand),
+    /// Time-varying synergies: extract, encode, sweep (N, K), compare algorithms, plot.
+    #[command(subcommand)]
+    Synergy(synergy::SynergyCommand),
 }
 
 /// Parses `args` (the first one is the program name) and runs the command.
@@ -38,5 +43,6 @@ where
     let cli = Cli::try_parse_from(args)?;
     match cli.command {
         Command::Demos(c) => demos::run(c),
+        Command::Synergy(c) => synergy::run(c),
     }
 }

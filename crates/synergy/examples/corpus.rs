@@ -18,7 +18,12 @@ fn main() {
     let signals = Signals::new(4, data).unwrap();
     let config = ExtractionConfig { update, refit_amplitudes: refit, threads, ..ExtractionConfig::new(n, k) };
     let t = std::time::Instant::now();
-    let ex = extract(&signals, &config, |r| if r.iteration % 25 == 0 { eprintln!("{r:?}") }).unwrap();
+    let ex = extract(&signals, &config, |r| {
+        if r.iteration % 25 == 0 {
+            eprintln!("{r:?}")
+        }
+    })
+    .unwrap();
     let last = ex.history.last().unwrap();
     println!("N={n} K={k} {update:?} refit={refit}: {} iterations, converged {}, R2 grand {:.4} paper {:.4}, events {}, {:.3} s ({:.2} ms/iter)",
         ex.history.len(), ex.converged, last.r2_grand_mean, last.r2_paper, last.events, t.elapsed().as_secs_f64(), 1000.0 * t.elapsed().as_secs_f64() / ex.history.len() as f64);

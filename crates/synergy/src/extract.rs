@@ -181,7 +181,13 @@ struct SignalState {
 
 /// Matching pursuit (and the optional refit) on every signal, split over `threads`
 /// workers in contiguous blocks; each signal's result depends only on that signal.
-fn pursue_all(mp: &MatchingPursuit, signals: &Signals, states: &mut [SignalState], refit_amplitudes: bool, threads: usize) {
+fn pursue_all(
+    mp: &MatchingPursuit,
+    signals: &Signals,
+    states: &mut [SignalState],
+    refit_amplitudes: bool,
+    threads: usize,
+) {
     let run = |m: usize, state: &mut SignalState| {
         mp.run(signals.get(m), &mut state.workspace, &mut state.events);
         if refit_amplitudes {
@@ -207,7 +213,14 @@ fn pursue_all(mp: &MatchingPursuit, signals: &Signals, states: &mut [SignalState
     });
 }
 
-fn record(signals: &Signals, states: &[SignalState], iteration: usize, previous: Option<f64>, convergence: R2Definition, started: Instant) -> IterationRecord {
+fn record(
+    signals: &Signals,
+    states: &[SignalState],
+    iteration: usize,
+    previous: Option<f64>,
+    convergence: R2Definition,
+    started: Instant,
+) -> IterationRecord {
     let xs: Vec<&[f64]> = signals.iter().collect();
     let rs: Vec<&[f64]> = states.iter().map(|s| s.workspace.residual.as_slice()).collect();
     let r2_paper = r2(&xs, &rs, signals.channels(), R2Definition::Paper);
@@ -227,7 +240,11 @@ fn record(signals: &Signals, states: &[SignalState], iteration: usize, previous:
 }
 
 /// Extracts synergies from `signals`. `progress` sees every iteration as it ends.
-pub fn extract(signals: &Signals, config: &ExtractionConfig, mut progress: impl FnMut(&IterationRecord)) -> Result<Extraction, Error> {
+pub fn extract(
+    signals: &Signals,
+    config: &ExtractionConfig,
+    mut progress: impl FnMut(&IterationRecord),
+) -> Result<Extraction, Error> {
     config.validate(signals)?;
     let started = Instant::now();
     let scale = signals.rms();
@@ -236,8 +253,9 @@ pub fn extract(signals: &Signals, config: &ExtractionConfig, mut progress: impl 
     }
     let threshold = config.amplitude_threshold * scale;
     let mut synergies = Synergies::random(config.n, config.k, signals.channels(), config.seed)?;
-    let mut states: Vec<SignalState> =
-        (0..signals.len()).map(|_| SignalState { workspace: Workspace::default(), events: Vec::with_capacity(config.max_events) }).collect();
+    let mut states: Vec<SignalState> = (0..signals.len())
+        .map(|_| SignalState { workspace: Workspace::default(), events: Vec::with_capacity(config.max_events) })
+        .collect();
     let mut history: Vec<IterationRecord> = Vec::new();
     let mut converged = false;
     let current = |r: &IterationRecord| match config.convergence {
@@ -246,7 +264,13 @@ pub fn extract(signals: &Signals, config: &ExtractionConfig, mut progress: impl 
     };
     for iteration in 1..=config.max_iterations {
         {
-            let mp = MatchingPursuit::new(&synergies, config.max_events, threshold, config.refractory_onsets(), config.onset_range);
+            let mp = MatchingPursuit::new(
+                &synergies,
+                config.max_events,
+                threshold,
+                config.refractory_onsets(),
+                config.onset_range,
+            );
             pursue_all(&mp, signals, &mut states, config.refit_amplitudes, config.threads);
         }
         let rec = record(signals, &states, iteration, history.last().map(current), config.convergence, started);
@@ -280,7 +304,12 @@ pub fn extract(signals: &Signals, config: &ExtractionConfig, mut progress: impl 
 /// Encodes `signals` with `synergies` held fixed (matching pursuit only, plus the refit
 /// if `config` asks for it). `threshold` is absolute: pass [`Extraction::threshold`]
 /// to encode new signals exactly as the fitted ones were.
-pub fn encode(synergies: &Synergies, signals: &Signals, config: &ExtractionConfig, threshold: f64) -> Result<Vec<Encoding>, Error> {
+pub fn encode(
+    synergies: &Synergies,
+    signals: &Signals,
+    config: &ExtractionConfig,
+    threshold: f64,
+) -> Result<Vec<Encoding>, Error> {
     if synergies.channels() != signals.channels() {
         return Err(invalid(format!(
             "the synergies have {} channels but the signals have {}",
@@ -290,11 +319,16 @@ pub fn encode(synergies: &Synergies, signals: &Signals, config: &ExtractionConfi
     }
     let config = ExtractionConfig { n: synergies.n(), k: synergies.k(), ..config.clone() };
     config.validate(signals)?;
-    let mp = MatchingPursuit::new(synergies, config.max_events, threshold, config.refractory_onsets(), config.onset_range);
+    let mp =
+        MatchingPursuit::new(synergies, config.max_events, threshold, config.refractory_onsets(), config.onset_range);
     let mut states: Vec<SignalState> =
         (0..signals.len()).map(|_| SignalState { workspace: Workspace::default(), events: Vec::new() }).collect();
     pursue_all(&mp, signals, &mut states, config.refit_amplitudes, config.threads);
-    Ok(states.into_iter().enumerate().map(|(m, s)| Encoding { samples: signals.samples(m), events: s.events }).collect())
+    Ok(states
+        .into_iter()
+        .enumerate()
+        .map(|(m, s)| Encoding { samples: signals.samples(m), events: s.events })
+        .collect())
 }
 
 #[cfg(test)]
@@ -344,7 +378,8 @@ mod tests {
         let config = ExtractionConfig { amplitude_threshold: 1e-6, ..ExtractionConfig::new(2, 10) };
         let encodings = encode(&truth, &signals, &config, 1e-6 * signals.rms()).unwrap();
         for (enc, expected) in encodings.iter().zip(&events) {
-            let mut got: Vec<(usize, usize, f64)> = enc.events.iter().map(|e| (e.onset, e.synergy, e.amplitude)).collect();
+            let mut got: Vec<(usize, usize, f64)> =
+                enc.events.iter().map(|e| (e.onset, e.synergy, e.amplitude)).collect();
             got.sort_by_key(|g| g.0);
             assert_eq!(got.len(), expected.len());
             for (g, e) in got.iter().zip(expected) {
@@ -371,7 +406,14 @@ mod tests {
         // Match each true synergy to the extracted one it correlates with most.
         let similarity = |a: &[f64], b: &[f64]| a.iter().zip(b).map(|(x, y)| x * y).sum::<f64>();
         let order: Vec<usize> = (0..2)
-            .map(|t| (0..2).max_by(|&a, &b| similarity(truth.get(t), ex.synergies.get(a)).total_cmp(&similarity(truth.get(t), ex.synergies.get(b)))).unwrap())
+            .map(|t| {
+                (0..2)
+                    .max_by(|&a, &b| {
+                        similarity(truth.get(t), ex.synergies.get(a))
+                            .total_cmp(&similarity(truth.get(t), ex.synergies.get(b)))
+                    })
+                    .unwrap()
+            })
             .collect();
         assert_ne!(order[0], order[1], "both true synergies matched the same extracted one");
         for t in 0..2 {
@@ -393,7 +435,9 @@ mod tests {
         let truth = Synergies::random(3, 8, 4, seed).unwrap();
         let data = (0..5)
             .map(|_| {
-                let events: Vec<Event> = (0..15).map(|_| Event { synergy: rng.below(3), onset: rng.below(90), amplitude: rng.uniform_in(0.1, 1.0) }).collect();
+                let events: Vec<Event> = (0..15)
+                    .map(|_| Event { synergy: rng.below(3), onset: rng.below(90), amplitude: rng.uniform_in(0.1, 1.0) })
+                    .collect();
                 let mut x = Encoding { samples: 100, events }.reconstruct(&truth);
                 x.iter_mut().for_each(|v| *v = (*v + 0.05 * rng.uniform()) * scale);
                 x
@@ -404,7 +448,9 @@ mod tests {
 
     #[test]
     fn scaling_the_data_by_100_changes_nothing() {
-        for update in [SynergyUpdate::Gradient { step: 1e-3 }, SynergyUpdate::Multiplicative, SynergyUpdate::LeastSquares] {
+        for update in
+            [SynergyUpdate::Gradient { step: 1e-3 }, SynergyUpdate::Multiplicative, SynergyUpdate::LeastSquares]
+        {
             let config = ExtractionConfig { update, max_iterations: 60, ..ExtractionConfig::new(3, 8) };
             let a = extract(&corpus_like_signals(4, 1e-3), &config, |_| {}).unwrap();
             let b = extract(&corpus_like_signals(4, 1e-1), &config, |_| {}).unwrap();

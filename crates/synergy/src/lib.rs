@@ -105,7 +105,8 @@ impl Signals {
     /// Root mean square over every value of every signal: the unit the extraction's
     /// constants are relative to.
     pub fn rms(&self) -> f64 {
-        let (sum, count) = self.iter().fold((0.0, 0usize), |(s, n), x| (s + x.iter().map(|v| v * v).sum::<f64>(), n + x.len()));
+        let (sum, count) =
+            self.iter().fold((0.0, 0usize), |(s, n), x| (s + x.iter().map(|v| v * v).sum::<f64>(), n + x.len()));
         (sum / count as f64).sqrt()
     }
 }
@@ -122,7 +123,9 @@ pub struct Synergies {
 impl Synergies {
     pub fn new(n: usize, k: usize, channels: usize, data: Vec<f64>) -> Result<Self, Error> {
         if n == 0 || k == 0 || channels == 0 {
-            return Err(invalid(format!("synergies need N, K and channels above zero (got N={n}, K={k}, C={channels})")));
+            return Err(invalid(format!(
+                "synergies need N, K and channels above zero (got N={n}, K={k}, C={channels})"
+            )));
         }
         if data.len() != n * k * channels {
             return Err(invalid(format!("{} values for {n} x {k} x {channels} synergies", data.len())));

@@ -49,7 +49,13 @@ pub(crate) fn dot(a: &[f64], b: &[f64]) -> f64 {
 impl<'a> MatchingPursuit<'a> {
     /// `threshold` is absolute (the caller makes it relative to the data); `refractory`
     /// blocks onsets [s - r, s + r) of a synergy after it is picked at s.
-    pub fn new(synergies: &'a Synergies, max_events: usize, threshold: f64, refractory: usize, onset_range: OnsetRange) -> Self {
+    pub fn new(
+        synergies: &'a Synergies,
+        max_events: usize,
+        threshold: f64,
+        refractory: usize,
+        onset_range: OnsetRange,
+    ) -> Self {
         let (n, k, c) = (synergies.n(), synergies.k(), synergies.channels());
         let norms2 = (0..n).map(|i| dot(synergies.get(i), synergies.get(i))).collect();
         let lags = 2 * k - 1;
@@ -157,7 +163,14 @@ mod tests {
 
     /// The obviously correct version: recompute every correlation from the residual
     /// before every pick, keep an explicit availability table.
-    fn reference(synergies: &Synergies, signal: &[f64], max_events: usize, threshold: f64, refractory: usize, range: OnsetRange) -> Vec<Event> {
+    fn reference(
+        synergies: &Synergies,
+        signal: &[f64],
+        max_events: usize,
+        threshold: f64,
+        refractory: usize,
+        range: OnsetRange,
+    ) -> Vec<Event> {
         let (n, k, c) = (synergies.n(), synergies.k(), synergies.channels());
         let samples = signal.len() / c;
         let onsets = range.count(samples, k);

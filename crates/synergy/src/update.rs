@@ -133,7 +133,8 @@ mod tests {
             .iter()
             .zip(events)
             .map(|(x, e)| {
-                let recon = Encoding { samples: x.len() / synergies.channels(), events: e.clone() }.reconstruct(synergies);
+                let recon =
+                    Encoding { samples: x.len() / synergies.channels(), events: e.clone() }.reconstruct(synergies);
                 x.iter().zip(recon).map(|(a, b)| (a - b).powi(2)).sum::<f64>()
             })
             .sum()
@@ -146,7 +147,9 @@ mod tests {
         let signals: Vec<Vec<f64>> = (0..2).map(|_| (0..40 * 4).map(|_| rng.uniform()).collect()).collect();
         let events: Vec<Vec<Event>> = (0..2)
             .map(|_| {
-                (0..8).map(|_| Event { synergy: rng.below(3), onset: rng.below(34), amplitude: rng.uniform_in(0.2, 2.0) }).collect()
+                (0..8)
+                    .map(|_| Event { synergy: rng.below(3), onset: rng.below(34), amplitude: rng.uniform_in(0.2, 2.0) })
+                    .collect()
             })
             .collect();
         let residuals: Vec<Vec<f64>> = signals
@@ -178,13 +181,16 @@ mod tests {
         let mut signals = Vec::new();
         let mut events = Vec::new();
         for _ in 0..3 {
-            let e: Vec<Event> = (0..12).map(|_| Event { synergy: rng.below(2), onset: rng.below(55), amplitude: rng.uniform_in(0.5, 2.0) }).collect();
+            let e: Vec<Event> = (0..12)
+                .map(|_| Event { synergy: rng.below(2), onset: rng.below(55), amplitude: rng.uniform_in(0.5, 2.0) })
+                .collect();
             signals.push(Encoding { samples: 60, events: e.clone() }.reconstruct(&truth));
             events.push(e);
         }
         let mut guess = Synergies::random(2, 5, 2, 99).unwrap();
         let residuals: Vec<Vec<f64>> = vec![vec![0.0; 120]; 3];
-        let picks: Vec<Picks> = (0..3).map(|m| (signals[m].as_slice(), residuals[m].as_slice(), events[m].as_slice())).collect();
+        let picks: Vec<Picks> =
+            (0..3).map(|m| (signals[m].as_slice(), residuals[m].as_slice(), events[m].as_slice())).collect();
         least_squares(&mut guess, &picks);
         for (a, b) in guess.as_slice().iter().zip(truth.as_slice()) {
             assert!((a - b).abs() < 1e-8, "{a} vs {b}");

@@ -1,0 +1,589 @@
+//! `tvsyn synergy ...`: extraction, encoding, the (N, K) sweep, the algorithm
+//! comparison and the Fig. 8 figure; and Table 3 (R2 per pattern).
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use anyhow::{bail, Context, Result};
+use clap::{Args, Subcommand, ValueEnum};
+use indicatif::{ProgressBar, ProgressStyle};
+use serde::Serialize;
+use tvsyn_demos::preprocess::{synergy_input, DisplacementFilter};
+use tvsyn_demos::{Corpus, Demonstration, Split};
+use tvsyn_synergy::{
+    encode, extract, r2, Encoding, ExtractionConfig, OnsetRange, R2Definition, Signals, Synergies, SynergyUpdate,
+    DEFAULT_AMPLITUDE_THRESHOLD, DEFAULT_GRADIENT_STEP,
+};
+
+use crate::demos::DemosArg;
+use crate::figures::{self, SweepFigure, SynergyFigure};
+use crate::synergy_files::{self, SynergyMetadata, FORMAT};
+
+#[derive(Subcommand, Debug)]
+pub enum SynergyCommand {
+    /// Fit N synergies of K samples on the learned demonstrations (as the paper does),
+    /// encode every demonstration with them, print R2 and the Table 3 figures, and write
+    /// FILE (safetensors), FILE.activity.mcap and FILE.table3.json.
+    Extract {
+        #[command(flatten)]
+        demos: DemosArg,
+        #[command(flatten)]
+        options: ExtractOptions,
+        /// Output file, e.g. synergies.safetensors.
+        #[arg(long)]
+        out: PathBuf,
+    },
+    /// Encode demonstrations with fixed synergies and print their R2 (Table 3).
+    Encode {
+        #[arg(long)]
+        synergies: PathBuf,
+        #[command(flatten)]
+        demos: DemosArg,
+        /// Also write the activity series as MCAP.
+        #[arg(long)]
+        out: Option<PathBuf>,
+    },
+    /// Choose N and K from data: extract over a grid, several seeds, and report R2 on
+    /// the learned demos and on the held-out (unlearned) ones; a table and a figure.
+    Sweep {
+        #[command(flatten)]
+        demos: DemosArg,
+        #[arg(long, value_delimiter = ',', default_value = "2,3,4,6,8")]
+        n: Vec<usize>,
+        #[arg(long, value_delimiter = ',', default_value = "10,25,40,80")]
+        k: Vec<usize>,
+        #[arg(long, default_value_t = 3)]
+        seeds: u64,
+        #[command(flatten)]
+        options: ExtractOptions,
+        /// Folder for sweep.json, sweep.md and sweep.png/svg.
+        #[arg(long)]
+        out: PathBuf,
+    },
+    /// Compare the paper's algorithm with the project's options (synergy update,
+    /// amplitude refit) at the paper's three (N, K): R2 and time.
+    Compare {
+        #[command(flatten)]
+        demos: DemosArg,
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// Write the table (markdown) here too.
+        #[arg(long)]
+        out: Option<PathBuf>,
+    },
+    /// Draw synergies like the paper's Fig. 8: waveforms per axis (positive and negative
+    /// parts), the path each synergy draws, and activity rasters of a learned and an
+    /// unlearned pattern (FILE.png and FILE.svg).
+    Plot {
+        #[arg(long)]
+        synergies: PathBuf,
+        #[command(flatten)]
+        demos: DemosArg,
+        /// Patterns whose activities are drawn (their trials overlaid).
+        #[arg(long, value_delimiter = ',', default_value = "jqj,jqk")]
+        patterns: Vec<String>,
+        #[arg(long)]
+        out: PathBuf,
+    },
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+pub enum UpdateArg {
+    /// The paper's projected gradient step.
+    Gradient,
+    /// Multiplicative update (step-free).
+    Multiplicative,
+    /// Least-squares synergies for the current picks, projected onto W >= 0.
+    LeastSquares,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+pub enum OnsetArg {
+    /// [0, T-K), the authors' implementation (default).
+    Implementation,
+    /// [0, T-K].
+    Full,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+pub enum FilterArg {
+    /// First-order IIR, tau = 0.5 (the authors' implementation; default).
+    Iir,
+    /// 1.1 Hz zero-phase low-pass (the paper's text).
+    Lowpass,
+    /// No smoothing.
+    None,
+}
+
+impl FilterArg {
+    pub fn filter(self) -> DisplacementFilter {
+        match self {
+            FilterArg::Iir => DisplacementFilter::default(),
+            FilterArg::Lowpass => DisplacementFilter::LowPass { cutoff_hz: 1.1 },
+            FilterArg::None => DisplacementFilter::None,
+        }
+    }
+}
+
+/// Options shared by the commands that extract.
+#[derive(Args, Debug, Clone)]
+pub struct ExtractOptions {
+    /// Number of synergies.
+    #[arg(long, default_value_t = 4)]
+    pub n: usize,
+    /// Synergy length in samples (20 Hz).
+    #[arg(long, default_value_t = 25)]
+    pub k: usize,
+    /// Seed of the uniform initialisation.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    #[arg(long, value_enum, default_value_t = UpdateArg::Gradient)]
+    pub update: UpdateArg,
+    /// Gradient step relative to the data: eta = step / rms^2 (the default equals the
+    /// implementation's 1e-3 on this corpus in centimetres).
+    #[arg(long, default_value_t = DEFAULT_GRADIENT_STEP)]
+    pub step: f64,
+    /// Amplitude threshold relative to the data's rms (the default equals the
+    /// implementation's 1e-3 on this corpus in centimetres).
+    #[arg(long, default_value_t = DEFAULT_AMPLITUDE_THRESHOLD)]
+    pub threshold: f64,
+    /// Re-fit amplitudes by non-negative least squares after each matching pursuit.
+    #[arg(long)]
+    pub refit: bool,
+    #[arg(long, value_enum, default_value_t = OnsetArg::Implementation)]
+    pub onsets: OnsetArg,
+    /// Displacement filter before the non-negative form.
+    #[arg(long, value_enum, default_value_t = FilterArg::Iir)]
+    pub filter: FilterArg,
+    #[arg(long, default_value_t = 2000)]
+    pub max_iterations: usize,
+    /// Worker threads (results do not depend on it).
+    #[arg(long, default_value_t = 2)]
+    pub threads: usize,
+}
+
+impl ExtractOptions {
+    pub fn config(&self) -> ExtractionConfig {
+        ExtractionConfig {
+            seed: self.seed,
+            amplitude_threshold: self.threshold,
+            onset_range: match self.onsets {
+                OnsetArg::Implementation => OnsetRange::Implementation,
+                OnsetArg::Full => OnsetRange::Full,
+            },
+            update: match self.update {
+                UpdateArg::Gradient => SynergyUpdate::Gradient { step: self.step },
+                UpdateArg::Multiplicative => SynergyUpdate::Multiplicative,
+                UpdateArg::LeastSquares => SynergyUpdate::LeastSquares,
+            },
+            refit_amplitudes: self.refit,
+            max_iterations: self.max_iterations,
+            threads: self.threads,
+            ..ExtractionConfig::new(self.n, self.k)
+        }
+    }
+}
+
+/// The non-negative synergy input of each demonstration.
+pub fn signals_of(demos: &[&Demonstration], filter: DisplacementFilter) -> Result<Signals> {
+    let data = demos.iter().map(|d| synergy_input(&d.positions, d.dt, filter)).collect();
+    Ok(Signals::new(4, data)?)
+}
+
+#[derive(Clone, Debug, Serialize)]
+pub struct MeanSd {
+    pub mean: f64,
+    pub sd: f64,
+}
+
+impl MeanSd {
+    /// Mean and population sd (numpy's default, which the paper's table used).
+    pub fn of(values: &[f64]) -> MeanSd {
+        let n = values.len() as f64;
+        let mean = values.iter().sum::<f64>() / n;
+        MeanSd { mean, sd: (values.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / n).sqrt() }
+    }
+}
+
+#[derive(Clone, Debug, Serialize)]
+pub struct PatternR2 {
+    pub pattern: String,
+    pub split: Split,
+    pub r2_paper: f64,
+    pub r2_grand_mean: f64,
+}
+
+/// The paper's Table 3: R2 per pattern (its trials pooled), then mean and sd over the
+/// learned and over the unlearned patterns, under both R2 definitions.
+#[derive(Clone, Debug, Serialize)]
+pub struct Table3 {
+    pub n: usize,
+    pub k: usize,
+    pub learned_paper: MeanSd,
+    pub unlearned_paper: MeanSd,
+    pub learned_grand_mean: MeanSd,
+    pub unlearned_grand_mean: MeanSd,
+    pub patterns: Vec<PatternR2>,
+}
+
+pub fn table3(corpus: &Corpus, signals: &Signals, encodings: &[Encoding], synergies: &Synergies) -> Table3 {
+    let residuals: Vec<Vec<f64>> = encodings
+        .iter()
+        .enumerate()
+        .map(|(m, e)| signals.get(m).iter().zip(e.reconstruct(synergies)).map(|(x, y)| x - y).collect())
+        .collect();
+    let mut patterns = Vec::new();
+    for p in corpus.patterns() {
+        let idx: Vec<usize> = (0..corpus.len()).filter(|&i| corpus.demos()[i].pattern == p).collect();
+        let xs: Vec<&[f64]> = idx.iter().map(|&i| signals.get(i)).collect();
+        let rs: Vec<&[f64]> = idx.iter().map(|&i| residuals[i].as_slice()).collect();
+        patterns.push(PatternR2 {
+            pattern: p.to_string(),
+            split: corpus.demos()[idx[0]].split,
+            r2_paper: r2(&xs, &rs, signals.channels(), R2Definition::Paper),
+            r2_grand_mean: r2(&xs, &rs, signals.channels(), R2Definition::GrandMean),
+        });
+    }
+    let pick = |split: Split, paper: bool| {
+        let v: Vec<f64> = patterns
+            .iter()
+            .filter(|p| p.split == split)
+            .map(|p| if paper { p.r2_paper } else { p.r2_grand_mean })
+            .collect();
+        if v.is_empty() {
+            MeanSd { mean: f64::NAN, sd: f64::NAN }
+        } else {
+            MeanSd::of(&v)
+        }
+    };
+    Table3 {
+        n: synergies.n(),
+        k: synergies.k(),
+        learned_paper: pick(Split::Learned, true),
+        unlearned_paper: pick(Split::Unlearned, true),
+        learned_grand_mean: pick(Split::Learned, false),
+        unlearned_grand_mean: pick(Split::Unlearned, false),
+        patterns,
+    }
+}
+
+/// One extraction on the learned demonstrations of `corpus`, and the encoding of all of them.
+pub struct Fit {
+    pub synergies: Synergies,
+    pub metadata: SynergyMetadata,
+    pub signals: Signals,
+    pub encodings: Vec<Encoding>,
+    pub table3: Table3,
+}
+
+fn algorithm_name(config: &ExtractionConfig) -> String {
+    let update = match config.update {
+        SynergyUpdate::Gradient { .. } => "gradient",
+        SynergyUpdate::Multiplicative => "multiplicative",
+        SynergyUpdate::LeastSquares => "least-squares",
+    };
+    if config.refit_amplitudes {
+        format!("{update}+refit")
+    } else {
+        update.to_string()
+    }
+}
+
+/// Fits on the learned demonstrations and encodes every demonstration. With
+/// `show_progress`, a progress line shows the iteration, R2 and its change.
+pub fn fit(corpus: &Corpus, source: &str, options: &ExtractOptions, show_progress: bool) -> Result<Fit> {
+    let learned: Vec<&Demonstration> = corpus.with_split(Split::Learned).collect();
+    if learned.is_empty() {
+        bail!("{source} has no learned demonstrations to fit synergies on");
+    }
+    let filter = options.filter.filter();
+    let config = options.config();
+    let fit_signals = signals_of(&learned, filter)?;
+    let bar = if show_progress { ProgressBar::new_spinner() } else { ProgressBar::hidden() };
+    bar.set_style(
+        ProgressStyle::with_template("{spinner} extracting N={prefix} [{elapsed}] {msg}").expect("valid template"),
+    );
+    bar.set_prefix(format!("{} K={}", options.n, options.k));
+    let started = Instant::now();
+    let extraction = extract(&fit_signals, &config, |r| {
+        let delta = r.delta_r2.map_or("-".to_string(), |d| format!("{d:+.2e}"));
+        bar.set_message(format!("iteration {}: R2 {:.4} (grand mean), dR2 {delta}", r.iteration, r.r2_grand_mean));
+        bar.tick();
+    })?;
+    bar.finish_and_clear();
+    let seconds = started.elapsed().as_secs_f64();
+    let all: Vec<&Demonstration> = corpus.demos().iter().collect();
+    let signals = signals_of(&all, filter)?;
+    let encodings = encode(&extraction.synergies, &signals, &config, extraction.threshold)?;
+    let table3 = table3(corpus, &signals, &encodings, &extraction.synergies);
+    let metadata = SynergyMetadata {
+        format: FORMAT.to_string(),
+        n: options.n,
+        k: options.k,
+        channels: 4,
+        m: 2,
+        dt: corpus.dt(),
+        seed: options.seed,
+        algorithm: algorithm_name(&config),
+        onset_range: format!("{:?}", config.onset_range).to_lowercase(),
+        refractory: config.refractory.unwrap_or(config.k / 2),
+        max_events: config.max_events,
+        amplitude_threshold: config.amplitude_threshold,
+        absolute_threshold: extraction.threshold,
+        filter,
+        demos: source.to_string(),
+        fitted_demos: learned.len(),
+        iterations: extraction.history.len(),
+        converged: extraction.converged,
+        seconds,
+        r2_grand_mean_history: extraction.history.iter().map(|r| r.r2_grand_mean).collect(),
+        r2_paper_history: extraction.history.iter().map(|r| r.r2_paper).collect(),
+    };
+    Ok(Fit { synergies: extraction.synergies, metadata, signals, encodings, table3 })
+}
+
+/// The extension-added paths beside a synergy file.
+fn beside(path: &Path, suffix: &str) -> PathBuf {
+    path.with_extension(suffix)
+}
+
+pub fn table3_text(t: &Table3) -> String {
+    format!(
+        "Table 3, N={} K={}: R2 per pattern (trials pooled), mean +- sd over patterns\n\
+         {:<28} {:>18} {:>18}\n\
+         {:<28} {:>9.3} +- {:<6.4} {:>9.3} +- {:<6.4}\n\
+         {:<28} {:>9.3} +- {:<6.4} {:>9.3} +- {:<6.4}\n",
+        t.n,
+        t.k,
+        "",
+        "learned",
+        "unlearned",
+        "paper eq. 17 (per-demo mean)",
+        t.learned_paper.mean,
+        t.learned_paper.sd,
+        t.unlearned_paper.mean,
+        t.unlearned_paper.sd,
+        "grand mean (implementation)",
+        t.learned_grand_mean.mean,
+        t.learned_grand_mean.sd,
+        t.unlearned_grand_mean.mean,
+        t.unlearned_grand_mean.sd,
+    )
+}
+
+pub fn run(command: SynergyCommand) -> Result<()> {
+    match command {
+        SynergyCommand::Extract { demos, options, out } => {
+            let corpus = demos.load()?;
+            let source = demos.path.display().to_string();
+            let fit = fit(&corpus, &source, &options, true)?;
+            let m = &fit.metadata;
+            println!(
+                "fitted {} learned demos in {} iterations ({}, {:.2} s): R2 {:.4} (grand mean, the implementation's), {:.4} (paper eq. 17)",
+                m.fitted_demos,
+                m.iterations,
+                if m.converged { "converged" } else { "iteration cap reached" },
+                m.seconds,
+                m.r2_grand_mean_history.last().copied().unwrap_or(f64::NAN),
+                m.r2_paper_history.last().copied().unwrap_or(f64::NAN),
+            );
+            print!("{}", table3_text(&fit.table3));
+            synergy_files::write_synergies(&out, &fit.synergies, &fit.metadata)?;
+            let all: Vec<&Demonstration> = corpus.demos().iter().collect();
+            let activity = synergy_files::activity_path(&out);
+            synergy_files::write_activity(&activity, &all, &fit.encodings, options.n)?;
+            let table = beside(&out, "table3.json");
+            tvsyn_demos::files::atomic::write_bytes(&table, serde_json::to_string_pretty(&fit.table3)?.as_bytes())?;
+            println!("wrote {}, {} and {}", out.display(), activity.display(), table.display());
+            Ok(())
+        }
+        SynergyCommand::Encode { synergies, demos, out } => {
+            let (syn, meta) = synergy_files::read_synergies(&synergies)?;
+            let corpus = demos.load()?;
+            let all: Vec<&Demonstration> = corpus.demos().iter().collect();
+            let signals = signals_of(&all, meta.filter)?;
+            let config = config_from_metadata(&syn, &meta);
+            let encodings = encode(&syn, &signals, &config, meta.absolute_threshold)
+                .with_context(|| format!("encoding {} with {}", demos.path.display(), synergies.display()))?;
+            print!("{}", table3_text(&table3(&corpus, &signals, &encodings, &syn)));
+            if let Some(out) = out {
+                synergy_files::write_activity(&out, &all, &encodings, syn.n())?;
+                println!("wrote {}", out.display());
+            }
+            Ok(())
+        }
+        SynergyCommand::Sweep { demos, n, k, seeds, options, out } => sweep(&demos, &n, &k, seeds, &options, &out),
+        SynergyCommand::Compare { demos, seed, out } => compare(&demos, seed, out.as_deref()),
+        SynergyCommand::Plot { synergies, demos, patterns, out } => {
+            let (syn, meta) = synergy_files::read_synergies(&synergies)?;
+            let corpus = demos.load()?;
+            let all: Vec<&Demonstration> = corpus.demos().iter().collect();
+            let signals = signals_of(&all, meta.filter)?;
+            let config = config_from_metadata(&syn, &meta);
+            let encodings = encode(&syn, &signals, &config, meta.absolute_threshold)?;
+            let mut rasters = Vec::new();
+            for p in &patterns {
+                let pattern: tvsyn_demos::Pattern = p.parse()?;
+                let trials: Vec<(&Demonstration, &Encoding)> =
+                    all.iter().zip(&encodings).filter(|(d, _)| d.pattern == pattern).map(|(d, e)| (*d, e)).collect();
+                if trials.is_empty() {
+                    bail!("pattern {pattern} is not in {}", demos.path.display());
+                }
+                rasters.push(trials);
+            }
+            let title = format!("N={} K={} ({}, seed {})", syn.n(), syn.k(), meta.algorithm, meta.seed);
+            let (png, svg) = figures::save(&SynergyFigure { synergies: &syn, rasters, title }, &out)?;
+            println!("wrote {} and {}", png.display(), svg.display());
+            Ok(())
+        }
+    }
+}
+
+/// One (N, K) cell of the sweep.
+#[derive(Clone, Debug, Serialize)]
+pub struct SweepCell {
+    pub n: usize,
+    pub k: usize,
+    /// R2 (grand mean) of all learned demos pooled, and of all unlearned ones, per seed.
+    pub learned: Vec<f64>,
+    pub held_out: Vec<f64>,
+    pub learned_mean: f64,
+    pub learned_sd: f64,
+    pub held_out_mean: f64,
+    pub held_out_sd: f64,
+    pub seconds: f64,
+}
+
+fn pooled_r2(corpus: &Corpus, fit: &Fit, split: Split) -> f64 {
+    let idx: Vec<usize> = (0..corpus.len()).filter(|&i| corpus.demos()[i].split == split).collect();
+    let residuals: Vec<Vec<f64>> = idx
+        .iter()
+        .map(|&i| {
+            fit.signals.get(i).iter().zip(fit.encodings[i].reconstruct(&fit.synergies)).map(|(x, y)| x - y).collect()
+        })
+        .collect();
+    let xs: Vec<&[f64]> = idx.iter().map(|&i| fit.signals.get(i)).collect();
+    let rs: Vec<&[f64]> = residuals.iter().map(Vec::as_slice).collect();
+    r2(&xs, &rs, 4, R2Definition::GrandMean)
+}
+
+fn sweep(demos: &DemosArg, ns: &[usize], ks: &[usize], seeds: u64, options: &ExtractOptions, out: &Path) -> Result<()> {
+    let corpus = demos.load()?;
+    let source = demos.path.display().to_string();
+    let total = (ns.len() * ks.len()) as u64 * seeds;
+    let bar = ProgressBar::new(total);
+    bar.set_style(
+        ProgressStyle::with_template("sweep [{bar:30}] {pos}/{len} {msg} [{elapsed}<{eta}]").expect("valid template"),
+    );
+    let mut cells = Vec::new();
+    for &n in ns {
+        for &k in ks {
+            let started = Instant::now();
+            let (mut learned, mut held_out) = (Vec::new(), Vec::new());
+            for seed in 0..seeds {
+                bar.set_message(format!("N={n} K={k} seed {seed}"));
+                let fit = fit(&corpus, &source, &ExtractOptions { n, k, seed, ..options.clone() }, false)?;
+                learned.push(pooled_r2(&corpus, &fit, Split::Learned));
+                held_out.push(pooled_r2(&corpus, &fit, Split::Unlearned));
+                bar.inc(1);
+            }
+            let (l, h) = (MeanSd::of(&learned), MeanSd::of(&held_out));
+            cells.push(SweepCell {
+                n,
+                k,
+                learned,
+                held_out,
+                learned_mean: l.mean,
+                learned_sd: l.sd,
+                held_out_mean: h.mean,
+                held_out_sd: h.sd,
+                seconds: started.elapsed().as_secs_f64(),
+            });
+        }
+    }
+    bar.finish_and_clear();
+    let mut table = format!(
+        "R2 (grand mean) over {seeds} seeds, fitted on the learned demos of {source}; held out = the unlearned demos\n\n\
+         | N | K | N x K | R2 learned | R2 held out | seconds |\n| ---: | ---: | ---: | --- | --- | ---: |\n"
+    );
+    for c in &cells {
+        table += &format!(
+            "| {} | {} | {} | {:.3} +- {:.3} | {:.3} +- {:.3} | {:.1} |\n",
+            c.n,
+            c.k,
+            c.n * c.k,
+            c.learned_mean,
+            c.learned_sd,
+            c.held_out_mean,
+            c.held_out_sd,
+            c.seconds
+        );
+    }
+    print!("{table}");
+    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+    tvsyn_demos::files::atomic::write_bytes(&out.join("sweep.md"), table.as_bytes())?;
+    tvsyn_demos::files::atomic::write_bytes(&out.join("sweep.json"), serde_json::to_string_pretty(&cells)?.as_bytes())?;
+    let (png, svg) = figures::save(&SweepFigure { cells: &cells }, &out.join("sweep.png"))?;
+    println!("wrote {}/sweep.md, sweep.json, {} and {}", out.display(), png.display(), svg.display());
+    Ok(())
+}
+
+fn compare(demos: &DemosArg, seed: u64, out: Option<&Path>) -> Result<()> {
+    let corpus = demos.load()?;
+    let source = demos.path.display().to_string();
+    let mut table = String::from(
+        "| N, K | algorithm | iterations | seconds | R2 fit (grand mean) | Table 3 learned (eq. 17) | Table 3 unlearned (eq. 17) |\n\
+         | --- | --- | ---: | ---: | ---: | --- | --- |\n",
+    );
+    for (n, k) in [(4, 25), (6, 10), (3, 80)] {
+        for update in [UpdateArg::Gradient, UpdateArg::Multiplicative, UpdateArg::LeastSquares] {
+            for refit in [false, true] {
+                let options = ExtractOptions { update, refit, ..default_options(n, k, seed) };
+                let fit = fit(&corpus, &source, &options, false)?;
+                let m = &fit.metadata;
+                let row = format!(
+                    "| {n}, {k} | {}{} | {} | {:.3} | {:.4} | {:.3} +- {:.3} | {:.3} +- {:.3} |\n",
+                    m.algorithm,
+                    if update == UpdateArg::Gradient && !refit { " (paper)" } else { "" },
+                    m.iterations,
+                    m.seconds,
+                    m.r2_grand_mean_history.last().copied().unwrap_or(f64::NAN),
+                    fit.table3.learned_paper.mean,
+                    fit.table3.learned_paper.sd,
+                    fit.table3.unlearned_paper.mean,
+                    fit.table3.unlearned_paper.sd
+                );
+                print!("{row}");
+                table += &row;
+            }
+        }
+    }
+    if let Some(out) = out {
+        tvsyn_demos::files::atomic::write_bytes(out, table.as_bytes())?;
+        println!("wrote {}", out.display());
+    }
+    Ok(())
+}
+
+/// The command line's defaults for a given (N, K) and seed, taken from the flags'
+/// own defaults so that there is one source of them.
+pub fn default_options(n: usize, k: usize, seed: u64) -> ExtractOptions {
+    #[derive(clap::Parser)]
+    struct Defaults {
+        #[command(flatten)]
+        options: ExtractOptions,
+    }
+    let (n, k, seed) = (n.to_string(), k.to_string(), seed.to_string());
+    <Defaults as clap::Parser>::parse_from(["defaults", "--n", &n, "--k", &k, "--seed", &seed]).options
+}
+
+/// The encoding options a synergy file was made with.
+fn config_from_metadata(synergies: &Synergies, meta: &SynergyMetadata) -> ExtractionConfig {
+    ExtractionConfig {
+        max_events: meta.max_events,
+        refractory: Some(meta.refractory),
+        onset_range: if meta.onset_range == "full" { OnsetRange::Full } else { OnsetRange::Implementation },
+        refit_amplitudes: meta.algorithm.ends_with("+refit"),
+        ..ExtractionConfig::new(synergies.n(), synergies.k())
+    }
+}

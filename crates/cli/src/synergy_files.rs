@@ -1,0 +1,129 @@
+//! Synergy files: safetensors with one `synergies` tensor (f64, N x K x C) and the
+//! extraction's metadata as JSON under the `tvsyn` key; and activity series as MCAP
+//! beside them, one channel per demonstration.
+
+use std::collections::{BTreeMap, HashMap};
+use std::path::{Path, PathBuf};
+
+use anyhow::{bail, Context, Result};
+use safetensors::tensor::TensorView;
+use safetensors::{Dtype, SafeTensors};
+use serde::{Deserialize, Serialize};
+use tvsyn_demos::files::mcap_json::JsonMcapWriter;
+use tvsyn_demos::preprocess::DisplacementFilter;
+use tvsyn_demos::Demonstration;
+use tvsyn_synergy::{Encoding, Synergies};
+
+pub const FORMAT: &str = "tvsyn-synergies/1";
+
+/// Everything needed to use the synergies again and to know where they came from.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct SynergyMetadata {
+    pub format: String,
+    pub n: usize,
+    pub k: usize,
+    pub channels: usize,
+    /// Position dimensions (channels = 2 m in the non-negative form).
+    pub m: usize,
+    pub dt: f64,
+    pub seed: u64,
+    /// The synergy update, "+refit" when amplitudes were refitted.
+    pub algorithm: String,
+    pub onset_range: String,
+    pub refractory: usize,
+    pub max_events: usize,
+    /// The relative threshold and the absolute one it became on the fitted data.
+    pub amplitude_threshold: f64,
+    pub absolute_threshold: f64,
+    pub filter: DisplacementFilter,
+    pub demos: String,
+    pub fitted_demos: usize,
+    pub iterations: usize,
+    pub converged: bool,
+    pub seconds: f64,
+    /// R2 of the fit after each iteration, both definitions.
+    pub r2_grand_mean_history: Vec<f64>,
+    pub r2_paper_history: Vec<f64>,
+}
+
+pub fn write_synergies(path: &Path, synergies: &Synergies, metadata: &SynergyMetadata) -> Result<()> {
+    let bytes: Vec<u8> = synergies.as_slice().iter().flat_map(|v| v.to_le_bytes()).collect();
+    let view = TensorView::new(Dtype::F64, vec![synergies.n(), synergies.k(), synergies.channels()], &bytes)?;
+    let mut info = HashMap::new();
+    info.insert("tvsyn".to_string(), serde_json::to_string(metadata)?);
+    let data = safetensors::serialize([("synergies", view)], Some(info))?;
+    tvsyn_demos::files::atomic::write_bytes(path, &data)?;
+    Ok(())
+}
+
+pub fn read_synergies(path: &Path) -> Result<(Synergies, SynergyMetadata)> {
+    let bytes = std::fs::read(path).with_context(|| format!("reading {}", path.display()))?;
+    let context = || format!("{}: not a tvsyn synergy file", path.display());
+    let (_, header) = SafeTensors::read_metadata(&bytes).with_context(context)?;
+    let json = header.metadata().as_ref().and_then(|m| m.get("tvsyn")).with_context(context)?;
+    let metadata: SynergyMetadata = serde_json::from_str(json).with_context(context)?;
+    if metadata.format != FORMAT {
+        bail!("{}: format {:?}, expected {FORMAT}", path.display(), metadata.format);
+    }
+    let tensors = SafeTensors::deserialize(&bytes).with_context(context)?;
+    let view = tensors.tensor("synergies").with_context(context)?;
+    if view.dtype() != Dtype::F64 || view.shape() != [metadata.n, metadata.k, metadata.channels] {
+        bail!(
+            "{}: tensor is {:?} {:?}, metadata says f64 [{}, {}, {}]",
+            path.display(),
+            view.dtype(),
+            view.shape(),
+            metadata.n,
+            metadata.k,
+            metadata.channels
+        );
+    }
+    let values: Vec<f64> =
+        view.data().chunks_exact(8).map(|b| f64::from_le_bytes(b.try_into().expect("8 bytes"))).collect();
+    let synergies = Synergies::new(metadata.n, metadata.k, metadata.channels, values).with_context(context)?;
+    Ok((synergies, metadata))
+}
+
+/// `synergies.safetensors` -> `synergies.activity.mcap`.
+pub fn activity_path(synergy_file: &Path) -> PathBuf {
+    synergy_file.with_extension("activity.mcap")
+}
+
+#[derive(Serialize)]
+struct ActivitySample<'a> {
+    t: f64,
+    gamma: &'a [f64],
+}
+
+/// Writes each demonstration's activity series gamma (T x N) as MCAP: topic
+/// `/activity/<pattern>/<trial>`, messages `{"t": s, "gamma": [N values]}`.
+pub fn write_activity(path: &Path, demos: &[&Demonstration], encodings: &[Encoding], n: usize) -> Result<()> {
+    let schema = serde_json::json!({
+        "title": "tvsyn.SynergyActivity",
+        "type": "object",
+        "properties": {
+            "t": {"type": "number", "description": "seconds since the demonstration's first sample"},
+            "gamma": {"type": "array", "items": {"type": "number"}, "description": "activity of each synergy"}
+        }
+    });
+    let mut writer = JsonMcapWriter::create(path)?;
+    for (d, e) in demos.iter().zip(encodings) {
+        let mut meta = BTreeMap::new();
+        meta.insert("pattern".to_string(), d.pattern.to_string());
+        meta.insert("trial".to_string(), d.trial.to_string());
+        meta.insert("split".to_string(), d.split.to_string());
+        let channel = writer.add_channel(
+            &format!("/activity/{}/{}", d.pattern, d.trial),
+            "tvsyn.SynergyActivity",
+            &schema,
+            &meta,
+        )?;
+        let gamma = e.activity(n);
+        for (t, row) in gamma.chunks_exact(n).enumerate() {
+            let time = t as f64 * d.dt;
+            writer.write(channel, time, &ActivitySample { t: time, gamma: row })?;
+        }
+    }
+    writer.finish()?;
+    Ok(())
+}
