@@ -55,7 +55,7 @@ pub enum SynergyCommand {
         #[arg(long, default_value_t = 3)]
         seeds: u64,
         #[command(flatten)]
-        options: ExtractOptions,
+        algorithm: AlgorithmOptions,
         /// Folder for sweep.json, sweep.md and sweep.png/svg.
         #[arg(long)]
         out: PathBuf,
@@ -125,7 +125,7 @@ impl FilterArg {
     }
 }
 
-/// Options shared by the commands that extract.
+/// What to extract: N, K and the seed, and how.
 #[derive(Args, Debug, Clone)]
 pub struct ExtractOptions {
     /// Number of synergies.
@@ -137,6 +137,13 @@ pub struct ExtractOptions {
     /// Seed of the uniform initialisation.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
+    #[command(flatten)]
+    pub algorithm: AlgorithmOptions,
+}
+
+/// How to extract: the options shared by every command that extracts.
+#[derive(Args, Debug, Clone)]
+pub struct AlgorithmOptions {
     #[arg(long, value_enum, default_value_t = UpdateArg::Gradient)]
     pub update: UpdateArg,
     /// Gradient step relative to the data: eta = step / rms^2 (the default equals the
@@ -152,6 +159,10 @@ pub struct ExtractOptions {
     pub refit: bool,
     #[arg(long, value_enum, default_value_t = OnsetArg::Implementation)]
     pub onsets: OnsetArg,
+    /// Onsets blocked on each side of a pick of the same synergy (default floor(K/2),
+    /// the implementation's).
+    #[arg(long)]
+    pub refractory: Option<usize>,
     /// Displacement filter before the non-negative form.
     #[arg(long, value_enum, default_value_t = FilterArg::Iir)]
     pub filter: FilterArg,
@@ -164,21 +175,23 @@ pub struct ExtractOptions {
 
 impl ExtractOptions {
     pub fn config(&self) -> ExtractionConfig {
+        let a = &self.algorithm;
         ExtractionConfig {
             seed: self.seed,
-            amplitude_threshold: self.threshold,
-            onset_range: match self.onsets {
+            amplitude_threshold: a.threshold,
+            onset_range: match a.onsets {
                 OnsetArg::Implementation => OnsetRange::Implementation,
                 OnsetArg::Full => OnsetRange::Full,
             },
-            update: match self.update {
-                UpdateArg::Gradient => SynergyUpdate::Gradient { step: self.step },
+            update: match a.update {
+                UpdateArg::Gradient => SynergyUpdate::Gradient { step: a.step },
                 UpdateArg::Multiplicative => SynergyUpdate::Multiplicative,
                 UpdateArg::LeastSquares => SynergyUpdate::LeastSquares,
             },
-            refit_amplitudes: self.refit,
-            max_iterations: self.max_iterations,
-            threads: self.threads,
+            refit_amplitudes: a.refit,
+            refractory: a.refractory,
+            max_iterations: a.max_iterations,
+            threads: a.threads,
             ..ExtractionConfig::new(self.n, self.k)
         }
     }
@@ -296,7 +309,7 @@ pub fn fit(corpus: &Corpus, source: &str, options: &ExtractOptions, show_progres
     if learned.is_empty() {
         bail!("{source} has no learned demonstrations to fit synergies on");
     }
-    let filter = options.filter.filter();
+    let filter = options.algorithm.filter.filter();
     let config = options.config();
     let fit_signals = signals_of(&learned, filter)?;
     let bar = if show_progress { ProgressBar::new_spinner() } else { ProgressBar::hidden() };
@@ -412,7 +425,7 @@ pub fn run(command: SynergyCommand) -> Result<()> {
             }
             Ok(())
         }
-        SynergyCommand::Sweep { demos, n, k, seeds, options, out } => sweep(&demos, &n, &k, seeds, &options, &out),
+        SynergyCommand::Sweep { demos, n, k, seeds, algorithm, out } => sweep(&demos, &n, &k, seeds, &algorithm, &out),
         SynergyCommand::Compare { demos, seed, out } => compare(&demos, seed, out.as_deref()),
         SynergyCommand::Plot { synergies, demos, patterns, out } => {
             let (syn, meta) = synergy_files::read_synergies(&synergies)?;
@@ -467,7 +480,14 @@ fn pooled_r2(corpus: &Corpus, fit: &Fit, split: Split) -> f64 {
     r2(&xs, &rs, 4, R2Definition::GrandMean)
 }
 
-fn sweep(demos: &DemosArg, ns: &[usize], ks: &[usize], seeds: u64, options: &ExtractOptions, out: &Path) -> Result<()> {
+fn sweep(
+    demos: &DemosArg,
+    ns: &[usize],
+    ks: &[usize],
+    seeds: u64,
+    algorithm: &AlgorithmOptions,
+    out: &Path,
+) -> Result<()> {
     let corpus = demos.load()?;
     let source = demos.path.display().to_string();
     let total = (ns.len() * ks.len()) as u64 * seeds;
@@ -482,7 +502,7 @@ fn sweep(demos: &DemosArg, ns: &[usize], ks: &[usize], seeds: u64, options: &Ext
             let (mut learned, mut held_out) = (Vec::new(), Vec::new());
             for seed in 0..seeds {
                 bar.set_message(format!("N={n} K={k} seed {seed}"));
-                let fit = fit(&corpus, &source, &ExtractOptions { n, k, seed, ..options.clone() }, false)?;
+                let fit = fit(&corpus, &source, &ExtractOptions { n, k, seed, algorithm: algorithm.clone() }, false)?;
                 learned.push(pooled_r2(&corpus, &fit, Split::Learned));
                 held_out.push(pooled_r2(&corpus, &fit, Split::Unlearned));
                 bar.inc(1);
@@ -538,7 +558,9 @@ fn compare(demos: &DemosArg, seed: u64, out: Option<&Path>) -> Result<()> {
     for (n, k) in [(4, 25), (6, 10), (3, 80)] {
         for update in [UpdateArg::Gradient, UpdateArg::Multiplicative, UpdateArg::LeastSquares] {
             for refit in [false, true] {
-                let options = ExtractOptions { update, refit, ..default_options(n, k, seed) };
+                let mut options = default_options(n, k, seed);
+                options.algorithm.update = update;
+                options.algorithm.refit = refit;
                 let fit = fit(&corpus, &source, &options, false)?;
                 let m = &fit.metadata;
                 let row = format!(

@@ -416,8 +416,8 @@ mod tests {
             })
             .collect();
         assert_ne!(order[0], order[1], "both true synergies matched the same extracted one");
-        for t in 0..2 {
-            let s = similarity(truth.get(t), ex.synergies.get(order[t]));
+        for (t, &o) in order.iter().enumerate() {
+            let s = similarity(truth.get(t), ex.synergies.get(o));
             assert!(s > 0.99, "synergy {t}: cosine similarity {s}");
         }
         // Onsets exact: every true event is found at its onset with its synergy.

@@ -129,7 +129,7 @@ impl<'a> MatchingPursuit<'a> {
                 break;
             }
             let amplitude = corr / self.norms2[i];
-            if !(amplitude >= self.threshold) {
+            if amplitude < self.threshold {
                 break;
             }
             events.push(Event { synergy: i, onset: s, amplitude });
@@ -179,9 +179,9 @@ mod tests {
         let mut events = Vec::new();
         for _ in 0..max_events {
             let mut best: Option<(usize, usize, f64)> = None;
-            for i in 0..n {
+            for (i, free) in available.iter().enumerate() {
                 for s in 0..onsets {
-                    if !available[i][s] {
+                    if !free[s] {
                         continue;
                     }
                     let mut corr = 0.0;
