@@ -38,7 +38,9 @@ fn main() -> Result<()> {
 }
 
 fn gen_dataset() -> Result<()> {
-    let dir = root().join(DATASET);
+    // Relative paths from the root, so figures and messages are the same on every machine.
+    std::env::set_current_dir(root())?;
+    let dir = PathBuf::from(DATASET);
     let config = SynthConfig::default();
     let corpus = tvsyn_cli::demos::write_synthetic_corpus(&config, &dir, true)?;
     println!("wrote {} demonstrations (seed {}) to {}", corpus.len(), config.seed, dir.display());

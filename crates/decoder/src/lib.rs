@@ -25,7 +25,10 @@ impl SynergyDecoder {
     /// Synergies over the non-negative form of M-dimensional displacements (2M channels).
     pub fn new(synergies: Synergies) -> Result<Self, String> {
         if !synergies.channels().is_multiple_of(2) {
-            return Err(format!("synergies have {} channels: the non-negative form has an even number", synergies.channels()));
+            return Err(format!(
+                "synergies have {} channels: the non-negative form has an even number",
+                synergies.channels()
+            ));
         }
         let m = synergies.channels() / 2;
         Ok(SynergyDecoder { synergies, m })

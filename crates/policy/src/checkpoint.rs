@@ -1,0 +1,142 @@
+//! Checkpoints: one folder with `checkpoint.safetensors` (every parameter, the Adam
+//! moments, and the proposed model's synergies, as f64) whose metadata holds the
+//! model and training configuration and the training history as JSON. Written
+//! atomically: an interrupted save leaves the previous checkpoint.
+
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+
+use candle_core::{DType, Device, Tensor};
+use safetensors::tensor::TensorView;
+use safetensors::{Dtype, SafeTensors};
+use serde::{Deserialize, Serialize};
+use tvsyn_synergy::Synergies;
+
+use crate::{Error, Model, ModelConfig, Result, TrainConfig, TrainState};
+
+pub const CHECKPOINT_FORMAT: &str = "tvsyn-checkpoint/1";
+pub const CHECKPOINT_FILE: &str = "checkpoint.safetensors";
+
+#[derive(Serialize, Deserialize)]
+struct Metadata {
+    format: String,
+    model: ModelConfig,
+    train: TrainConfig,
+    state: TrainState,
+    adam_step: u64,
+}
+
+/// What a checkpoint holds, borrowed for saving.
+pub struct Checkpoint<'a> {
+    pub model: &'a Model,
+    pub adam_step: u64,
+    pub adam_m: &'a [Tensor],
+    pub adam_v: &'a [Tensor],
+    pub train: &'a TrainConfig,
+    pub state: &'a TrainState,
+}
+
+/// A loaded checkpoint.
+pub struct Loaded {
+    pub model: Model,
+    pub train: TrainConfig,
+    pub state: TrainState,
+    pub adam: (u64, Vec<Tensor>, Vec<Tensor>),
+}
+
+fn f64_bytes(t: &Tensor) -> Result<(Vec<usize>, Vec<u8>)> {
+    let values: Vec<f64> = t.to_dtype(DType::F64)?.flatten_all()?.to_vec1()?;
+    Ok((t.dims().to_vec(), values.iter().flat_map(|v| v.to_le_bytes()).collect()))
+}
+
+fn file_error(path: &Path, message: impl Into<String>) -> Error {
+    Error::File { path: path.to_path_buf(), message: message.into() }
+}
+
+/// Saves into `dir` (created if needed); returns the file written.
+pub fn save_checkpoint(dir: &Path, c: &Checkpoint) -> Result<PathBuf> {
+    let mut named: Vec<(String, Vec<usize>, Vec<u8>)> = Vec::new();
+    for (i, (name, var)) in c.model.named_vars().into_iter().enumerate() {
+        let (shape, bytes) = f64_bytes(var.as_tensor())?;
+        named.push((format!("param.{name}"), shape, bytes));
+        let (shape, bytes) = f64_bytes(&c.adam_m[i])?;
+        named.push((format!("adam_m.{name}"), shape, bytes));
+        let (shape, bytes) = f64_bytes(&c.adam_v[i])?;
+        named.push((format!("adam_v.{name}"), shape, bytes));
+    }
+    if let Some(s) = c.model.synergies() {
+        let bytes = s.as_slice().iter().flat_map(|v| v.to_le_bytes()).collect();
+        named.push(("synergies".to_string(), vec![s.n(), s.k(), s.channels()], bytes));
+    }
+    let views = named
+        .iter()
+        .map(|(name, shape, bytes)| {
+            Ok((
+                name.clone(),
+                TensorView::new(Dtype::F64, shape.clone(), bytes).map_err(|e| file_error(dir, e.to_string()))?,
+            ))
+        })
+        .collect::<Result<Vec<_>>>()?;
+    let metadata = Metadata {
+        format: CHECKPOINT_FORMAT.to_string(),
+        model: c.model.config.clone(),
+        train: c.train.clone(),
+        state: c.state.clone(),
+        adam_step: c.adam_step,
+    };
+    let mut info = HashMap::new();
+    info.insert("tvsyn".to_string(), serde_json::to_string(&metadata).expect("metadata serialises"));
+    let data = safetensors::serialize(views, Some(info)).map_err(|e| file_error(dir, e.to_string()))?;
+    let path = dir.join(CHECKPOINT_FILE);
+    tvsyn_demos::files::atomic::write_bytes(&path, &data).map_err(|e| file_error(&path, e.to_string()))?;
+    Ok(path)
+}
+
+/// Loads a checkpoint folder (or its file) onto `device` in `dtype`.
+pub fn load_checkpoint(path: &Path, dtype: DType, device: &Device) -> Result<Loaded> {
+    let file = if path.is_dir() { path.join(CHECKPOINT_FILE) } else { path.to_path_buf() };
+    let bytes = std::fs::read(&file).map_err(|e| file_error(&file, e.to_string()))?;
+    let not_ours = |why: String| file_error(&file, format!("not a tvsyn checkpoint, or damaged: {why}"));
+    let (_, header) = SafeTensors::read_metadata(&bytes).map_err(|e| not_ours(e.to_string()))?;
+    let json =
+        header.metadata().as_ref().and_then(|m| m.get("tvsyn")).ok_or_else(|| not_ours("no tvsyn metadata".into()))?;
+    let meta: Metadata = serde_json::from_str(json).map_err(|e| not_ours(e.to_string()))?;
+    if meta.format != CHECKPOINT_FORMAT {
+        return Err(file_error(
+            &file,
+            format!("checkpoint format {:?}, this version reads {CHECKPOINT_FORMAT}", meta.format),
+        ));
+    }
+    let tensors = SafeTensors::deserialize(&bytes).map_err(|e| not_ours(e.to_string()))?;
+    let read = |name: &str| -> Result<(Vec<usize>, Vec<f64>)> {
+        let view = tensors.tensor(name).map_err(|e| not_ours(format!("{name}: {e}")))?;
+        if view.dtype() != Dtype::F64 {
+            return Err(not_ours(format!("{name} is {:?}", view.dtype())));
+        }
+        let values = view.data().chunks_exact(8).map(|b| f64::from_le_bytes(b.try_into().expect("8 bytes"))).collect();
+        Ok((view.shape().to_vec(), values))
+    };
+    let synergies = match tensors.tensor("synergies") {
+        Ok(_) => {
+            let (shape, values) = read("synergies")?;
+            Some(Synergies::new(shape[0], shape[1], shape[2], values).map_err(|e| not_ours(e.to_string()))?)
+        }
+        Err(_) => None,
+    };
+    let model = Model::new(meta.model.clone(), synergies, 0, dtype, device)?;
+    let (mut m, mut v) = (Vec::new(), Vec::new());
+    for (name, var) in model.named_vars() {
+        let expected = var.as_tensor().dims().to_vec();
+        let load = |prefix: &str| -> Result<Tensor> {
+            let (shape, values) = read(&format!("{prefix}.{name}"))?;
+            if shape != expected {
+                return Err(not_ours(format!("{prefix}.{name} has shape {shape:?}, the model needs {expected:?}")));
+            }
+            Ok(Tensor::from_vec(values, shape, device)?.to_dtype(dtype)?)
+        };
+        var.set(&load("param")?)?;
+        m.push(load("adam_m")?);
+        v.push(load("adam_v")?);
+    }
+    Ok(Loaded { model, train: meta.train, state: meta.state, adam: (meta.adam_step, m, v) })
+}

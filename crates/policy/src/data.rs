@@ -1,0 +1,124 @@
+//! Training sequences: inputs o[t] = [p[t], z], targets p[t+1], padded to the longest
+//! sequence by repeating the last value (method.md section 4), with a mask of the
+//! real steps for those who want the padding out of the loss.
+
+use candle_core::{DType, Device, Tensor};
+
+use crate::{invalid, Result};
+
+/// One demonstration as the policy sees it: positions (metres) and the task signal.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Sequence {
+    pub positions: Vec<[f64; 2]>,
+    pub task: Vec<f64>,
+}
+
+/// Sequences ready for batching, all of one padded length, in model units.
+#[derive(Clone, Debug)]
+pub struct TrainingSet {
+    /// Per sequence: inputs (L x I), targets (L x M), anchor p[0] (M), mask (L).
+    inputs: Vec<Vec<f64>>,
+    targets: Vec<Vec<f64>>,
+    anchors: Vec<Vec<f64>>,
+    masks: Vec<Vec<f64>>,
+    pub steps: usize,
+    pub input_size: usize,
+    pub m: usize,
+}
+
+/// A batch as tensors: inputs (B, L, I), targets (B, L, M), anchors (B, M), mask (B, L).
+pub struct Batch {
+    pub inputs: Tensor,
+    pub targets: Tensor,
+    pub anchors: Tensor,
+    pub mask: Tensor,
+}
+
+impl TrainingSet {
+    /// `steps`: the padded length; at least the longest sequence's T - 1.
+    pub fn new(sequences: &[Sequence], position_scale: f64, steps: Option<usize>) -> Result<Self> {
+        if sequences.is_empty() {
+            return Err(invalid("no sequences to train on"));
+        }
+        let task = sequences[0].task.len();
+        if let Some(s) = sequences.iter().find(|s| s.task.len() != task) {
+            return Err(invalid(format!("task signals of {} and {} values", task, s.task.len())));
+        }
+        if let Some(s) = sequences.iter().find(|s| s.positions.len() < 2) {
+            return Err(invalid(format!("a sequence of {} samples: at least 2 are needed", s.positions.len())));
+        }
+        let longest = sequences.iter().map(|s| s.positions.len() - 1).max().unwrap_or(0);
+        let steps = steps.unwrap_or(longest).max(longest);
+        let m = 2;
+        let mut set = TrainingSet {
+            inputs: vec![],
+            targets: vec![],
+            anchors: vec![],
+            masks: vec![],
+            steps,
+            input_size: m + task,
+            m,
+        };
+        for s in sequences {
+            let p: Vec<[f64; 2]> = s.positions.iter().map(|q| [q[0] * position_scale, q[1] * position_scale]).collect();
+            let real = p.len() - 1;
+            let (mut inputs, mut targets, mut mask) = (Vec::new(), Vec::new(), Vec::new());
+            for t in 0..steps {
+                let (i, j) = (t.min(real - 1), (t + 1).min(real));
+                // Padding repeats the last input and the last target.
+                let input = if t < real { p[i] } else { p[real - 1] };
+                inputs.extend_from_slice(&input);
+                inputs.extend_from_slice(&s.task);
+                targets.extend_from_slice(&p[j]);
+                mask.push(if t < real { 1.0 } else { 0.0 });
+            }
+            set.inputs.push(inputs);
+            set.targets.push(targets);
+            set.anchors.push(p[0].to_vec());
+            set.masks.push(mask);
+        }
+        Ok(set)
+    }
+
+    pub fn len(&self) -> usize {
+        self.inputs.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.inputs.is_empty()
+    }
+
+    /// The sequences `indices` as one batch.
+    pub fn batch(&self, indices: &[usize], dtype: DType, device: &Device) -> Result<Batch> {
+        let b = indices.len();
+        let gather = |v: &Vec<Vec<f64>>| indices.iter().flat_map(|&i| v[i].iter().copied()).collect::<Vec<f64>>();
+        let tensor = |data: Vec<f64>, shape: &[usize]| -> Result<Tensor> {
+            Ok(Tensor::from_vec(data, shape, device)?.to_dtype(dtype)?)
+        };
+        Ok(Batch {
+            inputs: tensor(gather(&self.inputs), &[b, self.steps, self.input_size])?,
+            targets: tensor(gather(&self.targets), &[b, self.steps, self.m])?,
+            anchors: tensor(gather(&self.anchors), &[b, self.m])?,
+            mask: tensor(gather(&self.masks), &[b, self.steps])?,
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn padding_repeats_the_last_values_and_masks_them() {
+        let a = Sequence { positions: vec![[0.0, 0.0], [0.01, 0.0], [0.02, 0.01]], task: vec![-1.0, 0.0, 1.0] };
+        let b = Sequence { positions: vec![[0.0, 0.0], [0.0, 0.01]], task: vec![1.0, 1.0, 1.0] };
+        let set = TrainingSet::new(&[a, b], 100.0, None).unwrap();
+        assert_eq!(set.steps, 2);
+        // b has one real step; its second input repeats the first, its target repeats p[1].
+        assert_eq!(set.inputs[1], vec![0.0, 0.0, 1.0, 1.0, 1.0, 0.0, 0.0, 1.0, 1.0, 1.0]);
+        assert_eq!(set.targets[1], vec![0.0, 1.0, 0.0, 1.0]);
+        assert_eq!(set.masks[1], vec![1.0, 0.0]);
+        assert_eq!(set.targets[0], vec![1.0, 0.0, 2.0, 1.0]);
+        assert!(TrainingSet::new(&[], 1.0, None).is_err());
+    }
+}

@@ -1,0 +1,119 @@
+//! Generation: a batch of policies stepped one sample at a time. [`rollout`] feeds back
+//! each policy's own positions (the paper's autoregressive evaluation); [`Stepper`]
+//! takes measured positions from a robot and returns position commands.
+
+use candle_core::Tensor;
+use tvsyn_decoder::{StreamingDecoder, SynergyDecoder};
+
+use crate::{invalid, Model, ModelKind, Result};
+
+/// B policies' recurrent state, decoders and position commands (model units).
+struct Batch<'a> {
+    model: &'a Model,
+    tasks: Vec<Vec<f64>>,
+    state: Vec<(Tensor, Tensor)>,
+    decoders: Vec<StreamingDecoder>,
+    commands: Vec<[f64; 2]>,
+    output: Vec<Vec<f64>>,
+}
+
+impl<'a> Batch<'a> {
+    /// Resets every policy: initial LSTM state, empty activity history, command = start.
+    fn new(model: &'a Model, starts: &[[f64; 2]], tasks: &[Vec<f64>]) -> Result<Self> {
+        if starts.len() != tasks.len() || starts.is_empty() {
+            return Err(invalid(format!("{} start points for {} task signals", starts.len(), tasks.len())));
+        }
+        if let Some(t) = tasks.iter().find(|t| t.len() != model.config.task) {
+            return Err(invalid(format!("a task signal of {} values, the model takes {}", t.len(), model.config.task)));
+        }
+        let b = starts.len();
+        let scale = model.config.position_scale;
+        let commands: Vec<[f64; 2]> = starts.iter().map(|p| [p[0] * scale, p[1] * scale]).collect();
+        let state =
+            model.layers.iter().map(|l| l.initial_state(b, model.dtype, &model.device)).collect::<Result<_>>()?;
+        let decoders = match (model.config.kind, model.synergies()) {
+            (ModelKind::Proposed, Some(s)) => {
+                let decoder = SynergyDecoder::new(s.clone()).map_err(invalid)?;
+                commands.iter().map(|p| StreamingDecoder::new(decoder.clone(), p)).collect()
+            }
+            _ => Vec::new(),
+        };
+        Ok(Batch { model, tasks: tasks.to_vec(), state, decoders, commands, output: vec![Vec::new(); b] })
+    }
+
+    /// One step from observed positions (model units): updates and returns the commands.
+    fn advance(&mut self, observed: &[[f64; 2]]) -> Result<&[[f64; 2]]> {
+        let model = self.model;
+        let b = observed.len();
+        let input: Vec<f64> = observed
+            .iter()
+            .zip(&self.tasks)
+            .flat_map(|(p, z)| p.iter().chain(z).copied().collect::<Vec<_>>())
+            .collect();
+        let mut x = Tensor::from_vec(input, (b, 1, model.config.input_size()), &model.device)?.to_dtype(model.dtype)?;
+        for (layer, (h, c)) in model.layers.iter().zip(self.state.iter_mut()) {
+            let proj = layer.project(&x)?.squeeze(1)?;
+            let (h2, c2) = layer.step(&proj, h, c)?;
+            (*h, *c) = (h2, c2);
+            x = h.unsqueeze(1)?;
+        }
+        let head = x.squeeze(1)?.matmul(model.w_out.as_tensor())?.broadcast_add(model.b_out.as_tensor())?;
+        let head = match model.config.kind {
+            ModelKind::Proposed => crate::model::softplus(&(head + model.config.offset)?)?,
+            _ => head,
+        };
+        let rows: Vec<Vec<f64>> = head.to_dtype(candle_core::DType::F64)?.to_vec2()?;
+        for (i, row) in rows.into_iter().enumerate() {
+            if model.config.kind == ModelKind::Proposed {
+                let p = self.decoders[i].step(&row);
+                self.commands[i] = [p[0], p[1]];
+            } else {
+                self.commands[i] = [self.commands[i][0] + row[0], self.commands[i][1] + row[1]];
+            }
+            self.output[i] = row;
+        }
+        Ok(&self.commands)
+    }
+}
+
+/// Autoregressive generation from each start point (metres) with its task signal for
+/// `steps` steps, all in one batch. Returns each trajectory's `steps + 1` positions
+/// (metres), the start first.
+pub fn rollout(model: &Model, starts: &[[f64; 2]], tasks: &[Vec<f64>], steps: usize) -> Result<Vec<Vec<[f64; 2]>>> {
+    let scale = model.config.position_scale;
+    let mut batch = Batch::new(model, starts, tasks)?;
+    let mut trajectories: Vec<Vec<[f64; 2]>> = starts.iter().map(|p| vec![*p]).collect();
+    let mut current = batch.commands.clone();
+    for _ in 0..steps {
+        current = batch.advance(&current)?.to_vec();
+        for (trajectory, p) in trajectories.iter_mut().zip(&current) {
+            trajectory.push([p[0] / scale, p[1] / scale]);
+        }
+    }
+    Ok(trajectories)
+}
+
+/// One policy for a control loop: observe the measured pen position, get the next
+/// position command; the current synergy activity is exposed for logging.
+pub struct Stepper<'a> {
+    batch: Batch<'a>,
+}
+
+impl<'a> Stepper<'a> {
+    /// A policy writing the word of `task`, starting at `start` (metres).
+    pub fn new(model: &'a Model, start: [f64; 2], task: Vec<f64>) -> Result<Self> {
+        Ok(Stepper { batch: Batch::new(model, &[start], &[task])? })
+    }
+
+    /// Takes the measured position (metres) and returns the next command (metres).
+    pub fn step(&mut self, measured: [f64; 2]) -> Result<[f64; 2]> {
+        let scale = self.batch.model.config.position_scale;
+        let command = self.batch.advance(&[[measured[0] * scale, measured[1] * scale]])?[0];
+        Ok([command[0] / scale, command[1] / scale])
+    }
+
+    /// The last activities (proposed) or displacements in model units (baselines).
+    pub fn output(&self) -> &[f64] {
+        &self.batch.output[0]
+    }
+}

@@ -1,0 +1,255 @@
+//! The three models: an LSTM stack and a linear head; the proposed one decodes
+//! softplus activities through the fixed synergies, the baselines emit displacements.
+
+use candle_core::{DType, Device, Tensor, Var};
+use serde::{Deserialize, Serialize};
+use tvsyn_rng::Rng;
+use tvsyn_synergy::Synergies;
+
+use crate::lstm::{uniform_var, LstmLayer};
+use crate::{invalid, Result};
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum ModelKind {
+    /// LSTM -> Linear(N) -> softplus(. + offset) = synergy activity -> fixed decoder.
+    Proposed,
+    /// LSTM (1 x 256 in the paper) -> Linear(M) = displacement.
+    BaselineA,
+    /// LSTM (3 x 256 in the paper) -> Linear(M) = displacement.
+    BaselineB,
+}
+
+/// Everything that fixes a model's shape and loss.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ModelConfig {
+    pub kind: ModelKind,
+    pub layers: usize,
+    pub hidden: usize,
+    /// Task-signal length (letters per word).
+    pub task: usize,
+    /// Position dimensions.
+    pub m: usize,
+    /// Synergy count and length (proposed only).
+    pub n: usize,
+    pub k: usize,
+    /// softplus(linear + offset): -6 starts the activities near zero.
+    pub offset: f64,
+    /// Weight of the mean activity in the loss (proposed only).
+    pub alpha: f64,
+    /// Learnable initial LSTM state (h0, c0 parameters broadcast over the batch).
+    pub learnable_state: bool,
+    /// Positions are multiplied by this before the model sees them (100: centimetres).
+    pub position_scale: f64,
+}
+
+impl ModelConfig {
+    /// The paper's sizes: proposed 1 x 256 (learnable state, offset -6, alpha 0.1),
+    /// baseline-A 1 x 256, baseline-B 3 x 256.
+    pub fn paper(kind: ModelKind, n: usize, k: usize) -> Self {
+        let layers = if kind == ModelKind::BaselineB { 3 } else { 1 };
+        ModelConfig {
+            kind,
+            layers,
+            hidden: 256,
+            task: 3,
+            m: 2,
+            n,
+            k,
+            offset: -6.0,
+            alpha: if kind == ModelKind::Proposed { 0.1 } else { 0.0 },
+            learnable_state: kind == ModelKind::Proposed,
+            position_scale: 100.0,
+        }
+    }
+
+    pub fn input_size(&self) -> usize {
+        self.m + self.task
+    }
+
+    pub fn output_size(&self) -> usize {
+        match self.kind {
+            ModelKind::Proposed => self.n,
+            _ => self.m,
+        }
+    }
+}
+
+/// A model's parameters (and, for the proposed one, its fixed synergies).
+pub struct Model {
+    pub config: ModelConfig,
+    pub layers: Vec<LstmLayer>,
+    pub w_out: Var,
+    pub b_out: Var,
+    /// Fixed synergies, one (N x 2M) tensor per lag tau < K, in the model's units.
+    synergy_lags: Vec<Tensor>,
+    synergies: Option<Synergies>,
+    pub dtype: DType,
+    pub device: Device,
+}
+
+/// What a forward pass produces: positions p^[1..=T] (B, T, M) and the head's output
+/// (activities for the proposed model, displacements for the baselines), both in model units.
+pub struct Forward {
+    pub positions: Tensor,
+    pub output: Tensor,
+}
+
+impl Model {
+    /// A new model with every parameter drawn from `seed` in a fixed order.
+    pub fn new(
+        config: ModelConfig,
+        synergies: Option<Synergies>,
+        seed: u64,
+        dtype: DType,
+        device: &Device,
+    ) -> Result<Self> {
+        if config.layers == 0 || config.hidden == 0 {
+            return Err(invalid("a model needs at least one layer of at least one unit"));
+        }
+        if config.kind == ModelKind::Proposed {
+            let s = synergies.as_ref().ok_or_else(|| invalid("the proposed model needs synergies"))?;
+            if s.channels() != 2 * config.m || s.n() != config.n || s.k() != config.k {
+                return Err(invalid(format!(
+                    "the synergies are N={} K={} with {} channels, the model expects N={} K={} with {} (2 x {} dimensions)",
+                    s.n(),
+                    s.k(),
+                    s.channels(),
+                    config.n,
+                    config.k,
+                    2 * config.m,
+                    config.m
+                )));
+            }
+        }
+        let mut rng = Rng::new(seed);
+        let mut layers = Vec::with_capacity(config.layers);
+        for l in 0..config.layers {
+            let input = if l == 0 { config.input_size() } else { config.hidden };
+            layers.push(LstmLayer::new(&mut rng, input, config.hidden, config.learnable_state, dtype, device)?);
+        }
+        let bound = 1.0 / (config.hidden as f64).sqrt();
+        let w_out = uniform_var(&mut rng, &[config.hidden, config.output_size()], bound, dtype, device)?;
+        let b_out = uniform_var(&mut rng, &[config.output_size()], bound, dtype, device)?;
+        let synergy_lags = match (&synergies, config.kind) {
+            (Some(s), ModelKind::Proposed) => (0..s.k())
+                .map(|tau| {
+                    let c = s.channels();
+                    let values: Vec<f64> = (0..s.n()).flat_map(|i| s.get(i)[tau * c..(tau + 1) * c].to_vec()).collect();
+                    Ok(Tensor::from_vec(values, (s.n(), c), device)?.to_dtype(dtype)?)
+                })
+                .collect::<Result<Vec<_>>>()?,
+            _ => Vec::new(),
+        };
+        let synergies = if config.kind == ModelKind::Proposed { synergies } else { None };
+        Ok(Model { config, layers, w_out, b_out, synergy_lags, synergies, dtype, device: device.clone() })
+    }
+
+    pub fn synergies(&self) -> Option<&Synergies> {
+        self.synergies.as_ref()
+    }
+
+    /// Every trainable variable with a stable name, in a fixed order.
+    pub fn named_vars(&self) -> Vec<(String, &Var)> {
+        let mut out = Vec::new();
+        for (l, layer) in self.layers.iter().enumerate() {
+            for (name, v) in layer.vars() {
+                out.push((format!("lstm.{l}.{name}"), v));
+            }
+        }
+        out.push(("head.weight".to_string(), &self.w_out));
+        out.push(("head.bias".to_string(), &self.b_out));
+        out
+    }
+
+    pub fn parameter_count(&self) -> usize {
+        self.named_vars().iter().map(|(_, v)| v.as_tensor().elem_count()).sum()
+    }
+
+    /// The head's output for LSTM features (B, T, H) -> (B, T, out): activities
+    /// (softplus(. + offset)) or displacements.
+    fn head(&self, features: &Tensor) -> Result<Tensor> {
+        let (b, t, h) = features.dims3()?;
+        let flat = features.contiguous()?.reshape((b * t, h))?;
+        let y = flat.matmul(self.w_out.as_tensor())?.broadcast_add(self.b_out.as_tensor())?.reshape((
+            b,
+            t,
+            self.config.output_size(),
+        ))?;
+        Ok(match self.config.kind {
+            ModelKind::Proposed => softplus(&(y + self.config.offset)?)?,
+            _ => y,
+        })
+    }
+
+    /// The displacements (B, T, M) of activities (B, T, N): causal convolution with the
+    /// synergies, then phi^-1. One matmul per lag on the activities shifted by it.
+    pub fn decode_displacements(&self, gamma: &Tensor) -> Result<Tensor> {
+        let (b, t, n) = gamma.dims3()?;
+        let c = 2 * self.config.m;
+        let mut x: Option<Tensor> = None;
+        for (tau, w) in self.synergy_lags.iter().enumerate().take(t) {
+            let shifted = if tau == 0 {
+                gamma.clone()
+            } else {
+                let zeros = Tensor::zeros((b, tau, n), gamma.dtype(), gamma.device())?;
+                Tensor::cat(&[&zeros, &gamma.narrow(1, 0, t - tau)?], 1)?
+            };
+            let term = shifted.contiguous()?.reshape((b * t, n))?.matmul(w)?;
+            x = Some(match x {
+                None => term,
+                Some(acc) => (acc + term)?,
+            });
+        }
+        let x = x.ok_or_else(|| invalid("the proposed model has no synergies"))?.reshape((b, t, c))?;
+        let m = self.config.m;
+        Ok((x.narrow(2, 0, m)? - x.narrow(2, m, m)?)?)
+    }
+
+    /// Teacher-forced forward: `inputs` (B, T, I) in model units, `p0` (B, M) the
+    /// positions the predictions are anchored at.
+    pub fn forward(&self, inputs: &Tensor, p0: &Tensor) -> Result<Forward> {
+        let mut features = inputs.clone();
+        for layer in &self.layers {
+            features = layer.forward(&features)?;
+        }
+        let output = self.head(&features)?;
+        let dp = match self.config.kind {
+            ModelKind::Proposed => self.decode_displacements(&output)?,
+            _ => output.clone(),
+        };
+        let positions = dp.cumsum(1)?.broadcast_add(&p0.unsqueeze(1)?)?;
+        Ok(Forward { positions, output })
+    }
+
+    /// Loss = mean squared position error + alpha * mean activity, over the entries
+    /// `mask` (B, T) marks (all when `None`).
+    pub fn loss(&self, forward: &Forward, targets: &Tensor, mask: Option<&Tensor>) -> Result<Tensor> {
+        let sq = (&forward.positions - targets)?.sqr()?;
+        let m = self.config.m as f64;
+        let mse = match mask {
+            None => sq.mean_all()?,
+            Some(mask) => {
+                let weighted = sq.broadcast_mul(&mask.unsqueeze(2)?)?.sum_all()?;
+                (weighted / (mask.sum_all()?.to_dtype(DType::F64)?.to_scalar::<f64>()? * m))?
+            }
+        };
+        if self.config.kind != ModelKind::Proposed || self.config.alpha == 0.0 {
+            return Ok(mse);
+        }
+        let activity = match mask {
+            None => forward.output.mean_all()?,
+            Some(mask) => {
+                let n = self.config.n as f64;
+                let total = forward.output.broadcast_mul(&mask.unsqueeze(2)?)?.sum_all()?;
+                (total / (mask.sum_all()?.to_dtype(DType::F64)?.to_scalar::<f64>()? * n))?
+            }
+        };
+        Ok((mse + (activity * self.config.alpha)?)?)
+    }
+}
+
+/// softplus(x) = relu(x) + log(1 + exp(-|x|)): stable for large |x| (candle has none).
+pub fn softplus(x: &Tensor) -> Result<Tensor> {
+    Ok((x.relu()? + (x.abs()?.neg()?.exp()? + 1.0)?.log()?)?)
+}

@@ -1,0 +1,278 @@
+//! The policy crate's tests: gradients against finite differences, the candle decoder
+//! against the plain one, determinism, resume, overfitting, generation, bad input.
+
+use std::sync::atomic::AtomicBool;
+
+use candle_core::{DType, Device, Tensor};
+use tvsyn_decoder::SynergyDecoder;
+use tvsyn_rng::Rng;
+use tvsyn_synergy::Synergies;
+
+use crate::*;
+
+fn tiny(kind: ModelKind, layers: usize) -> ModelConfig {
+    ModelConfig {
+        kind,
+        layers,
+        hidden: 5,
+        task: 3,
+        m: 2,
+        n: 3,
+        k: 4,
+        offset: -1.0,
+        alpha: if kind == ModelKind::Proposed { 0.1 } else { 0.0 },
+        learnable_state: kind == ModelKind::Proposed,
+        position_scale: 100.0,
+    }
+}
+
+fn synergies() -> Synergies {
+    Synergies::random(3, 4, 4, 5).unwrap()
+}
+
+/// A wiggly line written in `samples` steps.
+fn sequence(rng: &mut Rng, samples: usize, task: Vec<f64>) -> Sequence {
+    let phase = rng.uniform_in(0.0, 6.0);
+    let positions = (0..samples).map(|t| {
+        let s = t as f64 / samples as f64;
+        [0.1 * s, 0.01 * (12.0 * s + phase).sin()]
+    });
+    Sequence { positions: positions.collect(), task }
+}
+
+fn model(kind: ModelKind, layers: usize, dtype: DType) -> Model {
+    let syn = (kind == ModelKind::Proposed).then(synergies);
+    Model::new(tiny(kind, layers), syn, 3, dtype, &Device::Cpu).unwrap()
+}
+
+fn loss_value(model: &Model, batch: &Batch, mask: bool) -> f64 {
+    let fwd = model.forward(&batch.inputs, &batch.anchors).unwrap();
+    model.loss(&fwd, &batch.targets, mask.then_some(&batch.mask)).unwrap().to_scalar::<f64>().unwrap()
+}
+
+#[test]
+fn every_gradient_matches_finite_differences() {
+    let mut rng = Rng::new(1);
+    let seqs = vec![sequence(&mut rng, 7, vec![-1.0, 0.0, 1.0]), sequence(&mut rng, 5, vec![1.0, 1.0, 0.0])];
+    for (kind, layers) in [(ModelKind::Proposed, 1), (ModelKind::BaselineA, 1), (ModelKind::BaselineB, 2)] {
+        for mask in [false, true] {
+            let model = model(kind, layers, DType::F64);
+            let set = TrainingSet::new(&seqs, model.config.position_scale, None).unwrap();
+            let batch = set.batch(&[0, 1], DType::F64, &Device::Cpu).unwrap();
+            let fwd = model.forward(&batch.inputs, &batch.anchors).unwrap();
+            let grads = model.loss(&fwd, &batch.targets, mask.then_some(&batch.mask)).unwrap().backward().unwrap();
+            for (name, var) in model.named_vars() {
+                let analytic: Vec<f64> = grads.get(var.as_tensor()).unwrap().flatten_all().unwrap().to_vec1().unwrap();
+                let original = var.as_tensor().copy().unwrap();
+                let values: Vec<f64> = original.flatten_all().unwrap().to_vec1().unwrap();
+                let h = 1e-6;
+                for i in (0..values.len()).step_by(values.len().div_ceil(6)) {
+                    let probe = |delta: f64| {
+                        let mut v = values.clone();
+                        v[i] += delta;
+                        var.set(&Tensor::from_vec(v, original.dims(), &Device::Cpu).unwrap()).unwrap();
+                        loss_value(&model, &batch, mask)
+                    };
+                    let numeric = (probe(h) - probe(-h)) / (2.0 * h);
+                    var.set(&original).unwrap();
+                    let tolerance = 1e-6 * (1.0 + numeric.abs().max(analytic[i].abs()));
+                    assert!(
+                        (numeric - analytic[i]).abs() < tolerance,
+                        "{kind:?} mask={mask} {name}[{i}]: numeric {numeric} analytic {}",
+                        analytic[i]
+                    );
+                }
+            }
+        }
+    }
+}
+
+#[test]
+fn candle_decoder_matches_the_plain_decoder() {
+    let model = model(ModelKind::Proposed, 1, DType::F64);
+    let mut rng = Rng::new(4);
+    let (b, t, n) = (2, 30, 3);
+    let gamma: Vec<f64> = (0..b * t * n).map(|_| if rng.uniform() < 0.2 { rng.uniform() } else { 0.0 }).collect();
+    let dp = model.decode_displacements(&Tensor::from_vec(gamma.clone(), (b, t, n), &Device::Cpu).unwrap()).unwrap();
+    let dp: Vec<Vec<Vec<f64>>> = dp.to_vec3().unwrap();
+    let plain = SynergyDecoder::new(synergies()).unwrap();
+    for i in 0..b {
+        let p = plain.decode(&gamma[i * t * n..(i + 1) * t * n], &[0.0, 0.0]);
+        let mut sum = [0.0, 0.0];
+        for s in 0..t {
+            sum = [sum[0] + dp[i][s][0], sum[1] + dp[i][s][1]];
+            assert!((sum[0] - p[2 * s]).abs() < 1e-12 && (sum[1] - p[2 * s + 1]).abs() < 1e-12, "batch {i} step {s}");
+        }
+    }
+}
+
+fn train_run(kind: ModelKind, epochs: usize, dir: &std::path::Path, resume: bool) -> TrainState {
+    let mut rng = Rng::new(2);
+    let seqs: Vec<Sequence> = (0..5).map(|i| sequence(&mut rng, 12 + i, vec![-1.0, 0.0, 1.0])).collect();
+    let config = TrainConfig { epochs, batch: 2, lr: 1e-2, seed: 9, mask_padding: false, checkpoint_every: 1 };
+    let (model, adam, state) = if resume {
+        let loaded = load_checkpoint(dir, DType::F32, &Device::Cpu).unwrap();
+        (loaded.model, Some(loaded.adam), loaded.state)
+    } else {
+        let syn = (kind == ModelKind::Proposed).then(synergies);
+        (
+            Model::new(tiny(kind, 1), syn, 11, DType::F32, &Device::Cpu).unwrap(),
+            None,
+            TrainState { epochs_done: 0, history: vec![] },
+        )
+    };
+    let set = TrainingSet::new(&seqs, model.config.position_scale, None).unwrap();
+    train(&model, adam, &set, None, &config, state, dir, &AtomicBool::new(false), |_| {}).unwrap()
+}
+
+struct TempDir(std::path::PathBuf);
+impl TempDir {
+    fn new(name: &str) -> Self {
+        let d = std::env::temp_dir().join(format!("tvsyn-policy-{name}-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&d);
+        std::fs::create_dir_all(&d).unwrap();
+        TempDir(d)
+    }
+}
+impl Drop for TempDir {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.0);
+    }
+}
+
+#[test]
+fn training_is_deterministic_and_resumes_exactly() {
+    for kind in [ModelKind::Proposed, ModelKind::BaselineA] {
+        let (a, b, c) = (TempDir::new("a"), TempDir::new("b"), TempDir::new("c"));
+        let straight = train_run(kind, 4, &a.0, false);
+        let again = train_run(kind, 4, &b.0, false);
+        let losses = |s: &TrainState| s.history.iter().map(|r| (r.epoch, r.step, r.loss)).collect::<Vec<_>>();
+        assert_eq!(losses(&straight), losses(&again), "{kind:?}: same seed, same losses");
+        train_run(kind, 2, &c.0, false);
+        let resumed = train_run(kind, 4, &c.0, true);
+        assert_eq!(losses(&straight), losses(&resumed), "{kind:?}: resumed run differs");
+        let pa = std::fs::read(a.0.join(CHECKPOINT_FILE)).unwrap();
+        let load = |d: &std::path::Path| load_checkpoint(d, DType::F32, &Device::Cpu).unwrap();
+        let (ma, mc) = (load(&a.0).model, load(&c.0).model);
+        for ((_, x), (_, y)) in ma.named_vars().iter().zip(mc.named_vars().iter()) {
+            let (x, y): (Vec<f32>, Vec<f32>) = (
+                x.as_tensor().flatten_all().unwrap().to_vec1().unwrap(),
+                y.as_tensor().flatten_all().unwrap().to_vec1().unwrap(),
+            );
+            assert_eq!(x, y);
+        }
+        assert!(!pa.is_empty());
+    }
+}
+
+#[test]
+fn each_model_overfits_one_demonstration() {
+    let mut rng = Rng::new(3);
+    let seq = vec![sequence(&mut rng, 40, vec![0.0, 1.0, -1.0])];
+    for (kind, layers, lr) in
+        [(ModelKind::Proposed, 1, 2e-2), (ModelKind::BaselineA, 1, 2e-2), (ModelKind::BaselineB, 2, 1e-2)]
+    {
+        // Four synergies that move the pen along +x, +y, -x and -y over 3 samples span
+        // every displacement with non-negative activities. The activity penalty is off:
+        // with it the loss cannot reach zero.
+        let config = ModelConfig { hidden: 24, n: 4, k: 3, alpha: 0.0, ..tiny(kind, layers) };
+        let cardinal: Vec<f64> = (0..4)
+            .flat_map(|i| (0..3).flat_map(move |_| (0..4).map(move |c| if c == i { 1.0 } else { 0.0 })))
+            .collect();
+        let syn = (kind == ModelKind::Proposed).then(|| Synergies::new(4, 3, 4, cardinal.clone()).unwrap());
+        let model = Model::new(config, syn, 1, DType::F32, &Device::Cpu).unwrap();
+        let set = TrainingSet::new(&seq, model.config.position_scale, None).unwrap();
+        let dir = TempDir::new("overfit");
+        let train_config =
+            TrainConfig { epochs: 400, batch: 1, lr, seed: 1, mask_padding: false, checkpoint_every: 1000 };
+        let state = train(
+            &model,
+            None,
+            &set,
+            None,
+            &train_config,
+            TrainState { epochs_done: 0, history: vec![] },
+            &dir.0,
+            &AtomicBool::new(false),
+            |_| {},
+        )
+        .unwrap();
+        let first = state.history[0].loss;
+        let last = state.history.last().unwrap().loss;
+        // Positions are in centimetres: the word is 10 cm long, so an rms error of 1 mm is 0.01.
+        assert!(last < 0.01 && last < first / 50.0, "{kind:?}: loss {first} -> {last}");
+    }
+}
+
+#[test]
+fn stepper_fed_its_own_commands_equals_the_rollout() {
+    for kind in [ModelKind::Proposed, ModelKind::BaselineB] {
+        let model = model(kind, 2, DType::F64);
+        let starts = [[0.01, 0.02], [-0.03, 0.0]];
+        let tasks = vec![vec![-1.0, 0.0, 1.0], vec![1.0, 1.0, 1.0]];
+        let batch = rollout(&model, &starts, &tasks, 25).unwrap();
+        for (i, trajectory) in batch.iter().enumerate() {
+            assert_eq!(trajectory.len(), 26);
+            assert_eq!(trajectory[0], starts[i]);
+            let mut stepper = Stepper::new(&model, starts[i], tasks[i].clone()).unwrap();
+            let mut p = starts[i];
+            for expected in &trajectory[1..] {
+                p = stepper.step(p).unwrap();
+                assert!((p[0] - expected[0]).abs() < 1e-12 && (p[1] - expected[1]).abs() < 1e-12);
+            }
+            assert_eq!(stepper.output().len(), model.config.output_size());
+        }
+    }
+}
+
+#[test]
+fn paper_sizes_have_the_expected_parameter_counts() {
+    // PyTorch's LSTM: 4H(I + H + 2) per layer; the proposed model adds h0 and c0.
+    let count = |kind, n| {
+        let syn = (kind == ModelKind::Proposed).then(|| Synergies::random(n, 25, 4, 1).unwrap());
+        Model::new(ModelConfig { k: 25, ..ModelConfig::paper(kind, n, 25) }, syn, 0, DType::F32, &Device::Cpu)
+            .unwrap()
+            .parameter_count()
+    };
+    assert_eq!(count(ModelKind::Proposed, 4), 4 * 256 * (5 + 256 + 2) + 2 * 256 + 256 * 4 + 4);
+    assert_eq!(count(ModelKind::BaselineA, 4), 4 * 256 * (5 + 256 + 2) + 256 * 2 + 2);
+    assert_eq!(count(ModelKind::BaselineB, 4), 4 * 256 * (5 + 256 + 2) + 2 * 4 * 256 * (256 + 256 + 2) + 256 * 2 + 2);
+}
+
+#[test]
+fn bad_input_is_refused() {
+    let wrong = Synergies::random(3, 4, 6, 1).unwrap();
+    let e =
+        Model::new(tiny(ModelKind::Proposed, 1), Some(wrong), 0, DType::F32, &Device::Cpu).err().unwrap().to_string();
+    assert!(e.contains("6 channels") && e.contains("expects"), "{e}");
+    assert!(Model::new(tiny(ModelKind::Proposed, 1), None, 0, DType::F32, &Device::Cpu).is_err());
+    assert!(TrainingSet::new(&[], 100.0, None).err().unwrap().to_string().contains("no sequences"));
+    let dir = TempDir::new("bad");
+    std::fs::write(dir.0.join(CHECKPOINT_FILE), b"garbage").unwrap();
+    let e = load_checkpoint(&dir.0, DType::F32, &Device::Cpu).err().unwrap().to_string();
+    assert!(e.contains("not a tvsyn checkpoint"), "{e}");
+    // A NaN in the data stops training with a clear error and writes nothing.
+    let mut rng = Rng::new(1);
+    let mut seq = sequence(&mut rng, 10, vec![0.0, 0.0, 0.0]);
+    seq.positions[3][0] = f64::NAN;
+    let model = model(ModelKind::BaselineA, 1, DType::F32);
+    let set = TrainingSet::new(&[seq], 100.0, None).unwrap();
+    let config = TrainConfig { epochs: 2, batch: 1, lr: 1e-3, seed: 0, mask_padding: false, checkpoint_every: 1 };
+    let out = TempDir::new("nan");
+    let e = train(
+        &model,
+        None,
+        &set,
+        None,
+        &config,
+        TrainState { epochs_done: 0, history: vec![] },
+        &out.0,
+        &AtomicBool::new(false),
+        |_| {},
+    )
+    .err()
+    .unwrap()
+    .to_string();
+    assert!(e.contains("NaN") && e.contains("last good checkpoint"), "{e}");
+    assert!(!out.0.join(CHECKPOINT_FILE).exists());
+}

@@ -1,0 +1,140 @@
+//! The training loop: shuffled mini-batches, a validation loss, checkpoints, resume.
+
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
+
+use serde::{Deserialize, Serialize};
+use tvsyn_rng::Rng;
+
+use crate::adam::Adam;
+use crate::checkpoint::{save_checkpoint, Checkpoint};
+use crate::{invalid, Error, Model, Result, TrainingSet};
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct TrainConfig {
+    pub epochs: usize,
+    pub batch: usize,
+    pub lr: f64,
+    pub seed: u64,
+    /// Leave the padding out of the loss (the paper does not).
+    pub mask_padding: bool,
+    /// Save a checkpoint every this many epochs (and at the end).
+    pub checkpoint_every: usize,
+}
+
+/// One epoch's figures, as written to the log.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct EpochRecord {
+    pub epoch: usize,
+    pub step: u64,
+    pub loss: f64,
+    pub validation_loss: Option<f64>,
+    pub seconds: f64,
+}
+
+/// Where a run stands: what a checkpoint restores.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct TrainState {
+    pub epochs_done: usize,
+    pub history: Vec<EpochRecord>,
+}
+
+/// The order of the sequences in `epoch`: a permutation drawn from (seed, epoch) alone,
+/// so that a resumed run shuffles as the uninterrupted one did.
+fn epoch_order(seed: u64, epoch: usize, count: usize) -> Vec<usize> {
+    let mut order: Vec<usize> = (0..count).collect();
+    Rng::new(seed).fork(epoch as u64).shuffle(&mut order);
+    order
+}
+
+fn mean_loss(model: &Model, set: &TrainingSet, batch: usize, mask: bool) -> Result<f64> {
+    let mut total = 0.0;
+    let indices: Vec<usize> = (0..set.len()).collect();
+    for chunk in indices.chunks(batch) {
+        let b = set.batch(chunk, model.dtype, &model.device)?;
+        let fwd = model.forward(&b.inputs, &b.anchors)?;
+        let loss = model.loss(&fwd, &b.targets, mask.then_some(&b.mask))?;
+        total += loss.to_dtype(candle_core::DType::F64)?.to_scalar::<f64>()? * chunk.len() as f64;
+    }
+    Ok(total / set.len() as f64)
+}
+
+/// Trains `model` on `train_set` (validating on `validation`, when given) from `state`,
+/// writing checkpoints into `out`. `on_epoch` sees every epoch; `stop` ends the run
+/// at the end of the current epoch with a checkpoint (Ctrl-C). A non-finite loss stops the run
+/// with an error and leaves the last good checkpoint in place.
+#[allow(clippy::too_many_arguments)]
+pub fn train(
+    model: &Model,
+    optimizer_state: Option<(u64, Vec<candle_core::Tensor>, Vec<candle_core::Tensor>)>,
+    train_set: &TrainingSet,
+    validation: Option<&TrainingSet>,
+    config: &TrainConfig,
+    mut state: TrainState,
+    out: &Path,
+    stop: &AtomicBool,
+    mut on_epoch: impl FnMut(&EpochRecord),
+) -> Result<TrainState> {
+    if train_set.is_empty() {
+        return Err(invalid("the training split is empty"));
+    }
+    if config.batch == 0 {
+        return Err(invalid("the batch size must be at least 1"));
+    }
+    let vars: Vec<&candle_core::Var> = model.named_vars().into_iter().map(|(_, v)| v).collect();
+    let mut adam = Adam::new(&vars, config.lr)?;
+    if let Some((step, m, v)) = optimizer_state {
+        adam.step = step;
+        adam.m = m;
+        adam.v = v;
+    }
+    let started = std::time::Instant::now();
+    let save = |adam: &Adam, state: &TrainState| -> Result<PathBuf> {
+        save_checkpoint(
+            out,
+            &Checkpoint { model, adam_step: adam.step, adam_m: &adam.m, adam_v: &adam.v, train: config, state },
+        )
+    };
+    for epoch in state.epochs_done..config.epochs {
+        let order = epoch_order(config.seed, epoch, train_set.len());
+        let mut total = 0.0;
+        for chunk in order.chunks(config.batch) {
+            let b = train_set.batch(chunk, model.dtype, &model.device)?;
+            let fwd = model.forward(&b.inputs, &b.anchors)?;
+            let loss = model.loss(&fwd, &b.targets, config.mask_padding.then_some(&b.mask))?;
+            let value = loss.to_dtype(candle_core::DType::F64)?.to_scalar::<f64>()?;
+            if !value.is_finite() {
+                return Err(Error::Invalid(format!(
+                    "the loss became {value} at epoch {} (step {}); the last good checkpoint in {} is kept",
+                    epoch + 1,
+                    adam.step + 1,
+                    out.display()
+                )));
+            }
+            adam.step(&vars, &loss)?;
+            total += value * chunk.len() as f64;
+        }
+        let validation_loss = match validation {
+            Some(v) if !v.is_empty() => Some(mean_loss(model, v, config.batch, config.mask_padding)?),
+            _ => None,
+        };
+        let record = EpochRecord {
+            epoch: epoch + 1,
+            step: adam.step,
+            loss: total / train_set.len() as f64,
+            validation_loss,
+            seconds: started.elapsed().as_secs_f64(),
+        };
+        on_epoch(&record);
+        state.history.push(record);
+        state.epochs_done = epoch + 1;
+        let last = state.epochs_done == config.epochs;
+        if last || stop.load(Ordering::SeqCst) || state.epochs_done % config.checkpoint_every.max(1) == 0 {
+            save(&adam, &state)?;
+        }
+        if stop.load(Ordering::SeqCst) {
+            break;
+        }
+    }
+    Ok(state)
+}
