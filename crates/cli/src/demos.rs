@@ -120,7 +120,7 @@ pub fn run(command: DemosCommand) -> Result<()> {
             let corpus = demos.load()?;
             let title =
                 format!("{} ({} demonstrations; blue learned, orange unlearned)", demos.path.display(), corpus.len());
-            let (png, svg) = figures::save(&CorpusFigure { corpus: &corpus, title }, &out)?;
+            let (png, svg) = figures::save(&CorpusFigure { corpus: &corpus, background: None, title }, &out)?;
             println!("wrote {} and {}", png.display(), svg.display());
             Ok(())
         }

@@ -90,6 +90,8 @@ pub fn equal_aspect((x0, x1, y0, y1): (f64, f64, f64, f64), pixels: (u32, u32)) 
 /// start, learned and unlearned in two colours, all panels at one scale.
 pub struct CorpusFigure<'a> {
     pub corpus: &'a Corpus,
+    /// Drawn first, in grey, under the corpus (demonstrations under generated words).
+    pub background: Option<&'a Corpus>,
     pub title: String,
 }
 
@@ -111,8 +113,10 @@ impl Figure for CorpusFigure<'_> {
         let patterns: Vec<Pattern> = self.corpus.patterns();
         let rows = patterns.len().div_ceil(COLUMNS);
         let all: Vec<Vec<(f64, f64)>> = self.corpus.demos().iter().map(relative_cm).collect();
+        let under: Vec<(&Demonstration, Vec<(f64, f64)>)> =
+            self.background.map_or(Vec::new(), |b| b.demos().iter().map(|d| (d, relative_cm(d))).collect());
         let (mut x0, mut x1, mut y0, mut y1) = (f64::INFINITY, f64::NEG_INFINITY, f64::INFINITY, f64::NEG_INFINITY);
-        for (x, y) in all.iter().flatten() {
+        for (x, y) in all.iter().flatten().chain(under.iter().flat_map(|(_, p)| p)) {
             (x0, x1, y0, y1) = (x0.min(*x), x1.max(*x), y0.min(*y), y1.max(*y));
         }
         let (x0, x1, y0, y1) = equal_aspect(
@@ -392,6 +396,43 @@ impl Figure for SweepFigure<'_> {
                 )))
                 .map_err(plot_error)?;
         }
+        Ok(())
+    }
+}
+
+/// Training and validation loss against epoch, log scale.
+pub struct LossFigure<'a> {
+    pub history: &'a [tvsyn_policy::EpochRecord],
+}
+
+impl Figure for LossFigure<'_> {
+    fn size(&self) -> (u32, u32) {
+        (900, 500)
+    }
+
+    fn draw<DB: DrawingBackend>(&self, root: &DrawingArea<DB, Shift>) -> Result<()> {
+        let losses = self.history.iter().flat_map(|r| std::iter::once(r.loss).chain(r.validation_loss));
+        let (lo, hi) = losses.fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), v| (a.min(v), b.max(v)));
+        let (lo, hi) = if lo.is_finite() && lo > 0.0 { (lo * 0.8, hi * 1.25) } else { (1e-6, 1.0) };
+        let epochs = self.history.last().map_or(1, |r| r.epoch).max(1) as f64;
+        let mut chart = ChartBuilder::on(root)
+            .caption("loss: training (blue), validation on the unlearned demonstrations (orange)", ("sans-serif", 18))
+            .margin(12)
+            .x_label_area_size(40)
+            .y_label_area_size(70)
+            .build_cartesian_2d(0.0..epochs, (lo..hi).log_scale())
+            .map_err(plot_error)?;
+        chart
+            .configure_mesh()
+            .x_desc("epoch")
+            .y_desc("loss")
+            .label_style(("sans-serif", 12))
+            .draw()
+            .map_err(plot_error)?;
+        let train = self.history.iter().map(|r| (r.epoch as f64, r.loss));
+        chart.draw_series(LineSeries::new(train, LEARNED.stroke_width(2))).map_err(plot_error)?;
+        let validation = self.history.iter().filter_map(|r| r.validation_loss.map(|v| (r.epoch as f64, v)));
+        chart.draw_series(LineSeries::new(validation, UNLEARNED.stroke_width(2))).map_err(plot_error)?;
         Ok(())
     }
 }

@@ -7,6 +7,7 @@
 
 pub mod demos;
 pub mod figures;
+pub mod policy;
 pub mod synergy;
 pub mod synergy_files;
 
@@ -32,6 +33,12 @@ pub enum Command {
     /// Time-varying synergies: extract, encode, sweep (N, K), compare algorithms, plot.
     #[command(subcommand)]
     Synergy(synergy::SynergyCommand),
+    /// Train the proposed policy or a baseline on the learned demonstrations (checkpoints,
+    /// log, --resume, Ctrl-C saves).
+    Train(policy::TrainArgs),
+    /// Roll a trained policy out from every demonstration's start point, score it by the
+    /// success rule and draw it over the demonstrations.
+    Generate(policy::GenerateArgs),
 }
 
 /// Parses `args` (the first one is the program name) and runs the command.
@@ -44,5 +51,7 @@ where
     match cli.command {
         Command::Demos(c) => demos::run(c),
         Command::Synergy(c) => synergy::run(c),
+        Command::Train(a) => policy::run_train(a),
+        Command::Generate(a) => policy::run_generate(a),
     }
 }

@@ -87,18 +87,21 @@ impl LstmLayer {
         ))?)
     }
 
-    /// The whole sequence from the initial state: (B, T, I) -> (B, T, H).
-    pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
-        let (b, t, _) = x.dims3()?;
-        let proj = self.project(x)?;
-        let (mut h, mut c) = self.initial_state(b, x.dtype(), x.device())?;
-        let mut outputs = Vec::with_capacity(t);
-        for step in 0..t {
-            let xp = proj.narrow(1, step, 1)?.squeeze(1)?;
-            (h, c) = self.step(&xp, &h, &c)?;
+    /// The whole sequence from the initial state, one (B, I) input per step, one (B, H)
+    /// output per step. Each step projects its own input: slicing one projection of all
+    /// steps would make candle's backward build a zero-filled gradient of the whole
+    /// projection for every step (a gigabyte per training step at the paper's sizes).
+    pub fn forward(&self, inputs: &[Tensor]) -> Result<Vec<Tensor>> {
+        let b = inputs.first().map_or(0, |x| x.dims()[0]);
+        let (dtype, device) = (self.w_ih.as_tensor().dtype(), self.w_ih.as_tensor().device().clone());
+        let (mut h, mut c) = self.initial_state(b, dtype, &device)?;
+        let mut outputs = Vec::with_capacity(inputs.len());
+        for x in inputs {
+            let proj = x.matmul(self.w_ih.as_tensor())?.broadcast_add(self.b_ih.as_tensor())?;
+            (h, c) = self.step(&proj, &h, &c)?;
             outputs.push(h.clone());
         }
-        Ok(Tensor::stack(&outputs, 1)?)
+        Ok(outputs)
     }
 
     pub fn vars(&self) -> Vec<(&'static str, &Var)> {

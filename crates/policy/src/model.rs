@@ -209,11 +209,13 @@ impl Model {
     /// Teacher-forced forward: `inputs` (B, T, I) in model units, `p0` (B, M) the
     /// positions the predictions are anchored at.
     pub fn forward(&self, inputs: &Tensor, p0: &Tensor) -> Result<Forward> {
-        let mut features = inputs.clone();
+        let steps = inputs.dims3()?.1;
+        let mut features: Vec<Tensor> =
+            (0..steps).map(|t| inputs.narrow(1, t, 1)?.squeeze(1)).collect::<candle_core::Result<_>>()?;
         for layer in &self.layers {
             features = layer.forward(&features)?;
         }
-        let output = self.head(&features)?;
+        let output = self.head(&Tensor::stack(&features, 1)?)?;
         let dp = match self.config.kind {
             ModelKind::Proposed => self.decode_displacements(&output)?,
             _ => output.clone(),

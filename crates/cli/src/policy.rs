@@ -1,0 +1,323 @@
+//! `tvsyn train` and `tvsyn generate`.
+
+use std::io::Write as _;
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+
+use anyhow::{bail, Context, Result};
+use candle_core::{DType, Device};
+use clap::{Args, ValueEnum};
+use indicatif::{ProgressBar, ProgressStyle};
+use tvsyn_demos::files::{csv, mcap_corpus};
+use tvsyn_demos::similarity::{is_success, rank, TopTwoRule};
+use tvsyn_demos::{Corpus, Demonstration, Pattern, Split};
+use tvsyn_policy::{
+    load_checkpoint, rollout, train, EpochRecord, Model, ModelConfig, ModelKind, Sequence, TrainConfig, TrainState,
+    TrainingSet, CHECKPOINT_FILE,
+};
+
+use crate::demos::DemosArg;
+use crate::figures::{self, CorpusFigure, LossFigure};
+use crate::synergy_files;
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+pub enum ModelArg {
+    /// LSTM emitting synergy activities, decoded by fixed synergies (needs --synergies).
+    Proposed,
+    /// 1 x 256 LSTM emitting displacements.
+    BaselineA,
+    /// 3 x 256 LSTM emitting displacements.
+    BaselineB,
+}
+
+impl ModelArg {
+    fn kind(self) -> ModelKind {
+        match self {
+            ModelArg::Proposed => ModelKind::Proposed,
+            ModelArg::BaselineA => ModelKind::BaselineA,
+            ModelArg::BaselineB => ModelKind::BaselineB,
+        }
+    }
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+pub enum Profile {
+    /// The paper's Table 2: 100 000 epochs, batch 4, Adam at 5e-5 (proposed), 1e-4 (A), 1e-3 (B).
+    Paper,
+}
+
+#[derive(Args, Debug)]
+pub struct TrainArgs {
+    #[arg(long, value_enum)]
+    pub model: ModelArg,
+    #[command(flatten)]
+    pub demos: DemosArg,
+    /// Synergy file from `tvsyn synergy extract` (the proposed model).
+    #[arg(long)]
+    pub synergies: Option<PathBuf>,
+    #[arg(long, value_enum, default_value_t = Profile::Paper)]
+    pub profile: Profile,
+    /// Override the profile's epochs.
+    #[arg(long)]
+    pub epochs: Option<usize>,
+    /// Override the profile's learning rate.
+    #[arg(long)]
+    pub lr: Option<f64>,
+    #[arg(long)]
+    pub batch: Option<usize>,
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Override the LSTM layers and units (the paper: 1 x 256, baseline-B 3 x 256).
+    #[arg(long)]
+    pub layers: Option<usize>,
+    #[arg(long)]
+    pub hidden: Option<usize>,
+    /// softplus offset and activity penalty of the proposed model.
+    #[arg(long, default_value_t = -6.0, allow_hyphen_values = true)]
+    pub offset: f64,
+    #[arg(long, default_value_t = 0.1)]
+    pub alpha: f64,
+    /// Leave the padding of short sequences out of the loss.
+    #[arg(long)]
+    pub mask_padding: bool,
+    #[arg(long, default_value_t = 100)]
+    pub checkpoint_every: usize,
+    /// Output folder: checkpoint.safetensors, log.csv, loss.png.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Continue the run in --out (exactly: same losses as if never stopped).
+    #[arg(long)]
+    pub resume: bool,
+}
+
+/// The policy's view of demonstrations: positions and task signal.
+pub fn sequences(demos: &[&Demonstration]) -> Vec<Sequence> {
+    demos.iter().map(|d| Sequence { positions: d.positions.clone(), task: d.task_signal() }).collect()
+}
+
+fn write_log(path: &Path, history: &[EpochRecord]) -> Result<()> {
+    let mut text = String::from("epoch,step,loss,validation_loss,seconds\n");
+    for r in history {
+        text += &format!(
+            "{},{},{},{},{}\n",
+            r.epoch,
+            r.step,
+            r.loss,
+            r.validation_loss.map_or(String::new(), |v| v.to_string()),
+            r.seconds
+        );
+    }
+    tvsyn_demos::files::atomic::write_bytes(path, text.as_bytes())?;
+    Ok(())
+}
+
+pub fn run_train(args: TrainArgs) -> Result<()> {
+    let corpus = args.demos.load()?;
+    let learned: Vec<&Demonstration> = corpus.with_split(Split::Learned).collect();
+    let unlearned: Vec<&Demonstration> = corpus.with_split(Split::Unlearned).collect();
+    if learned.is_empty() {
+        bail!("{} has no learned demonstrations: the training split is empty", args.demos.path.display());
+    }
+    let device = Device::Cpu;
+    let checkpoint = args.out.join(CHECKPOINT_FILE);
+    let (model, adam, state, train_config) = if args.resume {
+        let loaded = load_checkpoint(&args.out, DType::F32, &device)
+            .with_context(|| format!("resuming from {}", args.out.display()))?;
+        if loaded.model.config.kind != args.model.kind() {
+            bail!("{} holds a {:?} model, not {:?}", checkpoint.display(), loaded.model.config.kind, args.model.kind());
+        }
+        let mut config = loaded.train;
+        if let Some(e) = args.epochs {
+            config.epochs = e;
+        }
+        (loaded.model, Some(loaded.adam), loaded.state, config)
+    } else {
+        if checkpoint.exists() {
+            bail!("{} already holds a run; pass --resume to continue it or choose another --out", args.out.display());
+        }
+        let kind = args.model.kind();
+        let synergies = match (kind, &args.synergies) {
+            (ModelKind::Proposed, None) => {
+                bail!("the proposed model needs --synergies FILE (from `tvsyn synergy extract`)")
+            }
+            (ModelKind::Proposed, Some(path)) => Some(synergy_files::read_synergies(path)?.0),
+            (_, _) => None,
+        };
+        let (n, k) = synergies.as_ref().map_or((0, 0), |s| (s.n(), s.k()));
+        let mut config = ModelConfig::paper(kind, n, k);
+        config.layers = args.layers.unwrap_or(config.layers);
+        config.hidden = args.hidden.unwrap_or(config.hidden);
+        if kind == ModelKind::Proposed {
+            config.offset = args.offset;
+            config.alpha = args.alpha;
+        }
+        let model = Model::new(config, synergies, args.seed, DType::F32, &device)?;
+        let lr = match kind {
+            ModelKind::Proposed => 5e-5,
+            ModelKind::BaselineA => 1e-4,
+            ModelKind::BaselineB => 1e-3,
+        };
+        let train_config = TrainConfig {
+            epochs: args.epochs.unwrap_or(100_000),
+            batch: args.batch.unwrap_or(4),
+            lr: args.lr.unwrap_or(lr),
+            seed: args.seed,
+            mask_padding: args.mask_padding,
+            checkpoint_every: args.checkpoint_every,
+        };
+        (model, None, TrainState { epochs_done: 0, history: Vec::new() }, train_config)
+    };
+    let train_set = TrainingSet::new(&sequences(&learned), model.config.position_scale, None)?;
+    let validation = if unlearned.is_empty() {
+        None
+    } else {
+        Some(TrainingSet::new(&sequences(&unlearned), model.config.position_scale, None)?)
+    };
+    println!(
+        "{:?} model, {} x {} LSTM, {} parameters; {} training sequences of {} steps, {} validation; {} epochs of batch {} at lr {}",
+        model.config.kind,
+        model.config.layers,
+        model.config.hidden,
+        model.parameter_count(),
+        train_set.len(),
+        train_set.steps,
+        validation.as_ref().map_or(0, |v| v.len()),
+        train_config.epochs,
+        train_config.batch,
+        train_config.lr
+    );
+    std::fs::create_dir_all(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
+    let log = args.out.join("log.csv");
+    write_log(&log, &state.history)?;
+    let stop = Arc::new(AtomicBool::new(false));
+    {
+        let stop = stop.clone();
+        // A second Ctrl-C while saving still ends the process.
+        let _ = ctrlc::set_handler(move || {
+            if stop.swap(true, Ordering::SeqCst) {
+                std::process::exit(130);
+            }
+        });
+    }
+    let bar = ProgressBar::new(train_config.epochs as u64);
+    bar.set_style(
+        ProgressStyle::with_template("{bar:30} epoch {pos}/{len} {msg} [{elapsed}<{eta}]").expect("valid template"),
+    );
+    bar.set_position(state.epochs_done as u64);
+    let steps_per_epoch = train_set.len().div_ceil(train_config.batch);
+    let started = std::time::Instant::now();
+    let first_epoch = state.epochs_done;
+    let mut log_file =
+        std::fs::OpenOptions::new().append(true).open(&log).with_context(|| format!("opening {}", log.display()))?;
+    let result = train(&model, adam, &train_set, validation.as_ref(), &train_config, state, &args.out, &stop, |r| {
+        let done = (r.epoch - first_epoch) as f64;
+        let rate = done * steps_per_epoch as f64 / started.elapsed().as_secs_f64();
+        let val = r.validation_loss.map_or("-".into(), |v| format!("{v:.4e}"));
+        bar.set_message(format!("loss {:.4e} validation {val} {rate:.1} steps/s", r.loss));
+        bar.set_position(r.epoch as u64);
+        let _ = writeln!(
+            log_file,
+            "{},{},{},{},{}",
+            r.epoch,
+            r.step,
+            r.loss,
+            r.validation_loss.map_or(String::new(), |v| v.to_string()),
+            r.seconds
+        );
+    });
+    bar.finish_and_clear();
+    let state = result.with_context(|| format!("training into {}", args.out.display()))?;
+    let seconds = started.elapsed().as_secs_f64();
+    let steps = (state.epochs_done - first_epoch) * steps_per_epoch;
+    if stop.load(Ordering::SeqCst) {
+        println!("stopped at epoch {}; checkpoint saved; continue with --resume", state.epochs_done);
+    }
+    if let Some(last) = state.history.last() {
+        println!(
+            "epoch {}: loss {:.4e}, validation {}; {:.1} ms per step; wrote {}",
+            last.epoch,
+            last.loss,
+            last.validation_loss.map_or("-".into(), |v| format!("{v:.4e}")),
+            if steps > 0 { 1000.0 * seconds / steps as f64 } else { 0.0 },
+            checkpoint.display()
+        );
+    }
+    let (png, _) = figures::save(&LossFigure { history: &state.history }, &args.out.join("loss.png"))?;
+    println!("wrote {} and {}", log.display(), png.display());
+    Ok(())
+}
+
+#[derive(Args, Debug)]
+pub struct GenerateArgs {
+    #[arg(long)]
+    pub checkpoint: PathBuf,
+    #[command(flatten)]
+    pub demos: DemosArg,
+    /// Output folder: trajectories.mcap, csv/, generated.png/svg.
+    #[arg(long)]
+    pub out: PathBuf,
+}
+
+/// Success of each generated trajectory by the paper's rule, both readings.
+pub fn success(generated: &Corpus, demos: &Corpus) -> Vec<(bool, bool)> {
+    let refs: Vec<&[[f64; 2]]> = demos.demos().iter().map(|d| d.positions.as_slice()).collect();
+    let patterns: Vec<&Pattern> = demos.demos().iter().map(|d| &d.pattern).collect();
+    generated
+        .demos()
+        .iter()
+        .map(|g| {
+            let ranking = rank(&g.positions, &refs, None);
+            (
+                is_success(&g.pattern, &ranking, &patterns, TopTwoRule::AtLeastOne),
+                is_success(&g.pattern, &ranking, &patterns, TopTwoRule::Both),
+            )
+        })
+        .collect()
+}
+
+pub fn run_generate(args: GenerateArgs) -> Result<()> {
+    let loaded = load_checkpoint(&args.checkpoint, DType::F32, &Device::Cpu)?;
+    let corpus = args.demos.load()?;
+    let steps = corpus.max_len() - 1;
+    let starts: Vec<[f64; 2]> = corpus.demos().iter().map(|d| d.positions[0]).collect();
+    let tasks: Vec<Vec<f64>> = corpus.demos().iter().map(|d| d.task_signal()).collect();
+    let started = std::time::Instant::now();
+    let trajectories = rollout(&loaded.model, &starts, &tasks, steps)?;
+    let seconds = started.elapsed().as_secs_f64();
+    let generated = Corpus::new(
+        corpus
+            .demos()
+            .iter()
+            .zip(trajectories)
+            .map(|(d, positions)| Demonstration { positions, provenance: None, ..d.clone() })
+            .collect(),
+    )?;
+    mcap_corpus::write_corpus(&generated, &args.out.join("trajectories.mcap"))?;
+    csv::write_corpus(&generated, &args.out.join("csv"))?;
+    let results = success(&generated, &corpus);
+    let rate = |split: Option<Split>, both: bool| {
+        let picked: Vec<bool> = generated
+            .demos()
+            .iter()
+            .zip(&results)
+            .filter(|(d, _)| split.is_none_or(|s| d.split == s))
+            .map(|(_, r)| if both { r.1 } else { r.0 })
+            .collect();
+        (100.0 * picked.iter().filter(|&&b| b).count() as f64 / picked.len().max(1) as f64, picked.len())
+    };
+    println!("{} trajectories of {steps} steps in {seconds:.2} s", generated.len());
+    for (name, both) in [("at least one of the top two", false), ("both of the top two", true)] {
+        let (l, nl) = rate(Some(Split::Learned), both);
+        let (u, nu) = rate(Some(Split::Unlearned), both);
+        let (t, nt) = rate(None, both);
+        println!("success ({name}): learned {l:.1} % of {nl}, unlearned {u:.1} % of {nu}, total {t:.1} % of {nt}");
+    }
+    let title = format!("generated from {} (colour) over the demonstrations (grey)", args.checkpoint.display());
+    let (png, svg) = figures::save(
+        &CorpusFigure { corpus: &generated, background: Some(&corpus), title },
+        &args.out.join("generated.png"),
+    )?;
+    println!("wrote {}/trajectories.mcap, csv/, {} and {}", args.out.display(), png.display(), svg.display());
+    Ok(())
+}

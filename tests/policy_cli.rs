@@ -1,0 +1,96 @@
+//! `tvsyn train` and `tvsyn generate` end to end, at a tiny size, on the committed corpus.
+
+use tvsyn_e2e::{root, tvsyn, tvsyn_error, TempDir};
+
+fn corpus() -> String {
+    root().join("datasets/jqk-synthetic").display().to_string()
+}
+
+fn log_lines(dir: &str) -> Vec<String> {
+    std::fs::read_to_string(format!("{dir}/log.csv")).unwrap().lines().skip(1).map(str::to_string).collect()
+}
+
+#[test]
+fn train_resume_and_generate() {
+    let dir = TempDir::new("policy-cli");
+    let synergies = dir.join("n3k10.safetensors");
+    tvsyn(&[
+        "synergy",
+        "extract",
+        "--demos",
+        &corpus(),
+        "--n",
+        "3",
+        "--k",
+        "10",
+        "--max-iterations",
+        "20",
+        "--out",
+        &synergies,
+    ])
+    .unwrap();
+    let straight = dir.join("straight");
+    let args = |out: &str, epochs: &str, resume: bool| -> Vec<String> {
+        let mut a: Vec<String> = ["train", "--model", "proposed", "--demos", &corpus(), "--synergies", &synergies]
+            .iter()
+            .chain(&["--epochs", epochs, "--out", out, "--hidden", "8", "--lr", "0.01", "--seed", "4"])
+            .map(|s| s.to_string())
+            .collect();
+        if resume {
+            a.push("--resume".into());
+        }
+        a
+    };
+    let run = |a: Vec<String>| tvsyn(&a.iter().map(String::as_str).collect::<Vec<_>>());
+    run(args(&straight, "2", false)).unwrap();
+    let resumed = dir.join("resumed");
+    run(args(&resumed, "1", false)).unwrap();
+    run(args(&resumed, "2", true)).unwrap();
+    assert_eq!(log_lines(&straight).len(), 2);
+    // Same losses (the log's seconds column differs).
+    let losses =
+        |d: &str| log_lines(d).iter().map(|l| l.split(',').take(4).collect::<Vec<_>>().join(",")).collect::<Vec<_>>();
+    assert_eq!(losses(&straight), losses(&resumed));
+    assert!(std::path::Path::new(&format!("{straight}/loss.png")).exists());
+
+    let e = format!("{:#}", run(args(&straight, "2", false)).unwrap_err());
+    assert!(e.contains("already holds a run") && e.contains("--resume"), "{e}");
+
+    let generated = dir.join("generated");
+    tvsyn(&["generate", "--checkpoint", &straight, "--demos", &corpus(), "--out", &generated]).unwrap();
+    let trajectories =
+        tvsyn_demos::files::load(std::path::Path::new(&format!("{generated}/trajectories.mcap"))).unwrap();
+    assert_eq!(trajectories.len(), 81);
+    let longest = tvsyn_demos::files::load(std::path::Path::new(&corpus())).unwrap().max_len();
+    assert!(trajectories.demos().iter().all(|t| t.len() == longest));
+    assert!(std::path::Path::new(&format!("{generated}/generated.png")).exists());
+}
+
+#[test]
+fn bad_policy_input_is_refused() {
+    let dir = TempDir::new("policy-bad");
+    let e = tvsyn_error(&["train", "--model", "proposed", "--demos", &corpus(), "--out", &dir.join("x")]);
+    assert!(e.contains("needs --synergies"), "{e}");
+    std::fs::create_dir_all(dir.path().join("broken")).unwrap();
+    std::fs::write(dir.path().join("broken/checkpoint.safetensors"), b"\x08\x00\x00\x00\x00\x00\x00\x00{}").unwrap();
+    let e =
+        tvsyn_error(&["generate", "--checkpoint", &dir.join("broken"), "--demos", &corpus(), "--out", &dir.join("g")]);
+    assert!(e.contains("not a tvsyn checkpoint"), "{e}");
+    let e = tvsyn_error(&[
+        "train",
+        "--model",
+        "baseline-a",
+        "--demos",
+        &corpus(),
+        "--out",
+        &dir.join("broken"),
+        "--resume",
+    ]);
+    assert!(e.contains("resuming") && e.contains("not a tvsyn checkpoint"), "{e}");
+    // A checkpoint of another model kind is refused on resume.
+    let a = dir.join("a");
+    tvsyn(&["train", "--model", "baseline-a", "--demos", &corpus(), "--hidden", "4", "--epochs", "1", "--out", &a])
+        .unwrap();
+    let e = tvsyn_error(&["train", "--model", "baseline-b", "--demos", &corpus(), "--out", &a, "--resume"]);
+    assert!(e.contains("BaselineA") && e.contains("not BaselineB"), "{e}");
+}
