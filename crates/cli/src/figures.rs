@@ -145,6 +145,10 @@ impl Figure for CorpusFigure<'_> {
                 .label_style(("sans-serif", 10))
                 .draw()
                 .map_err(plot_error)?;
+            for (_, points) in under.iter().filter(|(d, _)| &d.pattern == pattern) {
+                let grey = RGBColor(180, 180, 180);
+                chart.draw_series(LineSeries::new(points.iter().copied(), grey.stroke_width(1))).map_err(plot_error)?;
+            }
             for (_, points) in demos {
                 chart
                     .draw_series(LineSeries::new(points.iter().copied(), colour.stroke_width(1)))

@@ -9,6 +9,7 @@ use clap::{Args, Subcommand, ValueEnum};
 use indicatif::{ProgressBar, ProgressStyle};
 use serde::Serialize;
 use tvsyn_demos::preprocess::{synergy_input, DisplacementFilter};
+use tvsyn_demos::stats::MeanSd;
 use tvsyn_demos::{Corpus, Demonstration, Split};
 use tvsyn_synergy::{
     encode, extract, r2, Encoding, ExtractionConfig, OnsetRange, R2Definition, Signals, Synergies, SynergyUpdate,
@@ -204,21 +205,6 @@ pub fn signals_of(demos: &[&Demonstration], filter: DisplacementFilter) -> Resul
 }
 
 #[derive(Clone, Debug, Serialize)]
-pub struct MeanSd {
-    pub mean: f64,
-    pub sd: f64,
-}
-
-impl MeanSd {
-    /// Mean and population sd (numpy's default, which the paper's table used).
-    pub fn of(values: &[f64]) -> MeanSd {
-        let n = values.len() as f64;
-        let mean = values.iter().sum::<f64>() / n;
-        MeanSd { mean, sd: (values.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / n).sqrt() }
-    }
-}
-
-#[derive(Clone, Debug, Serialize)]
 pub struct PatternR2 {
     pub pattern: String,
     pub split: Split,
@@ -264,9 +250,9 @@ pub fn table3(corpus: &Corpus, signals: &Signals, encodings: &[Encoding], synerg
             .map(|p| if paper { p.r2_paper } else { p.r2_grand_mean })
             .collect();
         if v.is_empty() {
-            MeanSd { mean: f64::NAN, sd: f64::NAN }
+            MeanSd { mean: f64::NAN, sd: f64::NAN, min: f64::NAN, max: f64::NAN }
         } else {
-            MeanSd::of(&v)
+            MeanSd::of_population(&v)
         }
     };
     Table3 {
@@ -507,7 +493,7 @@ fn sweep(
                 held_out.push(pooled_r2(&corpus, &fit, Split::Unlearned));
                 bar.inc(1);
             }
-            let (l, h) = (MeanSd::of(&learned), MeanSd::of(&held_out));
+            let (l, h) = (MeanSd::of_population(&learned), MeanSd::of_population(&held_out));
             cells.push(SweepCell {
                 n,
                 k,

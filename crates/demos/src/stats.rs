@@ -17,10 +17,17 @@ pub struct MeanSd {
 impl MeanSd {
     /// Sample statistics (sd with n - 1); `values` must not be empty.
     pub fn of(values: &[f64]) -> MeanSd {
-        let n = values.len() as f64;
-        let mean = values.iter().sum::<f64>() / n;
-        let var =
-            if values.len() > 1 { values.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / (n - 1.0) } else { 0.0 };
+        Self::with_divisor(values, values.len().saturating_sub(1).max(1) as f64)
+    }
+
+    /// Population statistics (sd with n: numpy's default, which the paper's tables used).
+    pub fn of_population(values: &[f64]) -> MeanSd {
+        Self::with_divisor(values, values.len() as f64)
+    }
+
+    fn with_divisor(values: &[f64], divisor: f64) -> MeanSd {
+        let mean = values.iter().sum::<f64>() / values.len() as f64;
+        let var = values.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / divisor;
         MeanSd {
             mean,
             sd: var.sqrt(),

@@ -276,3 +276,32 @@ fn bad_input_is_refused() {
     assert!(e.contains("NaN") && e.contains("last good checkpoint"), "{e}");
     assert!(!out.0.join(CHECKPOINT_FILE).exists());
 }
+
+#[test]
+fn a_stop_request_ends_the_run_with_a_checkpoint_after_the_epoch() {
+    let mut rng = Rng::new(5);
+    let seqs: Vec<Sequence> = (0..3).map(|_| sequence(&mut rng, 10, vec![0.0, 0.0, 0.0])).collect();
+    let model = model(ModelKind::BaselineA, 1, DType::F32);
+    let set = TrainingSet::new(&seqs, 100.0, None).unwrap();
+    let config = TrainConfig { epochs: 50, batch: 2, lr: 1e-3, seed: 0, mask_padding: true, checkpoint_every: 1000 };
+    let dir = TempDir::new("stop");
+    let state = train(
+        &model,
+        None,
+        &set,
+        None,
+        &config,
+        TrainState { epochs_done: 0, history: vec![] },
+        &dir.0,
+        &AtomicBool::new(true),
+        |_| {},
+    )
+    .unwrap();
+    assert_eq!(state.epochs_done, 1);
+    let loaded = load_checkpoint(&dir.0, DType::F32, &Device::Cpu).unwrap();
+    assert_eq!(loaded.state.epochs_done, 1);
+    assert_eq!(loaded.adam.0, 2, "two steps of batch 2 over three sequences");
+    let config: serde_json::Value = serde_json::from_slice(&std::fs::read(dir.0.join("config.json")).unwrap()).unwrap();
+    assert_eq!(config["model"]["kind"], "baseline-a");
+    assert_eq!(config["epochs_done"], 1);
+}

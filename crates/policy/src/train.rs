@@ -129,7 +129,7 @@ pub fn train(
         state.history.push(record);
         state.epochs_done = epoch + 1;
         let last = state.epochs_done == config.epochs;
-        if last || stop.load(Ordering::SeqCst) || state.epochs_done % config.checkpoint_every.max(1) == 0 {
+        if last || stop.load(Ordering::SeqCst) || state.epochs_done.is_multiple_of(config.checkpoint_every.max(1)) {
             save(&adam, &state)?;
         }
         if stop.load(Ordering::SeqCst) {
