@@ -10,6 +10,7 @@
 mod adam;
 mod checkpoint;
 mod data;
+mod fused;
 mod generate;
 mod lstm;
 mod model;

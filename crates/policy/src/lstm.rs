@@ -5,6 +5,8 @@
 use candle_core::{DType, Device, Tensor, Var};
 use tvsyn_rng::Rng;
 
+use crate::fused::Recurrence;
+
 use crate::Result;
 
 /// One layer's parameters: w_ih (I x 4H), w_hh (H x 4H), b_ih and b_hh (4H), and the
@@ -87,11 +89,25 @@ impl LstmLayer {
         ))?)
     }
 
-    /// The whole sequence from the initial state, one (B, I) input per step, one (B, H)
-    /// output per step. Each step projects its own input: slicing one projection of all
+    /// The whole sequence, (B, T, I) -> (B, T, H): the input projections of all steps in
+    /// one matmul, the recurrence in one op with its own backward ([`Recurrence`]).
+    pub fn forward_sequence(&self, x: &Tensor) -> Result<Tensor> {
+        let (b, t, i) = x.dims3()?;
+        let time_major = x.transpose(0, 1)?.contiguous()?.reshape((t * b, i))?;
+        let bias = (self.b_ih.as_tensor() + self.b_hh.as_tensor())?;
+        let p = time_major.matmul(self.w_ih.as_tensor())?.broadcast_add(&bias)?.reshape((t, b, 4 * self.hidden))?;
+        let (h0, c0) = self.initial_state(b, x.dtype(), x.device())?;
+        let init = Tensor::stack(&[h0, c0], 0)?;
+        let hs = p.contiguous()?.apply_op3(self.w_hh.as_tensor(), &init.contiguous()?, Recurrence::new())?;
+        Ok(hs.transpose(0, 1)?.contiguous()?)
+    }
+
+    /// The plain form, kept as the test oracle of [`LstmLayer::forward_sequence`]: one
+    /// (B, I) input per step, one (B, H) output per step, candle's autograd throughout. Each step projects its own input: slicing one projection of all
     /// steps would make candle's backward build a zero-filled gradient of the whole
     /// projection for every step (a gigabyte per training step at the paper's sizes).
-    pub fn forward(&self, inputs: &[Tensor]) -> Result<Vec<Tensor>> {
+    #[cfg(test)]
+    pub fn forward_steps(&self, inputs: &[Tensor]) -> Result<Vec<Tensor>> {
         let b = inputs.first().map_or(0, |x| x.dims()[0]);
         let (dtype, device) = (self.w_ih.as_tensor().dtype(), self.w_ih.as_tensor().device().clone());
         let (mut h, mut c) = self.initial_state(b, dtype, &device)?;

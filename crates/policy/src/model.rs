@@ -209,13 +209,28 @@ impl Model {
     /// Teacher-forced forward: `inputs` (B, T, I) in model units, `p0` (B, M) the
     /// positions the predictions are anchored at.
     pub fn forward(&self, inputs: &Tensor, p0: &Tensor) -> Result<Forward> {
+        let mut features = inputs.clone();
+        for layer in &self.layers {
+            features = layer.forward_sequence(&features)?;
+        }
+        self.finish(&features, p0)
+    }
+
+    /// The same through the plain per-step LSTM (the oracle of the fused one).
+    #[cfg(test)]
+    pub fn forward_plain(&self, inputs: &Tensor, p0: &Tensor) -> Result<Forward> {
         let steps = inputs.dims3()?.1;
         let mut features: Vec<Tensor> =
             (0..steps).map(|t| inputs.narrow(1, t, 1)?.squeeze(1)).collect::<candle_core::Result<_>>()?;
         for layer in &self.layers {
-            features = layer.forward(&features)?;
+            features = layer.forward_steps(&features)?;
         }
-        let output = self.head(&Tensor::stack(&features, 1)?)?;
+        self.finish(&Tensor::stack(&features, 1)?, p0)
+    }
+
+    /// The head, the decoder (or the displacements) and the integration from p0.
+    fn finish(&self, features: &Tensor, p0: &Tensor) -> Result<Forward> {
+        let output = self.head(features)?;
         let dp = match self.config.kind {
             ModelKind::Proposed => self.decode_displacements(&output)?,
             _ => output.clone(),

@@ -305,3 +305,44 @@ fn a_stop_request_ends_the_run_with_a_checkpoint_after_the_epoch() {
     assert_eq!(config["model"]["kind"], "baseline-a");
     assert_eq!(config["epochs_done"], 1);
 }
+
+#[test]
+fn fused_lstm_matches_the_plain_one_in_outputs_and_every_gradient() {
+    let mut rng = Rng::new(8);
+    let seqs = vec![
+        sequence(&mut rng, 9, vec![-1.0, 0.0, 1.0]),
+        sequence(&mut rng, 6, vec![0.0, 1.0, 1.0]),
+        sequence(&mut rng, 8, vec![1.0, -1.0, 0.0]),
+    ];
+    for (kind, layers) in [(ModelKind::Proposed, 1), (ModelKind::BaselineA, 1), (ModelKind::BaselineB, 3)] {
+        let model = model(kind, layers, DType::F64);
+        let set = TrainingSet::new(&seqs, model.config.position_scale, None).unwrap();
+        let batch = set.batch(&[0, 1, 2], DType::F64, &Device::Cpu).unwrap();
+        let run = |plain: bool| {
+            let fwd = if plain {
+                model.forward_plain(&batch.inputs, &batch.anchors)
+            } else {
+                model.forward(&batch.inputs, &batch.anchors)
+            }
+            .unwrap();
+            let loss = model.loss(&fwd, &batch.targets, Some(&batch.mask)).unwrap();
+            let grads = loss.backward().unwrap();
+            let positions: Vec<f64> = fwd.positions.flatten_all().unwrap().to_vec1().unwrap();
+            let g: Vec<Vec<f64>> = model
+                .named_vars()
+                .iter()
+                .map(|(_, v)| grads.get(v.as_tensor()).unwrap().flatten_all().unwrap().to_vec1().unwrap())
+                .collect();
+            (positions, g)
+        };
+        let (fused, plain) = (run(false), run(true));
+        for (a, b) in fused.0.iter().zip(&plain.0) {
+            assert!((a - b).abs() < 1e-12, "{kind:?}: positions {a} vs {b}");
+        }
+        for ((name, _), (ga, gb)) in model.named_vars().iter().zip(fused.1.iter().zip(&plain.1)) {
+            for (a, b) in ga.iter().zip(gb) {
+                assert!((a - b).abs() < 1e-10 * (1.0 + b.abs()), "{kind:?} {name}: gradient {a} vs {b}");
+            }
+        }
+    }
+}
