@@ -64,10 +64,9 @@ impl TrainingSet {
             let real = p.len() - 1;
             let (mut inputs, mut targets, mut mask) = (Vec::new(), Vec::new(), Vec::new());
             for t in 0..steps {
-                let (i, j) = (t.min(real - 1), (t + 1).min(real));
                 // Padding repeats the last input and the last target.
-                let input = if t < real { p[i] } else { p[real - 1] };
-                inputs.extend_from_slice(&input);
+                let (i, j) = (t.min(real - 1), (t + 1).min(real));
+                inputs.extend_from_slice(&p[i]);
                 inputs.extend_from_slice(&s.task);
                 targets.extend_from_slice(&p[j]);
                 mask.push(if t < real { 1.0 } else { 0.0 });
