@@ -166,7 +166,7 @@ pub fn run_train(args: TrainArgs) -> Result<()> {
             mask_padding: args.mask_padding,
             checkpoint_every: args.checkpoint_every,
         };
-        (model, None, TrainState { epochs_done: 0, history: Vec::new() }, train_config)
+        (model, None, TrainState::default(), train_config)
     };
     let train_set = TrainingSet::new(&sequences(&learned), model.config.position_scale, None)?;
     let validation = if unlearned.is_empty() {

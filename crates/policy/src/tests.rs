@@ -106,6 +106,17 @@ fn candle_decoder_matches_the_plain_decoder() {
     }
 }
 
+/// Trains a fresh model (no optimiser state, no history) into `dir`.
+fn train_fresh(
+    model: &Model,
+    set: &TrainingSet,
+    config: &TrainConfig,
+    dir: &std::path::Path,
+    stop: bool,
+) -> Result<TrainState> {
+    train(model, None, set, None, config, TrainState::default(), dir, &AtomicBool::new(stop), |_| {})
+}
+
 fn train_run(kind: ModelKind, epochs: usize, dir: &std::path::Path, resume: bool) -> TrainState {
     let mut rng = Rng::new(2);
     let seqs: Vec<Sequence> = (0..5).map(|i| sequence(&mut rng, 12 + i, vec![-1.0, 0.0, 1.0])).collect();
@@ -115,11 +126,7 @@ fn train_run(kind: ModelKind, epochs: usize, dir: &std::path::Path, resume: bool
         (loaded.model, Some(loaded.adam), loaded.state)
     } else {
         let syn = (kind == ModelKind::Proposed).then(synergies);
-        (
-            Model::new(tiny(kind, 1), syn, 11, DType::F32, &Device::Cpu).unwrap(),
-            None,
-            TrainState { epochs_done: 0, history: vec![] },
-        )
+        (Model::new(tiny(kind, 1), syn, 11, DType::F32, &Device::Cpu).unwrap(), None, TrainState::default())
     };
     let set = TrainingSet::new(&seqs, model.config.position_scale, None).unwrap();
     train(&model, adam, &set, None, &config, state, dir, &AtomicBool::new(false), |_| {}).unwrap()
@@ -185,18 +192,7 @@ fn each_model_overfits_one_demonstration() {
         let dir = TempDir::new("overfit");
         let train_config =
             TrainConfig { epochs: 400, batch: 1, lr, seed: 1, mask_padding: false, checkpoint_every: 1000 };
-        let state = train(
-            &model,
-            None,
-            &set,
-            None,
-            &train_config,
-            TrainState { epochs_done: 0, history: vec![] },
-            &dir.0,
-            &AtomicBool::new(false),
-            |_| {},
-        )
-        .unwrap();
+        let state = train_fresh(&model, &set, &train_config, &dir.0, false).unwrap();
         let first = state.history[0].loss;
         let last = state.history.last().unwrap().loss;
         // Positions are in centimetres: the word is 10 cm long, so an rms error of 1 mm is 0.01.
@@ -259,20 +255,7 @@ fn bad_input_is_refused() {
     let set = TrainingSet::new(&[seq], 100.0, None).unwrap();
     let config = TrainConfig { epochs: 2, batch: 1, lr: 1e-3, seed: 0, mask_padding: false, checkpoint_every: 1 };
     let out = TempDir::new("nan");
-    let e = train(
-        &model,
-        None,
-        &set,
-        None,
-        &config,
-        TrainState { epochs_done: 0, history: vec![] },
-        &out.0,
-        &AtomicBool::new(false),
-        |_| {},
-    )
-    .err()
-    .unwrap()
-    .to_string();
+    let e = train_fresh(&model, &set, &config, &out.0, false).err().unwrap().to_string();
     assert!(e.contains("NaN") && e.contains("last good checkpoint"), "{e}");
     assert!(!out.0.join(CHECKPOINT_FILE).exists());
 }
@@ -285,18 +268,7 @@ fn a_stop_request_ends_the_run_with_a_checkpoint_after_the_epoch() {
     let set = TrainingSet::new(&seqs, 100.0, None).unwrap();
     let config = TrainConfig { epochs: 50, batch: 2, lr: 1e-3, seed: 0, mask_padding: true, checkpoint_every: 1000 };
     let dir = TempDir::new("stop");
-    let state = train(
-        &model,
-        None,
-        &set,
-        None,
-        &config,
-        TrainState { epochs_done: 0, history: vec![] },
-        &dir.0,
-        &AtomicBool::new(true),
-        |_| {},
-    )
-    .unwrap();
+    let state = train_fresh(&model, &set, &config, &dir.0, true).unwrap();
     assert_eq!(state.epochs_done, 1);
     let loaded = load_checkpoint(&dir.0, DType::F32, &Device::Cpu).unwrap();
     assert_eq!(loaded.state.epochs_done, 1);

@@ -33,7 +33,7 @@ pub struct EpochRecord {
 }
 
 /// Where a run stands: what a checkpoint restores.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct TrainState {
     pub epochs_done: usize,
     pub history: Vec<EpochRecord>,
