@@ -10,8 +10,8 @@ use candle_core::{DType, Device};
 use clap::{Args, ValueEnum};
 use indicatif::{ProgressBar, ProgressStyle};
 use tvsyn_demos::files::{csv, mcap_corpus};
-use tvsyn_demos::similarity::{is_success, rank, TopTwoRule};
-use tvsyn_demos::{Corpus, Demonstration, Pattern, Split};
+use tvsyn_demos::similarity::TopTwoRule;
+use tvsyn_demos::{Corpus, Demonstration, Split};
 use tvsyn_policy::{
     load_checkpoint, rollout, train, EpochRecord, Model, ModelConfig, ModelKind, Sequence, TrainConfig, TrainState,
     TrainingSet, CHECKPOINT_FILE,
@@ -259,23 +259,6 @@ pub struct GenerateArgs {
     pub out: PathBuf,
 }
 
-/// Success of each generated trajectory by the paper's rule, both readings.
-pub fn success(generated: &Corpus, demos: &Corpus) -> Vec<(bool, bool)> {
-    let refs: Vec<&[[f64; 2]]> = demos.demos().iter().map(|d| d.positions.as_slice()).collect();
-    let patterns: Vec<&Pattern> = demos.demos().iter().map(|d| &d.pattern).collect();
-    generated
-        .demos()
-        .iter()
-        .map(|g| {
-            let ranking = rank(&g.positions, &refs, None);
-            (
-                is_success(&g.pattern, &ranking, &patterns, TopTwoRule::AtLeastOne),
-                is_success(&g.pattern, &ranking, &patterns, TopTwoRule::Both),
-            )
-        })
-        .collect()
-}
-
 pub fn run_generate(args: GenerateArgs) -> Result<()> {
     let loaded = load_checkpoint(&args.checkpoint, DType::F32, &Device::Cpu)?;
     let corpus = args.demos.load()?;
@@ -295,23 +278,21 @@ pub fn run_generate(args: GenerateArgs) -> Result<()> {
     )?;
     mcap_corpus::write_corpus(&generated, &args.out.join("trajectories.mcap"))?;
     csv::write_corpus(&generated, &args.out.join("csv"))?;
-    let results = success(&generated, &corpus);
-    let rate = |split: Option<Split>, both: bool| {
-        let picked: Vec<bool> = generated
-            .demos()
-            .iter()
-            .zip(&results)
-            .filter(|(d, _)| split.is_none_or(|s| d.split == s))
-            .map(|(_, r)| if both { r.1 } else { r.0 })
-            .collect();
-        (100.0 * picked.iter().filter(|&&b| b).count() as f64 / picked.len().max(1) as f64, picked.len())
-    };
+    let outcomes = tvsyn_eval::score(&generated, &corpus);
     println!("{} trajectories of {steps} steps in {seconds:.2} s", generated.len());
-    for (name, both) in [("at least one of the top two", false), ("both of the top two", true)] {
-        let (l, nl) = rate(Some(Split::Learned), both);
-        let (u, nu) = rate(Some(Split::Unlearned), both);
-        let (t, nt) = rate(None, both);
-        println!("success ({name}): learned {l:.1} % of {nl}, unlearned {u:.1} % of {nu}, total {t:.1} % of {nt}");
+    for (name, rule) in
+        [("at least one of the top two", TopTwoRule::AtLeastOne), ("both of the top two", TopTwoRule::Both)]
+    {
+        let r = tvsyn_eval::success_rates(&outcomes, rule);
+        println!(
+            "success ({name}): learned {:.1} % of {}, unlearned {:.1} % of {}, total {:.1} % of {}",
+            r.learned,
+            r.n_learned,
+            r.unlearned,
+            r.n_unlearned,
+            r.total,
+            r.n_learned + r.n_unlearned
+        );
     }
     let title = format!("generated from {} (colour) over the demonstrations (grey)", args.checkpoint.display());
     let (png, svg) = figures::save(

@@ -16,6 +16,8 @@ use tvsyn_synergy::{
     DEFAULT_AMPLITUDE_THRESHOLD, DEFAULT_GRADIENT_STEP,
 };
 
+use tvsyn_eval::{table3, Table3};
+
 use crate::demos::DemosArg;
 use crate::figures::{self, SweepFigure, SynergyFigure};
 use crate::synergy_files::{self, SynergyMetadata, FORMAT};
@@ -202,68 +204,6 @@ impl ExtractOptions {
 pub fn signals_of(demos: &[&Demonstration], filter: DisplacementFilter) -> Result<Signals> {
     let data = demos.iter().map(|d| synergy_input(&d.positions, d.dt, filter)).collect();
     Ok(Signals::new(4, data)?)
-}
-
-#[derive(Clone, Debug, Serialize)]
-pub struct PatternR2 {
-    pub pattern: String,
-    pub split: Split,
-    pub r2_paper: f64,
-    pub r2_grand_mean: f64,
-}
-
-/// The paper's Table 3: R2 per pattern (its trials pooled), then mean and sd over the
-/// learned and over the unlearned patterns, under both R2 definitions.
-#[derive(Clone, Debug, Serialize)]
-pub struct Table3 {
-    pub n: usize,
-    pub k: usize,
-    pub learned_paper: MeanSd,
-    pub unlearned_paper: MeanSd,
-    pub learned_grand_mean: MeanSd,
-    pub unlearned_grand_mean: MeanSd,
-    pub patterns: Vec<PatternR2>,
-}
-
-pub fn table3(corpus: &Corpus, signals: &Signals, encodings: &[Encoding], synergies: &Synergies) -> Table3 {
-    let residuals: Vec<Vec<f64>> = encodings
-        .iter()
-        .enumerate()
-        .map(|(m, e)| signals.get(m).iter().zip(e.reconstruct(synergies)).map(|(x, y)| x - y).collect())
-        .collect();
-    let mut patterns = Vec::new();
-    for p in corpus.patterns() {
-        let idx: Vec<usize> = (0..corpus.len()).filter(|&i| corpus.demos()[i].pattern == p).collect();
-        let xs: Vec<&[f64]> = idx.iter().map(|&i| signals.get(i)).collect();
-        let rs: Vec<&[f64]> = idx.iter().map(|&i| residuals[i].as_slice()).collect();
-        patterns.push(PatternR2 {
-            pattern: p.to_string(),
-            split: corpus.demos()[idx[0]].split,
-            r2_paper: r2(&xs, &rs, signals.channels(), R2Definition::Paper),
-            r2_grand_mean: r2(&xs, &rs, signals.channels(), R2Definition::GrandMean),
-        });
-    }
-    let pick = |split: Split, paper: bool| {
-        let v: Vec<f64> = patterns
-            .iter()
-            .filter(|p| p.split == split)
-            .map(|p| if paper { p.r2_paper } else { p.r2_grand_mean })
-            .collect();
-        if v.is_empty() {
-            MeanSd { mean: f64::NAN, sd: f64::NAN, min: f64::NAN, max: f64::NAN }
-        } else {
-            MeanSd::of_population(&v)
-        }
-    };
-    Table3 {
-        n: synergies.n(),
-        k: synergies.k(),
-        learned_paper: pick(Split::Learned, true),
-        unlearned_paper: pick(Split::Unlearned, true),
-        learned_grand_mean: pick(Split::Learned, false),
-        unlearned_grand_mean: pick(Split::Unlearned, false),
-        patterns,
-    }
 }
 
 /// One extraction on the learned demonstrations of `corpus`, and the encoding of all of them.

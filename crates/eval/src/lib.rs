@@ -1,0 +1,189 @@
+//! Evaluation: the paper's Table 3 (synergy reconstruction R2 per pattern) and the
+//! success of generated words by the paper's rule (Table 4), with both readings of the
+//! rule, counts, and the confusion between commanded and best-matching patterns.
+//!
+//! Boundary: scores what others produced. Knows demonstrations and synergy encodings;
+//! never trains, never plots, never reads files.
+
+use serde::Serialize;
+use tvsyn_demos::similarity::{is_success, rank, TopTwoRule};
+use tvsyn_demos::stats::MeanSd;
+use tvsyn_demos::{Corpus, Pattern, Split};
+use tvsyn_synergy::{r2, Encoding, R2Definition, Signals, Synergies};
+
+#[derive(Clone, Debug, Serialize)]
+pub struct PatternR2 {
+    pub pattern: String,
+    pub split: Split,
+    pub r2_paper: f64,
+    pub r2_grand_mean: f64,
+}
+
+/// The paper's Table 3: R2 per pattern (its trials pooled), then mean and sd over the
+/// learned and over the unlearned patterns, under both R2 definitions.
+#[derive(Clone, Debug, Serialize)]
+pub struct Table3 {
+    pub n: usize,
+    pub k: usize,
+    pub learned_paper: MeanSd,
+    pub unlearned_paper: MeanSd,
+    pub learned_grand_mean: MeanSd,
+    pub unlearned_grand_mean: MeanSd,
+    pub patterns: Vec<PatternR2>,
+}
+
+pub fn table3(corpus: &Corpus, signals: &Signals, encodings: &[Encoding], synergies: &Synergies) -> Table3 {
+    let residuals: Vec<Vec<f64>> = encodings
+        .iter()
+        .enumerate()
+        .map(|(m, e)| signals.get(m).iter().zip(e.reconstruct(synergies)).map(|(x, y)| x - y).collect())
+        .collect();
+    let mut patterns = Vec::new();
+    for p in corpus.patterns() {
+        let idx: Vec<usize> = (0..corpus.len()).filter(|&i| corpus.demos()[i].pattern == p).collect();
+        let xs: Vec<&[f64]> = idx.iter().map(|&i| signals.get(i)).collect();
+        let rs: Vec<&[f64]> = idx.iter().map(|&i| residuals[i].as_slice()).collect();
+        patterns.push(PatternR2 {
+            pattern: p.to_string(),
+            split: corpus.demos()[idx[0]].split,
+            r2_paper: r2(&xs, &rs, signals.channels(), R2Definition::Paper),
+            r2_grand_mean: r2(&xs, &rs, signals.channels(), R2Definition::GrandMean),
+        });
+    }
+    let pick = |split: Split, paper: bool| {
+        let v: Vec<f64> = patterns
+            .iter()
+            .filter(|p| p.split == split)
+            .map(|p| if paper { p.r2_paper } else { p.r2_grand_mean })
+            .collect();
+        if v.is_empty() {
+            MeanSd { mean: f64::NAN, sd: f64::NAN, min: f64::NAN, max: f64::NAN }
+        } else {
+            MeanSd::of_population(&v)
+        }
+    };
+    Table3 {
+        n: synergies.n(),
+        k: synergies.k(),
+        learned_paper: pick(Split::Learned, true),
+        unlearned_paper: pick(Split::Unlearned, true),
+        learned_grand_mean: pick(Split::Learned, false),
+        unlearned_grand_mean: pick(Split::Unlearned, false),
+        patterns,
+    }
+}
+
+/// One generated word against every demonstration.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct Outcome {
+    pub commanded: Pattern,
+    pub split: Split,
+    /// The pattern of the closest demonstration.
+    pub nearest: Pattern,
+    pub at_least_one: bool,
+    pub both: bool,
+}
+
+/// Scores each generated word (its pattern and split are the commanded ones) against all
+/// demonstrations by the paper's rule.
+pub fn score(generated: &Corpus, demos: &Corpus) -> Vec<Outcome> {
+    let refs: Vec<&[[f64; 2]]> = demos.demos().iter().map(|d| d.positions.as_slice()).collect();
+    let patterns: Vec<&Pattern> = demos.demos().iter().map(|d| &d.pattern).collect();
+    generated
+        .demos()
+        .iter()
+        .map(|g| {
+            let ranking = rank(&g.positions, &refs, None);
+            Outcome {
+                commanded: g.pattern.clone(),
+                split: g.split,
+                nearest: patterns[ranking[0].0].clone(),
+                at_least_one: is_success(&g.pattern, &ranking, &patterns, TopTwoRule::AtLeastOne),
+                both: is_success(&g.pattern, &ranking, &patterns, TopTwoRule::Both),
+            }
+        })
+        .collect()
+}
+
+/// Success rates in percent, with the counts they are out of.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct SuccessRates {
+    pub learned: f64,
+    pub unlearned: f64,
+    pub total: f64,
+    pub n_learned: usize,
+    pub n_unlearned: usize,
+}
+
+pub fn success_rates(outcomes: &[Outcome], rule: TopTwoRule) -> SuccessRates {
+    let hit = |o: &Outcome| match rule {
+        TopTwoRule::AtLeastOne => o.at_least_one,
+        TopTwoRule::Both => o.both,
+    };
+    let rate = |split: Option<Split>| {
+        let picked: Vec<&Outcome> = outcomes.iter().filter(|o| split.is_none_or(|s| o.split == s)).collect();
+        let pct = 100.0 * picked.iter().filter(|o| hit(o)).count() as f64 / picked.len().max(1) as f64;
+        (pct, picked.len())
+    };
+    let ((learned, n_learned), (unlearned, n_unlearned), (total, _)) =
+        (rate(Some(Split::Learned)), rate(Some(Split::Unlearned)), rate(None));
+    SuccessRates { learned, unlearned, total, n_learned, n_unlearned }
+}
+
+/// counts[commanded][nearest] over `patterns` (in their order).
+pub fn confusion(outcomes: &[Outcome], patterns: &[Pattern]) -> Vec<Vec<usize>> {
+    let index = |p: &Pattern| patterns.iter().position(|q| q == p);
+    let mut counts = vec![vec![0; patterns.len()]; patterns.len()];
+    for o in outcomes {
+        if let (Some(c), Some(n)) = (index(&o.commanded), index(&o.nearest)) {
+            counts[c][n] += 1;
+        }
+    }
+    counts
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use tvsyn_demos::{Demonstration, SAMPLE_PERIOD};
+
+    fn demo(pattern: &str, trial: u32, offset: f64) -> Demonstration {
+        let pattern: Pattern = pattern.parse().unwrap();
+        Demonstration {
+            split: pattern.default_split(),
+            pattern,
+            trial,
+            dt: SAMPLE_PERIOD,
+            positions: (0..10).map(|t| [t as f64 * 0.01, offset * t as f64]).collect(),
+            provenance: None,
+        }
+    }
+
+    #[test]
+    fn copies_of_the_demonstrations_all_succeed_and_a_swapped_word_fails() {
+        // jjj (learned) rises, kkk (unlearned) falls, jqk (unlearned) stays flat.
+        let demos = Corpus::new(vec![
+            demo("jjj", 1, 0.01),
+            demo("jjj", 2, 0.011),
+            demo("kkk", 1, -0.01),
+            demo("kkk", 2, -0.011),
+            demo("jqk", 1, 0.0),
+            demo("jqk", 2, 0.001),
+        ])
+        .unwrap();
+        let outcomes = score(&demos, &demos);
+        assert!(outcomes.iter().all(|o| o.at_least_one && o.commanded == o.nearest));
+        let rates = success_rates(&outcomes, TopTwoRule::AtLeastOne);
+        assert_eq!(
+            (rates.learned, rates.unlearned, rates.total, rates.n_learned, rates.n_unlearned),
+            (100.0, 100.0, 100.0, 4, 2)
+        );
+        // A "kkk" that draws jjj's line is a failure, and the confusion matrix says so.
+        let mut wrong = demo("kkk", 3, 0.0105);
+        wrong.split = Split::Learned;
+        let outcomes = score(&Corpus::new(vec![wrong]).unwrap(), &demos);
+        assert!(!outcomes[0].at_least_one && !outcomes[0].both);
+        let patterns: Vec<Pattern> = ["jjj", "kkk", "jqk"].iter().map(|p| p.parse().unwrap()).collect();
+        assert_eq!(confusion(&outcomes, &patterns)[1], vec![1, 0, 0]);
+    }
+}
