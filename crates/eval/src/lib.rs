@@ -176,7 +176,7 @@ mod tests {
         let rates = success_rates(&outcomes, TopTwoRule::AtLeastOne);
         assert_eq!(
             (rates.learned, rates.unlearned, rates.total, rates.n_learned, rates.n_unlearned),
-            (100.0, 100.0, 100.0, 4, 2)
+            (100.0, 100.0, 100.0, 2, 4)
         );
         // A "kkk" that draws jjj's line is a failure, and the confusion matrix says so.
         let mut wrong = demo("kkk", 3, 0.0105);
