@@ -1,4 +1,5 @@
 fn main() {
+    restore_default_sigpipe();
     if let Err(e) = tvsyn_cli::run(std::env::args_os()) {
         // clap errors (and --help, --version) print themselves with their own exit codes.
         if let Some(clap_error) = e.downcast_ref::<clap::Error>() {
@@ -6,5 +7,15 @@ fn main() {
         }
         eprintln!("error: {e:#}");
         std::process::exit(1);
+    }
+}
+
+/// Rust ignores SIGPIPE, so `tvsyn ... | head` would panic on the closed pipe; a command
+/// line tool should end quietly instead, as the default action does.
+fn restore_default_sigpipe() {
+    #[cfg(unix)]
+    // SAFETY: resetting a signal to its default action at start-up, before any thread exists.
+    unsafe {
+        libc::signal(libc::SIGPIPE, libc::SIG_DFL);
     }
 }
