@@ -96,17 +96,18 @@ pub fn sequences(demos: &[&Demonstration]) -> Vec<Sequence> {
     demos.iter().map(|d| Sequence { positions: d.positions.clone(), task: d.task_signal() }).collect()
 }
 
+/// One line of log.csv (without the newline).
+fn log_row(r: &EpochRecord) -> String {
+    let validation = r.validation_loss.map_or(String::new(), |v| v.to_string());
+    format!("{},{},{},{},{}", r.epoch, r.step, r.loss, validation, r.seconds)
+}
+
+/// Rewrites log.csv from the history (a resumed run's log matches its checkpoint).
 fn write_log(path: &Path, history: &[EpochRecord]) -> Result<()> {
     let mut text = String::from("epoch,step,loss,validation_loss,seconds\n");
     for r in history {
-        text += &format!(
-            "{},{},{},{},{}\n",
-            r.epoch,
-            r.step,
-            r.loss,
-            r.validation_loss.map_or(String::new(), |v| v.to_string()),
-            r.seconds
-        );
+        text += &log_row(r);
+        text.push('\n');
     }
     tvsyn_demos::files::atomic::write_bytes(path, text.as_bytes())?;
     Ok(())
@@ -216,15 +217,7 @@ pub fn run_train(args: TrainArgs) -> Result<()> {
         let val = r.validation_loss.map_or("-".into(), |v| format!("{v:.4e}"));
         bar.set_message(format!("loss {:.4e} validation {val} {rate:.1} steps/s", r.loss));
         bar.set_position(r.epoch as u64);
-        let _ = writeln!(
-            log_file,
-            "{},{},{},{},{}",
-            r.epoch,
-            r.step,
-            r.loss,
-            r.validation_loss.map_or(String::new(), |v| v.to_string()),
-            r.seconds
-        );
+        let _ = writeln!(log_file, "{}", log_row(r));
     });
     bar.finish_and_clear();
     let state = result.with_context(|| format!("training into {}", args.out.display()))?;

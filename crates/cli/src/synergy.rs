@@ -281,11 +281,6 @@ pub fn fit(corpus: &Corpus, source: &str, options: &ExtractOptions, show_progres
     Ok(Fit { synergies: extraction.synergies, metadata, signals, encodings, table3 })
 }
 
-/// The extension-added paths beside a synergy file.
-fn beside(path: &Path, suffix: &str) -> PathBuf {
-    path.with_extension(suffix)
-}
-
 pub fn table3_text(t: &Table3) -> String {
     format!(
         "Table 3, N={} K={}: R2 per pattern (trials pooled), mean +- sd over patterns\n\
@@ -331,7 +326,7 @@ pub fn run(command: SynergyCommand) -> Result<()> {
             let all: Vec<&Demonstration> = corpus.demos().iter().collect();
             let activity = synergy_files::activity_path(&out);
             synergy_files::write_activity(&activity, &all, &fit.encodings, options.n)?;
-            let table = beside(&out, "table3.json");
+            let table = out.with_extension("table3.json");
             tvsyn_demos::files::atomic::write_bytes(&table, serde_json::to_string_pretty(&fit.table3)?.as_bytes())?;
             println!("wrote {}, {} and {}", out.display(), activity.display(), table.display());
             Ok(())
@@ -395,12 +390,8 @@ pub struct SweepCell {
 
 fn pooled_r2(corpus: &Corpus, fit: &Fit, split: Split) -> f64 {
     let idx: Vec<usize> = (0..corpus.len()).filter(|&i| corpus.demos()[i].split == split).collect();
-    let residuals: Vec<Vec<f64>> = idx
-        .iter()
-        .map(|&i| {
-            fit.signals.get(i).iter().zip(fit.encodings[i].reconstruct(&fit.synergies)).map(|(x, y)| x - y).collect()
-        })
-        .collect();
+    let residuals: Vec<Vec<f64>> =
+        idx.iter().map(|&i| fit.encodings[i].residual(fit.signals.get(i), &fit.synergies)).collect();
     let xs: Vec<&[f64]> = idx.iter().map(|&i| fit.signals.get(i)).collect();
     let rs: Vec<&[f64]> = residuals.iter().map(Vec::as_slice).collect();
     r2(&xs, &rs, 4, R2Definition::GrandMean)

@@ -33,11 +33,8 @@ pub struct Table3 {
 }
 
 pub fn table3(corpus: &Corpus, signals: &Signals, encodings: &[Encoding], synergies: &Synergies) -> Table3 {
-    let residuals: Vec<Vec<f64>> = encodings
-        .iter()
-        .enumerate()
-        .map(|(m, e)| signals.get(m).iter().zip(e.reconstruct(synergies)).map(|(x, y)| x - y).collect())
-        .collect();
+    let residuals: Vec<Vec<f64>> =
+        encodings.iter().enumerate().map(|(m, e)| e.residual(signals.get(m), synergies)).collect();
     let mut patterns = Vec::new();
     for p in corpus.patterns() {
         let idx: Vec<usize> = (0..corpus.len()).filter(|&i| corpus.demos()[i].pattern == p).collect();

@@ -212,6 +212,11 @@ impl Encoding {
         gamma
     }
 
+    /// The residual `signal` minus this encoding's reconstruction, `T x C`.
+    pub fn residual(&self, signal: &[f64], synergies: &Synergies) -> Vec<f64> {
+        signal.iter().zip(self.reconstruct(synergies)).map(|(x, y)| x - y).collect()
+    }
+
     /// The reconstruction sum of c * W placed at its onset, `T x C`.
     pub fn reconstruct(&self, synergies: &Synergies) -> Vec<f64> {
         let c = synergies.channels();
