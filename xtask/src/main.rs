@@ -21,6 +21,11 @@ enum Job {
     /// Regenerate the canonical synthetic corpus under datasets/jqk-synthetic/ (byte for
     /// byte, from its fixed seed) and its figures.
     GenDataset,
+    /// Run the benchmarks (release build): training step and generation of the fused LSTM
+    /// against candle_nn's LSTM (tvsyn-policy), then synergy extraction (tvsyn-synergy).
+    /// Candle's thread pool is held at one thread for the policy, the arrangement
+    /// docs/policy.md measured.
+    Bench,
 }
 
 /// The workspace root: xtask lives one folder below it.
@@ -34,6 +39,7 @@ pub const DATASET: &str = "datasets/jqk-synthetic";
 fn main() -> Result<()> {
     match Xtask::parse().job {
         Job::GenDataset => gen_dataset(),
+        Job::Bench => bench(),
     }
 }
 
@@ -52,5 +58,20 @@ fn gen_dataset() -> Result<()> {
     tvsyn_cli::run(["tvsyn", "demos", "plot", "--demos", &demos, "--out", &corpus_png])?;
     tvsyn_cli::run(["tvsyn", "demos", "strokes", "--pattern", "jqk", "--trial", "1", "--out", &strokes_png])?;
     tvsyn_cli::run(["tvsyn", "demos", "stats", "--demos", &demos])?;
+    Ok(())
+}
+
+fn bench() -> Result<()> {
+    for (package, bench, candle_threads) in
+        [("tvsyn-policy", "training_step", Some("1")), ("tvsyn-synergy", "extraction", None)]
+    {
+        let mut command = std::process::Command::new(env!("CARGO"));
+        command.args(["bench", "-p", package, "--bench", bench]).current_dir(root());
+        if let Some(threads) = candle_threads {
+            command.env("CANDLE_NUM_THREADS", threads).env("RAYON_NUM_THREADS", threads);
+        }
+        let status = command.status()?;
+        anyhow::ensure!(status.success(), "cargo bench -p {package} --bench {bench} failed: {status}");
+    }
     Ok(())
 }

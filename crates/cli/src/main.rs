@@ -1,5 +1,7 @@
 fn main() {
     restore_default_sigpipe();
+    // Training and generation allocate megabytes per step through candle (see its doc).
+    tvsyn_policy::keep_freed_memory();
     if let Err(e) = tvsyn_cli::run(std::env::args_os()) {
         // clap errors (and --help, --version) print themselves with their own exit codes.
         if let Some(clap_error) = e.downcast_ref::<clap::Error>() {

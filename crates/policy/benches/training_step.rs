@@ -1,52 +1,159 @@
-//! One training step (forward, loss, backward, Adam) at the paper's sizes, batch 4,
-//! 190 time steps; and the batched generation of 81 trajectories of 280 steps.
+//! Training-step and generation speed of the fused LSTM against candle_nn's LSTM, in
+//! one run, with the achieved GFLOP/s against a large matrix product on one core.
 //!
-//! cargo bench -p tvsyn-policy --bench training_step
+//! cargo xtask bench   (or: cargo bench -p tvsyn-policy --bench training_step)
+//!
+//! Arguments select cases for profiling one: `-- Proposed/4 --fused-only` runs only the
+//! fused training step of the proposed model at batch 4 (the matrix-product reference always runs).
+//!
+//! Each figure is the median of repeated runs after a warm-up. Threads: whatever
+//! CANDLE_NUM_THREADS / RAYON_NUM_THREADS say (the xtask sets 1: see docs/policy.md).
 
-use candle_core::{DType, Device};
-use criterion::{criterion_group, criterion_main, Criterion};
-use tvsyn_policy::{rollout, Model, ModelConfig, ModelKind, Sequence, TrainingSet};
+use std::time::{Duration, Instant};
+
+use candle_core::{DType, Device, Tensor, Var};
+use candle_nn::rnn::{LSTMConfig, RNN};
+use candle_nn::{VarBuilder, VarMap};
+use faer::linalg::matmul::matmul;
+use faer::{Accum, Mat, Par};
+use tvsyn_policy::{rollout, Batch, Model, ModelConfig, ModelKind, Sequence, TrainingSet};
 use tvsyn_synergy::Synergies;
 
-fn sequences(count: usize, samples: usize) -> Vec<Sequence> {
+const SAMPLES: usize = 190;
+
+/// Median seconds of `f` over repeats filling about `budget` (at least 3, at most 25).
+fn median_seconds(budget: Duration, mut f: impl FnMut()) -> f64 {
+    f();
+    let mut times = Vec::new();
+    let start = Instant::now();
+    while times.len() < 3 || (start.elapsed() < budget && times.len() < 25) {
+        let t = Instant::now();
+        f();
+        times.push(t.elapsed().as_secs_f64());
+    }
+    times.sort_by(f64::total_cmp);
+    times[times.len() / 2]
+}
+
+fn sequences(count: usize) -> Vec<Sequence> {
     (0..count)
         .map(|i| Sequence {
-            positions: (0..samples).map(|t| [0.0005 * t as f64, 0.01 * (0.1 * t as f64 + i as f64).sin()]).collect(),
+            positions: (0..=SAMPLES).map(|t| [0.0005 * t as f64, 0.01 * (0.1 * t as f64 + i as f64).sin()]).collect(),
             task: vec![-1.0, 0.0, 1.0],
         })
         .collect()
 }
 
-fn bench(c: &mut Criterion) {
-    let mut group = c.benchmark_group("policy");
-    group.sample_size(10);
-    let device = Device::Cpu;
-    for kind in [ModelKind::Proposed, ModelKind::BaselineA, ModelKind::BaselineB] {
-        let synergies = (kind == ModelKind::Proposed).then(|| Synergies::random(4, 25, 4, 1).unwrap());
-        let model = Model::new(ModelConfig::paper(kind, 4, 25), synergies, 0, DType::F32, &device).unwrap();
-        eprintln!("{kind:?}: {} parameters", model.parameter_count());
-        let set = TrainingSet::new(&sequences(4, 191), model.config.position_scale, None).unwrap();
-        let batch = set.batch(&[0, 1, 2, 3], DType::F32, &device).unwrap();
-        let vars: Vec<&candle_core::Var> = model.named_vars().into_iter().map(|(_, v)| v).collect();
-        group.bench_function(format!("{kind:?}/train_step_batch4_T190"), |b| {
-            b.iter(|| {
-                let fwd = model.forward(&batch.inputs, &batch.anchors).unwrap();
-                let loss = model.loss(&fwd, &batch.targets, None).unwrap();
-                let grads = loss.backward().unwrap();
-                // The optimiser's share is small; the step's cost is forward and backward.
-                for v in &vars {
-                    std::hint::black_box(grads.get(v.as_tensor()));
-                }
-            })
-        });
-        let starts = vec![[0.0, 0.0]; 81];
-        let tasks = vec![vec![-1.0, 0.0, 1.0]; 81];
-        group.bench_function(format!("{kind:?}/generate_81x280"), |b| {
-            b.iter(|| rollout(&model, &starts, &tasks, 280).unwrap())
-        });
-    }
-    group.finish();
+/// candle_nn's LSTM stack with the model's head, decoder and loss: the "plain" step.
+struct PlainLstm {
+    layers: Vec<candle_nn::LSTM>,
+    vars: Vec<Var>,
 }
 
-criterion_group!(benches, bench);
-criterion_main!(benches);
+impl PlainLstm {
+    fn new(model: &Model) -> Self {
+        let varmap = VarMap::new();
+        let vb = VarBuilder::from_varmap(&varmap, DType::F32, &Device::Cpu);
+        let c = &model.config;
+        let layers = (0..c.layers)
+            .map(|l| {
+                let input = if l == 0 { c.input_size() } else { c.hidden };
+                let config = LSTMConfig { layer_idx: l, ..Default::default() };
+                candle_nn::lstm(input, c.hidden, config, vb.pp("lstm")).unwrap()
+            })
+            .collect();
+        let mut vars = varmap.all_vars();
+        vars.extend(model.named_vars().into_iter().filter(|(n, _)| n.starts_with("head")).map(|(_, v)| v.clone()));
+        PlainLstm { layers, vars }
+    }
+
+    fn loss(&self, model: &Model, batch: &Batch) -> Tensor {
+        let mut features = batch.inputs.clone();
+        for layer in &self.layers {
+            let states = layer.seq(&features).unwrap();
+            features = layer.states_to_tensor(&states).unwrap();
+        }
+        let fwd = model.finish(&features, &batch.anchors).unwrap();
+        model.loss(&fwd, &batch.targets, None).unwrap()
+    }
+}
+
+/// Multiply-adds x 2 of one training step's LSTM work: forward, then backward (the
+/// input and recurrent gradients and the weight gradients: twice the forward).
+fn lstm_flops(config: &ModelConfig, batch: usize) -> f64 {
+    let per_step: usize = (0..config.layers)
+        .map(|l| {
+            let input = if l == 0 { config.input_size() } else { config.hidden };
+            2 * batch * (input + config.hidden) * 4 * config.hidden
+        })
+        .sum();
+    3.0 * (per_step * SAMPLES) as f64
+}
+
+fn main() {
+    tvsyn_policy::keep_freed_memory();
+    let args: Vec<String> = std::env::args().skip(1).collect();
+    let fused_only = args.iter().any(|a| a == "--fused-only");
+    let filter = args.iter().find(|a| !a.starts_with('-'));
+    let wanted = |kind: ModelKind, batch: usize| {
+        filter.is_none_or(|f| *f == format!("{kind:?}") || *f == format!("{kind:?}/{batch}"))
+    };
+    let budget = Duration::from_secs(3);
+    let n = 1024;
+    let (a, b) = (
+        Mat::<f32>::from_fn(n, n, |i, j| ((i + j) % 7) as f32),
+        Mat::<f32>::from_fn(n, n, |i, j| ((i * j) % 5) as f32),
+    );
+    let mut c = Mat::<f32>::zeros(n, n);
+    let matmul_seconds =
+        median_seconds(budget, || matmul(c.as_mut(), Accum::Replace, a.as_ref(), b.as_ref(), 1.0, Par::Seq));
+    let peak = 2.0 * (n * n * n) as f64 / matmul_seconds / 1e9;
+    println!("large matmul (1024^3 f32, faer, one core): {:.1} ms, {peak:.1} GFLOP/s\n", matmul_seconds * 1e3);
+    println!("| model | batch | fused step ms | GFLOP/s (% of matmul) | candle_nn LSTM step ms | speed-up | generate 81 x 280 s |");
+    println!("|---|---|---|---|---|---|---|");
+    let device = Device::Cpu;
+    for kind in [ModelKind::Proposed, ModelKind::BaselineB] {
+        if !wanted(kind, 4) && !wanted(kind, 48) {
+            continue;
+        }
+        let synergies = (kind == ModelKind::Proposed).then(|| Synergies::random(4, 25, 4, 1).unwrap());
+        let model = Model::new(ModelConfig::paper(kind, 4, 25), synergies, 0, DType::F32, &device).unwrap();
+        let plain = PlainLstm::new(&model);
+        let starts = vec![[0.0, 0.0]; 81];
+        let tasks = vec![vec![-1.0, 0.0, 1.0]; 81];
+        let generate = if fused_only {
+            f64::NAN
+        } else {
+            median_seconds(budget, || {
+                rollout(&model, &starts, &tasks, 280).unwrap();
+            })
+        };
+        for batch_size in [4, 48].into_iter().filter(|&b| wanted(kind, b)) {
+            let set = TrainingSet::new(&sequences(batch_size), model.config.position_scale, None).unwrap();
+            let batch = set.batch(&(0..batch_size).collect::<Vec<_>>(), DType::F32, &device).unwrap();
+            let fused = median_seconds(budget, || {
+                let fwd = model.forward(&batch.inputs, &batch.anchors).unwrap();
+                std::hint::black_box(model.loss(&fwd, &batch.targets, None).unwrap().backward().unwrap());
+            });
+            let plain_step = if fused_only {
+                f64::NAN
+            } else {
+                median_seconds(budget, || {
+                    let grads = plain.loss(&model, &batch).backward().unwrap();
+                    std::hint::black_box(plain.vars.iter().filter_map(|v| grads.get(v.as_tensor())).count());
+                })
+            };
+            let gflops = lstm_flops(&model.config, batch_size) / fused / 1e9;
+            println!(
+                "| {kind:?} {}x{} | {batch_size} | {:.1} | {gflops:.1} ({:.0} %) | {:.0} | {:.1} x | {} |",
+                model.config.layers,
+                model.config.hidden,
+                fused * 1e3,
+                100.0 * gflops / peak,
+                plain_step * 1e3,
+                plain_step / fused,
+                if batch_size == 4 { format!("{generate:.2}") } else { String::new() },
+            );
+        }
+    }
+}

@@ -11,32 +11,9 @@ use std::sync::Mutex;
 
 use candle_core::{CpuStorage, CustomOp3, Layout, Shape, Tensor, WithDType};
 use faer::linalg::matmul::matmul;
-use faer::traits::ComplexField;
 use faer::{Accum, MatMut, MatRef, Par};
 
-/// The two element types the op runs in.
-pub trait Real: WithDType + ComplexField + Copy + Send + Sync + 'static {
-    fn sigmoid(self) -> Self;
-    fn tanh(self) -> Self;
-}
-
-impl Real for f32 {
-    fn sigmoid(self) -> f32 {
-        1.0 / (1.0 + (-self).exp())
-    }
-    fn tanh(self) -> f32 {
-        f32::tanh(self)
-    }
-}
-
-impl Real for f64 {
-    fn sigmoid(self) -> f64 {
-        1.0 / (1.0 + (-self).exp())
-    }
-    fn tanh(self) -> f64 {
-        f64::tanh(self)
-    }
-}
+use crate::kernels::{gemm_acc, sigmoid, tanh, with_simd, Real};
 
 /// What the forward pass keeps for the backward pass.
 struct Saved<T> {
@@ -71,47 +48,91 @@ fn slice<'a, T: WithDType>(v: &'a [T], layout: &Layout) -> candle_core::Result<&
     Ok(&v[start..end])
 }
 
-fn rows<T: Real>(data: &[T], nrows: usize, ncols: usize) -> MatRef<'_, T> {
-    MatRef::from_row_major_slice(data, nrows, ncols)
-}
-
-fn rows_mut<T: Real>(data: &mut [T], nrows: usize, ncols: usize) -> MatMut<'_, T> {
-    MatMut::from_row_major_slice_mut(data, nrows, ncols)
-}
-
+/// Forward through time; returns the hidden states (T x B x H) and what backward needs.
 fn forward<T: Real>(p: &[T], w: &[T], init: &[T], t_len: usize, b: usize, hd: usize) -> (Vec<T>, Saved<T>) {
     let (bh, four_h) = (b * hd, 4 * hd);
     let mut gates = p.to_vec();
-    let mut h = vec![T::zero(); (t_len + 1) * bh];
-    let mut c = vec![T::zero(); (t_len + 1) * bh];
+    let mut h = vec![T::ZERO; (t_len + 1) * bh];
+    let mut c = vec![T::ZERO; (t_len + 1) * bh];
     h[..bh].copy_from_slice(&init[..bh]);
     c[..bh].copy_from_slice(&init[bh..]);
-    for t in 0..t_len {
-        let g = &mut gates[t * b * four_h..(t + 1) * b * four_h];
-        matmul(
-            rows_mut(g, b, four_h),
-            Accum::Add,
-            rows(&h[t * bh..(t + 1) * bh], b, hd),
-            rows(w, hd, four_h),
-            T::from_f64(1.0),
-            Par::Seq,
-        );
-        let (before, after) = c.split_at_mut((t + 1) * bh);
-        let (c_prev, c_next) = (&before[t * bh..], &mut after[..bh]);
-        let h_next = &mut h[(t + 1) * bh..(t + 2) * bh];
-        for r in 0..b {
-            let row = &mut g[r * four_h..(r + 1) * four_h];
-            for j in 0..hd {
-                let (i, f, gg, o) =
-                    (row[j].sigmoid(), row[hd + j].sigmoid(), Real::tanh(row[2 * hd + j]), row[3 * hd + j].sigmoid());
-                let cell = f * c_prev[r * hd + j] + i * gg;
-                c_next[r * hd + j] = cell;
-                h_next[r * hd + j] = o * Real::tanh(cell);
-                (row[j], row[hd + j], row[2 * hd + j], row[3 * hd + j]) = (i, f, gg, o);
+    with_simd!(|TILE| {
+        for t in 0..t_len {
+            let g = &mut gates[t * b * four_h..(t + 1) * b * four_h];
+            let (h_before, h_after) = h.split_at_mut((t + 1) * bh);
+            gemm_acc::<T, TILE>(g, &h_before[t * bh..], w, b, hd, four_h);
+            let (c_before, c_after) = c.split_at_mut((t + 1) * bh);
+            let (c_prev, c_next, h_next) = (&c_before[t * bh..], &mut c_after[..bh], &mut h_after[..bh]);
+            for r in 0..b {
+                let range = r * hd..(r + 1) * hd;
+                let (c_prev, c_next, h_next) = (&c_prev[range.clone()], &mut c_next[range.clone()], &mut h_next[range]);
+                cell_forward(&mut g[r * four_h..(r + 1) * four_h], c_prev, c_next, h_next);
             }
         }
-    }
+    });
     (h[bh..].to_vec(), Saved { gates, h, c })
+}
+
+/// One row of one step: pre-activations `gates` (i, f, g, o, each H) become activations,
+/// and the cell and hidden states follow. A function of its own so the compiler knows
+/// the slices are disjoint and vectorises the loop.
+#[inline(always)]
+fn cell_forward<T: Real>(gates: &mut [T], c_prev: &[T], c_next: &mut [T], h_next: &mut [T]) {
+    let hd = c_prev.len();
+    let (input_forget, rest) = gates.split_at_mut(2 * hd);
+    let (cand, output) = rest.split_at_mut(hd);
+    // One plain loop per activation: each vectorises on its own (iterator adapters
+    // would leave calls outside the SIMD-compiled function).
+    for x in input_forget.iter_mut() {
+        *x = sigmoid(*x);
+    }
+    for x in output.iter_mut() {
+        *x = sigmoid(*x);
+    }
+    for x in cand.iter_mut() {
+        *x = tanh(*x);
+    }
+    let (gi, gf) = input_forget.split_at(hd);
+    for j in 0..hd {
+        c_next[j] = gf[j].mul_add(c_prev[j], gi[j] * cand[j]);
+    }
+    for j in 0..hd {
+        h_next[j] = output[j] * tanh(c_next[j]);
+    }
+}
+
+/// The gate gradients of one row of one step, from the gradient reaching its hidden
+/// state (`dh_t` from the output plus `dh_next` from the next step) and its cell state;
+/// leaves the cell gradient for the step before in `dc_next` and zeroes `dh_next`.
+#[inline(always)]
+fn cell_backward<T: Real>(
+    gates: &[T],
+    c_prev: &[T],
+    c_now: &[T],
+    dh_t: &[T],
+    d_gates: &mut [T],
+    dh_next: &mut [T],
+    dc_next: &mut [T],
+) {
+    let hd = c_prev.len();
+    let (gi, gf, gg, go) = (&gates[..hd], &gates[hd..2 * hd], &gates[2 * hd..3 * hd], &gates[3 * hd..4 * hd]);
+    let (di, rest) = d_gates.split_at_mut(hd);
+    let (df, rest) = rest.split_at_mut(hd);
+    let (dgg, dgo) = rest.split_at_mut(hd);
+    let (c_now, dh_t, dgo, dh_next, dc_next) =
+        (&c_now[..hd], &dh_t[..hd], &mut dgo[..hd], &mut dh_next[..hd], &mut dc_next[..hd]);
+    for j in 0..hd {
+        let (i, f, g, o) = (gi[j], gf[j], gg[j], go[j]);
+        let dh = dh_t[j] + dh_next[j];
+        let tc = tanh(c_now[j]);
+        let dc = (dh * o).mul_add(T::ONE - tc * tc, dc_next[j]);
+        di[j] = dc * g * i * (T::ONE - i);
+        df[j] = dc * c_prev[j] * f * (T::ONE - f);
+        dgg[j] = dc * i * (T::ONE - g * g);
+        dgo[j] = dh * tc * o * (T::ONE - o);
+        dc_next[j] = dc * f;
+        dh_next[j] = T::ZERO;
+    }
 }
 
 /// Returns (dP, dW_hh, d_init) for the gradient `dh_out` of the outputs.
@@ -124,47 +145,45 @@ fn backward<T: Real>(
     hd: usize,
 ) -> (Vec<T>, Vec<T>, Vec<T>) {
     let (bh, four_h) = (b * hd, 4 * hd);
-    let one = T::from_f64(1.0);
-    let mut d_gates = vec![T::zero(); t_len * b * four_h];
-    let mut dh_next = vec![T::zero(); bh];
-    let mut dc_next = vec![T::zero(); bh];
-    for t in (0..t_len).rev() {
-        let g = &saved.gates[t * b * four_h..(t + 1) * b * four_h];
-        let (c_prev, c_now) = (&saved.c[t * bh..(t + 1) * bh], &saved.c[(t + 1) * bh..(t + 2) * bh]);
-        let dg = &mut d_gates[t * b * four_h..(t + 1) * b * four_h];
-        for r in 0..b {
-            for j in 0..hd {
-                let k = r * hd + j;
-                let base = r * four_h;
-                let (i, f, gg, o) = (g[base + j], g[base + hd + j], g[base + 2 * hd + j], g[base + 3 * hd + j]);
-                let dh = dh_out[t * bh + k] + dh_next[k];
-                let tc = Real::tanh(c_now[k]);
-                let dc = dc_next[k] + dh * o * (one - tc * tc);
-                dg[base + j] = dc * gg * i * (one - i);
-                dg[base + hd + j] = dc * c_prev[k] * f * (one - f);
-                dg[base + 2 * hd + j] = dc * i * (one - gg * gg);
-                dg[base + 3 * hd + j] = dh * tc * o * (one - o);
-                dc_next[k] = dc * f;
-            }
+    // W_hh^T, so that dh_{t-1} = dGates_t W_hh^T is the same few-row product as forward.
+    let mut w_t = vec![T::ZERO; four_h * hd];
+    for k in 0..hd {
+        for j in 0..four_h {
+            w_t[j * hd + k] = w[k * four_h + j];
         }
-        // dh_{t-1} = dGates_t W_hh^T.
-        matmul(
-            rows_mut(&mut dh_next, b, hd),
-            Accum::Replace,
-            rows(dg, b, four_h),
-            rows(w, hd, four_h).transpose(),
-            one,
-            Par::Seq,
-        );
     }
+    let mut d_gates = vec![T::ZERO; t_len * b * four_h];
+    let mut dh_next = vec![T::ZERO; bh];
+    let mut dc_next = vec![T::ZERO; bh];
+    with_simd!(|TILE| {
+        for t in (0..t_len).rev() {
+            let g = &saved.gates[t * b * four_h..(t + 1) * b * four_h];
+            let (c_prev, c_now) = (&saved.c[t * bh..(t + 1) * bh], &saved.c[(t + 1) * bh..(t + 2) * bh]);
+            let dh_t = &dh_out[t * bh..(t + 1) * bh];
+            let dg = &mut d_gates[t * b * four_h..(t + 1) * b * four_h];
+            for r in 0..b {
+                let range = r * hd..(r + 1) * hd;
+                cell_backward(
+                    &g[r * four_h..(r + 1) * four_h],
+                    &c_prev[range.clone()],
+                    &c_now[range.clone()],
+                    &dh_t[range.clone()],
+                    &mut dg[r * four_h..(r + 1) * four_h],
+                    &mut dh_next[range.clone()],
+                    &mut dc_next[range],
+                );
+            }
+            gemm_acc::<T, TILE>(&mut dh_next, dg, &w_t, b, four_h, hd);
+        }
+    });
     // dW_hh = sum_t h_{t-1}^T dGates_t: one (H x TB) (TB x 4H) product.
-    let mut dw = vec![T::zero(); hd * four_h];
+    let mut dw = vec![T::ZERO; hd * four_h];
     matmul(
-        rows_mut(&mut dw, hd, four_h),
+        MatMut::from_row_major_slice_mut(&mut dw, hd, four_h),
         Accum::Replace,
-        rows(&saved.h[..t_len * bh], t_len * b, hd).transpose(),
-        rows(&d_gates, t_len * b, four_h),
-        one,
+        MatRef::from_row_major_slice(&saved.h[..t_len * bh], t_len * b, hd).transpose(),
+        MatRef::from_row_major_slice(&d_gates, t_len * b, four_h),
+        T::ONE,
         Par::Seq,
     );
     let mut d_init = dh_next;

@@ -12,6 +12,8 @@ mod checkpoint;
 mod data;
 mod fused;
 mod generate;
+mod integral;
+mod kernels;
 mod lstm;
 mod model;
 mod train;
@@ -19,7 +21,7 @@ mod train;
 pub use checkpoint::{load_checkpoint, save_checkpoint, Checkpoint, Loaded, CHECKPOINT_FILE, CHECKPOINT_FORMAT};
 pub use data::{Batch, Sequence, TrainingSet};
 pub use generate::{rollout, Stepper};
-pub use model::{Model, ModelConfig, ModelKind};
+pub use model::{Forward, Model, ModelConfig, ModelKind};
 pub use train::{train, EpochRecord, TrainConfig, TrainState};
 
 /// Errors of the policy crate; candle's are wrapped.
@@ -38,6 +40,22 @@ pub(crate) fn invalid(message: impl Into<String>) -> Error {
 }
 
 pub type Result<T> = std::result::Result<T, Error>;
+
+/// Keeps freed memory in the process instead of returning it to the system (glibc's
+/// mmap and trim thresholds raised to 256 MiB and 1 GiB). candle allocates every
+/// tensor afresh; with glibc's defaults each training step maps and unmaps megabytes,
+/// and the page faults and TLB flushes took half of a step's time (55 ms -> 27 ms per
+/// step of the proposed model, `cargo xtask bench`). The cost: the process keeps its
+/// peak memory. Call once, before training; programs, not libraries, should decide this.
+pub fn keep_freed_memory() {
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    // SAFETY: mallopt only changes allocator parameters; it is called before the threads
+    // that allocate start, and with documented options and values.
+    unsafe {
+        libc::mallopt(libc::M_MMAP_THRESHOLD, 256 << 20);
+        libc::mallopt(libc::M_TRIM_THRESHOLD, 1 << 30);
+    }
+}
 
 #[cfg(test)]
 mod tests;

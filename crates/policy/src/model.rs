@@ -6,6 +6,7 @@ use serde::{Deserialize, Serialize};
 use tvsyn_rng::Rng;
 use tvsyn_synergy::Synergies;
 
+use crate::integral::CausalIntegral;
 use crate::lstm::{uniform_var, LstmLayer};
 use crate::{invalid, Result};
 
@@ -81,8 +82,9 @@ pub struct Model {
     pub layers: Vec<LstmLayer>,
     pub w_out: Var,
     pub b_out: Var,
-    /// Fixed synergies, one (N x 2M) tensor per lag tau < K, in the model's units.
-    synergy_lags: Vec<Tensor>,
+    /// Head output -> positions relative to the anchor: the fixed synergy decoder and
+    /// the integration (proposed), or the integration of displacements (baselines).
+    integral: CausalIntegral,
     synergies: Option<Synergies>,
     pub dtype: DType,
     pub device: Device,
@@ -131,18 +133,12 @@ impl Model {
         let bound = 1.0 / (config.hidden as f64).sqrt();
         let w_out = uniform_var(&mut rng, &[config.hidden, config.output_size()], bound, dtype, device)?;
         let b_out = uniform_var(&mut rng, &[config.output_size()], bound, dtype, device)?;
-        let synergy_lags = match (&synergies, config.kind) {
-            (Some(s), ModelKind::Proposed) => (0..s.k())
-                .map(|tau| {
-                    let c = s.channels();
-                    let values: Vec<f64> = (0..s.n()).flat_map(|i| s.get(i)[tau * c..(tau + 1) * c].to_vec()).collect();
-                    Ok(Tensor::from_vec(values, (s.n(), c), device)?.to_dtype(dtype)?)
-                })
-                .collect::<Result<Vec<_>>>()?,
-            _ => Vec::new(),
+        let integral = match (&synergies, config.kind) {
+            (Some(s), ModelKind::Proposed) => CausalIntegral::of_synergies(s),
+            _ => CausalIntegral::running_sum(config.m),
         };
         let synergies = if config.kind == ModelKind::Proposed { synergies } else { None };
-        Ok(Model { config, layers, w_out, b_out, synergy_lags, synergies, dtype, device: device.clone() })
+        Ok(Model { config, layers, w_out, b_out, integral, synergies, dtype, device: device.clone() })
     }
 
     pub fn synergies(&self) -> Option<&Synergies> {
@@ -168,7 +164,7 @@ impl Model {
 
     /// The head's output for LSTM features (B, T, H) -> (B, T, out): activities
     /// (softplus(. + offset)) or displacements.
-    fn head(&self, features: &Tensor) -> Result<Tensor> {
+    pub fn head(&self, features: &Tensor) -> Result<Tensor> {
         let (b, t, h) = features.dims3()?;
         let flat = features.contiguous()?.reshape((b * t, h))?;
         let y = flat.matmul(self.w_out.as_tensor())?.broadcast_add(self.b_out.as_tensor())?.reshape((
@@ -182,28 +178,10 @@ impl Model {
         })
     }
 
-    /// The displacements (B, T, M) of activities (B, T, N): causal convolution with the
-    /// synergies, then phi^-1. One matmul per lag on the activities shifted by it.
-    pub fn decode_displacements(&self, gamma: &Tensor) -> Result<Tensor> {
-        let (b, t, n) = gamma.dims3()?;
-        let c = 2 * self.config.m;
-        let mut x: Option<Tensor> = None;
-        for (tau, w) in self.synergy_lags.iter().enumerate().take(t) {
-            let shifted = if tau == 0 {
-                gamma.clone()
-            } else {
-                let zeros = Tensor::zeros((b, tau, n), gamma.dtype(), gamma.device())?;
-                Tensor::cat(&[&zeros, &gamma.narrow(1, 0, t - tau)?], 1)?
-            };
-            let term = shifted.contiguous()?.reshape((b * t, n))?.matmul(w)?;
-            x = Some(match x {
-                None => term,
-                Some(acc) => (acc + term)?,
-            });
-        }
-        let x = x.ok_or_else(|| invalid("the proposed model has no synergies"))?.reshape((b, t, c))?;
-        let m = self.config.m;
-        Ok((x.narrow(2, 0, m)? - x.narrow(2, m, m)?)?)
+    /// Positions relative to the anchor (B, T, M) of head outputs (B, T, out): activities
+    /// convolved with the synergies, phi^-1 and summed; or displacements summed.
+    pub fn integrate(&self, output: &Tensor) -> Result<Tensor> {
+        Ok(self.integral.apply(output)?)
     }
 
     /// Teacher-forced forward: `inputs` (B, T, I) in model units, `p0` (B, M) the
@@ -228,14 +206,11 @@ impl Model {
         self.finish(&Tensor::stack(&features, 1)?, p0)
     }
 
-    /// The head, the decoder (or the displacements) and the integration from p0.
-    fn finish(&self, features: &Tensor, p0: &Tensor) -> Result<Forward> {
+    /// The head, the decoder (or the displacements) and the integration from p0, for
+    /// features (B, T, H) from the last LSTM layer.
+    pub fn finish(&self, features: &Tensor, p0: &Tensor) -> Result<Forward> {
         let output = self.head(features)?;
-        let dp = match self.config.kind {
-            ModelKind::Proposed => self.decode_displacements(&output)?,
-            _ => output.clone(),
-        };
-        let positions = dp.cumsum(1)?.broadcast_add(&p0.unsqueeze(1)?)?;
+        let positions = self.integrate(&output)?.broadcast_add(&p0.unsqueeze(1)?)?;
         Ok(Forward { positions, output })
     }
 

@@ -93,15 +93,13 @@ fn candle_decoder_matches_the_plain_decoder() {
     let mut rng = Rng::new(4);
     let (b, t, n) = (2, 30, 3);
     let gamma: Vec<f64> = (0..b * t * n).map(|_| if rng.uniform() < 0.2 { rng.uniform() } else { 0.0 }).collect();
-    let dp = model.decode_displacements(&Tensor::from_vec(gamma.clone(), (b, t, n), &Device::Cpu).unwrap()).unwrap();
-    let dp: Vec<Vec<Vec<f64>>> = dp.to_vec3().unwrap();
+    let positions = model.integrate(&Tensor::from_vec(gamma.clone(), (b, t, n), &Device::Cpu).unwrap()).unwrap();
+    let positions: Vec<Vec<Vec<f64>>> = positions.to_vec3().unwrap();
     let plain = SynergyDecoder::new(synergies()).unwrap();
-    for i in 0..b {
+    for (i, ours) in positions.iter().enumerate() {
         let p = plain.decode(&gamma[i * t * n..(i + 1) * t * n], &[0.0, 0.0]);
-        let mut sum = [0.0, 0.0];
-        for s in 0..t {
-            sum = [sum[0] + dp[i][s][0], sum[1] + dp[i][s][1]];
-            assert!((sum[0] - p[2 * s]).abs() < 1e-12 && (sum[1] - p[2 * s + 1]).abs() < 1e-12, "batch {i} step {s}");
+        for (s, q) in ours.iter().enumerate() {
+            assert!((q[0] - p[2 * s]).abs() < 1e-12 && (q[1] - p[2 * s + 1]).abs() < 1e-12, "batch {i} step {s}");
         }
     }
 }
@@ -285,35 +283,45 @@ fn fused_lstm_matches_the_plain_one_in_outputs_and_every_gradient() {
         sequence(&mut rng, 9, vec![-1.0, 0.0, 1.0]),
         sequence(&mut rng, 6, vec![0.0, 1.0, 1.0]),
         sequence(&mut rng, 8, vec![1.0, -1.0, 0.0]),
+        sequence(&mut rng, 7, vec![0.0, 0.0, 1.0]),
+        sequence(&mut rng, 9, vec![1.0, 0.0, 0.0]),
     ];
-    for (kind, layers) in [(ModelKind::Proposed, 1), (ModelKind::BaselineA, 1), (ModelKind::BaselineB, 3)] {
-        let model = model(kind, layers, DType::F64);
-        let set = TrainingSet::new(&seqs, model.config.position_scale, None).unwrap();
-        let batch = set.batch(&[0, 1, 2], DType::F64, &Device::Cpu).unwrap();
-        let run = |plain: bool| {
-            let fwd = if plain {
-                model.forward_plain(&batch.inputs, &batch.anchors)
-            } else {
-                model.forward(&batch.inputs, &batch.anchors)
+    // f64 with 5 units runs the kernels' remainder paths against libm's exp; f32 with
+    // 40 units (160 gate columns) and 5 rows runs the vectorised tiles and fast exp.
+    for (dtype, hidden, tolerance) in [(DType::F64, 5, 1e-10), (DType::F32, 40, 2e-4)] {
+        for (kind, layers) in [(ModelKind::Proposed, 1), (ModelKind::BaselineA, 1), (ModelKind::BaselineB, 3)] {
+            let syn = (kind == ModelKind::Proposed).then(synergies);
+            let model = Model::new(ModelConfig { hidden, ..tiny(kind, layers) }, syn, 3, dtype, &Device::Cpu).unwrap();
+            let set = TrainingSet::new(&seqs, model.config.position_scale, None).unwrap();
+            let batch = set.batch(&[0, 1, 2, 3, 4], dtype, &Device::Cpu).unwrap();
+            let run = |plain: bool| {
+                let fwd = if plain {
+                    model.forward_plain(&batch.inputs, &batch.anchors)
+                } else {
+                    model.forward(&batch.inputs, &batch.anchors)
+                }
+                .unwrap();
+                let loss = model.loss(&fwd, &batch.targets, Some(&batch.mask)).unwrap();
+                let grads = loss.backward().unwrap();
+                let values = |t: &Tensor| -> Vec<f64> {
+                    t.to_dtype(DType::F64).unwrap().flatten_all().unwrap().to_vec1().unwrap()
+                };
+                let g: Vec<Vec<f64>> =
+                    model.named_vars().iter().map(|(_, v)| values(grads.get(v.as_tensor()).unwrap())).collect();
+                (values(&fwd.positions), g)
+            };
+            let (fused, plain) = (run(false), run(true));
+            for (a, b) in fused.0.iter().zip(&plain.0) {
+                assert!((a - b).abs() < tolerance * (1.0 + b.abs()), "{dtype:?} {kind:?}: positions {a} vs {b}");
             }
-            .unwrap();
-            let loss = model.loss(&fwd, &batch.targets, Some(&batch.mask)).unwrap();
-            let grads = loss.backward().unwrap();
-            let positions: Vec<f64> = fwd.positions.flatten_all().unwrap().to_vec1().unwrap();
-            let g: Vec<Vec<f64>> = model
-                .named_vars()
-                .iter()
-                .map(|(_, v)| grads.get(v.as_tensor()).unwrap().flatten_all().unwrap().to_vec1().unwrap())
-                .collect();
-            (positions, g)
-        };
-        let (fused, plain) = (run(false), run(true));
-        for (a, b) in fused.0.iter().zip(&plain.0) {
-            assert!((a - b).abs() < 1e-12, "{kind:?}: positions {a} vs {b}");
-        }
-        for ((name, _), (ga, gb)) in model.named_vars().iter().zip(fused.1.iter().zip(&plain.1)) {
-            for (a, b) in ga.iter().zip(gb) {
-                assert!((a - b).abs() < 1e-10 * (1.0 + b.abs()), "{kind:?} {name}: gradient {a} vs {b}");
+            for ((name, _), (ga, gb)) in model.named_vars().iter().zip(fused.1.iter().zip(&plain.1)) {
+                let scale = gb.iter().fold(0.0f64, |m, x| m.max(x.abs()));
+                for (a, b) in ga.iter().zip(gb) {
+                    assert!(
+                        (a - b).abs() < tolerance * (1.0 + scale),
+                        "{dtype:?} {kind:?} {name}: gradient {a} vs {b}"
+                    );
+                }
             }
         }
     }
