@@ -5,7 +5,7 @@
 
 use std::path::{Path, PathBuf};
 
-use anyhow::Result;
+use anyhow::{Context, Result};
 use clap::{Parser, Subcommand};
 use tvsyn_demos::synth::SynthConfig;
 
@@ -26,6 +26,20 @@ enum Job {
     /// Candle's thread pool is held at one thread for the policy, the arrangement
     /// docs/policy.md measured.
     Bench,
+    /// The paper's experiment end to end (`tvsyn reproduce-paper`; its --help lists the
+    /// options: --profile smoke|quick|paper, --demos, --seeds, --out, --force, --jobs).
+    #[command(disable_help_flag = true)]
+    ReproducePaper {
+        #[arg(trailing_var_arg = true, allow_hyphen_values = true)]
+        args: Vec<String>,
+    },
+    /// CI's regression check: the smoke profile into target/smoke, its report.json compared
+    /// with tests/expected/smoke-report.json (tolerances in docs/reproduce.md). --bless
+    /// writes the new report there instead, when a change of the numbers is intended.
+    Smoke {
+        #[arg(long)]
+        bless: bool,
+    },
 }
 
 /// The workspace root: xtask lives one folder below it.
@@ -40,6 +54,16 @@ fn main() -> Result<()> {
     match Xtask::parse().job {
         Job::GenDataset => gen_dataset(),
         Job::Bench => bench(),
+        Job::Smoke { bless } => smoke(bless),
+        Job::ReproducePaper { args } => {
+            std::env::set_current_dir(root())?;
+            let result = tvsyn_cli::run(["tvsyn".to_string(), "reproduce-paper".to_string()].into_iter().chain(args));
+            // --help and bad options print themselves, with clap's exit codes.
+            if let Some(clap_error) = result.as_ref().err().and_then(|e| e.downcast_ref::<clap::Error>()) {
+                clap_error.exit();
+            }
+            result
+        }
     }
 }
 
@@ -74,4 +98,144 @@ fn bench() -> Result<()> {
         anyhow::ensure!(status.success(), "cargo bench -p {package} --bench {bench} failed: {status}");
     }
     Ok(())
+}
+
+/// Where the smoke profile's expected report lives.
+const SMOKE_EXPECTED: &str = "tests/expected/smoke-report.json";
+
+fn smoke(bless: bool) -> Result<()> {
+    std::env::set_current_dir(root())?;
+    let out = "target/smoke";
+    let started = std::time::Instant::now();
+    tvsyn_cli::run(["tvsyn", "reproduce-paper", "--profile", "smoke", "--out", out, "--force"])?;
+    println!("smoke profile: {:.0} s", started.elapsed().as_secs_f64());
+    let report: serde_json::Value = serde_json::from_slice(&std::fs::read(Path::new(out).join("report.json"))?)?;
+    if bless {
+        std::fs::create_dir_all("tests/expected")?;
+        std::fs::write(SMOKE_EXPECTED, serde_json::to_string_pretty(&report)? + "\n")?;
+        println!("blessed: wrote {SMOKE_EXPECTED}; commit it with the change that moved the numbers");
+        return Ok(());
+    }
+    let expected: serde_json::Value = serde_json::from_slice(
+        &std::fs::read(SMOKE_EXPECTED).with_context(|| format!("reading {SMOKE_EXPECTED} (make it with --bless)"))?,
+    )?;
+    let differences = smoke_differences(&expected, &report);
+    if !differences.is_empty() {
+        anyhow::bail!(
+            "the smoke profile's numbers moved ({} differences):\n  {}\nIf the change is intended, run `cargo xtask smoke --bless` and commit {SMOKE_EXPECTED}.",
+            differences.len(),
+            differences.join("\n  ")
+        );
+    }
+    println!("smoke report matches {SMOKE_EXPECTED}");
+    Ok(())
+}
+
+/// Compares the figures that must not move: Table 3 (R2 to 1e-6, iterations exactly),
+/// Table 4 success rates under both rules (exactly: they are counts out of 48 and 33),
+/// parameter counts (exactly) and final training losses (1e-3 relative). Times and paths
+/// are left out.
+fn smoke_differences(expected: &serde_json::Value, actual: &serde_json::Value) -> Vec<String> {
+    use serde_json::Value;
+    let mut out = Vec::new();
+    let mut compare = |path: String, e: &Value, a: &Value, tolerance: f64, relative: bool| {
+        out.extend(difference(&path, e, a, tolerance, relative));
+    };
+    let keys = |v: &Value| -> Vec<String> { v.as_object().map_or(Vec::new(), |o| o.keys().cloned().collect()) };
+    for set in keys(&expected["table3"]) {
+        for split in ["learned", "unlearned"] {
+            for stat in ["mean", "sd"] {
+                let (e, a) = (&expected["table3"][&set][split][stat], &actual["table3"][&set][split][stat]);
+                compare(format!("table3.{set}.{split}.{stat}"), e, a, 1e-6, false);
+            }
+        }
+        compare(
+            format!("table3.{set}.iterations"),
+            &expected["table3"][&set]["iterations"],
+            &actual["table3"][&set]["iterations"],
+            0.0,
+            false,
+        );
+    }
+    let (e4, a4) = (&expected["table4"]["autoregressive"], &actual["table4"]["autoregressive"]);
+    for model in keys(e4) {
+        for field in ["learned", "unlearned", "total", "n_learned", "n_unlearned", "seeds"] {
+            compare(format!("table4.{model}.{field}"), &e4[&model][field], &a4[&model][field], 1e-9, false);
+        }
+        for field in ["learned", "unlearned", "total"] {
+            let (e, a) = (&e4[&model]["both_rule"][field], &a4[&model]["both_rule"][field]);
+            compare(format!("table4.{model}.both_rule.{field}"), e, a, 1e-9, false);
+        }
+        let (el, al) = (e4[&model]["final_loss"].as_array(), a4[&model]["final_loss"].as_array());
+        match (el, al) {
+            (Some(el), Some(al)) if el.len() == al.len() => {
+                for (i, (e, a)) in el.iter().zip(al).enumerate() {
+                    compare(format!("table4.{model}.final_loss[{i}]"), e, a, 1e-3, true);
+                }
+            }
+            _ => compare(
+                format!("table4.{model}.final_loss"),
+                &e4[&model]["final_loss"],
+                &a4[&model]["final_loss"],
+                0.0,
+                false,
+            ),
+        }
+    }
+    for model in keys(&expected["parameters"]) {
+        compare(
+            format!("parameters.{model}"),
+            &expected["parameters"][&model],
+            &actual["parameters"][&model],
+            0.0,
+            false,
+        );
+    }
+    out
+}
+
+/// `path: expected E, got A` when `a` is further than `tolerance` from `e` (relative to
+/// |e| when `relative`); anything but numbers must be equal.
+fn difference(
+    path: &str,
+    e: &serde_json::Value,
+    a: &serde_json::Value,
+    tolerance: f64,
+    relative: bool,
+) -> Option<String> {
+    match (e.as_f64(), a.as_f64()) {
+        (Some(x), Some(y)) => {
+            let scale = if relative { x.abs().max(1e-12) } else { 1.0 };
+            (((x - y) / scale).abs() > tolerance).then(|| format!("{path}: expected {x}, got {y}"))
+        }
+        _ => (e != a).then(|| format!("{path}: expected {e}, got {a}")),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_smoke_check_passes_equal_reports_and_names_each_moved_figure() {
+        let report = serde_json::json!({
+            "table3": {"N4_K25": {"learned": {"mean": 0.7, "sd": 0.03}, "unlearned": {"mean": 0.6, "sd": 0.05}, "iterations": 79, "seconds": 0.2}},
+            "table4": {"autoregressive": {"baseline_a": {
+                "learned": 6.25, "unlearned": 9.09, "total": 7.4, "n_learned": 48, "n_unlearned": 33, "seeds": 1,
+                "both_rule": {"learned": 0.0, "unlearned": 3.0, "total": 1.2}, "final_loss": [12.5]}}},
+            "parameters": {"baseline_a": 269826},
+            "seconds": {"training": 10.0}
+        });
+        assert!(smoke_differences(&report, &report).is_empty());
+        let mut moved = report.clone();
+        moved["seconds"]["training"] = 99.0.into(); // times are not compared
+        moved["table4"]["autoregressive"]["baseline_a"]["final_loss"][0] = 12.5001.into(); // within 1e-3
+        assert!(smoke_differences(&report, &moved).is_empty());
+        moved["table4"]["autoregressive"]["baseline_a"]["learned"] = 8.33.into();
+        moved["table3"]["N4_K25"]["iterations"] = 80.into();
+        moved["parameters"]["baseline_a"] = 1.into();
+        let found = smoke_differences(&report, &moved);
+        assert_eq!(found.len(), 3, "{found:?}");
+        assert!(found[1].starts_with("table4.baseline_a.learned: expected 6.25, got 8.33"), "{found:?}");
+    }
 }

@@ -8,6 +8,7 @@
 pub mod demos;
 pub mod figures;
 pub mod policy;
+pub mod reproduce;
 pub mod synergy;
 pub mod synergy_files;
 
@@ -39,6 +40,9 @@ pub enum Command {
     /// Roll a trained policy out from every demonstration's start point, score it by the
     /// success rule and draw it over the demonstrations.
     Generate(policy::GenerateArgs),
+    /// The paper's experiment end to end: synergies, the five models, autoregressive
+    /// evaluation, report.md / report.json and figures; cached and resumable.
+    ReproducePaper(reproduce::ReproduceArgs),
 }
 
 /// Parses `args` (the first one is the program name) and runs the command.
@@ -53,5 +57,6 @@ where
         Command::Synergy(c) => synergy::run(c),
         Command::Train(a) => policy::run_train(a),
         Command::Generate(a) => policy::run_generate(a),
+        Command::ReproducePaper(a) => reproduce::run(a),
     }
 }

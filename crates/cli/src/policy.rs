@@ -83,6 +83,9 @@ pub struct TrainArgs {
     pub mask_padding: bool,
     #[arg(long, default_value_t = 100)]
     pub checkpoint_every: usize,
+    /// Compute the validation loss (on the unlearned demonstrations) every this many epochs.
+    #[arg(long, default_value_t = 1)]
+    pub validation_every: usize,
     /// Output folder: checkpoint.safetensors, log.csv, loss.png.
     #[arg(long)]
     pub out: PathBuf,
@@ -166,6 +169,7 @@ pub fn run_train(args: TrainArgs) -> Result<()> {
             seed: args.seed,
             mask_padding: args.mask_padding,
             checkpoint_every: args.checkpoint_every,
+            validation_every: args.validation_every,
         };
         (model, None, TrainState::default(), train_config)
     };

@@ -5,6 +5,8 @@
 //! Boundary: scores what others produced. Knows demonstrations and synergy encodings;
 //! never trains, never plots, never reads files.
 
+pub mod paper;
+
 use serde::Serialize;
 use tvsyn_demos::similarity::{is_success, rank, TopTwoRule};
 use tvsyn_demos::stats::MeanSd;
@@ -127,6 +129,44 @@ pub fn success_rates(outcomes: &[Outcome], rule: TopTwoRule) -> SuccessRates {
     SuccessRates { learned, unlearned, total, n_learned, n_unlearned }
 }
 
+/// Success rates over training seeds: the mean of each rate and the sample standard
+/// deviation of each (0 for one seed).
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct OverSeeds {
+    pub learned: f64,
+    pub unlearned: f64,
+    pub total: f64,
+    pub sd_learned: f64,
+    pub sd_unlearned: f64,
+    pub sd_total: f64,
+    pub n_learned: usize,
+    pub n_unlearned: usize,
+    pub seeds: usize,
+}
+
+pub fn over_seeds(per_seed: &[SuccessRates]) -> OverSeeds {
+    let n = per_seed.len();
+    let mean_sd = |f: fn(&SuccessRates) -> f64| {
+        let mean = per_seed.iter().map(f).sum::<f64>() / n.max(1) as f64;
+        let var = per_seed.iter().map(|r| (f(r) - mean).powi(2)).sum::<f64>() / (n.max(2) - 1) as f64;
+        (mean, var.sqrt())
+    };
+    let ((learned, sd_learned), (unlearned, sd_unlearned), (total, sd_total)) =
+        (mean_sd(|r| r.learned), mean_sd(|r| r.unlearned), mean_sd(|r| r.total));
+    let first = per_seed.first();
+    OverSeeds {
+        learned,
+        unlearned,
+        total,
+        sd_learned,
+        sd_unlearned,
+        sd_total,
+        n_learned: first.map_or(0, |r| r.n_learned),
+        n_unlearned: first.map_or(0, |r| r.n_unlearned),
+        seeds: n,
+    }
+}
+
 /// counts[commanded][nearest] over `patterns` (in their order).
 pub fn confusion(outcomes: &[Outcome], patterns: &[Pattern]) -> Vec<Vec<usize>> {
     let index = |p: &Pattern| patterns.iter().position(|q| q == p);
@@ -154,6 +194,14 @@ mod tests {
             positions: (0..10).map(|t| [t as f64 * 0.01, offset * t as f64]).collect(),
             provenance: None,
         }
+    }
+
+    #[test]
+    fn over_seeds_gives_mean_and_sample_sd() {
+        let rates = |total: f64| SuccessRates { learned: total, unlearned: 0.0, total, n_learned: 48, n_unlearned: 33 };
+        let s = over_seeds(&[rates(40.0), rates(50.0), rates(60.0)]);
+        assert_eq!((s.total, s.sd_total, s.sd_unlearned, s.seeds, s.n_learned), (50.0, 10.0, 0.0, 3, 48));
+        assert_eq!(over_seeds(&[rates(40.0)]).sd_total, 0.0);
     }
 
     #[test]

@@ -118,7 +118,15 @@ fn train_fresh(
 fn train_run(kind: ModelKind, epochs: usize, dir: &std::path::Path, resume: bool) -> TrainState {
     let mut rng = Rng::new(2);
     let seqs: Vec<Sequence> = (0..5).map(|i| sequence(&mut rng, 12 + i, vec![-1.0, 0.0, 1.0])).collect();
-    let config = TrainConfig { epochs, batch: 2, lr: 1e-2, seed: 9, mask_padding: false, checkpoint_every: 1 };
+    let config = TrainConfig {
+        epochs,
+        batch: 2,
+        lr: 1e-2,
+        seed: 9,
+        mask_padding: false,
+        checkpoint_every: 1,
+        validation_every: 1,
+    };
     let (model, adam, state) = if resume {
         let loaded = load_checkpoint(dir, DType::F32, &Device::Cpu).unwrap();
         (loaded.model, Some(loaded.adam), loaded.state)
@@ -188,8 +196,15 @@ fn each_model_overfits_one_demonstration() {
         let model = Model::new(config, syn, 1, DType::F32, &Device::Cpu).unwrap();
         let set = TrainingSet::new(&seq, model.config.position_scale, None).unwrap();
         let dir = TempDir::new("overfit");
-        let train_config =
-            TrainConfig { epochs: 400, batch: 1, lr, seed: 1, mask_padding: false, checkpoint_every: 1000 };
+        let train_config = TrainConfig {
+            epochs: 400,
+            batch: 1,
+            lr,
+            seed: 1,
+            mask_padding: false,
+            checkpoint_every: 1000,
+            validation_every: 1,
+        };
         let state = train_fresh(&model, &set, &train_config, &dir.0, false).unwrap();
         let first = state.history[0].loss;
         let last = state.history.last().unwrap().loss;
@@ -251,7 +266,15 @@ fn bad_input_is_refused() {
     seq.positions[3][0] = f64::NAN;
     let model = model(ModelKind::BaselineA, 1, DType::F32);
     let set = TrainingSet::new(&[seq], 100.0, None).unwrap();
-    let config = TrainConfig { epochs: 2, batch: 1, lr: 1e-3, seed: 0, mask_padding: false, checkpoint_every: 1 };
+    let config = TrainConfig {
+        epochs: 2,
+        batch: 1,
+        lr: 1e-3,
+        seed: 0,
+        mask_padding: false,
+        checkpoint_every: 1,
+        validation_every: 1,
+    };
     let out = TempDir::new("nan");
     let e = train_fresh(&model, &set, &config, &out.0, false).err().unwrap().to_string();
     assert!(e.contains("NaN") && e.contains("last good checkpoint"), "{e}");
@@ -264,7 +287,15 @@ fn a_stop_request_ends_the_run_with_a_checkpoint_after_the_epoch() {
     let seqs: Vec<Sequence> = (0..3).map(|_| sequence(&mut rng, 10, vec![0.0, 0.0, 0.0])).collect();
     let model = model(ModelKind::BaselineA, 1, DType::F32);
     let set = TrainingSet::new(&seqs, 100.0, None).unwrap();
-    let config = TrainConfig { epochs: 50, batch: 2, lr: 1e-3, seed: 0, mask_padding: true, checkpoint_every: 1000 };
+    let config = TrainConfig {
+        epochs: 50,
+        batch: 2,
+        lr: 1e-3,
+        seed: 0,
+        mask_padding: true,
+        checkpoint_every: 1000,
+        validation_every: 1,
+    };
     let dir = TempDir::new("stop");
     let state = train_fresh(&model, &set, &config, &dir.0, true).unwrap();
     assert_eq!(state.epochs_done, 1);

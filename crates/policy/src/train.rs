@@ -20,6 +20,13 @@ pub struct TrainConfig {
     pub mask_padding: bool,
     /// Save a checkpoint every this many epochs (and at the end).
     pub checkpoint_every: usize,
+    /// Compute the validation loss every this many epochs (and at the end).
+    #[serde(default = "every_epoch")]
+    pub validation_every: usize,
+}
+
+fn every_epoch() -> usize {
+    1
 }
 
 /// One epoch's figures, as written to the log.
@@ -114,8 +121,10 @@ pub fn train(
             adam.step(&vars, &loss)?;
             total += value * chunk.len() as f64;
         }
+        let validate = epoch + 1 == config.epochs || (epoch + 1).is_multiple_of(config.validation_every.max(1));
         let validation_loss = match validation {
-            Some(v) if !v.is_empty() => Some(mean_loss(model, v, config.batch, config.mask_padding)?),
+            // One batch of up to 64: forward only, so a large batch is cheap per sequence.
+            Some(v) if !v.is_empty() && validate => Some(mean_loss(model, v, 64, config.mask_padding)?),
             _ => None,
         };
         let record = EpochRecord {

@@ -1,0 +1,841 @@
+//! `tvsyn reproduce-paper` (and `cargo xtask reproduce-paper`): the paper's experiment end
+//! to end. Demonstrations -> synergies for the three (N, K) -> the five models trained
+//! (two at a time, one core each) -> autoregressive evaluation -> `report.md`,
+//! `report.json` and figures.
+//!
+//! Every stage writes its result with the hash of its inputs and configuration; a rerun
+//! skips stages whose hash matches and resumes interrupted trainings from their
+//! checkpoints. `run.json` names the run a folder holds; another run's folder is refused
+//! without `--force`.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::Instant;
+
+use anyhow::{bail, Context, Result};
+use candle_core::{DType, Device};
+use clap::{Args, ValueEnum};
+use indicatif::{MultiProgress, ProgressBar, ProgressStyle};
+use serde::{Deserialize, Serialize};
+use tvsyn_demos::files::{atomic, mcap_corpus};
+use tvsyn_demos::similarity::{chance_level, TopTwoRule};
+use tvsyn_demos::{Corpus, Demonstration, Pattern, Split};
+use tvsyn_eval::paper::PaperTables;
+use tvsyn_eval::{over_seeds, OverSeeds, SuccessRates};
+use tvsyn_policy::{
+    load_checkpoint, rollout, train, Model, ModelConfig, ModelKind, TrainConfig, TrainState, TrainingSet,
+    CHECKPOINT_FILE,
+};
+
+use crate::demos::DemosArg;
+use crate::figures::{self, CorpusFigure, SynergyFigure};
+use crate::policy::sequences;
+use crate::synergy::{default_options, fit};
+use crate::synergy_files::{read_synergies, write_synergies};
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Profile {
+    /// A few epochs per model: checks that the whole pipeline runs (CI), minutes.
+    Smoke,
+    /// The cheapest schedule found that shows the paper's qualitative result (docs/reproduce.md).
+    Quick,
+    /// Table 2 exactly: 100 000 epochs of batch 4 (days on a CPU).
+    Paper,
+}
+
+impl Profile {
+    fn name(self) -> &'static str {
+        match self {
+            Profile::Smoke => "smoke",
+            Profile::Quick => "quick",
+            Profile::Paper => "paper",
+        }
+    }
+
+    /// The training schedule of one model under this profile.
+    fn schedule(self, kind: ModelKind) -> TrainConfig {
+        let paper_lr = match kind {
+            ModelKind::Proposed => 5e-5,
+            ModelKind::BaselineA => 1e-4,
+            ModelKind::BaselineB => 1e-3,
+        };
+        let (epochs, lr, validation_every) = match self {
+            Profile::Smoke => (3, paper_lr, 1),
+            Profile::Quick => (QUICK_EPOCHS, 1e-3, 50),
+            Profile::Paper => (100_000, paper_lr, 100),
+        };
+        TrainConfig { epochs, batch: 4, lr, seed: 0, mask_padding: false, checkpoint_every: 100, validation_every }
+    }
+
+    fn default_seeds(self) -> usize {
+        match self {
+            Profile::Smoke => 2,
+            Profile::Quick | Profile::Paper => 1,
+        }
+    }
+}
+
+/// The quick profile's epochs (the schedule search in docs/reproduce.md).
+const QUICK_EPOCHS: usize = 600;
+
+/// The three synergy sets of the paper, in its order.
+const SYNERGY_SETS: [(usize, usize); 3] = [(4, 25), (6, 10), (3, 80)];
+
+#[derive(Args, Debug)]
+pub struct ReproduceArgs {
+    #[arg(long, value_enum, default_value_t = Profile::Quick)]
+    pub profile: Profile,
+    /// Demonstrations (either form); the committed synthetic corpus by default.
+    #[arg(long, value_name = "PATH", default_value = "datasets/jqk-synthetic")]
+    pub demos: PathBuf,
+    /// Training seeds per model (each model is trained once per seed); the profile's
+    /// default when omitted (smoke 2, quick 1, paper 1).
+    #[arg(long)]
+    pub seeds: Option<usize>,
+    /// Output folder [default: results/<profile>].
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Use a folder that holds another run's results: its contents are deleted first.
+    #[arg(long)]
+    pub force: bool,
+    /// Trainings run side by side, one core each.
+    #[arg(long, default_value_t = 2)]
+    pub jobs: usize,
+}
+
+/// What a results folder holds: a run is the same run when all of this is equal.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+struct RunIdentity {
+    profile: Profile,
+    demos: String,
+    demos_hash: String,
+    seeds: usize,
+}
+
+/// A 64-bit FNV-1a hash, printed in hex: stable across runs, platforms and versions.
+#[derive(Clone, Copy)]
+struct Hash(u64);
+
+impl Hash {
+    fn new() -> Self {
+        Hash(0xcbf2_9ce4_8422_2325)
+    }
+
+    fn bytes(mut self, data: &[u8]) -> Self {
+        for &b in data {
+            self.0 = (self.0 ^ b as u64).wrapping_mul(0x100_0000_01b3);
+        }
+        self
+    }
+
+    fn json(self, value: &impl Serialize) -> Self {
+        self.bytes(&serde_json::to_vec(value).expect("serialisable"))
+    }
+
+    fn hex(self) -> String {
+        format!("{:016x}", self.0)
+    }
+}
+
+fn corpus_hash(corpus: &Corpus) -> String {
+    let mut h = Hash::new();
+    for d in corpus.demos() {
+        h = h.json(&(d.pattern.to_string(), d.trial, d.split, d.dt));
+        for p in &d.positions {
+            h = h.bytes(&p[0].to_le_bytes()).bytes(&p[1].to_le_bytes());
+        }
+    }
+    h.hex()
+}
+
+/// One model of Table 4, as `report.json` names it.
+#[derive(Clone, Copy, Debug)]
+struct ModelSpec {
+    key: &'static str,
+    kind: ModelKind,
+    synergies: Option<(usize, usize)>,
+}
+
+const MODELS: [ModelSpec; 5] = [
+    ModelSpec { key: "proposed_N4_K25", kind: ModelKind::Proposed, synergies: Some((4, 25)) },
+    ModelSpec { key: "proposed_N6_K10", kind: ModelKind::Proposed, synergies: Some((6, 10)) },
+    ModelSpec { key: "proposed_N3_K80", kind: ModelKind::Proposed, synergies: Some((3, 80)) },
+    ModelSpec { key: "baseline_a", kind: ModelKind::BaselineA, synergies: None },
+    ModelSpec { key: "baseline_b", kind: ModelKind::BaselineB, synergies: None },
+];
+
+fn synergy_key(n: usize, k: usize) -> String {
+    format!("N{n}_K{k}")
+}
+
+/// A finished stage's record, `stage.json` beside its outputs.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+struct StageRecord<T> {
+    hash: String,
+    seconds: f64,
+    result: T,
+}
+
+fn read_stage<T: for<'de> Deserialize<'de>>(path: &Path, hash: &str) -> Option<StageRecord<T>> {
+    let record: StageRecord<T> = serde_json::from_slice(&std::fs::read(path).ok()?).ok()?;
+    (record.hash == hash).then_some(record)
+}
+
+fn write_json(path: &Path, value: &impl Serialize) -> Result<()> {
+    let mut text = serde_json::to_string_pretty(value)?;
+    text.push('\n');
+    atomic::write_bytes(path, text.as_bytes()).with_context(|| format!("writing {}", path.display()))
+}
+
+#[derive(Clone, Debug, Serialize, Deserialize)]
+struct MeanSdJson {
+    mean: f64,
+    sd: f64,
+}
+
+#[derive(Clone, Debug, Serialize, Deserialize)]
+struct Table3Entry {
+    learned: MeanSdJson,
+    unlearned: MeanSdJson,
+    iterations: usize,
+    seconds: f64,
+}
+
+/// A trained run's evaluation: both readings of the rule and the confusion matrix.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+struct Evaluation {
+    at_least_one: SuccessRatesJson,
+    both: SuccessRatesJson,
+    /// counts[commanded][nearest] in the corpus's pattern order.
+    confusion: Vec<Vec<usize>>,
+    final_loss: f64,
+    final_validation_loss: Option<f64>,
+    training_seconds: f64,
+    parameters: usize,
+}
+
+#[derive(Clone, Debug, Serialize, Deserialize)]
+struct SuccessRatesJson {
+    learned: f64,
+    unlearned: f64,
+    total: f64,
+    n_learned: usize,
+    n_unlearned: usize,
+}
+
+impl From<SuccessRates> for SuccessRatesJson {
+    fn from(r: SuccessRates) -> Self {
+        SuccessRatesJson {
+            learned: r.learned,
+            unlearned: r.unlearned,
+            total: r.total,
+            n_learned: r.n_learned,
+            n_unlearned: r.n_unlearned,
+        }
+    }
+}
+
+impl From<&SuccessRatesJson> for SuccessRates {
+    fn from(r: &SuccessRatesJson) -> Self {
+        SuccessRates {
+            learned: r.learned,
+            unlearned: r.unlearned,
+            total: r.total,
+            n_learned: r.n_learned,
+            n_unlearned: r.n_unlearned,
+        }
+    }
+}
+
+/// One row of `table4.autoregressive` in report.json.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct Table4Entry {
+    pub learned: f64,
+    pub unlearned: f64,
+    pub total: f64,
+    pub n_learned: usize,
+    pub n_unlearned: usize,
+    pub seeds: usize,
+    pub sd_total: f64,
+    pub sd_learned: f64,
+    pub sd_unlearned: f64,
+    /// The same under the paper's stricter reading (both of the two nearest).
+    pub both_rule: Table4Both,
+    /// Final training loss of each seed (cm^2; a regression check).
+    pub final_loss: Vec<f64>,
+}
+
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct Table4Both {
+    pub learned: f64,
+    pub unlearned: f64,
+    pub total: f64,
+    pub sd_total: f64,
+}
+
+impl Table4Entry {
+    fn new(at_least_one: OverSeeds, both: OverSeeds, final_loss: Vec<f64>) -> Self {
+        Table4Entry {
+            learned: at_least_one.learned,
+            unlearned: at_least_one.unlearned,
+            total: at_least_one.total,
+            n_learned: at_least_one.n_learned,
+            n_unlearned: at_least_one.n_unlearned,
+            seeds: at_least_one.seeds,
+            sd_total: at_least_one.sd_total,
+            sd_learned: at_least_one.sd_learned,
+            sd_unlearned: at_least_one.sd_unlearned,
+            both_rule: Table4Both {
+                learned: both.learned,
+                unlearned: both.unlearned,
+                total: both.total,
+                sd_total: both.sd_total,
+            },
+            final_loss,
+        }
+    }
+}
+
+/// `report.json`.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct Report {
+    pub profile: String,
+    pub demos: DemosJson,
+    pub table3: BTreeMap<String, Table3Json>,
+    pub table4: Table4Json,
+    pub parameters: BTreeMap<String, usize>,
+    /// Compute seconds of each stage as it ran (cached stages keep their first time), and
+    /// the wall time of this invocation.
+    pub seconds: BTreeMap<String, f64>,
+    /// The success rule's chance level for this corpus (its trials per pattern), percent.
+    pub chance_percent: f64,
+    pub schedules: BTreeMap<String, TrainConfig>,
+}
+
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct DemosJson {
+    pub source: String,
+    pub count: usize,
+}
+
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct Table3Json {
+    pub learned: MeanSdOut,
+    pub unlearned: MeanSdOut,
+    pub iterations: usize,
+    pub seconds: f64,
+}
+
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct MeanSdOut {
+    pub mean: f64,
+    pub sd: f64,
+}
+
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct Table4Json {
+    pub autoregressive: BTreeMap<String, Table4Entry>,
+}
+
+/// One training of one model with one seed.
+struct Run {
+    spec: ModelSpec,
+    seed: u64,
+    dir: PathBuf,
+    hash: String,
+    config: ModelConfig,
+    schedule: TrainConfig,
+    synergy_file: Option<PathBuf>,
+}
+
+/// Refuses a folder that holds another run (or anything else) unless `force`; with
+/// `force` empties it. Then writes `run.json`.
+fn claim_folder(out: &Path, identity: &RunIdentity, force: bool) -> Result<()> {
+    let run_json = out.join("run.json");
+    let existing: Option<RunIdentity> =
+        std::fs::read(&run_json).ok().and_then(|bytes| serde_json::from_slice(&bytes).ok());
+    let non_empty = std::fs::read_dir(out).map(|mut d| d.next().is_some()).unwrap_or(false);
+    let same = existing.as_ref() == Some(identity);
+    if non_empty && !same {
+        let what = match &existing {
+            Some(e) => format!(
+                "the results of another run (profile {}, demos {}, {} seeds)",
+                e.profile.name(),
+                e.demos,
+                e.seeds
+            ),
+            None => "files that are not a tvsyn run".to_string(),
+        };
+        if !force {
+            bail!(
+                "{} holds {what}; pass --force to delete them and start afresh, or choose another --out",
+                out.display()
+            );
+        }
+        eprintln!("--force: deleting the contents of {}", out.display());
+        std::fs::remove_dir_all(out).with_context(|| format!("deleting {}", out.display()))?;
+    }
+    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+    write_json(&run_json, identity)
+}
+
+/// Every pattern of Table 1 must be present for the success rule to mean what it means.
+fn check_corpus(corpus: &Corpus, source: &Path) -> Result<()> {
+    let missing: Vec<String> = Pattern::all_three_letter()
+        .into_iter()
+        .filter(|p| !corpus.demos().iter().any(|d| d.pattern == *p))
+        .map(|p| p.to_string())
+        .collect();
+    if !missing.is_empty() {
+        bail!(
+            "{} lacks demonstrations of {} of the 27 patterns ({}): the paper's evaluation needs all of them",
+            source.display(),
+            missing.len(),
+            missing.join(", ")
+        );
+    }
+    Ok(())
+}
+
+pub fn run(args: ReproduceArgs) -> Result<()> {
+    let wall = Instant::now();
+    // One thread per training for candle; set before candle's pools start.
+    for var in ["CANDLE_NUM_THREADS", "RAYON_NUM_THREADS"] {
+        if std::env::var_os(var).is_none() {
+            std::env::set_var(var, "1");
+        }
+    }
+    let profile = args.profile;
+    let out = args.out.clone().unwrap_or_else(|| PathBuf::from("results").join(profile.name()));
+    let seeds = args.seeds.unwrap_or(profile.default_seeds());
+    if seeds == 0 || args.jobs == 0 {
+        bail!("--seeds and --jobs must be at least 1");
+    }
+    let corpus = DemosArg { path: args.demos.clone() }.load()?;
+    check_corpus(&corpus, &args.demos)?;
+    let source = args.demos.display().to_string();
+    let demos_hash = corpus_hash(&corpus);
+    let identity = RunIdentity { profile, demos: source.clone(), demos_hash: demos_hash.clone(), seeds };
+    claim_folder(&out, &identity, args.force)?;
+    println!(
+        "reproduce-paper, profile {}: {} demonstrations from {source}, {seeds} seed(s), results in {}",
+        profile.name(),
+        corpus.len(),
+        out.display()
+    );
+    let mut seconds = BTreeMap::new();
+
+    // Synergies.
+    let mut table3 = BTreeMap::new();
+    let mut synergy_hashes = BTreeMap::new();
+    let mut synergy_seconds = 0.0;
+    for (n, k) in SYNERGY_SETS {
+        let key = synergy_key(n, k);
+        let options = default_options(n, k, 0);
+        let config = options.config();
+        let hash = Hash::new().bytes(demos_hash.as_bytes()).json(&(n, k, format!("{config:?}"))).hex();
+        let dir = out.join("synergies");
+        let file = dir.join(format!("{key}.safetensors"));
+        let stage = dir.join(format!("{key}.stage.json"));
+        let record = match read_stage::<Table3Entry>(&stage, &hash).filter(|_| file.exists()) {
+            Some(r) => {
+                println!("synergies {key}: cached");
+                r
+            }
+            None => {
+                let started = Instant::now();
+                let fitted = fit(&corpus, &source, &options, true)?;
+                write_synergies(&file, &fitted.synergies, &fitted.metadata)?;
+                let t = &fitted.table3;
+                let entry = Table3Entry {
+                    learned: MeanSdJson { mean: t.learned_paper.mean, sd: t.learned_paper.sd },
+                    unlearned: MeanSdJson { mean: t.unlearned_paper.mean, sd: t.unlearned_paper.sd },
+                    iterations: fitted.metadata.iterations,
+                    seconds: fitted.metadata.seconds,
+                };
+                let record =
+                    StageRecord { hash: hash.clone(), seconds: started.elapsed().as_secs_f64(), result: entry };
+                write_json(&stage, &record)?;
+                let rasters = fig8_rasters(&corpus, &fitted.encodings);
+                figures::save(
+                    &SynergyFigure {
+                        synergies: &fitted.synergies,
+                        rasters,
+                        title: format!("Fig. 8 analogue: synergies {key} and their activities"),
+                    },
+                    &out.join("figures").join(format!("fig8-synergies-{key}.png")),
+                )?;
+                println!(
+                    "synergies {key}: R2 learned {:.3}, unlearned {:.3} ({} iterations, {:.1} s)",
+                    record.result.learned.mean, record.result.unlearned.mean, record.result.iterations, record.seconds
+                );
+                record
+            }
+        };
+        synergy_seconds += record.seconds;
+        synergy_hashes.insert((n, k), hash);
+        table3.insert(
+            key,
+            Table3Json {
+                learned: MeanSdOut { mean: record.result.learned.mean, sd: record.result.learned.sd },
+                unlearned: MeanSdOut { mean: record.result.unlearned.mean, sd: record.result.unlearned.sd },
+                iterations: record.result.iterations,
+                seconds: record.result.seconds,
+            },
+        );
+    }
+    seconds.insert("synergies".to_string(), synergy_seconds);
+
+    // Trainings.
+    let device = Device::Cpu;
+    let mut runs = Vec::new();
+    let mut parameters = BTreeMap::new();
+    let mut schedules = BTreeMap::new();
+    for spec in MODELS {
+        let (n, k) = spec.synergies.unwrap_or((0, 0));
+        let config = ModelConfig::paper(spec.kind, n, k);
+        let synergy_file =
+            spec.synergies.map(|(n, k)| out.join("synergies").join(format!("{}.safetensors", synergy_key(n, k))));
+        for seed in 0..seeds as u64 {
+            let schedule = TrainConfig { seed, ..profile.schedule(spec.kind) };
+            let upstream = spec.synergies.map(|nk| synergy_hashes[&nk].clone()).unwrap_or_default();
+            let hash =
+                Hash::new().bytes(demos_hash.as_bytes()).bytes(upstream.as_bytes()).json(&config).json(&schedule).hex();
+            let dir = out.join("runs").join(format!("{}-seed{seed}", spec.key));
+            runs.push(Run {
+                spec,
+                seed,
+                dir,
+                hash,
+                config: config.clone(),
+                schedule,
+                synergy_file: synergy_file.clone(),
+            });
+        }
+        schedules.insert(spec.key.to_string(), profile.schedule(spec.kind));
+    }
+    let learned: Vec<&Demonstration> = corpus.with_split(Split::Learned).collect();
+    let unlearned: Vec<&Demonstration> = corpus.with_split(Split::Unlearned).collect();
+    let train_set = TrainingSet::new(&sequences(&learned), 100.0, None)?;
+    let validation =
+        if unlearned.is_empty() { None } else { Some(TrainingSet::new(&sequences(&unlearned), 100.0, None)?) };
+    let training_started = Instant::now();
+    let stop = Arc::new(AtomicBool::new(false));
+    {
+        let stop = stop.clone();
+        let _ = ctrlc::set_handler(move || {
+            if stop.swap(true, Ordering::SeqCst) {
+                std::process::exit(130);
+            }
+        });
+    }
+    let pending: Vec<&Run> =
+        runs.iter().filter(|r| read_stage::<Evaluation>(&r.dir.join("stage.json"), &r.hash).is_none()).collect();
+    println!("training: {} of {} runs to do, {} at a time", pending.len(), runs.len(), args.jobs);
+    let bars = MultiProgress::new();
+    let overall = bars.add(ProgressBar::new(pending.len() as u64));
+    overall.set_style(ProgressStyle::with_template("trainings {pos}/{len} [{elapsed}]").expect("valid template"));
+    let queue = Mutex::new(pending.into_iter());
+    let failures: Mutex<Vec<String>> = Mutex::new(Vec::new());
+    std::thread::scope(|scope| {
+        for _ in 0..args.jobs {
+            scope.spawn(|| loop {
+                let Some(run) = queue.lock().expect("not poisoned").next() else { break };
+                if stop.load(Ordering::SeqCst) {
+                    break;
+                }
+                let bar = bars.add(ProgressBar::new(run.schedule.epochs as u64));
+                bar.set_style(
+                    ProgressStyle::with_template("{prefix:>22} {bar:30} {pos}/{len} {msg} [{elapsed}<{eta}]")
+                        .expect("valid template"),
+                );
+                bar.set_prefix(format!("{} seed {}", run.spec.key, run.seed));
+                let result = train_and_evaluate(run, &corpus, &train_set, validation.as_ref(), &device, &stop, &bar);
+                bar.finish_and_clear();
+                bars.remove(&bar);
+                match result {
+                    Ok(()) => overall.inc(1),
+                    Err(e) => failures
+                        .lock()
+                        .expect("not poisoned")
+                        .push(format!("{} seed {}: {e:#}", run.spec.key, run.seed)),
+                }
+            });
+        }
+    });
+    overall.finish_and_clear();
+    let failures = failures.into_inner().expect("not poisoned");
+    if !failures.is_empty() {
+        bail!("{} training(s) failed:\n  {}", failures.len(), failures.join("\n  "));
+    }
+    if stop.load(Ordering::SeqCst) {
+        bail!("stopped; checkpoints are saved: run the same command again to resume");
+    }
+    println!("training done in {:.0} s", training_started.elapsed().as_secs_f64());
+
+    // Evaluation summary over seeds.
+    let mut autoregressive = BTreeMap::new();
+    let mut training_seconds = 0.0;
+    let mut evaluation_seconds = 0.0;
+    for spec in MODELS {
+        let mut at_least_one = Vec::new();
+        let mut both = Vec::new();
+        let mut losses = Vec::new();
+        for run in runs.iter().filter(|r| r.spec.key == spec.key) {
+            let record = read_stage::<Evaluation>(&run.dir.join("stage.json"), &run.hash)
+                .with_context(|| format!("{}: the evaluation of {} is missing", run.dir.display(), spec.key))?;
+            at_least_one.push(SuccessRates::from(&record.result.at_least_one));
+            both.push(SuccessRates::from(&record.result.both));
+            losses.push(record.result.final_loss);
+            training_seconds += record.result.training_seconds;
+            evaluation_seconds += record.seconds - record.result.training_seconds;
+            parameters.insert(spec.key.to_string(), record.result.parameters);
+        }
+        autoregressive
+            .insert(spec.key.to_string(), Table4Entry::new(over_seeds(&at_least_one), over_seeds(&both), losses));
+    }
+    seconds.insert("training".to_string(), training_seconds);
+    seconds.insert("evaluation".to_string(), evaluation_seconds);
+    seconds.insert("wall_this_invocation".to_string(), wall.elapsed().as_secs_f64());
+    let report = Report {
+        profile: profile.name().to_string(),
+        demos: DemosJson { source: source.clone(), count: corpus.len() },
+        table3,
+        table4: Table4Json { autoregressive },
+        parameters,
+        seconds,
+        chance_percent: 100.0 * chance_level(corpus.len(), corpus.len() / 27, TopTwoRule::AtLeastOne),
+        schedules,
+    };
+    write_json(&out.join("report.json"), &report)?;
+    write_figures(&out, &corpus, &runs)?;
+    let markdown = report_markdown(&report, &runs)?;
+    atomic::write_bytes(&out.join("report.md"), markdown.as_bytes())?;
+    println!("{}", tables_markdown(&report));
+    println!("wrote {0}/report.md, {0}/report.json and {0}/figures/", out.display());
+    Ok(())
+}
+
+/// Fig. 8's activity panels: every trial of jjj, jqj and jqk.
+fn fig8_rasters<'a>(
+    corpus: &'a Corpus,
+    encodings: &'a [tvsyn_synergy::Encoding],
+) -> Vec<Vec<(&'a Demonstration, &'a tvsyn_synergy::Encoding)>> {
+    ["jjj", "jqj", "jqk"]
+        .iter()
+        .map(|p| corpus.demos().iter().zip(encodings).filter(|(d, _)| d.pattern.to_string() == *p).collect())
+        .collect()
+}
+
+/// Trains (or resumes) one run, then generates from every demonstration's start and
+/// scores the words; writes `stage.json` with the evaluation when done.
+fn train_and_evaluate(
+    run: &Run,
+    corpus: &Corpus,
+    train_set: &TrainingSet,
+    validation: Option<&TrainingSet>,
+    device: &Device,
+    stop: &AtomicBool,
+    bar: &ProgressBar,
+) -> Result<()> {
+    let hash_file = run.dir.join("hash.txt");
+    let resumable = run.dir.join(CHECKPOINT_FILE).exists()
+        && std::fs::read_to_string(&hash_file).is_ok_and(|h| h.trim() == run.hash);
+    let (model, adam, state) = if resumable {
+        let loaded = load_checkpoint(&run.dir, DType::F32, device)?;
+        (loaded.model, Some(loaded.adam), loaded.state)
+    } else {
+        if run.dir.exists() {
+            std::fs::remove_dir_all(&run.dir).with_context(|| format!("clearing {}", run.dir.display()))?;
+        }
+        std::fs::create_dir_all(&run.dir)?;
+        atomic::write_bytes(&hash_file, run.hash.as_bytes())?;
+        let synergies = run.synergy_file.as_ref().map(|f| read_synergies(f).map(|s| s.0)).transpose()?;
+        (Model::new(run.config.clone(), synergies, run.seed, DType::F32, device)?, None, TrainState::default())
+    };
+    bar.set_position(state.epochs_done as u64);
+    let state = train(&model, adam, train_set, validation, &run.schedule, state, &run.dir, stop, |r| {
+        bar.set_position(r.epoch as u64);
+        bar.set_message(format!("loss {:.3}", r.loss));
+    })?;
+    if state.epochs_done < run.schedule.epochs {
+        return Ok(()); // stopped: resumed next time
+    }
+    let training_seconds = state.history.last().map_or(0.0, |r| r.seconds);
+    let evaluation_started = Instant::now();
+    let steps = corpus.max_len() - 1;
+    let starts: Vec<[f64; 2]> = corpus.demos().iter().map(|d| d.positions[0]).collect();
+    let tasks: Vec<Vec<f64>> = corpus.demos().iter().map(|d| d.task_signal()).collect();
+    let trajectories = rollout(&model, &starts, &tasks, steps)?;
+    let generated = Corpus::new(
+        corpus
+            .demos()
+            .iter()
+            .zip(trajectories)
+            .map(|(d, positions)| Demonstration { positions, provenance: None, ..d.clone() })
+            .collect(),
+    )?;
+    mcap_corpus::write_corpus(&generated, &run.dir.join("generated.mcap"))?;
+    let outcomes = tvsyn_eval::score(&generated, corpus);
+    let patterns = Pattern::all_three_letter();
+    let last = state.history.last();
+    let evaluation = Evaluation {
+        at_least_one: tvsyn_eval::success_rates(&outcomes, TopTwoRule::AtLeastOne).into(),
+        both: tvsyn_eval::success_rates(&outcomes, TopTwoRule::Both).into(),
+        confusion: tvsyn_eval::confusion(&outcomes, &patterns),
+        final_loss: last.map_or(f64::NAN, |r| r.loss),
+        final_validation_loss: last.and_then(|r| r.validation_loss),
+        training_seconds,
+        parameters: model.parameter_count(),
+    };
+    // Training time as the run's history has it (resumed runs included), plus this evaluation.
+    let seconds = training_seconds + evaluation_started.elapsed().as_secs_f64();
+    write_json(&run.dir.join("stage.json"), &StageRecord { hash: run.hash.clone(), seconds, result: evaluation })
+}
+
+fn write_figures(out: &Path, corpus: &Corpus, runs: &[Run]) -> Result<()> {
+    let dir = out.join("figures");
+    figures::save(
+        &CorpusFigure { corpus, background: None, title: "Fig. 4 analogue: the demonstrations".to_string() },
+        &dir.join("fig4-demonstrations.png"),
+    )?;
+    for run in runs.iter().filter(|r| r.seed == 0) {
+        let generated = mcap_corpus::read_corpus(&run.dir.join("generated.mcap"))?;
+        let title =
+            format!("Fig. 9 analogue: {} (colour, autoregressive) over the demonstrations (grey)", run.spec.key);
+        figures::save(
+            &CorpusFigure { corpus: &generated, background: Some(corpus), title },
+            &dir.join(format!("fig9-{}.png", run.spec.key)),
+        )?;
+    }
+    Ok(())
+}
+
+fn fmt_paper(v: Option<f64>) -> String {
+    v.map_or("-".to_string(), |v| format!("{v:.1}"))
+}
+
+/// Tables 3 and 4, ours beside the paper's.
+fn tables_markdown(report: &Report) -> String {
+    let paper = PaperTables::get();
+    let mut s = String::new();
+    s += "### Table 3: R2 of the reconstruction (eq. 17), mean +- sd over patterns\n\n";
+    s += "| N, K | learned (ours) | learned (paper) | unlearned (ours) | unlearned (paper) | iterations | seconds |\n";
+    s += "|---|---|---|---|---|---|---|\n";
+    for (n, k) in SYNERGY_SETS {
+        let key = synergy_key(n, k);
+        let (ours, theirs) = (&report.table3[&key], paper.table3_r2.get(&key));
+        let p = |f: fn(&tvsyn_eval::paper::PaperR2) -> (f64, f64)| {
+            theirs.map_or("-".to_string(), |t| {
+                let (m, sd) = f(t);
+                format!("{m:.3} +- {sd:.3}")
+            })
+        };
+        s += &format!(
+            "| {n}, {k} | {:.3} +- {:.3} | {} | {:.3} +- {:.3} | {} | {} | {:.1} |\n",
+            ours.learned.mean,
+            ours.learned.sd,
+            p(|t| (t.learned.0, t.learned.1)),
+            ours.unlearned.mean,
+            ours.unlearned.sd,
+            p(|t| (t.unlearned.0, t.unlearned.1)),
+            ours.iterations,
+            ours.seconds
+        );
+    }
+    s += "\n### Table 4 (autoregressive): success %, at least one of the two nearest demonstrations has the commanded pattern\n\n";
+    s += "| model | learned (ours) | learned (paper) | unlearned (ours) | unlearned (paper) | total (ours) | total (paper) | seeds | both-rule total |\n";
+    s += "|---|---|---|---|---|---|---|---|---|\n";
+    for spec in MODELS {
+        let e = &report.table4.autoregressive[spec.key];
+        let theirs = paper.table4_success_percent.autoregressive.get(spec.key);
+        let sd = |v: f64| if e.seeds > 1 { format!(" +- {v:.1}") } else { String::new() };
+        s += &format!(
+            "| {} | {:.1}{} | {} | {:.1}{} | {} | {:.1}{} | {} | {} | {:.1} |\n",
+            spec.key,
+            e.learned,
+            sd(e.sd_learned),
+            fmt_paper(theirs.map(|t| t.learned)),
+            e.unlearned,
+            sd(e.sd_unlearned),
+            fmt_paper(theirs.map(|t| t.unlearned)),
+            e.total,
+            sd(e.sd_total),
+            fmt_paper(theirs.map(|t| t.total)),
+            e.seeds,
+            e.both_rule.total
+        );
+    }
+    s
+}
+
+fn report_markdown(report: &Report, runs: &[Run]) -> Result<String> {
+    let mut s = format!(
+        "# tvsyn reproduce-paper: profile {}\n\n{} demonstrations from `{}`; chance level of the success rule {:.1} %.\n\n",
+        report.profile, report.demos.count, report.demos.source, report.chance_percent
+    );
+    s += &tables_markdown(report);
+    s += "\nLearned: 48 trajectories (16 patterns x 3 start points), unlearned: 33 (11 x 3). With several seeds, ours is the mean +- sd over seeds.\n";
+    s += "\n### Schedules\n\n| model | epochs | batch | lr | parameters |\n|---|---|---|---|---|\n";
+    for spec in MODELS {
+        let c = &report.schedules[spec.key];
+        s += &format!("| {} | {} | {} | {} | {} |\n", spec.key, c.epochs, c.batch, c.lr, report.parameters[spec.key]);
+    }
+    s += "\n### Time (compute seconds per stage)\n\n";
+    for (stage, secs) in &report.seconds {
+        s += &format!("- {stage}: {secs:.0} s\n");
+    }
+    s += "\n### Confusion (seed 0): commanded pattern -> best-matching pattern, misses only\n\n";
+    for run in runs.iter().filter(|r| r.seed == 0) {
+        let record: StageRecord<Evaluation> = serde_json::from_slice(&std::fs::read(run.dir.join("stage.json"))?)?;
+        let patterns = Pattern::all_three_letter();
+        let misses: Vec<String> = record
+            .result
+            .confusion
+            .iter()
+            .enumerate()
+            .flat_map(|(c, row)| {
+                let patterns = &patterns;
+                row.iter()
+                    .enumerate()
+                    .filter(move |(n, &count)| *n != c && count > 0)
+                    .map(move |(n, count)| format!("{}->{} x{count}", patterns[c], patterns[n]))
+            })
+            .collect();
+        s += &format!(
+            "- {}: {}\n",
+            run.spec.key,
+            if misses.is_empty() { "none".to_string() } else { misses.join(", ") }
+        );
+    }
+    s += "\nFigures: `figures/fig4-demonstrations.png`, `figures/fig8-synergies-*.png`, `figures/fig9-*.png` (PNG and SVG).\n";
+    s += "\n### Reading\n\n";
+    s += &reading(report);
+    Ok(s)
+}
+
+/// A short reading of how ours compares with the paper, from the numbers themselves.
+fn reading(report: &Report) -> String {
+    let t4 = &report.table4.autoregressive;
+    let proposed: Vec<&Table4Entry> =
+        MODELS.iter().filter(|m| m.kind == ModelKind::Proposed).map(|m| &t4[m.key]).collect();
+    let best_baseline = t4["baseline_a"].total.max(t4["baseline_b"].total);
+    let min_learned = proposed.iter().map(|e| e.learned).fold(f64::INFINITY, f64::min);
+    let beat = proposed.iter().filter(|e| e.total > best_baseline).count();
+    let a_worst = t4["baseline_a"].total < proposed.iter().map(|e| e.total).fold(f64::INFINITY, f64::min)
+        && t4["baseline_a"].total < t4["baseline_b"].total;
+    let mut s = format!(
+        "- The paper's qualitative result needs the proposed models at 100 % (here: at least 95 %) on learned patterns: the lowest here is {min_learned:.1} %.\n\
+         - {beat} of 3 proposed models beat both baselines in total (best baseline {best_baseline:.1} %).\n\
+         - Baseline-A is {} the worst model.\n",
+        if a_worst { "" } else { "not" }
+    );
+    if report.profile != "paper" {
+        s += "- This profile trains for far fewer epochs than Table 2's 100 000 (see the schedules above and docs/reproduce.md): low success here says how far a short schedule gets, not what the method reaches.\n";
+    }
+    s += "- Table 3: our synergies come from the synthetic corpus (the paper's recordings were never published) and the paper's gradient, which stops early; docs/synergies.md compares the updates.\n";
+    s
+}

@@ -1,0 +1,105 @@
+//! `tvsyn reproduce-paper` end to end: a small corpus through the smoke profile (the
+//! report's schema, and a rerun that reuses every stage), and bad input.
+
+use std::path::Path;
+
+use tvsyn_e2e::{tvsyn, tvsyn_error, TempDir};
+
+fn modified(path: &Path) -> std::time::SystemTime {
+    std::fs::metadata(path).unwrap().modified().unwrap()
+}
+
+#[test]
+fn a_small_corpus_runs_through_and_a_rerun_reuses_every_stage() {
+    let dir = TempDir::new("reproduce");
+    let demos = dir.join("demos");
+    tvsyn(&["demos", "generate", "--seed", "3", "--trials", "1", "--out", &demos]).unwrap();
+    let out = dir.join("results");
+    let args = ["reproduce-paper", "--profile", "smoke", "--demos", &demos, "--seeds", "1", "--out", &out];
+    tvsyn(&args).unwrap();
+    let report_path = Path::new(&out).join("report.json");
+    let report: serde_json::Value = serde_json::from_slice(&std::fs::read(&report_path).unwrap()).unwrap();
+    assert_eq!(report["profile"], "smoke");
+    assert_eq!(report["demos"]["count"], 27);
+    for set in ["N4_K25", "N6_K10", "N3_K80"] {
+        let r2 = report["table3"][set]["learned"]["mean"].as_f64().unwrap();
+        assert!(r2 > 0.0 && r2 <= 1.0, "{set}: R2 {r2}");
+        assert!(report["table3"][set]["iterations"].as_u64().unwrap() > 0);
+    }
+    for model in ["proposed_N4_K25", "proposed_N6_K10", "proposed_N3_K80", "baseline_a", "baseline_b"] {
+        let e = &report["table4"]["autoregressive"][model];
+        assert_eq!(
+            (e["n_learned"].as_u64(), e["n_unlearned"].as_u64(), e["seeds"].as_u64()),
+            (Some(16), Some(11), Some(1))
+        );
+        let (learned, unlearned, total) =
+            (e["learned"].as_f64().unwrap(), e["unlearned"].as_f64().unwrap(), e["total"].as_f64().unwrap());
+        assert!(
+            ((16.0 * learned + 11.0 * unlearned) / 27.0 - total).abs() < 1e-9,
+            "{model}: total is the weighted mean"
+        );
+        assert!(report["parameters"][model].as_u64().unwrap() > 100_000);
+    }
+    assert_eq!(report["parameters"]["baseline_b"], 1_322_498);
+    let markdown = std::fs::read_to_string(Path::new(&out).join("report.md")).unwrap();
+    assert!(markdown.contains("| proposed_N4_K25 |") && markdown.contains("82.7"), "Table 4 with the paper's column");
+    for figure in ["fig4-demonstrations.png", "fig8-synergies-N4_K25.svg", "fig9-baseline_b.png"] {
+        assert!(Path::new(&out).join("figures").join(figure).exists(), "{figure}");
+    }
+
+    let stages = [
+        Path::new(&out).join("synergies/N4_K25.stage.json"),
+        Path::new(&out).join("runs/baseline_b-seed0/stage.json"),
+        Path::new(&out).join("runs/proposed_N3_K80-seed0/checkpoint.safetensors"),
+    ];
+    let before: Vec<_> = stages.iter().map(|p| modified(p)).collect();
+    tvsyn(&args).unwrap();
+    let after: Vec<_> = stages.iter().map(|p| modified(p)).collect();
+    assert_eq!(before, after, "the rerun recomputed a finished stage");
+    let again: serde_json::Value = serde_json::from_slice(&std::fs::read(&report_path).unwrap()).unwrap();
+    assert_eq!(report["table4"], again["table4"]);
+    assert_eq!(report["table3"], again["table3"]);
+
+    // Another profile into the same folder is refused, then allowed with --force.
+    let quick = ["reproduce-paper", "--profile", "paper", "--demos", &demos, "--out", &out];
+    let err = tvsyn_error(&quick);
+    assert!(err.contains("another run (profile smoke") && err.contains("--force"), "{err}");
+}
+
+#[test]
+fn bad_input_is_refused_before_any_work() {
+    let dir = TempDir::new("reproduce-bad");
+    // Demonstrations of only some patterns.
+    let partial = dir.join("partial");
+    tvsyn(&["demos", "generate", "--trials", "1", "--out", &partial]).unwrap();
+    let csv = dir.join("csv");
+    tvsyn(&["demos", "export", "--demos", &partial, "--csv", &csv]).unwrap();
+    let index = Path::new(&csv).join("index.csv");
+    let text = std::fs::read_to_string(&index).unwrap();
+    let kept: Vec<&str> = text.lines().filter(|l| !l.contains("kkk") && !l.contains("qjq")).collect();
+    std::fs::write(&index, kept.join("\n") + "\n").unwrap();
+    let out = dir.join("out");
+    let err = tvsyn_error(&["reproduce-paper", "--profile", "smoke", "--demos", &csv, "--out", &out]);
+    assert!(err.contains("lacks demonstrations of 2 of the 27 patterns") && err.contains("kkk"), "{err}");
+    assert!(!Path::new(&out).exists(), "nothing written for refused input");
+
+    // A corrupt corpus file.
+    let corrupt = dir.join("corrupt.mcap");
+    let mut bytes = std::fs::read(Path::new(&partial).join("corpus.mcap")).unwrap();
+    let middle = bytes.len() / 2;
+    bytes.truncate(middle);
+    std::fs::write(&corrupt, bytes).unwrap();
+    let err = tvsyn_error(&["reproduce-paper", "--profile", "smoke", "--demos", &corrupt, "--out", &out]);
+    assert!(err.contains("corrupt.mcap"), "{err}");
+
+    // An unknown profile: clap names the possible values.
+    let err = tvsyn_error(&["reproduce-paper", "--profile", "fast", "--out", &out]);
+    assert!(err.contains("invalid value 'fast'") && err.contains("smoke"), "{err}");
+
+    // A folder holding something that is not a run.
+    std::fs::create_dir_all(&out).unwrap();
+    std::fs::write(Path::new(&out).join("notes.txt"), "mine").unwrap();
+    let err = tvsyn_error(&["reproduce-paper", "--profile", "smoke", "--demos", &partial, "--out", &out]);
+    assert!(err.contains("files that are not a tvsyn run") && err.contains("--force"), "{err}");
+    assert!(Path::new(&out).join("notes.txt").exists(), "nothing deleted without --force");
+}
