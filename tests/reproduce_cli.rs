@@ -41,15 +41,24 @@ fn a_small_corpus_runs_through_and_a_rerun_reuses_every_stage() {
         assert!(report["parameters"][model].as_u64().unwrap() > 100_000);
     }
     assert_eq!(report["parameters"]["baseline_b"], 1_322_498);
+    for model in ["proposed_N4_K25", "proposed_N6_K10", "proposed_N3_K80", "baseline_b"] {
+        let e = &report["table4"]["robot"][model];
+        assert_eq!((e["n_learned"].as_u64(), e["n_unlearned"].as_u64()), (Some(16), Some(11)), "{model} on the arm");
+        assert!(e["stopped"].as_u64().unwrap() <= 27);
+    }
+    assert!(report["table4"]["robot"].get("baseline_a").is_none(), "baseline-A is not put on the arm, as in the paper");
     let markdown = std::fs::read_to_string(Path::new(&out).join("report.md")).unwrap();
     assert!(markdown.contains("| proposed_N4_K25 |") && markdown.contains("82.7"), "Table 4 with the paper's column");
-    for figure in ["fig4-demonstrations.png", "fig8-synergies-N4_K25.svg", "fig9-baseline_b.png"] {
+    for figure in
+        ["fig4-demonstrations.png", "fig8-synergies-N4_K25.svg", "fig9-baseline_b.png", "fig12-proposed_N6_K10.png"]
+    {
         assert!(Path::new(&out).join("figures").join(figure).exists(), "{figure}");
     }
 
     let stages = [
         Path::new(&out).join("synergies/N4_K25.stage.json"),
         Path::new(&out).join("runs/baseline_b-seed0/stage.json"),
+        Path::new(&out).join("runs/baseline_b-seed0/robot.json"),
         Path::new(&out).join("runs/proposed_N3_K80-seed0/checkpoint.safetensors"),
     ];
     let before: Vec<_> = stages.iter().map(|p| modified(p)).collect();

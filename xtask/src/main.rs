@@ -106,6 +106,10 @@ const SMOKE_EXPECTED: &str = "tests/expected/smoke-report.json";
 fn smoke(bless: bool) -> Result<()> {
     std::env::set_current_dir(root())?;
     let out = "target/smoke";
+    // From scratch: the stage cache knows inputs and configuration, not the code under test.
+    if Path::new(out).exists() {
+        std::fs::remove_dir_all(out)?;
+    }
     let started = std::time::Instant::now();
     tvsyn_cli::run(["tvsyn", "reproduce-paper", "--profile", "smoke", "--out", out, "--force"])?;
     println!("smoke profile: {:.0} s", started.elapsed().as_secs_f64());
@@ -132,7 +136,8 @@ fn smoke(bless: bool) -> Result<()> {
 }
 
 /// Compares the figures that must not move: Table 3 (R2 to 1e-6, iterations exactly),
-/// Table 4 success rates under both rules (exactly: they are counts out of 48 and 33),
+/// Table 4 success rates under both rules and on the arm, stopped trials (exactly: they
+/// are counts out of 48 and 33, or 16 and 11),
 /// parameter counts (exactly) and final training losses (1e-3 relative). Times and paths
 /// are left out.
 fn smoke_differences(expected: &serde_json::Value, actual: &serde_json::Value) -> Vec<String> {
@@ -180,6 +185,12 @@ fn smoke_differences(expected: &serde_json::Value, actual: &serde_json::Value) -
                 0.0,
                 false,
             ),
+        }
+    }
+    let (er, ar) = (&expected["table4"]["robot"], &actual["table4"]["robot"]);
+    for model in keys(er) {
+        for field in ["learned", "unlearned", "total", "stopped", "seeds"] {
+            compare(format!("table4.robot.{model}.{field}"), &er[&model][field], &ar[&model][field], 1e-9, false);
         }
     }
     for model in keys(&expected["parameters"]) {

@@ -440,3 +440,63 @@ impl Figure for LossFigure<'_> {
         Ok(())
     }
 }
+
+/// Success on the arm against the friction level, one line per (model, controller gain).
+pub struct SensitivityFigure<'a> {
+    /// (model name, gain scale, friction scale, success %).
+    pub cells: &'a [(String, f64, f64, f64)],
+}
+
+impl Figure for SensitivityFigure<'_> {
+    fn size(&self) -> (u32, u32) {
+        (1000, 600)
+    }
+
+    fn draw<DB: DrawingBackend>(&self, root: &DrawingArea<DB, Shift>) -> Result<()> {
+        let x_max = self.cells.iter().map(|c| c.2).fold(1.0, f64::max) * 1.05;
+        let mut chart = ChartBuilder::on(root)
+            .caption(
+                "Success on the simulated arm against pen-paper friction (line style: controller gain)",
+                ("sans-serif", 18),
+            )
+            .margin(12)
+            .x_label_area_size(40)
+            .y_label_area_size(50)
+            .build_cartesian_2d(-0.05..x_max, 0.0..100.0)
+            .map_err(plot_error)?;
+        chart
+            .configure_mesh()
+            .x_desc("friction x the default (0: frictionless)")
+            .y_desc("success, % of 27 trials")
+            .label_style(("sans-serif", 12))
+            .draw()
+            .map_err(plot_error)?;
+        let mut models: Vec<&String> = self.cells.iter().map(|c| &c.0).collect();
+        models.dedup();
+        let mut gains: Vec<f64> = self.cells.iter().map(|c| c.1).collect();
+        gains.sort_by(f64::total_cmp);
+        gains.dedup();
+        for (m, model) in models.iter().enumerate() {
+            let colour = Palette99::pick(m).to_rgba();
+            for (g, gain) in gains.iter().enumerate() {
+                let points: Vec<(f64, f64)> =
+                    self.cells.iter().filter(|c| &c.0 == *model && c.1 == *gain).map(|c| (c.2, c.3)).collect();
+                chart
+                    .draw_series(LineSeries::new(points.clone(), colour.stroke_width(1 + g as u32 * 2)))
+                    .map_err(plot_error)?
+                    .label(format!("{model}, gain x {gain}"))
+                    .legend(move |(x, y)| {
+                        PathElement::new(vec![(x, y), (x + 20, y)], colour.stroke_width(1 + g as u32 * 2))
+                    });
+                chart.draw_series(points.iter().map(|&p| Circle::new(p, 4, colour.filled()))).map_err(plot_error)?;
+            }
+        }
+        chart
+            .configure_series_labels()
+            .background_style(WHITE.mix(0.8))
+            .border_style(BLACK)
+            .draw()
+            .map_err(plot_error)?;
+        Ok(())
+    }
+}

@@ -9,6 +9,8 @@ pub mod demos;
 pub mod figures;
 pub mod policy;
 pub mod reproduce;
+pub mod robot;
+pub mod serve;
 pub mod synergy;
 pub mod synergy_files;
 
@@ -43,6 +45,13 @@ pub enum Command {
     /// The paper's experiment end to end: synergies, the five models, autoregressive
     /// evaluation, report.md / report.json and figures; cached and resumable.
     ReproducePaper(reproduce::ReproduceArgs),
+    /// The simulated 5-DoF arm writing with a trained policy: one trial, or the paper's
+    /// experiment (one trial per pattern), logged to MCAP and scored.
+    #[command(subcommand)]
+    Robot(robot::RobotCommand),
+    /// The policy loop for a real arm: answer an external controller's measured pen
+    /// positions with position commands over TCP (protocol in docs/robot.md).
+    Serve(serve::ServeArgs),
 }
 
 /// Parses `args` (the first one is the program name) and runs the command.
@@ -58,5 +67,7 @@ where
         Command::Train(a) => policy::run_train(a),
         Command::Generate(a) => policy::run_generate(a),
         Command::ReproducePaper(a) => reproduce::run(a),
+        Command::Robot(c) => robot::run(c),
+        Command::Serve(a) => serve::run(a),
     }
 }

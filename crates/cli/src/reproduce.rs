@@ -1,7 +1,7 @@
 //! `tvsyn reproduce-paper` (and `cargo xtask reproduce-paper`): the paper's experiment end
 //! to end. Demonstrations -> synergies for the three (N, K) -> the five models trained
-//! (two at a time, one core each) -> autoregressive evaluation -> `report.md`,
-//! `report.json` and figures.
+//! (two at a time, one core each) -> autoregressive evaluation -> the simulated arm
+//! (proposed x 3 and baseline-B) -> `report.md`, `report.json` and figures.
 //!
 //! Every stage writes its result with the hash of its inputs and configuration; a rerun
 //! skips stages whose hash matches and resumes interrupted trainings from their
@@ -32,6 +32,7 @@ use tvsyn_policy::{
 use crate::demos::DemosArg;
 use crate::figures::{self, CorpusFigure, SynergyFigure};
 use crate::policy::sequences;
+use crate::robot::{self, RobotConfig, RobotResult};
 use crate::synergy::{default_options, fit};
 use crate::synergy_files::{read_synergies, write_synergies};
 
@@ -70,6 +71,17 @@ impl Profile {
         TrainConfig { epochs, batch: 4, lr, seed: 0, mask_padding: false, checkpoint_every: 100, validation_every }
     }
 
+    /// The model: the paper's sizes and loss; the quick profile weights the activity
+    /// penalty 0.01 instead of 0.1 (docs/reproduce.md: its weight depends on the position
+    /// unit, which the paper leaves unstated).
+    fn model_config(self, kind: ModelKind, n: usize, k: usize) -> ModelConfig {
+        let mut config = ModelConfig::paper(kind, n, k);
+        if self == Profile::Quick && kind == ModelKind::Proposed {
+            config.alpha = QUICK_ALPHA;
+        }
+        config
+    }
+
     fn default_seeds(self) -> usize {
         match self {
             Profile::Smoke => 2,
@@ -78,8 +90,9 @@ impl Profile {
     }
 }
 
-/// The quick profile's epochs (the schedule search in docs/reproduce.md).
+/// The quick profile's epochs and activity penalty (the schedule search in docs/reproduce.md).
 const QUICK_EPOCHS: usize = 600;
+const QUICK_ALPHA: f64 = 0.01;
 
 /// The three synergy sets of the paper, in its order.
 const SYNERGY_SETS: [(usize, usize); 3] = [(4, 25), (6, 10), (3, 80)];
@@ -109,6 +122,8 @@ pub struct ReproduceArgs {
 /// What a results folder holds: a run is the same run when all of this is equal.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 struct RunIdentity {
+    /// The tvsyn version: stage hashes cover inputs and configuration, not the code.
+    version: String,
     profile: Profile,
     demos: String,
     demos_hash: String,
@@ -338,6 +353,23 @@ pub struct MeanSdOut {
 #[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct Table4Json {
     pub autoregressive: BTreeMap<String, Table4Entry>,
+    /// The simulated arm (proposed x 3 and baseline-B, as the paper): one trial per pattern.
+    pub robot: BTreeMap<String, RobotEntry>,
+}
+
+/// One row of `table4.robot`.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct RobotEntry {
+    pub learned: f64,
+    pub unlearned: f64,
+    pub total: f64,
+    pub n_learned: usize,
+    pub n_unlearned: usize,
+    pub seeds: usize,
+    pub sd_total: f64,
+    /// Trials the safety monitor stopped, over all seeds.
+    pub stopped: usize,
+    pub real_time_factor: f64,
 }
 
 /// One training of one model with one seed.
@@ -418,7 +450,13 @@ pub fn run(args: ReproduceArgs) -> Result<()> {
     check_corpus(&corpus, &args.demos)?;
     let source = args.demos.display().to_string();
     let demos_hash = corpus_hash(&corpus);
-    let identity = RunIdentity { profile, demos: source.clone(), demos_hash: demos_hash.clone(), seeds };
+    let identity = RunIdentity {
+        version: env!("CARGO_PKG_VERSION").to_string(),
+        profile,
+        demos: source.clone(),
+        demos_hash: demos_hash.clone(),
+        seeds,
+    };
     claim_folder(&out, &identity, args.force)?;
     println!(
         "reproduce-paper, profile {}: {} demonstrations from {source}, {seeds} seed(s), results in {}",
@@ -496,7 +534,7 @@ pub fn run(args: ReproduceArgs) -> Result<()> {
     let mut schedules = BTreeMap::new();
     for spec in MODELS {
         let (n, k) = spec.synergies.unwrap_or((0, 0));
-        let config = ModelConfig::paper(spec.kind, n, k);
+        let config = profile.model_config(spec.kind, n, k);
         let synergy_file =
             spec.synergies.map(|(n, k)| out.join("synergies").join(format!("{}.safetensors", synergy_key(n, k))));
         for seed in 0..seeds as u64 {
@@ -599,12 +637,14 @@ pub fn run(args: ReproduceArgs) -> Result<()> {
     }
     seconds.insert("training".to_string(), training_seconds);
     seconds.insert("evaluation".to_string(), evaluation_seconds);
+    let (robot, robot_seconds) = robot_stage(&out, &corpus, &runs)?;
+    seconds.insert("robot".to_string(), robot_seconds);
     seconds.insert("wall_this_invocation".to_string(), wall.elapsed().as_secs_f64());
     let report = Report {
         profile: profile.name().to_string(),
         demos: DemosJson { source: source.clone(), count: corpus.len() },
         table3,
-        table4: Table4Json { autoregressive },
+        table4: Table4Json { autoregressive, robot },
         parameters,
         seconds,
         chance_percent: 100.0 * chance_level(corpus.len(), corpus.len() / 27, TopTwoRule::AtLeastOne),
@@ -696,6 +736,66 @@ fn train_and_evaluate(
     write_json(&run.dir.join("stage.json"), &StageRecord { hash: run.hash.clone(), seconds, result: evaluation })
 }
 
+/// The robot half of Table 4: each trained proposed and baseline-B run writes every
+/// pattern once on the simulated arm (default parameters, the run's seed); cached per run.
+fn robot_stage(out: &Path, corpus: &Corpus, runs: &[Run]) -> Result<(BTreeMap<String, RobotEntry>, f64)> {
+    let config = RobotConfig::default();
+    let mut table = BTreeMap::new();
+    let mut seconds = 0.0;
+    for spec in MODELS.iter().filter(|m| m.kind != ModelKind::BaselineA) {
+        let mut rates = Vec::new();
+        let (mut stopped, mut factor) = (0, 0.0);
+        for run in runs.iter().filter(|r| r.spec.key == spec.key) {
+            let hash = Hash::new().bytes(run.hash.as_bytes()).json(&config).hex();
+            let stage = run.dir.join("robot.json");
+            let record = match read_stage::<RobotResult>(&stage, &hash) {
+                Some(r) => r,
+                None => {
+                    let started = Instant::now();
+                    let loaded = load_checkpoint(&run.dir, DType::F32, &Device::Cpu)?;
+                    let (result, traces, inks) = robot::experiment(&loaded.model, corpus, &config, 1, None)?;
+                    if run.seed == 0 {
+                        robot::experiment_figures(&out.join("figures"), spec.key, corpus, &traces, &inks)?;
+                    }
+                    let record = StageRecord { hash, seconds: started.elapsed().as_secs_f64(), result };
+                    write_json(&stage, &record)?;
+                    println!(
+                        "robot {} seed {}: total {:.1} %, {} stopped",
+                        spec.key, run.seed, record.result.total, record.result.stopped
+                    );
+                    record
+                }
+            };
+            seconds += record.seconds;
+            stopped += record.result.stopped;
+            factor += record.result.real_time_factor;
+            rates.push(SuccessRates {
+                learned: record.result.learned,
+                unlearned: record.result.unlearned,
+                total: record.result.total,
+                n_learned: record.result.n_learned,
+                n_unlearned: record.result.n_unlearned,
+            });
+        }
+        let summary = over_seeds(&rates);
+        table.insert(
+            spec.key.to_string(),
+            RobotEntry {
+                learned: summary.learned,
+                unlearned: summary.unlearned,
+                total: summary.total,
+                n_learned: summary.n_learned,
+                n_unlearned: summary.n_unlearned,
+                seeds: summary.seeds,
+                sd_total: summary.sd_total,
+                stopped,
+                real_time_factor: factor / rates.len().max(1) as f64,
+            },
+        );
+    }
+    Ok((table, seconds))
+}
+
 fn write_figures(out: &Path, corpus: &Corpus, runs: &[Run]) -> Result<()> {
     let dir = out.join("figures");
     figures::save(
@@ -769,6 +869,24 @@ fn tables_markdown(report: &Report) -> String {
             e.both_rule.total
         );
     }
+    s += "\n### Table 4 (robot, simulated arm): success %, one trial per pattern and seed\n\n";
+    s += "| model | learned (ours) | learned (paper) | unlearned (ours) | unlearned (paper) | total (ours) | total (paper) | stopped | seeds |\n";
+    s += "|---|---|---|---|---|---|---|---|---|\n";
+    for (key, e) in &report.table4.robot {
+        let theirs = paper.table4_success_percent.robot.get(key);
+        s += &format!(
+            "| {key} | {:.1} | {} | {:.1} | {} | {:.1} | {} | {} of {} | {} |\n",
+            e.learned,
+            fmt_paper(theirs.map(|t| t.learned)),
+            e.unlearned,
+            fmt_paper(theirs.map(|t| t.unlearned)),
+            e.total,
+            fmt_paper(theirs.map(|t| t.total)),
+            e.stopped,
+            (e.n_learned + e.n_unlearned) * e.seeds,
+            e.seeds
+        );
+    }
     s
 }
 
@@ -811,7 +929,7 @@ fn report_markdown(report: &Report, runs: &[Run]) -> Result<String> {
             if misses.is_empty() { "none".to_string() } else { misses.join(", ") }
         );
     }
-    s += "\nFigures: `figures/fig4-demonstrations.png`, `figures/fig8-synergies-*.png`, `figures/fig9-*.png` (PNG and SVG).\n";
+    s += "\nFigures: `figures/fig4-demonstrations.png`, `figures/fig8-synergies-*.png`, `figures/fig9-*.png` (autoregressive), `figures/fig11-*.png` and `figures/fig12-*.png` (the arm's traces and ink), PNG and SVG.\n";
     s += "\n### Reading\n\n";
     s += &reading(report);
     Ok(s)
