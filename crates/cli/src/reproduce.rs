@@ -570,8 +570,11 @@ pub fn run(args: ReproduceArgs) -> Result<()> {
             }
         });
     }
-    let pending: Vec<&Run> =
+    let mut pending: Vec<&Run> =
         runs.iter().filter(|r| read_stage::<Evaluation>(&r.dir.join("stage.json"), &r.hash).is_none()).collect();
+    // Longest first (baseline-B's 3 layers cost about three of the others), so the other
+    // core fills up with the short ones and neither idles at the end.
+    pending.sort_by_key(|r| std::cmp::Reverse(r.config.layers * r.schedule.epochs));
     println!("training: {} of {} runs to do, {} at a time", pending.len(), runs.len(), args.jobs);
     let bars = MultiProgress::new();
     let overall = bars.add(ProgressBar::new(pending.len() as u64));
