@@ -500,3 +500,52 @@ impl Figure for SensitivityFigure<'_> {
         Ok(())
     }
 }
+
+/// A policy's output over a run (Fig. 14: the synergy activities while the arm writes).
+pub struct ActivityFigure<'a> {
+    /// (time s, output vector) per policy tick.
+    pub series: &'a [(f64, Vec<f64>)],
+    pub title: String,
+}
+
+impl Figure for ActivityFigure<'_> {
+    fn size(&self) -> (u32, u32) {
+        (1200, 500)
+    }
+
+    fn draw<DB: DrawingBackend>(&self, root: &DrawingArea<DB, Shift>) -> Result<()> {
+        let t_max = self.series.last().map_or(1.0, |s| s.0).max(1e-3);
+        let y_max = self.series.iter().flat_map(|s| s.1.iter().copied()).fold(1e-6, f64::max) * 1.05;
+        let y_min = self.series.iter().flat_map(|s| s.1.iter().copied()).fold(0.0, f64::min) * 1.05;
+        let mut chart = ChartBuilder::on(root)
+            .caption(&self.title, ("sans-serif", 18))
+            .margin(12)
+            .x_label_area_size(40)
+            .y_label_area_size(60)
+            .build_cartesian_2d(0.0..t_max, y_min..y_max)
+            .map_err(plot_error)?;
+        chart
+            .configure_mesh()
+            .x_desc("time (s)")
+            .y_desc("output")
+            .label_style(("sans-serif", 12))
+            .draw()
+            .map_err(plot_error)?;
+        let channels = self.series.first().map_or(0, |s| s.1.len());
+        for c in 0..channels {
+            let colour = Palette99::pick(c).to_rgba();
+            chart
+                .draw_series(LineSeries::new(self.series.iter().map(|(t, v)| (*t, v[c])), colour.stroke_width(2)))
+                .map_err(plot_error)?
+                .label(format!("output {}", c + 1))
+                .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], colour.stroke_width(2)));
+        }
+        chart
+            .configure_series_labels()
+            .background_style(WHITE.mix(0.8))
+            .border_style(BLACK)
+            .draw()
+            .map_err(plot_error)?;
+        Ok(())
+    }
+}

@@ -18,7 +18,7 @@ use tvsyn_robot::kinematics::Chain;
 use tvsyn_robot::plant::PlantParams;
 
 use crate::demos::DemosArg;
-use crate::figures::{self, CorpusFigure, SensitivityFigure};
+use crate::figures::{self, ActivityFigure, CorpusFigure, SensitivityFigure};
 
 /// The trained policy behind the robot crate's trait.
 struct OnArm<'a>(Stepper<'a>);
@@ -334,6 +334,27 @@ pub fn run(command: RobotCommand) -> Result<()> {
             let traced =
                 Corpus::new(vec![Demonstration { positions: t.trace.clone(), provenance: None, ..demo.clone() }])?;
             let outcome = &tvsyn_eval::score(&traced, &corpus)[0];
+            let series: Vec<(f64, Vec<f64>)> = t.records.iter().map(|r| (r.time, r.policy_output.clone())).collect();
+            let what = if loaded.model.config.kind == tvsyn_policy::ModelKind::Proposed {
+                "synergy activities"
+            } else {
+                "displacements (model units)"
+            };
+            let (png, _) = figures::save(
+                &ActivityFigure {
+                    series: &series,
+                    title: format!("Fig. 14 analogue: {pattern} on the arm, the policy's {what}"),
+                },
+                &out.with_extension("activity.png"),
+            )?;
+            figures::save(
+                &CorpusFigure {
+                    corpus: &traced,
+                    background: Some(&corpus),
+                    title: format!("{pattern} on the arm (colour) over the demonstrations (grey)"),
+                },
+                &out.with_extension("trace.png"),
+            )?;
             println!(
                 "{pattern}: {} (nearest demonstration {}), {}; {simulated:.1} s simulated in {wall:.2} s ({:.0} x real time); wrote {}",
                 if outcome.at_least_one && t.stop.is_none() { "success" } else { "failure" },
@@ -342,6 +363,7 @@ pub fn run(command: RobotCommand) -> Result<()> {
                 simulated / wall.max(1e-9),
                 out.display()
             );
+            println!("figures: {} and {}", png.display(), out.with_extension("trace.png").display());
             Ok(())
         }
         RobotCommand::Experiment { checkpoint, seeds, demos, arm, out } => {
