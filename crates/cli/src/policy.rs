@@ -83,6 +83,9 @@ pub struct TrainArgs {
     pub mask_padding: bool,
     #[arg(long, default_value_t = 100)]
     pub checkpoint_every: usize,
+    /// Let the learning rate fall to this along a half cosine over the run (constant when absent).
+    #[arg(long)]
+    pub lr_final: Option<f64>,
     /// Compute the validation loss (on the unlearned demonstrations) every this many epochs.
     #[arg(long, default_value_t = 1)]
     pub validation_every: usize,
@@ -170,6 +173,7 @@ pub fn run_train(args: TrainArgs) -> Result<()> {
             mask_padding: args.mask_padding,
             checkpoint_every: args.checkpoint_every,
             validation_every: args.validation_every,
+            lr_final: args.lr_final,
         };
         (model, None, TrainState::default(), train_config)
     };

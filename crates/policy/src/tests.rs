@@ -126,6 +126,7 @@ fn train_run(kind: ModelKind, epochs: usize, dir: &std::path::Path, resume: bool
         mask_padding: false,
         checkpoint_every: 1,
         validation_every: 1,
+        lr_final: None,
     };
     let (model, adam, state) = if resume {
         let loaded = load_checkpoint(dir, DType::F32, &Device::Cpu).unwrap();
@@ -204,6 +205,7 @@ fn each_model_overfits_one_demonstration() {
             mask_padding: false,
             checkpoint_every: 1000,
             validation_every: 1,
+            lr_final: None,
         };
         let state = train_fresh(&model, &set, &train_config, &dir.0, false).unwrap();
         let first = state.history[0].loss;
@@ -274,6 +276,7 @@ fn bad_input_is_refused() {
         mask_padding: false,
         checkpoint_every: 1,
         validation_every: 1,
+        lr_final: None,
     };
     let out = TempDir::new("nan");
     let e = train_fresh(&model, &set, &config, &out.0, false).err().unwrap().to_string();
@@ -295,6 +298,7 @@ fn a_stop_request_ends_the_run_with_a_checkpoint_after_the_epoch() {
         mask_padding: true,
         checkpoint_every: 1000,
         validation_every: 1,
+        lr_final: None,
     };
     let dir = TempDir::new("stop");
     let state = train_fresh(&model, &set, &config, &dir.0, true).unwrap();
@@ -356,4 +360,23 @@ fn fused_lstm_matches_the_plain_one_in_outputs_and_every_gradient() {
             }
         }
     }
+}
+
+#[test]
+fn the_cosine_schedule_starts_at_lr_ends_at_lr_final_and_falls_monotonically() {
+    let config = TrainConfig {
+        epochs: 11,
+        batch: 4,
+        lr: 1e-3,
+        seed: 0,
+        mask_padding: false,
+        checkpoint_every: 1,
+        validation_every: 1,
+        lr_final: Some(1e-5),
+    };
+    assert_eq!(config.lr_at(0), 1e-3);
+    assert!((config.lr_at(10) - 1e-5).abs() < 1e-15);
+    assert!((config.lr_at(5) - (1e-5 + 0.5 * (1e-3 - 1e-5))).abs() < 1e-12, "half way at the middle");
+    assert!((1..11).all(|e| config.lr_at(e) < config.lr_at(e - 1)));
+    assert_eq!(TrainConfig { lr_final: None, ..config }.lr_at(7), 1e-3);
 }

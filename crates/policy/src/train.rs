@@ -23,6 +23,23 @@ pub struct TrainConfig {
     /// Compute the validation loss every this many epochs (and at the end).
     #[serde(default = "every_epoch")]
     pub validation_every: usize,
+    /// When set, the learning rate falls from `lr` to this along a half cosine over the
+    /// run's epochs (set per epoch, so a resumed run follows the same schedule).
+    #[serde(default)]
+    pub lr_final: Option<f64>,
+}
+
+impl TrainConfig {
+    /// The learning rate of `epoch` (0-based).
+    pub fn lr_at(&self, epoch: usize) -> f64 {
+        match self.lr_final {
+            None => self.lr,
+            Some(last) => {
+                let progress = epoch as f64 / (self.epochs.max(2) - 1) as f64;
+                last + (self.lr - last) * 0.5 * (1.0 + (std::f64::consts::PI * progress.min(1.0)).cos())
+            }
+        }
+    }
 }
 
 fn every_epoch() -> usize {
@@ -103,6 +120,7 @@ pub fn train(
         )
     };
     for epoch in state.epochs_done..config.epochs {
+        adam.lr = config.lr_at(epoch);
         let order = epoch_order(config.seed, epoch, train_set.len());
         let mut total = 0.0;
         for chunk in order.chunks(config.batch) {
