@@ -68,7 +68,16 @@ impl Profile {
             Profile::Quick => (QUICK_EPOCHS, 1e-3, 50),
             Profile::Paper => (100_000, paper_lr, 100),
         };
-        TrainConfig { epochs, batch: 4, lr, seed: 0, mask_padding: false, checkpoint_every: 100, validation_every, lr_final: None }
+        TrainConfig {
+            epochs,
+            batch: 4,
+            lr,
+            seed: 0,
+            mask_padding: false,
+            checkpoint_every: 100,
+            validation_every,
+            lr_final: None,
+        }
     }
 
     /// The model: the paper's sizes and loss; the quick profile weights the activity

@@ -358,4 +358,35 @@ mod tests {
         .unwrap();
         assert_eq!(trial.stop, None);
     }
+
+    #[test]
+    fn a_trial_is_deterministic_for_a_seed_and_the_encoder_noise_follows_the_seed() {
+        let chain = Chain::arm5();
+        let points: Vec<[f64; 2]> = (0..40).map(|i| [0.001 * i as f64, 0.0]).collect();
+        let run = |seed| {
+            let mut policy = Scripted::new(points.clone());
+            run_trial(&chain, &PlantParams::default(), &LoopParams::default(), &mut policy, [0.0, 0.0], 40, seed)
+                .unwrap()
+        };
+        let (a, b, c) = (run(7), run(7), run(8));
+        assert_eq!(a.trace, b.trace, "same seed, same trace to the bit");
+        assert_ne!(a.trace, c.trace, "another seed draws other encoder noise");
+    }
+
+    #[test]
+    fn the_spring_torque_never_exceeds_the_effort_limit() {
+        let chain = Chain::arm5();
+        // A braked wrist link: the motor winds the spring as fast as it can.
+        let mut params = PlantParams::default();
+        params.link_damping[3] = 20.0;
+        let (q0, _) = pen_down_pose(&chain, LoopParams::default().origin, params.contact.paper_height).unwrap();
+        let mut plant = Plant::new(chain.clone(), params.clone(), q0, 0);
+        // Drive the wrist (2.5 N m) at full speed for half a second.
+        for _ in 0..500 {
+            plant.tick(&[0.0, 0.0, 0.0, 9.6, 0.0]);
+        }
+        let k = params.spring_stiffness[3];
+        let torque = k * (plant.motor[3] - plant.q[3]);
+        assert!(torque.abs() <= chain.joints[3].effort_limit * 1.05, "wrist spring torque {torque} N m");
+    }
 }

@@ -3,8 +3,9 @@
 //! substeps inside each 1 kHz control tick, deterministic for a seed.
 //!
 //! Each joint: the motor follows its velocity command through a first-order lag (the
-//! actuator's own velocity loop), a spring with damping couples motor and link, and the
-//! link has an inertia and viscous damping. The links are treated as decoupled, with the
+//! actuator's own velocity loop; commands clamped to the velocity limit), a spring with
+//! damping couples motor and link (its torque clamped to the effort limit), and the link
+//! has an inertia and viscous damping. The links are treated as decoupled, with the
 //! inertia each joint sees at the start pose (the arm moves a few centimetres while
 //! writing); gravity is taken as compensated by the actuators, as HEBI's are.
 
@@ -161,6 +162,14 @@ impl Plant {
             self.motor_velocity[i] += (command[i] - self.motor_velocity[i]) * lag;
             self.motor[i] += self.motor_velocity[i] * dt;
             let k = p.spring_stiffness[i];
+            // The actuator cannot push harder than its effort limit: at the limit the motor
+            // stops winding the spring further and follows the link instead.
+            let max_deflection = self.chain.joints[i].effort_limit / k;
+            let deflection = self.motor[i] - self.q[i];
+            if deflection.abs() > max_deflection {
+                self.motor[i] = self.q[i] + max_deflection.copysign(deflection);
+                self.motor_velocity[i] = self.qd[i];
+            }
             let c = 2.0 * p.spring_damping_ratio * (k * self.inertia[i]).sqrt();
             let spring = k * (self.motor[i] - self.q[i]) + c * (self.motor_velocity[i] - self.qd[i]);
             let external: f64 = (0..3).map(|r| jac[r][i] * force[r]).sum();
