@@ -214,25 +214,11 @@ fn write_json(path: &Path, value: &impl Serialize) -> Result<()> {
     atomic::write_bytes(path, text.as_bytes()).with_context(|| format!("writing {}", path.display()))
 }
 
-#[derive(Clone, Debug, Serialize, Deserialize)]
-struct MeanSdJson {
-    mean: f64,
-    sd: f64,
-}
-
-#[derive(Clone, Debug, Serialize, Deserialize)]
-struct Table3Entry {
-    learned: MeanSdJson,
-    unlearned: MeanSdJson,
-    iterations: usize,
-    seconds: f64,
-}
-
 /// A trained run's evaluation: both readings of the rule and the confusion matrix.
 #[derive(Clone, Debug, Serialize, Deserialize)]
 struct Evaluation {
-    at_least_one: SuccessRatesJson,
-    both: SuccessRatesJson,
+    at_least_one: SuccessRates,
+    both: SuccessRates,
     /// counts[commanded][nearest] in the corpus's pattern order.
     confusion: Vec<Vec<usize>>,
     final_loss: f64,
@@ -241,86 +227,16 @@ struct Evaluation {
     parameters: usize,
 }
 
-#[derive(Clone, Debug, Serialize, Deserialize)]
-struct SuccessRatesJson {
-    learned: f64,
-    unlearned: f64,
-    total: f64,
-    n_learned: usize,
-    n_unlearned: usize,
-}
-
-impl From<SuccessRates> for SuccessRatesJson {
-    fn from(r: SuccessRates) -> Self {
-        SuccessRatesJson {
-            learned: r.learned,
-            unlearned: r.unlearned,
-            total: r.total,
-            n_learned: r.n_learned,
-            n_unlearned: r.n_unlearned,
-        }
-    }
-}
-
-impl From<&SuccessRatesJson> for SuccessRates {
-    fn from(r: &SuccessRatesJson) -> Self {
-        SuccessRates {
-            learned: r.learned,
-            unlearned: r.unlearned,
-            total: r.total,
-            n_learned: r.n_learned,
-            n_unlearned: r.n_unlearned,
-        }
-    }
-}
-
-/// One row of `table4.autoregressive` in report.json.
+/// One row of `table4.autoregressive` in report.json: the rates over seeds (learned,
+/// unlearned, total, counts, seeds, sds), the paper's stricter reading beside them.
 #[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct Table4Entry {
-    pub learned: f64,
-    pub unlearned: f64,
-    pub total: f64,
-    pub n_learned: usize,
-    pub n_unlearned: usize,
-    pub seeds: usize,
-    pub sd_total: f64,
-    pub sd_learned: f64,
-    pub sd_unlearned: f64,
+    #[serde(flatten)]
+    pub rates: OverSeeds,
     /// The same under the paper's stricter reading (both of the two nearest).
-    pub both_rule: Table4Both,
+    pub both_rule: OverSeeds,
     /// Final training loss of each seed (cm^2; a regression check).
     pub final_loss: Vec<f64>,
-}
-
-#[derive(Clone, Debug, Serialize, Deserialize)]
-pub struct Table4Both {
-    pub learned: f64,
-    pub unlearned: f64,
-    pub total: f64,
-    pub sd_total: f64,
-}
-
-impl Table4Entry {
-    fn new(at_least_one: OverSeeds, both: OverSeeds, final_loss: Vec<f64>) -> Self {
-        Table4Entry {
-            learned: at_least_one.learned,
-            unlearned: at_least_one.unlearned,
-            total: at_least_one.total,
-            n_learned: at_least_one.n_learned,
-            n_unlearned: at_least_one.n_unlearned,
-            seeds: at_least_one.seeds,
-            sd_total: at_least_one.sd_total,
-            sd_learned: at_least_one.sd_learned,
-            sd_unlearned: at_least_one.sd_unlearned,
-            both_rule: Table4Both {
-                learned: both.learned,
-                unlearned: both.unlearned,
-                total: both.total,
-                sd_total: both.sd_total,
-            },
-            final_loss,
-        }
-    }
 }
 
 /// `report.json`.
@@ -345,16 +261,17 @@ pub struct DemosJson {
     pub count: usize,
 }
 
+/// One row of `table3`: R2 (eq. 17) over learned and unlearned patterns.
 #[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct Table3Json {
-    pub learned: MeanSdOut,
-    pub unlearned: MeanSdOut,
+    pub learned: MeanSdJson,
+    pub unlearned: MeanSdJson,
     pub iterations: usize,
     pub seconds: f64,
 }
 
 #[derive(Clone, Debug, Serialize, Deserialize)]
-pub struct MeanSdOut {
+pub struct MeanSdJson {
     pub mean: f64,
     pub sd: f64,
 }
@@ -369,13 +286,8 @@ pub struct Table4Json {
 /// One row of `table4.robot`.
 #[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct RobotEntry {
-    pub learned: f64,
-    pub unlearned: f64,
-    pub total: f64,
-    pub n_learned: usize,
-    pub n_unlearned: usize,
-    pub seeds: usize,
-    pub sd_total: f64,
+    #[serde(flatten)]
+    pub rates: OverSeeds,
     /// Trials the safety monitor stopped, over all seeds.
     pub stopped: usize,
     pub real_time_factor: f64,
@@ -487,7 +399,7 @@ pub fn run(args: ReproduceArgs) -> Result<()> {
         let dir = out.join("synergies");
         let file = dir.join(format!("{key}.safetensors"));
         let stage = dir.join(format!("{key}.stage.json"));
-        let record = match read_stage::<Table3Entry>(&stage, &hash).filter(|_| file.exists()) {
+        let record = match read_stage::<Table3Json>(&stage, &hash).filter(|_| file.exists()) {
             Some(r) => {
                 println!("synergies {key}: cached");
                 r
@@ -497,7 +409,7 @@ pub fn run(args: ReproduceArgs) -> Result<()> {
                 let fitted = fit(&corpus, &source, &options, true)?;
                 write_synergies(&file, &fitted.synergies, &fitted.metadata)?;
                 let t = &fitted.table3;
-                let entry = Table3Entry {
+                let entry = Table3Json {
                     learned: MeanSdJson { mean: t.learned_paper.mean, sd: t.learned_paper.sd },
                     unlearned: MeanSdJson { mean: t.unlearned_paper.mean, sd: t.unlearned_paper.sd },
                     iterations: fitted.metadata.iterations,
@@ -524,15 +436,7 @@ pub fn run(args: ReproduceArgs) -> Result<()> {
         };
         synergy_seconds += record.seconds;
         synergy_hashes.insert((n, k), hash);
-        table3.insert(
-            key,
-            Table3Json {
-                learned: MeanSdOut { mean: record.result.learned.mean, sd: record.result.learned.sd },
-                unlearned: MeanSdOut { mean: record.result.unlearned.mean, sd: record.result.unlearned.sd },
-                iterations: record.result.iterations,
-                seconds: record.result.seconds,
-            },
-        );
+        table3.insert(key, record.result);
     }
     seconds.insert("synergies".to_string(), synergy_seconds);
 
@@ -637,15 +541,15 @@ pub fn run(args: ReproduceArgs) -> Result<()> {
         for run in runs.iter().filter(|r| r.spec.key == spec.key) {
             let record = read_stage::<Evaluation>(&run.dir.join("stage.json"), &run.hash)
                 .with_context(|| format!("{}: the evaluation of {} is missing", run.dir.display(), spec.key))?;
-            at_least_one.push(SuccessRates::from(&record.result.at_least_one));
-            both.push(SuccessRates::from(&record.result.both));
+            at_least_one.push(record.result.at_least_one);
+            both.push(record.result.both);
             losses.push(record.result.final_loss);
             training_seconds += record.result.training_seconds;
             evaluation_seconds += record.seconds - record.result.training_seconds;
             parameters.insert(spec.key.to_string(), record.result.parameters);
         }
-        autoregressive
-            .insert(spec.key.to_string(), Table4Entry::new(over_seeds(&at_least_one), over_seeds(&both), losses));
+        let entry = Table4Entry { rates: over_seeds(&at_least_one), both_rule: over_seeds(&both), final_loss: losses };
+        autoregressive.insert(spec.key.to_string(), entry);
     }
     seconds.insert("training".to_string(), training_seconds);
     seconds.insert("evaluation".to_string(), evaluation_seconds);
@@ -735,8 +639,8 @@ fn train_and_evaluate(
     let patterns = Pattern::all_three_letter();
     let last = state.history.last();
     let evaluation = Evaluation {
-        at_least_one: tvsyn_eval::success_rates(&outcomes, TopTwoRule::AtLeastOne).into(),
-        both: tvsyn_eval::success_rates(&outcomes, TopTwoRule::Both).into(),
+        at_least_one: tvsyn_eval::success_rates(&outcomes, TopTwoRule::AtLeastOne),
+        both: tvsyn_eval::success_rates(&outcomes, TopTwoRule::Both),
         confusion: tvsyn_eval::confusion(&outcomes, &patterns),
         final_loss: last.map_or(f64::NAN, |r| r.loss),
         final_validation_loss: last.and_then(|r| r.validation_loss),
@@ -773,7 +677,7 @@ fn robot_stage(out: &Path, corpus: &Corpus, runs: &[Run]) -> Result<(BTreeMap<St
                     write_json(&stage, &record)?;
                     println!(
                         "robot {} seed {}: total {:.1} %, {} stopped",
-                        spec.key, run.seed, record.result.total, record.result.stopped
+                        spec.key, run.seed, record.result.rates.total, record.result.stopped
                     );
                     record
                 }
@@ -781,29 +685,10 @@ fn robot_stage(out: &Path, corpus: &Corpus, runs: &[Run]) -> Result<(BTreeMap<St
             seconds += record.seconds;
             stopped += record.result.stopped;
             factor += record.result.real_time_factor;
-            rates.push(SuccessRates {
-                learned: record.result.learned,
-                unlearned: record.result.unlearned,
-                total: record.result.total,
-                n_learned: record.result.n_learned,
-                n_unlearned: record.result.n_unlearned,
-            });
+            rates.push(record.result.rates);
         }
-        let summary = over_seeds(&rates);
-        table.insert(
-            spec.key.to_string(),
-            RobotEntry {
-                learned: summary.learned,
-                unlearned: summary.unlearned,
-                total: summary.total,
-                n_learned: summary.n_learned,
-                n_unlearned: summary.n_unlearned,
-                seeds: summary.seeds,
-                sd_total: summary.sd_total,
-                stopped,
-                real_time_factor: factor / rates.len().max(1) as f64,
-            },
-        );
+        let real_time_factor = factor / rates.len().max(1) as f64;
+        table.insert(spec.key.to_string(), RobotEntry { rates: over_seeds(&rates), stopped, real_time_factor });
     }
     Ok((table, seconds))
 }
@@ -862,7 +747,8 @@ fn tables_markdown(report: &Report) -> String {
     s += "| model | learned (ours) | learned (paper) | unlearned (ours) | unlearned (paper) | total (ours) | total (paper) | seeds | both-rule total |\n";
     s += "|---|---|---|---|---|---|---|---|---|\n";
     for spec in MODELS {
-        let e = &report.table4.autoregressive[spec.key];
+        let (e, both) =
+            (&report.table4.autoregressive[spec.key].rates, &report.table4.autoregressive[spec.key].both_rule);
         let theirs = paper.table4_success_percent.autoregressive.get(spec.key);
         let sd = |v: f64| if e.seeds > 1 { format!(" +- {v:.1}") } else { String::new() };
         s += &format!(
@@ -878,13 +764,14 @@ fn tables_markdown(report: &Report) -> String {
             sd(e.sd_total),
             fmt_paper(theirs.map(|t| t.total)),
             e.seeds,
-            e.both_rule.total
+            both.total
         );
     }
     s += "\n### Table 4 (robot, simulated arm): success %, one trial per pattern and seed\n\n";
     s += "| model | learned (ours) | learned (paper) | unlearned (ours) | unlearned (paper) | total (ours) | total (paper) | stopped | seeds |\n";
     s += "|---|---|---|---|---|---|---|---|---|\n";
-    for (key, e) in &report.table4.robot {
+    for (key, entry) in &report.table4.robot {
+        let (e, stopped) = (&entry.rates, entry.stopped);
         let theirs = paper.table4_success_percent.robot.get(key);
         s += &format!(
             "| {key} | {:.1} | {} | {:.1} | {} | {:.1} | {} | {} of {} | {} |\n",
@@ -894,7 +781,7 @@ fn tables_markdown(report: &Report) -> String {
             fmt_paper(theirs.map(|t| t.unlearned)),
             e.total,
             fmt_paper(theirs.map(|t| t.total)),
-            e.stopped,
+            stopped,
             (e.n_learned + e.n_unlearned) * e.seeds,
             e.seeds
         );
@@ -950,13 +837,13 @@ fn report_markdown(report: &Report, runs: &[Run]) -> Result<String> {
 /// A short reading of how ours compares with the paper, from the numbers themselves.
 fn reading(report: &Report) -> String {
     let t4 = &report.table4.autoregressive;
-    let proposed: Vec<&Table4Entry> =
-        MODELS.iter().filter(|m| m.kind == ModelKind::Proposed).map(|m| &t4[m.key]).collect();
-    let best_baseline = t4["baseline_a"].total.max(t4["baseline_b"].total);
+    let proposed: Vec<&OverSeeds> =
+        MODELS.iter().filter(|m| m.kind == ModelKind::Proposed).map(|m| &t4[m.key].rates).collect();
+    let (a, b) = (&t4["baseline_a"].rates, &t4["baseline_b"].rates);
+    let best_baseline = a.total.max(b.total);
     let min_learned = proposed.iter().map(|e| e.learned).fold(f64::INFINITY, f64::min);
     let beat = proposed.iter().filter(|e| e.total > best_baseline).count();
-    let a_worst = t4["baseline_a"].total < proposed.iter().map(|e| e.total).fold(f64::INFINITY, f64::min)
-        && t4["baseline_a"].total < t4["baseline_b"].total;
+    let a_worst = a.total < proposed.iter().map(|e| e.total).fold(f64::INFINITY, f64::min) && a.total < b.total;
     let mut s = format!(
         "- The paper's qualitative result needs the proposed models at 100 % (here: at least 95 %) on learned patterns: the lowest here is {min_learned:.1} %.\n\
          - {beat} of 3 proposed models beat both baselines in total (best baseline {best_baseline:.1} %).\n\

@@ -12,6 +12,7 @@ use serde::{Deserialize, Serialize};
 use tvsyn_demos::files::mcap_json::JsonMcapWriter;
 use tvsyn_demos::similarity::TopTwoRule;
 use tvsyn_demos::{Corpus, Demonstration, Pattern};
+use tvsyn_eval::SuccessRates;
 use tvsyn_policy::{load_checkpoint, Model, Stepper};
 use tvsyn_robot::control::{run_trial, LoopParams, Policy, Stop, Trial};
 use tvsyn_robot::kinematics::Chain;
@@ -74,38 +75,41 @@ impl ArmArgs {
     }
 }
 
+/// A trained policy on the arm: what `run` and `experiment` share.
+#[derive(Args, Debug)]
+pub struct OnArmArgs {
+    /// Folder of a trained policy (`tvsyn train --out`).
+    #[arg(long)]
+    pub checkpoint: PathBuf,
+    #[command(flatten)]
+    pub demos: DemosArg,
+    #[command(flatten)]
+    pub arm: ArmArgs,
+    /// `run`: the trial's MCAP log (figures beside it); `experiment`: a folder.
+    #[arg(long)]
+    pub out: PathBuf,
+}
+
 #[derive(Subcommand, Debug)]
 pub enum RobotCommand {
     /// One trial: the policy writes one pattern from its first demonstration's start; the
     /// run is logged to MCAP (joints, commands, pen tip, contact force, activity) and scored.
     Run {
         #[arg(long)]
-        checkpoint: PathBuf,
-        #[arg(long)]
         pattern: String,
         #[arg(long, default_value_t = 0)]
         seed: u64,
         #[command(flatten)]
-        demos: DemosArg,
-        #[command(flatten)]
-        arm: ArmArgs,
-        #[arg(long)]
-        out: PathBuf,
+        on_arm: OnArmArgs,
     },
     /// The paper's robot experiment: one trial per pattern (and per seed), success by the
     /// paper's rule on the pen-tip trace, stopped trials counted; figures of the traces
     /// (Fig. 11) and the ink (Fig. 12), a log per trial.
     Experiment {
-        #[arg(long)]
-        checkpoint: PathBuf,
         #[arg(long, default_value_t = 1)]
         seeds: u64,
         #[command(flatten)]
-        demos: DemosArg,
-        #[command(flatten)]
-        arm: ArmArgs,
-        #[arg(long)]
-        out: PathBuf,
+        on_arm: OnArmArgs,
     },
     /// Beyond the paper: success against pen-paper friction (x 0, 0.5, 1, 2 of the
     /// default coefficients) and controller gain (Kp x 0.5, 1, 2) for each checkpoint
@@ -147,12 +151,13 @@ fn sensitivity(models: &[(String, PathBuf)], corpus: &Corpus, out: &Path) -> Res
                 contact.mu_static *= friction;
                 contact.mu_kinetic *= friction;
                 let (r, _, _) = experiment(&loaded.model, corpus, &config, 1, None)?;
-                println!("{name} Kp x {gain} friction x {friction}: total {:.1} %, {} stopped", r.total, r.stopped);
+                let (rates, stopped) = (&r.rates, r.stopped);
+                println!("{name} Kp x {gain} friction x {friction}: total {:.1} %, {stopped} stopped", rates.total);
                 table += &format!(
                     "| {name} | {gain} | {friction} | {:.1} | {:.1} | {:.1} | {} |\n",
-                    r.learned, r.unlearned, r.total, r.stopped
+                    rates.learned, rates.unlearned, rates.total, stopped
                 );
-                cells.push((name.clone(), gain, friction, r.total));
+                cells.push((name.clone(), gain, friction, rates.total));
             }
         }
     }
@@ -167,11 +172,8 @@ fn sensitivity(models: &[(String, PathBuf)], corpus: &Corpus, out: &Path) -> Res
 /// The result of one model's robot experiment.
 #[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct RobotResult {
-    pub learned: f64,
-    pub unlearned: f64,
-    pub total: f64,
-    pub n_learned: usize,
-    pub n_unlearned: usize,
+    #[serde(flatten)]
+    pub rates: SuccessRates,
     pub seeds: u64,
     /// Trials the safety monitor stopped (counted as failures), and why.
     pub stopped: usize,
@@ -265,17 +267,8 @@ pub fn experiment(
         (o.at_least_one, o.both) = (false, false);
     }
     let rates = tvsyn_eval::success_rates(&outcomes, TopTwoRule::AtLeastOne);
-    let result = RobotResult {
-        learned: rates.learned,
-        unlearned: rates.unlearned,
-        total: rates.total,
-        n_learned: rates.n_learned,
-        n_unlearned: rates.n_unlearned,
-        seeds,
-        stopped: stops.len(),
-        stops,
-        real_time_factor: simulated / wall.max(1e-9),
-    };
+    let result =
+        RobotResult { rates, seeds, stopped: stops.len(), stops, real_time_factor: simulated / wall.max(1e-9) };
     Ok((result, traces, inks))
 }
 
@@ -312,7 +305,7 @@ pub fn experiment_figures(dir: &Path, name: &str, corpus: &Corpus, traces: &Corp
 
 pub fn run(command: RobotCommand) -> Result<()> {
     match command {
-        RobotCommand::Run { checkpoint, pattern, seed, demos, arm, out } => {
+        RobotCommand::Run { pattern, seed, on_arm: OnArmArgs { checkpoint, demos, arm, out } } => {
             let loaded = load_checkpoint(&checkpoint, DType::F32, &Device::Cpu)?;
             let corpus = demos.load()?;
             let pattern: Pattern = pattern.parse().with_context(|| format!("--pattern {pattern}"))?;
@@ -366,7 +359,7 @@ pub fn run(command: RobotCommand) -> Result<()> {
             println!("figures: {} and {}", png.display(), out.with_extension("trace.png").display());
             Ok(())
         }
-        RobotCommand::Experiment { checkpoint, seeds, demos, arm, out } => {
+        RobotCommand::Experiment { seeds, on_arm: OnArmArgs { checkpoint, demos, arm, out } } => {
             let loaded = load_checkpoint(&checkpoint, DType::F32, &Device::Cpu)?;
             let corpus = demos.load()?;
             std::fs::create_dir_all(&out)?;
@@ -376,11 +369,11 @@ pub fn run(command: RobotCommand) -> Result<()> {
             tvsyn_demos::files::atomic::write_bytes(&out.join("robot.json"), text.as_bytes())?;
             println!(
                 "robot: learned {:.1} % of {}, unlearned {:.1} % of {}, total {:.1} %; {} of {} trials stopped; {:.0} x real time",
-                result.learned,
-                result.n_learned,
-                result.unlearned,
-                result.n_unlearned,
-                result.total,
+                result.rates.learned,
+                result.rates.n_learned,
+                result.rates.unlearned,
+                result.rates.n_unlearned,
+                result.rates.total,
                 result.stopped,
                 27 * seeds,
                 result.real_time_factor

@@ -7,7 +7,7 @@
 
 pub mod paper;
 
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 use tvsyn_demos::similarity::{is_success, rank, TopTwoRule};
 use tvsyn_demos::stats::MeanSd;
 use tvsyn_demos::{Corpus, Pattern, Split};
@@ -105,7 +105,7 @@ pub fn score(generated: &Corpus, demos: &Corpus) -> Vec<Outcome> {
 }
 
 /// Success rates in percent, with the counts they are out of.
-#[derive(Clone, Debug, PartialEq, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct SuccessRates {
     pub learned: f64,
     pub unlearned: f64,
@@ -131,7 +131,7 @@ pub fn success_rates(outcomes: &[Outcome], rule: TopTwoRule) -> SuccessRates {
 
 /// Success rates over training seeds: the mean of each rate and the sample standard
 /// deviation of each (0 for one seed).
-#[derive(Clone, Debug, PartialEq, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct OverSeeds {
     pub learned: f64,
     pub unlearned: f64,
