@@ -847,8 +847,8 @@ fn reading(report: &Report) -> String {
     let mut s = format!(
         "- The paper's qualitative result needs the proposed models at 100 % (here: at least 95 %) on learned patterns: the lowest here is {min_learned:.1} %.\n\
          - {beat} of 3 proposed models beat both baselines in total (best baseline {best_baseline:.1} %).\n\
-         - Baseline-A is {} the worst model.\n",
-        if a_worst { "" } else { "not" }
+         - Baseline-A is {}the worst model.\n",
+        if a_worst { "" } else { "not " }
     );
     if report.profile != "paper" {
         s += "- This profile trains for far fewer epochs than Table 2's 100 000 (see the schedules above and docs/reproduce.md): low success here says how far a short schedule gets, not what the method reaches.\n";
