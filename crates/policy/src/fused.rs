@@ -9,7 +9,7 @@
 
 use std::sync::Mutex;
 
-use candle_core::{CpuStorage, CustomOp3, Layout, Shape, Tensor, WithDType};
+use candle_core::{CpuStorage, CustomOp2, CustomOp3, Layout, Shape, Tensor, WithDType};
 use faer::linalg::matmul::matmul;
 use faer::{Accum, MatMut, MatRef, Par};
 
@@ -255,5 +255,46 @@ impl CustomOp3 for Recurrence {
             None => return Err(candle_core::Error::Msg("lstm recurrence: backward before forward".into())),
         };
         Ok((Some(dp), Some(dw), Some(di)))
+    }
+}
+
+/// One step of the cell without autograd, for generation: inputs the pre-activations
+/// (B, 4H) (both projections and biases added) and the cell state (B, H); output
+/// [h | c] (B, 2H). The same arithmetic as the recurrence's forward, in one op instead of
+/// a dozen candle ops per layer and step.
+pub struct CellStep;
+
+fn cell_step<T: Real>(gates: &[T], c: &[T], b: usize, hd: usize) -> Vec<T> {
+    let mut gates = gates.to_vec();
+    let mut out = vec![T::ZERO; b * 2 * hd];
+    with_simd!(|_TILE| {
+        for r in 0..b {
+            let (h_next, c_next) = out[r * 2 * hd..(r + 1) * 2 * hd].split_at_mut(hd);
+            cell_forward(&mut gates[r * 4 * hd..(r + 1) * 4 * hd], &c[r * hd..(r + 1) * hd], c_next, h_next);
+        }
+    });
+    out
+}
+
+impl CustomOp2 for CellStep {
+    fn name(&self) -> &'static str {
+        "lstm-cell-step"
+    }
+
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+    ) -> candle_core::Result<(CpuStorage, Shape)> {
+        let (b, four_h) = l1.shape().dims2()?;
+        let hd = four_h / 4;
+        let out = match (s1, s2) {
+            (CpuStorage::F32(g), CpuStorage::F32(c)) => CpuStorage::F32(cell_step(slice(g, l1)?, slice(c, l2)?, b, hd)),
+            (CpuStorage::F64(g), CpuStorage::F64(c)) => CpuStorage::F64(cell_step(slice(g, l1)?, slice(c, l2)?, b, hd)),
+            _ => return Err(candle_core::Error::Msg("lstm cell step: f32 or f64, both alike".into())),
+        };
+        Ok((out, Shape::from((b, 2 * hd))))
     }
 }

@@ -5,7 +5,7 @@
 use candle_core::{DType, Device, Tensor, Var};
 use tvsyn_rng::Rng;
 
-use crate::fused::Recurrence;
+use crate::fused::{CellStep, Recurrence};
 
 use crate::Result;
 
@@ -28,6 +28,7 @@ pub(crate) fn uniform_var(rng: &mut Rng, shape: &[usize], bound: f64, dtype: DTy
     Ok(Var::from_tensor(&Tensor::from_vec(values, shape, device)?.to_dtype(dtype)?)?)
 }
 
+#[cfg(test)]
 pub(crate) fn sigmoid(x: &Tensor) -> Result<Tensor> {
     Ok((x.neg()?.exp()? + 1.0)?.recip()?)
 }
@@ -65,8 +66,18 @@ impl LstmLayer {
         Ok((state(&self.h0)?, state(&self.c0)?))
     }
 
-    /// One step: gates from a precomputed input projection `x_proj` (B x 4H).
+    /// One step for generation: gates from a precomputed input projection `x_proj`
+    /// (B x 4H), the cell in one op ([`CellStep`]; no autograd).
     pub fn step(&self, x_proj: &Tensor, h: &Tensor, c: &Tensor) -> Result<(Tensor, Tensor)> {
+        let hd = self.hidden;
+        let gates = (x_proj + h.matmul(self.w_hh.as_tensor())?)?.broadcast_add(self.b_hh.as_tensor())?;
+        let hc = gates.contiguous()?.apply_op2_no_bwd(&c.contiguous()?, &CellStep)?;
+        Ok((hc.narrow(1, 0, hd)?.contiguous()?, hc.narrow(1, hd, hd)?.contiguous()?))
+    }
+
+    /// The same step in candle's differentiable ops: the test oracle's form.
+    #[cfg(test)]
+    pub fn step_plain(&self, x_proj: &Tensor, h: &Tensor, c: &Tensor) -> Result<(Tensor, Tensor)> {
         let hd = self.hidden;
         let gates = (x_proj + h.matmul(self.w_hh.as_tensor())?)?.broadcast_add(self.b_hh.as_tensor())?;
         let i = sigmoid(&gates.narrow(1, 0, hd)?)?;
@@ -114,7 +125,7 @@ impl LstmLayer {
         let mut outputs = Vec::with_capacity(inputs.len());
         for x in inputs {
             let proj = x.matmul(self.w_ih.as_tensor())?.broadcast_add(self.b_ih.as_tensor())?;
-            (h, c) = self.step(&proj, &h, &c)?;
+            (h, c) = self.step_plain(&proj, &h, &c)?;
             outputs.push(h.clone());
         }
         Ok(outputs)

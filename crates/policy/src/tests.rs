@@ -380,3 +380,30 @@ fn the_cosine_schedule_starts_at_lr_ends_at_lr_final_and_falls_monotonically() {
     assert!((1..11).all(|e| config.lr_at(e) < config.lr_at(e - 1)));
     assert_eq!(TrainConfig { lr_final: None, ..config }.lr_at(7), 1e-3);
 }
+
+#[test]
+fn the_generation_step_matches_the_plain_cell() {
+    let mut rng = Rng::new(12);
+    for (dtype, hidden, tolerance) in [(DType::F64, 5, 1e-12), (DType::F32, 40, 1e-5)] {
+        let model =
+            Model::new(ModelConfig { hidden, ..tiny(ModelKind::BaselineA, 1) }, None, 2, dtype, &Device::Cpu).unwrap();
+        let layer = &model.layers[0];
+        let b = 6;
+        let random = |rng: &mut Rng, n: usize, cols: usize| {
+            let v: Vec<f64> = (0..n * cols).map(|_| rng.uniform_in(-2.0, 2.0)).collect();
+            Tensor::from_vec(v, (n, cols), &Device::Cpu).unwrap().to_dtype(dtype).unwrap()
+        };
+        let (x, h, c) = (random(&mut rng, b, 4 * hidden), random(&mut rng, b, hidden), random(&mut rng, b, hidden));
+        let (h1, c1) = layer.step(&x, &h, &c).unwrap();
+        let (h2, c2) = layer.step_plain(&x, &h, &c).unwrap();
+        for (a, e) in [(h1, h2), (c1, c2)] {
+            let (a, e): (Vec<f64>, Vec<f64>) = (
+                a.to_dtype(DType::F64).unwrap().flatten_all().unwrap().to_vec1().unwrap(),
+                e.to_dtype(DType::F64).unwrap().flatten_all().unwrap().to_vec1().unwrap(),
+            );
+            for (a, e) in a.iter().zip(&e) {
+                assert!((a - e).abs() < tolerance * (1.0 + e.abs()), "{dtype:?}: {a} vs {e}");
+            }
+        }
+    }
+}

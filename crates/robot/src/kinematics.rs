@@ -23,6 +23,7 @@ pub struct Pose {
     pub translation: Vec3,
 }
 
+#[inline]
 fn mat_mul(a: &Mat3, b: &Mat3) -> Mat3 {
     let mut m = [[0.0; 3]; 3];
     for i in 0..3 {
@@ -33,10 +34,13 @@ fn mat_mul(a: &Mat3, b: &Mat3) -> Mat3 {
     m
 }
 
+#[inline]
 fn mat_vec(a: &Mat3, v: &Vec3) -> Vec3 {
-    [0, 1, 2].map(|i| a[i][0] * v[0] + a[i][1] * v[1] + a[i][2] * v[2])
+    let row = |r: &[f64; 3]| r[0] * v[0] + r[1] * v[1] + r[2] * v[2];
+    [row(&a[0]), row(&a[1]), row(&a[2])]
 }
 
+#[inline]
 pub fn cross(a: &Vec3, b: &Vec3) -> Vec3 {
     [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
 }
@@ -60,11 +64,13 @@ impl Pose {
     pub const IDENTITY: Pose =
         Pose { rotation: [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]], translation: [0.0; 3] };
 
+    #[inline]
     fn then(&self, other: &Pose) -> Pose {
         let t = mat_vec(&self.rotation, &other.translation);
+        let p = self.translation;
         Pose {
             rotation: mat_mul(&self.rotation, &other.rotation),
-            translation: [0, 1, 2].map(|i| self.translation[i] + t[i]),
+            translation: [p[0] + t[0], p[1] + t[1], p[2] + t[2]],
         }
     }
 
@@ -195,6 +201,11 @@ impl Chain {
     /// d task / d q, analytically: a revolute joint with world axis a through o moves the
     /// tip by a x (p - o) and turns the tool's x axis e by a x e.
     pub fn jacobian(&self, q: &[f64; DOF]) -> [[f64; DOF]; DOF] {
+        self.tip_and_jacobian(q).1
+    }
+
+    /// The tip's pose and the Jacobian from one pass over the chain (the plant's substep).
+    pub fn tip_and_jacobian(&self, q: &[f64; DOF]) -> (Pose, [[f64; DOF]; DOF]) {
         let (frames, tip) = self.frames(q);
         let (p, e) = (tip.translation, tip.x_axis());
         let mut jac = [[0.0; DOF]; DOF];
@@ -214,7 +225,7 @@ impl Chain {
             // yaw = atan2(e_y, e_x): d = (e_x de_y - e_y de_x) / h^2.
             jac[4][i] = (e[0] * de[1] - e[1] * de[0]) / h2;
         }
-        jac
+        (tip, jac)
     }
 
     /// Joint angles that put the tip at `target` (x, y, z, pitch, yaw), by damped Newton

@@ -151,8 +151,8 @@ impl Plant {
     }
 
     fn substep(&mut self, command: &[f64; DOF], dt: f64) {
-        let jac = self.chain.jacobian(&self.q);
-        let tip = self.chain.tip(&self.q).translation;
+        let (tip, jac) = self.chain.tip_and_jacobian(&self.q);
+        let tip = tip.translation;
         let v: [f64; 3] = std::array::from_fn(|r| (0..DOF).map(|i| jac[r][i] * self.qd[i]).sum());
         let force = self.contact(tip, v, dt);
         self.contact_force = force;
