@@ -26,8 +26,9 @@ enum Job {
     /// Candle's thread pool is held at one thread for the policy, the arrangement
     /// docs/policy.md measured.
     Bench,
-    /// The paper's experiment end to end (`tvsyn reproduce-paper`; its --help lists the
-    /// options: --profile smoke|quick|paper, --demos, --seeds, --out, --force, --jobs).
+    /// The paper's experiment end to end (`tvsyn reproduce-paper`, built in release; its
+    /// --help lists the options: --profile smoke|quick|paper, --demos, --seeds, --out,
+    /// --force, --jobs).
     #[command(disable_help_flag = true)]
     ReproducePaper {
         #[arg(trailing_var_arg = true, allow_hyphen_values = true)]
@@ -56,13 +57,14 @@ fn main() -> Result<()> {
         Job::Bench => bench(),
         Job::Smoke { bless } => smoke(bless),
         Job::ReproducePaper { args } => {
-            std::env::set_current_dir(root())?;
-            let result = tvsyn_cli::run(["tvsyn".to_string(), "reproduce-paper".to_string()].into_iter().chain(args));
-            // --help and bad options print themselves, with clap's exit codes.
-            if let Some(clap_error) = result.as_ref().err().and_then(|e| e.downcast_ref::<clap::Error>()) {
-                clap_error.exit();
-            }
-            result
+            // A release build: the fused LSTM's loops run about 5 times slower in the dev
+            // profile's build of the same code (measured: 239 against 55 ms per step).
+            let status = std::process::Command::new(env!("CARGO"))
+                .args(["run", "--release", "--quiet", "-p", "tvsyn-cli", "--", "reproduce-paper"])
+                .args(&args)
+                .current_dir(root())
+                .status()?;
+            std::process::exit(status.code().unwrap_or(1));
         }
     }
 }
