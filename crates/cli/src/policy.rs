@@ -260,23 +260,31 @@ pub struct GenerateArgs {
     pub out: PathBuf,
 }
 
-pub fn run_generate(args: GenerateArgs) -> Result<()> {
-    let loaded = load_checkpoint(&args.checkpoint, DType::F32, &Device::Cpu)?;
-    let corpus = args.demos.load()?;
+/// The paper's autoregressive evaluation input: the model writes each demonstration's
+/// pattern from its start point for the longest demonstration's length; the words come
+/// back as a corpus with the demonstrations' patterns, trials and splits.
+pub fn generate_from_every_start(model: &Model, corpus: &Corpus) -> Result<Corpus> {
     let steps = corpus.max_len() - 1;
     let starts: Vec<[f64; 2]> = corpus.demos().iter().map(|d| d.positions[0]).collect();
     let tasks: Vec<Vec<f64>> = corpus.demos().iter().map(|d| d.task_signal()).collect();
-    let started = std::time::Instant::now();
-    let trajectories = rollout(&loaded.model, &starts, &tasks, steps)?;
-    let seconds = started.elapsed().as_secs_f64();
-    let generated = Corpus::new(
+    let trajectories = rollout(model, &starts, &tasks, steps)?;
+    Ok(Corpus::new(
         corpus
             .demos()
             .iter()
             .zip(trajectories)
             .map(|(d, positions)| Demonstration { positions, provenance: None, ..d.clone() })
             .collect(),
-    )?;
+    )?)
+}
+
+pub fn run_generate(args: GenerateArgs) -> Result<()> {
+    let loaded = load_checkpoint(&args.checkpoint, DType::F32, &Device::Cpu)?;
+    let corpus = args.demos.load()?;
+    let steps = corpus.max_len() - 1;
+    let started = std::time::Instant::now();
+    let generated = generate_from_every_start(&loaded.model, &corpus)?;
+    let seconds = started.elapsed().as_secs_f64();
     mcap_corpus::write_corpus(&generated, &args.out.join("trajectories.mcap"))?;
     csv::write_corpus(&generated, &args.out.join("csv"))?;
     let outcomes = tvsyn_eval::score(&generated, &corpus);

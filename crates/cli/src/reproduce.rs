@@ -25,13 +25,12 @@ use tvsyn_demos::{Corpus, Demonstration, Pattern, Split};
 use tvsyn_eval::paper::PaperTables;
 use tvsyn_eval::{over_seeds, OverSeeds, SuccessRates};
 use tvsyn_policy::{
-    load_checkpoint, rollout, train, Model, ModelConfig, ModelKind, TrainConfig, TrainState, TrainingSet,
-    CHECKPOINT_FILE,
+    load_checkpoint, train, Model, ModelConfig, ModelKind, TrainConfig, TrainState, TrainingSet, CHECKPOINT_FILE,
 };
 
 use crate::demos::DemosArg;
 use crate::figures::{self, CorpusFigure, SynergyFigure};
-use crate::policy::sequences;
+use crate::policy::{generate_from_every_start, sequences};
 use crate::robot::{self, RobotConfig, RobotResult};
 use crate::synergy::{default_options, fit};
 use crate::synergy_files::{read_synergies, write_synergies};
@@ -622,18 +621,7 @@ fn train_and_evaluate(
     }
     let training_seconds = state.history.last().map_or(0.0, |r| r.seconds);
     let evaluation_started = Instant::now();
-    let steps = corpus.max_len() - 1;
-    let starts: Vec<[f64; 2]> = corpus.demos().iter().map(|d| d.positions[0]).collect();
-    let tasks: Vec<Vec<f64>> = corpus.demos().iter().map(|d| d.task_signal()).collect();
-    let trajectories = rollout(&model, &starts, &tasks, steps)?;
-    let generated = Corpus::new(
-        corpus
-            .demos()
-            .iter()
-            .zip(trajectories)
-            .map(|(d, positions)| Demonstration { positions, provenance: None, ..d.clone() })
-            .collect(),
-    )?;
+    let generated = generate_from_every_start(&model, corpus)?;
     mcap_corpus::write_corpus(&generated, &run.dir.join("generated.mcap"))?;
     let outcomes = tvsyn_eval::score(&generated, corpus);
     let patterns = Pattern::all_three_letter();
