@@ -1,81 +1,93 @@
-//! The LSTM recurrence as one candle op with a hand-written backward through time.
+//! The LSTM layer as candle ops with hand-written arithmetic: [`LstmSequence`], a whole
+//! sequence with its backward through time, and [`LstmStep`], one step for generation.
 //!
 //! candle's autograd over per-step ops stores every step's graph and allocates a fresh
-//! weight gradient per step. Here the input projections of all steps stay one candle
-//! matmul (outside this op), and this op runs only the recurrent part: forward step by
-//! step, saving the activated gates and cell states; backward step by step for the
-//! gate gradients, then the recurrent weight gradient in one matmul over all steps.
-//! It computes in the model's dtype (f32 for training, f64 for the gradient tests).
+//! weight gradient per step. Here one op does the layer: the input projections of all
+//! steps as one product, the recurrence step by step with the activated gates and cell
+//! states saved, and backward step by step for the gate gradients, then the weight
+//! gradients of all steps in one product. The hidden units are split among the members
+//! of a [`team`](crate::team) (one per core): each computes its units' gates and states,
+//! and the members meet once per time step. It computes in the model's dtype (f32 for
+//! training, f64 for the gradient tests).
+//!
+//! Both ops take a layer's parameters packed as one (I + H + 2, 4H) tensor: the rows of
+//! W_ih (I x 4H), of W_hh (H x 4H), then b_ih and b_hh (see `LstmLayer::packed`).
 
 use std::sync::Mutex;
 
-use candle_core::{CpuStorage, CustomOp2, CustomOp3, Layout, Shape, Tensor, WithDType};
-use faer::linalg::matmul::matmul;
-use faer::{Accum, MatMut, MatRef, Par};
+use candle_core::{CpuStorage, CustomOp3, Layout, Shape, Tensor, WithDType};
 
-use crate::kernels::{gemm_acc, sigmoid, tanh, with_simd, Real};
+use crate::kernels::{dispatch, gemm_acc, sigmoid, tanh, Real, Simd};
+use crate::team::{self, Member, Shared};
 
-/// What the forward pass keeps for the backward pass.
-struct Saved<T> {
-    /// Activated gates (i, f, g, o) per step: T x B x 4H.
-    gates: Vec<T>,
-    /// Hidden and cell states, the initial one first: (T + 1) x B x H.
-    h: Vec<T>,
-    c: Vec<T>,
+/// The sizes of one call: steps, batch, input and hidden units.
+#[derive(Clone, Copy, Debug)]
+struct Dims {
+    t: usize,
+    b: usize,
+    i: usize,
+    h: usize,
 }
 
-enum SavedAny {
-    F32(Saved<f32>),
-    F64(Saved<f64>),
-}
-
-/// inputs: P (T, B, 4H) the input projections with both biases, W_hh (H, 4H), and the
-/// initial state (2, B, H); output: the hidden states (T, B, H).
-pub struct Recurrence {
-    saved: Mutex<Option<SavedAny>>,
-}
-
-impl Recurrence {
-    pub fn new() -> Self {
-        Recurrence { saved: Mutex::new(None) }
+impl Dims {
+    /// From the input (T, B, I) or (B, I) dims and the packed parameters (I + H + 2, 4H).
+    fn new(t: usize, b: usize, i: usize, params: &Layout, what: &str) -> candle_core::Result<Self> {
+        let (rows, four_h) = params.shape().dims2()?;
+        let h = four_h / 4;
+        if four_h % 4 != 0 || h == 0 || rows != i + h + 2 {
+            return Err(candle_core::Error::Msg(format!(
+                "{what}: parameters {rows} x {four_h} do not pack an LSTM layer of input {i}"
+            )));
+        }
+        Ok(Dims { t, b, i, h })
     }
 }
 
 fn slice<'a, T: WithDType>(v: &'a [T], layout: &Layout) -> candle_core::Result<&'a [T]> {
     let (start, end) = layout
         .contiguous_offsets()
-        .ok_or_else(|| candle_core::Error::Msg("lstm recurrence: inputs must be contiguous".into()))?;
+        .ok_or_else(|| candle_core::Error::Msg("fused lstm: inputs must be contiguous".into()))?;
     Ok(&v[start..end])
 }
 
-/// Forward through time; returns the hidden states (T x B x H) and what backward needs.
-fn forward<T: Real>(p: &[T], w: &[T], init: &[T], t_len: usize, b: usize, hd: usize) -> (Vec<T>, Saved<T>) {
-    let (bh, four_h) = (b * hd, 4 * hd);
-    let mut gates = p.to_vec();
-    let mut h = vec![T::ZERO; (t_len + 1) * bh];
-    let mut c = vec![T::ZERO; (t_len + 1) * bh];
-    h[..bh].copy_from_slice(&init[..bh]);
-    c[..bh].copy_from_slice(&init[bh..]);
-    with_simd!(|TILE| {
-        for t in 0..t_len {
-            let g = &mut gates[t * b * four_h..(t + 1) * b * four_h];
-            let (h_before, h_after) = h.split_at_mut((t + 1) * bh);
-            gemm_acc::<T, TILE>(g, &h_before[t * bh..], w, b, hd, four_h);
-            let (c_before, c_after) = c.split_at_mut((t + 1) * bh);
-            let (c_prev, c_next, h_next) = (&c_before[t * bh..], &mut c_after[..bh], &mut h_after[..bh]);
-            for r in 0..b {
-                let range = r * hd..(r + 1) * hd;
-                let (c_prev, c_next, h_next) = (&c_prev[range.clone()], &mut c_next[range.clone()], &mut h_next[range]);
-                cell_forward(&mut g[r * four_h..(r + 1) * four_h], c_prev, c_next, h_next);
-            }
-        }
-    });
-    (h[bh..].to_vec(), Saved { gates, h, c })
+/// The parameters' parts: W_ih, W_hh, and the two bias rows.
+fn split_params<T>(params: &[T], d: Dims) -> (&[T], &[T], &[T]) {
+    let (w_ih, rest) = params.split_at(d.i * 4 * d.h);
+    let (w_hh, biases) = rest.split_at(d.h * 4 * d.h);
+    (w_ih, w_hh, biases)
 }
 
-/// One row of one step: pre-activations `gates` (i, f, g, o, each H) become activations,
-/// and the cell and hidden states follow. A function of its own so the compiler knows
-/// the slices are disjoint and vectorises the loop.
+/// Pre-activations of one member's gates for `rows` inputs: both biases plus `x` (rows x
+/// I) W_ih restricted to the member's units, laid out per row as (i, f, g, o) of its
+/// `hh` units.
+#[inline(always)]
+fn project<T: Real, const TILE: usize>(x: &[T], params: &[T], d: Dims, u0: usize, hh: usize, rows: usize) -> Vec<T> {
+    let (w_ih, _, biases) = split_params(params, d);
+    let (four_h, width) = (4 * d.h, 4 * hh);
+    let mut gates = Vec::with_capacity(rows * width);
+    for _ in 0..rows {
+        for q in 0..4 {
+            let col = q * d.h + u0;
+            gates.extend((col..col + hh).map(|j| biases[j] + biases[four_h + j]));
+        }
+    }
+    for q in 0..4 {
+        gemm_acc::<T, TILE>(&mut gates[q * hh..], width, x, d.i, &w_ih[q * d.h + u0..], four_h, rows, d.i, hh);
+    }
+    gates
+}
+
+/// Adds h (rows x H) W_hh restricted to the member's units to `gates`.
+#[inline(always)]
+fn add_recurrent<T: Real, const TILE: usize>(gates: &mut [T], h: &[T], w_hh: &[T], d: Dims, u0: usize, hh: usize) {
+    for q in 0..4 {
+        gemm_acc::<T, TILE>(&mut gates[q * hh..], 4 * hh, h, d.h, &w_hh[q * d.h + u0..], 4 * d.h, d.b, d.h, hh);
+    }
+}
+
+/// One row of one step: pre-activations `gates` (i, f, g, o, each of the member's units)
+/// become activations, and the cell and hidden states follow. A function of its own so
+/// the compiler knows the slices are disjoint and vectorises the loops.
 #[inline(always)]
 fn cell_forward<T: Real>(gates: &mut [T], c_prev: &[T], c_next: &mut [T], h_next: &mut [T]) {
     let hd = c_prev.len();
@@ -93,6 +105,7 @@ fn cell_forward<T: Real>(gates: &mut [T], c_prev: &[T], c_next: &mut [T], h_next
         *x = tanh(*x);
     }
     let (gi, gf) = input_forget.split_at(hd);
+    let (c_next, h_next) = (&mut c_next[..hd], &mut h_next[..hd]);
     for j in 0..hd {
         c_next[j] = gf[j].mul_add(c_prev[j], gi[j] * cand[j]);
     }
@@ -103,24 +116,23 @@ fn cell_forward<T: Real>(gates: &mut [T], c_prev: &[T], c_next: &mut [T], h_next
 
 /// The gate gradients of one row of one step, from the gradient reaching its hidden
 /// state (`dh_t` from the output plus `dh_next` from the next step) and its cell state;
-/// leaves the cell gradient for the step before in `dc_next` and zeroes `dh_next`.
+/// writes them to `d_gates` (i, f, g, o), leaves the cell gradient for the step before
+/// in `dc_next` and zeroes `dh_next`.
 #[inline(always)]
 fn cell_backward<T: Real>(
     gates: &[T],
     c_prev: &[T],
     c_now: &[T],
     dh_t: &[T],
-    d_gates: &mut [T],
+    d_gates: [&mut [T]; 4],
     dh_next: &mut [T],
     dc_next: &mut [T],
 ) {
     let hd = c_prev.len();
     let (gi, gf, gg, go) = (&gates[..hd], &gates[hd..2 * hd], &gates[2 * hd..3 * hd], &gates[3 * hd..4 * hd]);
-    let (di, rest) = d_gates.split_at_mut(hd);
-    let (df, rest) = rest.split_at_mut(hd);
-    let (dgg, dgo) = rest.split_at_mut(hd);
-    let (c_now, dh_t, dgo, dh_next, dc_next) =
-        (&c_now[..hd], &dh_t[..hd], &mut dgo[..hd], &mut dh_next[..hd], &mut dc_next[..hd]);
+    let [di, df, dgg, dgo] = d_gates;
+    let (di, df, dgg, dgo) = (&mut di[..hd], &mut df[..hd], &mut dgg[..hd], &mut dgo[..hd]);
+    let (c_now, dh_t, dh_next, dc_next) = (&c_now[..hd], &dh_t[..hd], &mut dh_next[..hd], &mut dc_next[..hd]);
     for j in 0..hd {
         let (i, f, g, o) = (gi[j], gf[j], gg[j], go[j]);
         let dh = dh_t[j] + dh_next[j];
@@ -135,65 +147,262 @@ fn cell_backward<T: Real>(
     }
 }
 
-/// Returns (dP, dW_hh, d_init) for the gradient `dh_out` of the outputs.
-fn backward<T: Real>(
-    saved: &Saved<T>,
-    w: &[T],
-    dh_out: &[T],
-    t_len: usize,
-    b: usize,
-    hd: usize,
-) -> (Vec<T>, Vec<T>, Vec<T>) {
-    let (bh, four_h) = (b * hd, 4 * hd);
-    // W_hh^T, so that dh_{t-1} = dGates_t W_hh^T is the same few-row product as forward.
-    let mut w_t = vec![T::ZERO; four_h * hd];
-    for k in 0..hd {
-        for j in 0..four_h {
-            w_t[j * hd + k] = w[k * four_h + j];
-        }
-    }
-    let mut d_gates = vec![T::ZERO; t_len * b * four_h];
-    let mut dh_next = vec![T::ZERO; bh];
-    let mut dc_next = vec![T::ZERO; bh];
-    with_simd!(|TILE| {
-        for t in (0..t_len).rev() {
-            let g = &saved.gates[t * b * four_h..(t + 1) * b * four_h];
-            let (c_prev, c_now) = (&saved.c[t * bh..(t + 1) * bh], &saved.c[(t + 1) * bh..(t + 2) * bh]);
-            let dh_t = &dh_out[t * bh..(t + 1) * bh];
-            let dg = &mut d_gates[t * b * four_h..(t + 1) * b * four_h];
-            for r in 0..b {
-                let range = r * hd..(r + 1) * hd;
-                cell_backward(
-                    &g[r * four_h..(r + 1) * four_h],
-                    &c_prev[range.clone()],
-                    &c_now[range.clone()],
-                    &dh_t[range.clone()],
-                    &mut dg[r * four_h..(r + 1) * four_h],
-                    &mut dh_next[range.clone()],
-                    &mut dc_next[range],
-                );
-            }
-            gemm_acc::<T, TILE>(&mut dh_next, dg, &w_t, b, four_h, hd);
-        }
-    });
-    // dW_hh = sum_t h_{t-1}^T dGates_t: one (H x TB) (TB x 4H) product.
-    let mut dw = vec![T::ZERO; hd * four_h];
-    matmul(
-        MatMut::from_row_major_slice_mut(&mut dw, hd, four_h),
-        Accum::Replace,
-        MatRef::from_row_major_slice(&saved.h[..t_len * bh], t_len * b, hd).transpose(),
-        MatRef::from_row_major_slice(&d_gates, t_len * b, four_h),
-        T::ONE,
-        Par::Seq,
-    );
-    let mut d_init = dh_next;
-    d_init.extend_from_slice(&dc_next);
-    (d_gates, dw, d_init)
+/// What one member keeps for the backward pass, for its units only.
+struct MemberSaved<T> {
+    /// Activated gates per step and row, (i, f, g, o) of its units: T x B x 4hh.
+    gates: Vec<T>,
+    /// Cell states, the initial one first: (T + 1) x B x hh.
+    c: Vec<T>,
 }
 
-impl CustomOp3 for Recurrence {
+/// What the forward pass keeps for the backward pass.
+struct Saved<T> {
+    x: Vec<T>,
+    params: Vec<T>,
+    /// Hidden states of all units, the initial one first: (T + 1) x B x H.
+    h: Vec<T>,
+    members: Vec<MemberSaved<T>>,
+}
+
+enum SavedAny {
+    F32(Saved<f32>),
+    F64(Saved<f64>),
+}
+
+/// Forward through time; returns the hidden states (T x B x H) and what backward needs.
+fn forward<T: Real>(x: &[T], params: &[T], init: &[T], d: Dims, members: usize) -> (Vec<T>, Saved<T>) {
+    let bh = d.b * d.h;
+    let mut h = vec![T::ZERO; (d.t + 1) * bh];
+    h[..bh].copy_from_slice(&init[..bh]);
+    let shared_h = Shared::new(&mut h);
+    let parts = team::run(members, |m| dispatch(ForwardMember { m, x, params, init, h: &shared_h, d }));
+    (h[bh..].to_vec(), Saved { x: x.to_vec(), params: params.to_vec(), h, members: parts })
+}
+
+/// One member's forward pass over its units.
+struct ForwardMember<'a, T> {
+    m: &'a Member<'a>,
+    x: &'a [T],
+    params: &'a [T],
+    init: &'a [T],
+    h: &'a Shared<'a, T>,
+    d: Dims,
+}
+
+impl<T: Real> Simd for ForwardMember<'_, T> {
+    type Output = MemberSaved<T>;
+
+    #[inline(always)]
+    fn run<const TILE: usize>(self) -> MemberSaved<T> {
+        let ForwardMember { m, x, params, init, h, d } = self;
+        forward_member::<T, TILE>(m, x, params, init, h, d)
+    }
+}
+
+#[inline(always)]
+fn forward_member<T: Real, const TILE: usize>(
+    m: &Member,
+    x: &[T],
+    params: &[T],
+    init: &[T],
+    h: &Shared<T>,
+    d: Dims,
+) -> MemberSaved<T> {
+    let units = m.share(d.h);
+    let (u0, hh, bh) = (units.start, units.len(), d.b * d.h);
+    let width = 4 * hh;
+    let w_hh = split_params(params, d).1;
+    let mut gates = project::<T, TILE>(x, params, d, u0, hh, d.t * d.b);
+    let mut c = vec![T::ZERO; (d.t + 1) * d.b * hh];
+    for r in 0..d.b {
+        c[r * hh..(r + 1) * hh].copy_from_slice(&init[bh + r * d.h + u0..][..hh]);
+    }
+    for t in 0..d.t {
+        let g = &mut gates[t * d.b * width..(t + 1) * d.b * width];
+        // SAFETY: h[t] was written before the last barrier and is not written again.
+        add_recurrent::<T, TILE>(g, unsafe { h.part(t * bh..(t + 1) * bh) }, w_hh, d, u0, hh);
+        let (c_prev, c_next) = c[t * d.b * hh..(t + 2) * d.b * hh].split_at_mut(d.b * hh);
+        for r in 0..d.b {
+            let start = (t + 1) * bh + r * d.h + u0;
+            // SAFETY: this member's units of h[t + 1]: nobody else writes them, and the
+            // others read them only after the barrier below.
+            let h_next = unsafe { h.part_mut(start..start + hh) };
+            let rows = r * hh..(r + 1) * hh;
+            cell_forward(&mut g[r * width..(r + 1) * width], &c_prev[rows.clone()], &mut c_next[rows], h_next);
+        }
+        m.wait();
+    }
+    MemberSaved { gates, c }
+}
+
+/// The gradients (dx or nothing, d_params, d_init) for the gradient `dh_out` of the outputs.
+fn backward<T: Real>(saved: &Saved<T>, dh_out: &[T], d: Dims, input_grad: bool) -> (Option<Vec<T>>, Vec<T>, Vec<T>) {
+    let (tb, four_h) = (d.t * d.b, 4 * d.h);
+    let mut d_gates = vec![T::ZERO; tb * four_h];
+    let mut d_params = vec![T::ZERO; (d.i + d.h + 2) * four_h];
+    let mut d_init = vec![T::ZERO; 2 * d.b * d.h];
+    let mut dx = vec![T::ZERO; if input_grad { tb * d.i } else { 0 }];
+    let shared = Grads {
+        d_gates: Shared::new(&mut d_gates),
+        d_params: Shared::new(&mut d_params),
+        d_init: Shared::new(&mut d_init),
+        dx: input_grad.then(|| Shared::new(&mut dx)),
+    };
+    team::run(saved.members.len(), |m| dispatch(BackwardMember { m, saved, dh_out, out: &shared, d }));
+    (input_grad.then_some(dx), d_params, d_init)
+}
+
+/// The backward pass's outputs, shared by the members.
+struct Grads<'a, T> {
+    /// All steps' gate gradients, T x B x 4H in (i, f, g, o) order.
+    d_gates: Shared<'a, T>,
+    d_params: Shared<'a, T>,
+    d_init: Shared<'a, T>,
+    dx: Option<Shared<'a, T>>,
+}
+
+/// One member's backward pass over its units, then its share of the weight gradients.
+struct BackwardMember<'a, T> {
+    m: &'a Member<'a>,
+    saved: &'a Saved<T>,
+    dh_out: &'a [T],
+    out: &'a Grads<'a, T>,
+    d: Dims,
+}
+
+impl<T: Real> Simd for BackwardMember<'_, T> {
+    type Output = ();
+
+    #[inline(always)]
+    fn run<const TILE: usize>(self) {
+        let BackwardMember { m, saved, dh_out, out, d } = self;
+        backward_member::<T, TILE>(m, saved, dh_out, out, d)
+    }
+}
+
+#[inline(always)]
+fn backward_member<T: Real, const TILE: usize>(m: &Member, saved: &Saved<T>, dh_out: &[T], out: &Grads<T>, d: Dims) {
+    let units = m.share(d.h);
+    let (u0, hh, bh, tb, four_h) = (units.start, units.len(), d.b * d.h, d.t * d.b, 4 * d.h);
+    let width = 4 * hh;
+    let mine = &saved.members[m.index];
+    let (w_ih, w_hh, _) = split_params(&saved.params, d);
+    // W_hh's rows of this member's units, transposed: dh[:, units] = dG W_hh[units, :]^T
+    // becomes a plain product.
+    let mut w_t = vec![T::ZERO; four_h * hh];
+    for u in 0..hh {
+        for (j, &w) in w_hh[(u0 + u) * four_h..(u0 + u + 1) * four_h].iter().enumerate() {
+            w_t[j * hh + u] = w;
+        }
+    }
+    let mut dh_next = vec![T::ZERO; d.b * hh];
+    let mut dc_next = vec![T::ZERO; d.b * hh];
+    for t in (0..d.t).rev() {
+        let gates = &mine.gates[t * d.b * width..(t + 1) * d.b * width];
+        let (c_prev, c_now) = (&mine.c[t * d.b * hh..(t + 1) * d.b * hh], &mine.c[(t + 1) * d.b * hh..]);
+        for r in 0..d.b {
+            let row = (t * d.b + r) * four_h;
+            // SAFETY: this member's columns of row (t, r): nobody else writes them, and
+            // they are read only after the barrier below.
+            let d_gates =
+                [0, 1, 2, 3].map(|q| unsafe { out.d_gates.part_mut(row + q * d.h + u0..row + q * d.h + u0 + hh) });
+            let rows = r * hh..(r + 1) * hh;
+            cell_backward(
+                &gates[r * width..(r + 1) * width],
+                &c_prev[rows.clone()],
+                &c_now[rows.clone()],
+                &dh_out[t * bh + r * d.h + u0..][..hh],
+                d_gates,
+                &mut dh_next[rows.clone()],
+                &mut dc_next[rows],
+            );
+        }
+        m.wait();
+        // SAFETY: step t's gate gradients are complete (barrier) and not written again.
+        let dg_t = unsafe { out.d_gates.part(t * d.b * four_h..(t + 1) * d.b * four_h) };
+        gemm_acc::<T, TILE>(&mut dh_next, hh, dg_t, four_h, &w_t, hh, d.b, four_h, hh);
+    }
+    for r in 0..d.b {
+        let start = r * d.h + u0;
+        // SAFETY: this member's units of the initial state's gradient.
+        unsafe {
+            out.d_init.part_mut(start..start + hh).copy_from_slice(&dh_next[r * hh..(r + 1) * hh]);
+            out.d_init.part_mut(bh + start..bh + start + hh).copy_from_slice(&dc_next[r * hh..(r + 1) * hh]);
+        }
+    }
+    // Every member passed the last step's barrier after its last write: all gate
+    // gradients are there, and nobody writes them any more.
+    // SAFETY: as said.
+    let d_gates = unsafe { out.d_gates.part(0..tb * four_h) };
+    // dW[k][j] = sum over steps and rows of z[k] dG[j], z = (x, h_prev): rows k of
+    // (W_ih; W_hh) split among the members, z transposed so it is a plain product.
+    let rows = m.share(d.i + d.h);
+    let mut z_t = vec![T::ZERO; rows.len() * tb];
+    for (n, k) in rows.clone().enumerate() {
+        let z = &mut z_t[n * tb..(n + 1) * tb];
+        for (s, z) in z.iter_mut().enumerate() {
+            *z = if k < d.i { saved.x[s * d.i + k] } else { saved.h[s * d.h + k - d.i] };
+        }
+    }
+    // SAFETY: this member's rows of d_params.
+    let dw = unsafe { out.d_params.part_mut(rows.start * four_h..rows.end * four_h) };
+    gemm_acc::<T, TILE>(dw, four_h, &z_t, tb, d_gates, four_h, rows.len(), tb, four_h);
+    // Both bias vectors get the column sums of the gate gradients; columns split.
+    let cols = m.share(four_h);
+    let mut sums = vec![T::ZERO; cols.len()];
+    for s in 0..tb {
+        for (sum, &g) in sums.iter_mut().zip(&d_gates[s * four_h + cols.start..s * four_h + cols.end]) {
+            *sum += g;
+        }
+    }
+    for bias in [d.i + d.h, d.i + d.h + 1] {
+        // SAFETY: this member's columns of the bias rows.
+        unsafe { out.d_params.part_mut(bias * four_h + cols.start..bias * four_h + cols.end) }.copy_from_slice(&sums);
+    }
+    // dx = dG W_ih^T, the steps split among the members.
+    if let Some(dx) = &out.dx {
+        let mut w_ih_t = vec![T::ZERO; four_h * d.i];
+        for k in 0..d.i {
+            for (j, &w) in w_ih[k * four_h..(k + 1) * four_h].iter().enumerate() {
+                w_ih_t[j * d.i + k] = w;
+            }
+        }
+        let steps = m.share(tb);
+        // SAFETY: this member's rows of dx.
+        let part = unsafe { dx.part_mut(steps.start * d.i..steps.end * d.i) };
+        gemm_acc::<T, TILE>(
+            part,
+            d.i,
+            &d_gates[steps.start * four_h..],
+            four_h,
+            &w_ih_t,
+            d.i,
+            steps.len(),
+            four_h,
+            d.i,
+        );
+    }
+}
+
+/// A whole sequence through one layer. Inputs: x (T, B, I) time-major, the packed
+/// parameters (I + H + 2, 4H), the initial state (2, B, H) (h0 then c0); output: the
+/// hidden states (T, B, H).
+pub struct LstmSequence {
+    /// Whether backward computes the input's gradient (not for the first layer, whose
+    /// input is data).
+    input_grad: bool,
+    saved: Mutex<Option<SavedAny>>,
+}
+
+impl LstmSequence {
+    pub fn new(input_grad: bool) -> Self {
+        LstmSequence { input_grad, saved: Mutex::new(None) }
+    }
+}
+
+impl CustomOp3 for LstmSequence {
     fn name(&self) -> &'static str {
-        "lstm-recurrence"
+        "lstm-sequence"
     }
 
     fn cpu_fwd(
@@ -205,80 +414,112 @@ impl CustomOp3 for Recurrence {
         s3: &CpuStorage,
         l3: &Layout,
     ) -> candle_core::Result<(CpuStorage, Shape)> {
-        let (t_len, b, four_h) = l1.shape().dims3()?;
-        let hd = four_h / 4;
-        let shape = Shape::from((t_len, b, hd));
+        let (t, b, i) = l1.shape().dims3()?;
+        let d = Dims::new(t, b, i, l2, "lstm sequence")?;
+        if l3.shape().dims() != [2, b, d.h] {
+            return Err(candle_core::Error::Msg(format!("lstm sequence: initial state {:?}", l3.shape())));
+        }
+        let members = team::members_for(t * b * (i + d.h) * 4 * d.h, d.h);
         let mut saved = self.saved.lock().expect("not poisoned");
         let out = match (s1, s2, s3) {
-            (CpuStorage::F32(p), CpuStorage::F32(w), CpuStorage::F32(i)) => {
-                let (out, s) = forward(slice(p, l1)?, slice(w, l2)?, slice(i, l3)?, t_len, b, hd);
-                *saved = Some(SavedAny::F32(s));
+            (CpuStorage::F32(x), CpuStorage::F32(p), CpuStorage::F32(s)) => {
+                let (out, kept) = forward(slice(x, l1)?, slice(p, l2)?, slice(s, l3)?, d, members);
+                *saved = Some(SavedAny::F32(kept));
                 CpuStorage::F32(out)
             }
-            (CpuStorage::F64(p), CpuStorage::F64(w), CpuStorage::F64(i)) => {
-                let (out, s) = forward(slice(p, l1)?, slice(w, l2)?, slice(i, l3)?, t_len, b, hd);
-                *saved = Some(SavedAny::F64(s));
+            (CpuStorage::F64(x), CpuStorage::F64(p), CpuStorage::F64(s)) => {
+                let (out, kept) = forward(slice(x, l1)?, slice(p, l2)?, slice(s, l3)?, d, members);
+                *saved = Some(SavedAny::F64(kept));
                 CpuStorage::F64(out)
             }
-            _ => return Err(candle_core::Error::Msg("lstm recurrence: f32 or f64, all alike".into())),
+            _ => return Err(candle_core::Error::Msg("lstm sequence: f32 or f64, all alike".into())),
         };
-        Ok((out, shape))
+        Ok((out, Shape::from((t, b, d.h))))
     }
 
     fn bwd(
         &self,
-        p: &Tensor,
-        w: &Tensor,
+        x: &Tensor,
+        params: &Tensor,
         _init: &Tensor,
         _res: &Tensor,
         grad: &Tensor,
     ) -> candle_core::Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
         let guard = self.saved.lock().expect("not poisoned");
-        let (t_len, b, four_h) = p.dims3()?;
-        let hd = four_h / 4;
-        let device = p.device();
+        let (t, b, i) = x.dims3()?;
+        let d = Dims::new(t, b, i, params.layout(), "lstm sequence")?;
+        let device = x.device();
         macro_rules! run {
             ($saved:expr, $t:ty) => {{
-                let wv: Vec<$t> = w.flatten_all()?.to_vec1()?;
                 let dh: Vec<$t> = grad.contiguous()?.flatten_all()?.to_vec1()?;
-                let (dp, dw, di) = backward($saved, &wv, &dh, t_len, b, hd);
+                let (dx, dp, di) = backward($saved, &dh, d, self.input_grad);
                 (
-                    Tensor::from_vec(dp, (t_len, b, four_h), device)?,
-                    Tensor::from_vec(dw, (hd, four_h), device)?,
-                    Tensor::from_vec(di, (2, b, hd), device)?,
+                    dx.map(|dx| Tensor::from_vec(dx, (t, b, i), device)).transpose()?,
+                    Tensor::from_vec(dp, params.shape(), device)?,
+                    Tensor::from_vec(di, (2, b, d.h), device)?,
                 )
             }};
         }
-        let (dp, dw, di) = match guard.as_ref() {
+        let (dx, dp, di) = match guard.as_ref() {
             Some(SavedAny::F32(s)) => run!(s, f32),
             Some(SavedAny::F64(s)) => run!(s, f64),
-            None => return Err(candle_core::Error::Msg("lstm recurrence: backward before forward".into())),
+            None => return Err(candle_core::Error::Msg("lstm sequence: backward before forward".into())),
         };
-        Ok((Some(dp), Some(dw), Some(di)))
+        Ok((dx, Some(dp), Some(di)))
     }
 }
 
-/// One step of the cell without autograd, for generation: inputs the pre-activations
-/// (B, 4H) (both projections and biases added) and the cell state (B, H); output
-/// [h | c] (B, 2H). The same arithmetic as the recurrence's forward, in one op instead of
-/// a dozen candle ops per layer and step.
-pub struct CellStep;
+/// One step of one layer without autograd, for generation: inputs x (B, I), the packed
+/// parameters, the state (2, B, H) (h then c); output the next state (2, B, H). The same
+/// arithmetic as [`LstmSequence`]'s forward.
+pub struct LstmStep;
 
-fn cell_step<T: Real>(gates: &[T], c: &[T], b: usize, hd: usize) -> Vec<T> {
-    let mut gates = gates.to_vec();
-    let mut out = vec![T::ZERO; b * 2 * hd];
-    with_simd!(|_TILE| {
-        for r in 0..b {
-            let (h_next, c_next) = out[r * 2 * hd..(r + 1) * 2 * hd].split_at_mut(hd);
-            cell_forward(&mut gates[r * 4 * hd..(r + 1) * 4 * hd], &c[r * hd..(r + 1) * hd], c_next, h_next);
-        }
-    });
-    out
+fn step<T: Real>(x: &[T], params: &[T], state: &[T], d: Dims, members: usize) -> Vec<T> {
+    let bh = d.b * d.h;
+    let mut next = vec![T::ZERO; 2 * bh];
+    let shared = Shared::new(&mut next);
+    team::run(members, |m| dispatch(StepMember { m, x, params, state, next: &shared, d }));
+    next
 }
 
-impl CustomOp2 for CellStep {
+/// One member's units of one step.
+struct StepMember<'a, T> {
+    m: &'a Member<'a>,
+    x: &'a [T],
+    params: &'a [T],
+    state: &'a [T],
+    next: &'a Shared<'a, T>,
+    d: Dims,
+}
+
+impl<T: Real> Simd for StepMember<'_, T> {
+    type Output = ();
+
+    #[inline(always)]
+    fn run<const TILE: usize>(self) {
+        let StepMember { m, x, params, state, next, d } = self;
+        step_member::<T, TILE>(m, x, params, state, next, d)
+    }
+}
+
+#[inline(always)]
+fn step_member<T: Real, const TILE: usize>(m: &Member, x: &[T], params: &[T], state: &[T], next: &Shared<T>, d: Dims) {
+    let units = m.share(d.h);
+    let (u0, hh, bh) = (units.start, units.len(), d.b * d.h);
+    let mut gates = project::<T, TILE>(x, params, d, u0, hh, d.b);
+    add_recurrent::<T, TILE>(&mut gates, &state[..bh], split_params(params, d).1, d, u0, hh);
+    for r in 0..d.b {
+        let start = r * d.h + u0;
+        // SAFETY: this member's units of the next state; nobody reads it here.
+        let (h_next, c_next) =
+            unsafe { (next.part_mut(start..start + hh), next.part_mut(bh + start..bh + start + hh)) };
+        cell_forward(&mut gates[r * 4 * hh..(r + 1) * 4 * hh], &state[bh + start..][..hh], c_next, h_next);
+    }
+}
+
+impl CustomOp3 for LstmStep {
     fn name(&self) -> &'static str {
-        "lstm-cell-step"
+        "lstm-step"
     }
 
     fn cpu_fwd(
@@ -287,14 +528,55 @@ impl CustomOp2 for CellStep {
         l1: &Layout,
         s2: &CpuStorage,
         l2: &Layout,
+        s3: &CpuStorage,
+        l3: &Layout,
     ) -> candle_core::Result<(CpuStorage, Shape)> {
-        let (b, four_h) = l1.shape().dims2()?;
-        let hd = four_h / 4;
-        let out = match (s1, s2) {
-            (CpuStorage::F32(g), CpuStorage::F32(c)) => CpuStorage::F32(cell_step(slice(g, l1)?, slice(c, l2)?, b, hd)),
-            (CpuStorage::F64(g), CpuStorage::F64(c)) => CpuStorage::F64(cell_step(slice(g, l1)?, slice(c, l2)?, b, hd)),
-            _ => return Err(candle_core::Error::Msg("lstm cell step: f32 or f64, both alike".into())),
+        let (b, i) = l1.shape().dims2()?;
+        let d = Dims::new(1, b, i, l2, "lstm step")?;
+        if l3.shape().dims() != [2, b, d.h] {
+            return Err(candle_core::Error::Msg(format!("lstm step: state {:?}", l3.shape())));
+        }
+        let members = team::members_for(b * (i + d.h) * 4 * d.h, d.h);
+        let out = match (s1, s2, s3) {
+            (CpuStorage::F32(x), CpuStorage::F32(p), CpuStorage::F32(s)) => {
+                CpuStorage::F32(step(slice(x, l1)?, slice(p, l2)?, slice(s, l3)?, d, members))
+            }
+            (CpuStorage::F64(x), CpuStorage::F64(p), CpuStorage::F64(s)) => {
+                CpuStorage::F64(step(slice(x, l1)?, slice(p, l2)?, slice(s, l3)?, d, members))
+            }
+            _ => return Err(candle_core::Error::Msg("lstm step: f32 or f64, all alike".into())),
         };
-        Ok((out, Shape::from((b, 2 * hd))))
+        Ok((out, Shape::from((2, b, d.h))))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Deterministic values in (-1, 1).
+    fn values(n: usize, seed: f32) -> Vec<f32> {
+        (0..n).map(|k| (k as f32 * 0.618 + seed).sin()).collect()
+    }
+
+    #[test]
+    fn the_numbers_do_not_depend_on_the_member_count() {
+        // 70 units split 1, 2, 3 and 5 ways (tiles and edges at different places), two
+        // rows; every output and gradient must be the same bits.
+        let d = Dims { t: 6, b: 2, i: 33, h: 70 };
+        let (x, params, init) =
+            (values(d.t * d.b * d.i, 0.1), values((d.i + d.h + 2) * 4 * d.h, 0.2), values(2 * d.b * d.h, 0.3));
+        let dh_out = values(d.t * d.b * d.h, 0.4);
+        let run = |members: usize| {
+            let (out, saved) = forward(&x, &params, &init, d, members);
+            let (dx, dp, di) = backward(&saved, &dh_out, d, true);
+            let next = step(&x[..d.b * d.i], &params, &init, Dims { t: 1, ..d }, members);
+            (out, dx.unwrap(), dp, di, next)
+        };
+        let one = run(1);
+        assert!(one.2.iter().all(|v| v.is_finite()) && one.2.iter().any(|&v| v != 0.0));
+        for members in [2, 3, 5] {
+            assert!(run(members) == one, "{members} members differ from one");
+        }
     }
 }

@@ -11,7 +11,9 @@ use crate::{invalid, Model, ModelKind, Result};
 struct Batch<'a> {
     model: &'a Model,
     tasks: Vec<Vec<f64>>,
-    state: Vec<(Tensor, Tensor)>,
+    /// Each layer's packed parameters and state (2, B, H).
+    packed: Vec<Tensor>,
+    state: Vec<Tensor>,
     decoders: Vec<StreamingDecoder>,
     commands: Vec<[f64; 2]>,
     output: Vec<Vec<f64>>,
@@ -29,8 +31,12 @@ impl<'a> Batch<'a> {
         let b = starts.len();
         let scale = model.config.position_scale;
         let commands: Vec<[f64; 2]> = starts.iter().map(|p| [p[0] * scale, p[1] * scale]).collect();
-        let state =
-            model.layers.iter().map(|l| l.initial_state(b, model.dtype, &model.device)).collect::<Result<_>>()?;
+        let packed = model.layers.iter().map(|l| l.packed()).collect::<Result<_>>()?;
+        let state = model
+            .layers
+            .iter()
+            .map(|l| l.initial_state_stacked(b, model.dtype, &model.device))
+            .collect::<Result<_>>()?;
         let decoders = match (model.config.kind, model.synergies()) {
             (ModelKind::Proposed, Some(s)) => {
                 let decoder = SynergyDecoder::new(s.clone()).map_err(invalid)?;
@@ -38,7 +44,7 @@ impl<'a> Batch<'a> {
             }
             _ => Vec::new(),
         };
-        Ok(Batch { model, tasks: tasks.to_vec(), state, decoders, commands, output: vec![Vec::new(); b] })
+        Ok(Batch { model, tasks: tasks.to_vec(), packed, state, decoders, commands, output: vec![Vec::new(); b] })
     }
 
     /// One step from observed positions (model units): updates and returns the commands.
@@ -50,14 +56,12 @@ impl<'a> Batch<'a> {
             .zip(&self.tasks)
             .flat_map(|(p, z)| p.iter().chain(z).copied().collect::<Vec<_>>())
             .collect();
-        let mut x = Tensor::from_vec(input, (b, 1, model.config.input_size()), &model.device)?.to_dtype(model.dtype)?;
-        for (layer, (h, c)) in model.layers.iter().zip(self.state.iter_mut()) {
-            let proj = layer.project(&x)?.squeeze(1)?;
-            let (h2, c2) = layer.step(&proj, h, c)?;
-            (*h, *c) = (h2, c2);
-            x = h.unsqueeze(1)?;
+        let mut x = Tensor::from_vec(input, (b, model.config.input_size()), &model.device)?.to_dtype(model.dtype)?;
+        for ((layer, packed), state) in model.layers.iter().zip(&self.packed).zip(self.state.iter_mut()) {
+            *state = layer.step(packed, &x, state)?;
+            x = state.get(0)?;
         }
-        let head = x.squeeze(1)?.matmul(model.w_out.as_tensor())?.broadcast_add(model.b_out.as_tensor())?;
+        let head = x.matmul(model.w_out.as_tensor())?.broadcast_add(model.b_out.as_tensor())?;
         let head = match model.config.kind {
             ModelKind::Proposed => crate::model::softplus(&(head + model.config.offset)?)?,
             _ => head,

@@ -1,9 +1,9 @@
-//! The hot loops of the fused LSTM: a matrix product for few rows (the batch) and
-//! branch-free sigmoid and tanh, written so the compiler vectorises them.
+//! The hot loops of the fused LSTM: a register-tiled matrix product and branch-free
+//! sigmoid and tanh, written so the compiler vectorises them.
 //!
 //! The workspace builds for baseline x86-64, where the compiler may use SSE2 only, so
-//! each caller wraps its whole loop in [`with_simd!`]: the same code compiled for
-//! AVX-512, for AVX2 + FMA and for the baseline, the best one picked at run time.
+//! each hot loop runs through [`dispatch`]: the same code compiled for AVX-512, for
+//! AVX2 + FMA and for the baseline, the best one picked at run time.
 
 use std::ops::{Add, AddAssign, Div, Mul, Neg, Sub};
 
@@ -86,112 +86,166 @@ pub fn tanh<T: Real>(x: T) -> T {
     T::ONE - two / (T::ONE + (two * x).exp())
 }
 
-/// `out` (rows x cols) += `a` (rows x inner) `w` (inner x cols), all row-major. Made for
-/// few rows (the batch): blocks of up to four rows times `TILE` columns accumulate in
-/// registers over the whole inner dimension, with no packing of `w`.
+/// `out` (rows x cols) += `a` (rows x inner) `w` (inner x cols), all row-major with
+/// leading dimensions `ldo`, `lda`, `ldw` (each slice starts at its matrix's first
+/// element). Blocks of up to four rows times `TILE` columns accumulate in registers over
+/// the whole inner dimension, with no packing; the column tiles are the outer loop, so
+/// one tile of `w` (inner x TILE) stays in cache while every row block passes over it.
+/// Each output element is the same chain of fused multiply-adds over `k = 0..inner` in
+/// every path (tile or edge, any instruction set), so splitting a product by rows or
+/// columns between threads does not change a bit of it.
+#[allow(clippy::too_many_arguments)]
 #[inline(always)]
-pub fn gemm_acc<T: Real, const TILE: usize>(out: &mut [T], a: &[T], w: &[T], rows: usize, inner: usize, cols: usize) {
-    assert!(out.len() == rows * cols && a.len() == rows * inner && w.len() == inner * cols);
-    if rows > 8 {
-        // Each block of four rows streams all of `w` again; past a few blocks faer's
-        // packed product wins (batch 48: 295 -> see docs/policy.md).
-        faer::linalg::matmul::matmul(
-            faer::MatMut::from_row_major_slice_mut(out, rows, cols),
-            faer::Accum::Add,
-            faer::MatRef::from_row_major_slice(a, rows, inner),
-            faer::MatRef::from_row_major_slice(w, inner, cols),
-            T::ONE,
-            faer::Par::Seq,
-        );
+pub fn gemm_acc<T: Real, const TILE: usize>(
+    out: &mut [T],
+    ldo: usize,
+    a: &[T],
+    lda: usize,
+    w: &[T],
+    ldw: usize,
+    rows: usize,
+    inner: usize,
+    cols: usize,
+) {
+    if rows == 0 || cols == 0 {
         return;
     }
-    let mut r0 = 0;
-    while r0 < rows {
-        let block = (rows - r0).min(4);
-        let out = &mut out[r0 * cols..(r0 + block) * cols];
-        let a = &a[r0 * inner..(r0 + block) * inner];
-        match block {
-            4 => row_block::<T, 4, TILE>(out, a, w, inner, cols),
-            3 => row_block::<T, 3, TILE>(out, a, w, inner, cols),
-            2 => row_block::<T, 2, TILE>(out, a, w, inner, cols),
-            _ => row_block::<T, 1, TILE>(out, a, w, inner, cols),
+    assert!(out.len() >= (rows - 1) * ldo + cols && a.len() >= (rows - 1) * lda + inner, "gemm: out or a too short");
+    assert!(inner == 0 || w.len() >= (inner - 1) * ldw + cols, "gemm: w too short");
+    let mut j0 = 0;
+    while j0 < cols {
+        let width = (cols - j0).min(TILE);
+        let mut r0 = 0;
+        while r0 < rows {
+            let block = (rows - r0).min(4);
+            let (out, a) = (&mut out[r0 * ldo + j0..], &a[r0 * lda..]);
+            let w = &w[j0..];
+            match (block, width == TILE) {
+                (4, true) => tile::<T, 4, TILE>(out, ldo, a, lda, w, ldw, inner),
+                (3, true) => tile::<T, 3, TILE>(out, ldo, a, lda, w, ldw, inner),
+                (2, true) => tile::<T, 2, TILE>(out, ldo, a, lda, w, ldw, inner),
+                (1, true) => tile::<T, 1, TILE>(out, ldo, a, lda, w, ldw, inner),
+                _ => edge(out, ldo, a, lda, w, ldw, block, inner, width),
+            }
+            r0 += block;
         }
-        r0 += block;
+        j0 += width;
     }
 }
 
 #[inline(always)]
-fn row_block<T: Real, const R: usize, const TILE: usize>(out: &mut [T], a: &[T], w: &[T], inner: usize, cols: usize) {
-    let mut j0 = 0;
-    while j0 + TILE <= cols {
-        let mut acc = [[T::ZERO; TILE]; R];
-        for (r, acc) in acc.iter_mut().enumerate() {
-            acc.copy_from_slice(&out[r * cols + j0..r * cols + j0 + TILE]);
-        }
-        for k in 0..inner {
-            let wk: &[T; TILE] = w[k * cols + j0..k * cols + j0 + TILE].try_into().expect("tile");
-            for (r, acc) in acc.iter_mut().enumerate() {
-                let s = a[r * inner + k];
-                for (acc, &wv) in acc.iter_mut().zip(wk) {
-                    *acc = s.mul_add(wv, *acc);
-                }
-            }
-        }
-        for (r, acc) in acc.iter().enumerate() {
-            out[r * cols + j0..r * cols + j0 + TILE].copy_from_slice(acc);
-        }
-        j0 += TILE;
+fn tile<T: Real, const R: usize, const TILE: usize>(
+    out: &mut [T],
+    ldo: usize,
+    a: &[T],
+    lda: usize,
+    w: &[T],
+    ldw: usize,
+    inner: usize,
+) {
+    let mut acc = [[T::ZERO; TILE]; R];
+    for (r, acc) in acc.iter_mut().enumerate() {
+        acc.copy_from_slice(&out[r * ldo..r * ldo + TILE]);
     }
-    for r in 0..R {
-        for j in j0..cols {
-            let mut s = out[r * cols + j];
-            for k in 0..inner {
-                s = a[r * inner + k].mul_add(w[k * cols + j], s);
+    for k in 0..inner {
+        let wk: &[T; TILE] = w[k * ldw..k * ldw + TILE].try_into().expect("tile");
+        for (r, acc) in acc.iter_mut().enumerate() {
+            let s = a[r * lda + k];
+            for (acc, &wv) in acc.iter_mut().zip(wk) {
+                *acc = s.mul_add(wv, *acc);
             }
-            out[r * cols + j] = s;
+        }
+    }
+    for (r, acc) in acc.iter().enumerate() {
+        out[r * ldo..r * ldo + TILE].copy_from_slice(acc);
+    }
+}
+
+/// The last, narrower column tile: element by element, the same arithmetic.
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+fn edge<T: Real>(
+    out: &mut [T],
+    ldo: usize,
+    a: &[T],
+    lda: usize,
+    w: &[T],
+    ldw: usize,
+    rows: usize,
+    inner: usize,
+    cols: usize,
+) {
+    for r in 0..rows {
+        for j in 0..cols {
+            let mut s = out[r * ldo + j];
+            for k in 0..inner {
+                s = a[r * lda + k].mul_add(w[k * ldw + j], s);
+            }
+            out[r * ldo + j] = s;
         }
     }
 }
 
-/// Runs `$body` (an expression using the const `TILE`, the column tile of
-/// [`gemm_acc`]) compiled for the best instruction set this CPU has.
-macro_rules! with_simd {
-    (|$tile:ident| $body:expr) => {{
-        #[cfg(target_arch = "x86_64")]
-        {
-            #[target_feature(enable = "avx512f,avx2,fma")]
-            unsafe fn avx512<R>(f: impl FnOnce() -> R) -> R {
-                f()
-            }
-            #[target_feature(enable = "avx2,fma")]
-            unsafe fn avx2<R>(f: impl FnOnce() -> R) -> R {
-                f()
-            }
-            if std::arch::is_x86_feature_detected!("avx512f") {
-                const $tile: usize = 32;
-                // SAFETY: the CPU has the features the function is compiled for.
-                unsafe { avx512(|| $body) }
-            } else if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
-                const $tile: usize = 16;
-                // SAFETY: as above.
-                unsafe { avx2(|| $body) }
-            } else {
-                const $tile: usize = 8;
-                $body
-            }
-        }
-        #[cfg(not(target_arch = "x86_64"))]
-        {
-            const $tile: usize = 8;
-            $body
-        }
-    }};
+/// A computation to compile for several instruction sets and run with the best one
+/// this CPU has ([`dispatch`]). `run` must be `#[inline(always)]`, and so must what it
+/// calls in its hot loops: inlined, they are compiled with the target features of
+/// `dispatch`'s wrappers. (A closure would do as well only when the compiler chooses
+/// to inline it; measured, it did not for the team members, which then ran scalar
+/// code calling libm's fmaf: 70 times slower.)
+pub(crate) trait Simd {
+    type Output;
+    /// Runs with `TILE`, the column tile of [`gemm_acc`] for the instruction set.
+    fn run<const TILE: usize>(self) -> Self::Output;
 }
-pub(crate) use with_simd;
+
+/// Runs `job` compiled for AVX-512, for AVX2 + FMA or for baseline x86-64, whichever is
+/// the best this CPU has.
+pub(crate) fn dispatch<S: Simd>(job: S) -> S::Output {
+    #[cfg(target_arch = "x86_64")]
+    {
+        #[target_feature(enable = "avx512f,avx2,fma")]
+        unsafe fn avx512<S: Simd>(job: S) -> S::Output {
+            job.run::<32>()
+        }
+        #[target_feature(enable = "avx2,fma")]
+        unsafe fn avx2<S: Simd>(job: S) -> S::Output {
+            job.run::<16>()
+        }
+        if std::arch::is_x86_feature_detected!("avx512f") {
+            // SAFETY: the CPU has the features the function is compiled for.
+            return unsafe { avx512(job) };
+        }
+        if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
+            // SAFETY: as above.
+            return unsafe { avx2(job) };
+        }
+    }
+    job.run::<8>()
+}
 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// gemm_acc as a dispatched job, as the fused ops run it.
+    struct Gemm<'a, T> {
+        out: &'a mut [T],
+        ldo: usize,
+        a: &'a [T],
+        lda: usize,
+        w: &'a [T],
+        ldw: usize,
+        shape: (usize, usize, usize),
+    }
+
+    impl<T: Real> Simd for Gemm<'_, T> {
+        type Output = ();
+        #[inline(always)]
+        fn run<const TILE: usize>(self) {
+            let (rows, inner, cols) = self.shape;
+            gemm_acc::<T, TILE>(self.out, self.ldo, self.a, self.lda, self.w, self.ldw, rows, inner, cols);
+        }
+    }
 
     #[test]
     fn fast_exp_is_within_a_few_ulp_of_libm() {
@@ -220,22 +274,46 @@ mod tests {
 
     #[test]
     fn gemm_matches_the_textbook_product_for_every_block_shape() {
-        // 1..=6 rows cover the 4-row block and each remainder, 11 the hand-over to faer;
-        // 37 columns a tile and a tail.
-        let (inner, cols) = (7, 37);
+        // 1..=6 rows cover the 4-row block and each remainder; 37 columns a tile and an
+        // edge; the leading dimensions exceed the widths (sub-matrices of larger ones).
+        let (inner, cols, pad) = (7, 37, 3);
         for rows in [1, 2, 3, 4, 5, 6, 11] {
-            let a: Vec<f64> = (0..rows * inner).map(|i| (i as f64 * 0.37).sin()).collect();
-            let w: Vec<f64> = (0..inner * cols).map(|i| (i as f64 * 0.11).cos()).collect();
-            let start: Vec<f64> = (0..rows * cols).map(|i| i as f64).collect();
+            let (lda, ldw, ldo) = (inner + pad, cols + pad, cols + 2 * pad);
+            let a: Vec<f64> = (0..rows * lda).map(|i| (i as f64 * 0.37).sin()).collect();
+            let w: Vec<f64> = (0..inner * ldw).map(|i| (i as f64 * 0.11).cos()).collect();
+            let start: Vec<f64> = (0..rows * ldo).map(|i| i as f64).collect();
             let mut out = start.clone();
-            with_simd!(|TILE| gemm_acc::<f64, TILE>(&mut out, &a, &w, rows, inner, cols));
+            dispatch(Gemm { out: &mut out, ldo, a: &a, lda, w: &w, ldw, shape: (rows, inner, cols) });
             for r in 0..rows {
-                for j in 0..cols {
-                    let expected =
-                        start[r * cols + j] + (0..inner).map(|k| a[r * inner + k] * w[k * cols + j]).sum::<f64>();
-                    assert!((out[r * cols + j] - expected).abs() < 1e-12, "rows {rows}: ({r}, {j})");
+                for j in 0..ldo {
+                    let expected = start[r * ldo + j]
+                        + if j < cols { (0..inner).map(|k| a[r * lda + k] * w[k * ldw + j]).sum::<f64>() } else { 0.0 };
+                    assert!((out[r * ldo + j] - expected).abs() < 1e-12, "rows {rows}: ({r}, {j})");
                 }
             }
         }
+    }
+
+    #[test]
+    fn gemm_gives_the_same_bits_however_the_product_is_split() {
+        // The team splits products by rows and by columns; the parts must equal the whole.
+        let (rows, inner, cols) = (9, 50, 70);
+        let a: Vec<f32> = (0..rows * inner).map(|i| (i as f32 * 0.37).sin()).collect();
+        let w: Vec<f32> = (0..inner * cols).map(|i| (i as f32 * 0.11).cos()).collect();
+        let mut whole = vec![0.5f32; rows * cols];
+        dispatch(Gemm { out: &mut whole, ldo: cols, a: &a, lda: inner, w: &w, ldw: cols, shape: (rows, inner, cols) });
+        let mut parts = vec![0.5f32; rows * cols];
+        for (r0, r1, j0, j1) in [(0, 5, 0, 33), (5, 9, 0, 33), (0, 2, 33, 70), (2, 9, 33, 70)] {
+            dispatch(Gemm {
+                out: &mut parts[r0 * cols + j0..],
+                ldo: cols,
+                a: &a[r0 * inner..],
+                lda: inner,
+                w: &w[j0..],
+                ldw: cols,
+                shape: (r1 - r0, inner, j1 - j0),
+            });
+        }
+        assert_eq!(whole, parts);
     }
 }

@@ -16,12 +16,14 @@ mod integral;
 mod kernels;
 mod lstm;
 mod model;
+mod team;
 mod train;
 
 pub use checkpoint::{load_checkpoint, save_checkpoint, Checkpoint, Loaded, CHECKPOINT_FILE, CHECKPOINT_FORMAT};
 pub use data::{Batch, Sequence, TrainingSet};
 pub use generate::{rollout, Stepper};
 pub use model::{Forward, Model, ModelConfig, ModelKind};
+pub use team::{set_threads, threads};
 pub use train::{train, EpochRecord, TrainConfig, TrainState};
 
 /// Errors of the policy crate; candle's are wrapped.

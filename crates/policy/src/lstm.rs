@@ -5,7 +5,7 @@
 use candle_core::{DType, Device, Tensor, Var};
 use tvsyn_rng::Rng;
 
-use crate::fused::{CellStep, Recurrence};
+use crate::fused::{LstmSequence, LstmStep};
 
 use crate::Result;
 
@@ -66,13 +66,24 @@ impl LstmLayer {
         Ok((state(&self.h0)?, state(&self.c0)?))
     }
 
-    /// One step for generation: gates from a precomputed input projection `x_proj`
-    /// (B x 4H), the cell in one op ([`CellStep`]; no autograd).
-    pub fn step(&self, x_proj: &Tensor, h: &Tensor, c: &Tensor) -> Result<(Tensor, Tensor)> {
-        let hd = self.hidden;
-        let gates = (x_proj + h.matmul(self.w_hh.as_tensor())?)?.broadcast_add(self.b_hh.as_tensor())?;
-        let hc = gates.contiguous()?.apply_op2_no_bwd(&c.contiguous()?, &CellStep)?;
-        Ok((hc.narrow(1, 0, hd)?.contiguous()?, hc.narrow(1, hd, hd)?.contiguous()?))
+    /// The initial state as the fused ops take it: (2, B, H), h0 then c0.
+    pub fn initial_state_stacked(&self, b: usize, dtype: DType, device: &Device) -> Result<Tensor> {
+        let (h0, c0) = self.initial_state(b, dtype, device)?;
+        Ok(Tensor::stack(&[h0, c0], 0)?)
+    }
+
+    /// The parameters packed as the fused ops take them: (I + H + 2, 4H), the rows of
+    /// w_ih, of w_hh, then b_ih and b_hh. Differentiable: the gradient flows back to
+    /// each variable.
+    pub fn packed(&self) -> Result<Tensor> {
+        let (b_ih, b_hh) = (self.b_ih.as_tensor().unsqueeze(0)?, self.b_hh.as_tensor().unsqueeze(0)?);
+        Ok(Tensor::cat(&[self.w_ih.as_tensor(), self.w_hh.as_tensor(), &b_ih, &b_hh], 0)?)
+    }
+
+    /// One step for generation, in one op without autograd ([`LstmStep`]): input x
+    /// (B, I), `packed` from [`LstmLayer::packed`], state (2, B, H); returns the next state.
+    pub fn step(&self, packed: &Tensor, x: &Tensor, state: &Tensor) -> Result<Tensor> {
+        Ok(x.contiguous()?.apply_op3_no_bwd(packed, state, &LstmStep)?)
     }
 
     /// The same step in candle's differentiable ops: the test oracle's form.
@@ -89,28 +100,13 @@ impl LstmLayer {
         Ok((h, c))
     }
 
-    /// The input projection of every step at once: (B, T, I) -> (B, T, 4H), b_ih included.
-    pub fn project(&self, x: &Tensor) -> Result<Tensor> {
-        let (b, t, i) = x.dims3()?;
-        let flat = x.contiguous()?.reshape((b * t, i))?;
-        Ok(flat.matmul(self.w_ih.as_tensor())?.broadcast_add(self.b_ih.as_tensor())?.reshape((
-            b,
-            t,
-            4 * self.hidden,
-        ))?)
-    }
-
-    /// The whole sequence, (B, T, I) -> (B, T, H): the input projections of all steps in
-    /// one matmul, the recurrence in one op with its own backward ([`Recurrence`]).
-    pub fn forward_sequence(&self, x: &Tensor) -> Result<Tensor> {
-        let (b, t, i) = x.dims3()?;
-        let time_major = x.transpose(0, 1)?.contiguous()?.reshape((t * b, i))?;
-        let bias = (self.b_ih.as_tensor() + self.b_hh.as_tensor())?;
-        let p = time_major.matmul(self.w_ih.as_tensor())?.broadcast_add(&bias)?.reshape((t, b, 4 * self.hidden))?;
-        let (h0, c0) = self.initial_state(b, x.dtype(), x.device())?;
-        let init = Tensor::stack(&[h0, c0], 0)?;
-        let hs = p.contiguous()?.apply_op3(self.w_hh.as_tensor(), &init.contiguous()?, Recurrence::new())?;
-        Ok(hs.transpose(0, 1)?.contiguous()?)
+    /// The whole sequence, time-major (T, B, I) -> (T, B, H), in one op with its own
+    /// backward ([`LstmSequence`]). `input_grad`: whether the input needs a gradient
+    /// (it does when it comes from another layer).
+    pub fn forward_sequence(&self, x: &Tensor, input_grad: bool) -> Result<Tensor> {
+        let b = x.dims3()?.1;
+        let init = self.initial_state_stacked(b, x.dtype(), x.device())?;
+        Ok(x.contiguous()?.apply_op3(&self.packed()?, &init, LstmSequence::new(input_grad))?)
     }
 
     /// The plain form, kept as the test oracle of [`LstmLayer::forward_sequence`]: one

@@ -187,11 +187,12 @@ impl Model {
     /// Teacher-forced forward: `inputs` (B, T, I) in model units, `p0` (B, M) the
     /// positions the predictions are anchored at.
     pub fn forward(&self, inputs: &Tensor, p0: &Tensor) -> Result<Forward> {
-        let mut features = inputs.clone();
-        for layer in &self.layers {
-            features = layer.forward_sequence(&features)?;
+        // The layers work time-major: each step's rows are then contiguous.
+        let mut features = inputs.transpose(0, 1)?.contiguous()?;
+        for (l, layer) in self.layers.iter().enumerate() {
+            features = layer.forward_sequence(&features, l > 0)?;
         }
-        self.finish(&features, p0)
+        self.finish(&features.transpose(0, 1)?.contiguous()?, p0)
     }
 
     /// The same through the plain per-step LSTM (the oracle of the fused one).

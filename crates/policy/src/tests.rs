@@ -393,10 +393,13 @@ fn the_generation_step_matches_the_plain_cell() {
             let v: Vec<f64> = (0..n * cols).map(|_| rng.uniform_in(-2.0, 2.0)).collect();
             Tensor::from_vec(v, (n, cols), &Device::Cpu).unwrap().to_dtype(dtype).unwrap()
         };
-        let (x, h, c) = (random(&mut rng, b, 4 * hidden), random(&mut rng, b, hidden), random(&mut rng, b, hidden));
-        let (h1, c1) = layer.step(&x, &h, &c).unwrap();
-        let (h2, c2) = layer.step_plain(&x, &h, &c).unwrap();
-        for (a, e) in [(h1, h2), (c1, c2)] {
+        let inputs = model.config.input_size();
+        let (x, h, c) = (random(&mut rng, b, inputs), random(&mut rng, b, hidden), random(&mut rng, b, hidden));
+        let state = Tensor::stack(&[&h, &c], 0).unwrap();
+        let next = layer.step(&layer.packed().unwrap(), &x, &state).unwrap();
+        let proj = x.matmul(layer.w_ih.as_tensor()).unwrap().broadcast_add(layer.b_ih.as_tensor()).unwrap();
+        let (h2, c2) = layer.step_plain(&proj, &h, &c).unwrap();
+        for (a, e) in [(next.get(0).unwrap(), h2), (next.get(1).unwrap(), c2)] {
             let (a, e): (Vec<f64>, Vec<f64>) = (
                 a.to_dtype(DType::F64).unwrap().flatten_all().unwrap().to_vec1().unwrap(),
                 e.to_dtype(DType::F64).unwrap().flatten_all().unwrap().to_vec1().unwrap(),
