@@ -17,7 +17,7 @@ use std::sync::Mutex;
 
 use candle_core::{CpuStorage, CustomOp3, Layout, Shape, Tensor, WithDType};
 
-use crate::kernels::{dispatch, gemm_acc, sigmoid, tanh, Real, Simd};
+use crate::kernels::{dispatch, gemm_acc, pack, packed_index, sigmoid, tanh, Lhs, Real, Simd};
 use crate::team::{self, Member, Shared};
 
 /// The sizes of one call: steps, batch, input and hidden units.
@@ -34,6 +34,9 @@ impl Dims {
     fn new(t: usize, b: usize, i: usize, params: &Layout, what: &str) -> candle_core::Result<Self> {
         let (rows, four_h) = params.shape().dims2()?;
         let h = four_h / 4;
+        if t == 0 || b == 0 {
+            return Err(candle_core::Error::Msg(format!("{what}: {t} steps of {b} rows")));
+        }
         if four_h % 4 != 0 || h == 0 || rows != i + h + 2 {
             return Err(candle_core::Error::Msg(format!(
                 "{what}: parameters {rows} x {four_h} do not pack an LSTM layer of input {i}"
@@ -57,6 +60,14 @@ fn split_params<T>(params: &[T], d: Dims) -> (&[T], &[T], &[T]) {
     (w_ih, w_hh, biases)
 }
 
+/// One gate's columns of a member's units in W (k rows x 4H), packed for the products.
+#[inline(always)]
+fn gate_panel<T: Real, const TILE: usize>(w: &[T], d: Dims, q: usize, u0: usize, hh: usize) -> Vec<T> {
+    let four_h = 4 * d.h;
+    let rows = w.len() / four_h;
+    pack::<T, TILE>(rows, hh, |k, u| w[k * four_h + q * d.h + u0 + u])
+}
+
 /// Pre-activations of one member's gates for `rows` inputs: both biases plus `x` (rows x
 /// I) W_ih restricted to the member's units, laid out per row as (i, f, g, o) of its
 /// `hh` units.
@@ -64,24 +75,29 @@ fn split_params<T>(params: &[T], d: Dims) -> (&[T], &[T], &[T]) {
 fn project<T: Real, const TILE: usize>(x: &[T], params: &[T], d: Dims, u0: usize, hh: usize, rows: usize) -> Vec<T> {
     let (w_ih, _, biases) = split_params(params, d);
     let (four_h, width) = (4 * d.h, 4 * hh);
+    let mut bias = Vec::with_capacity(width);
+    for q in 0..4 {
+        let col = q * d.h + u0;
+        bias.extend((col..col + hh).map(|j| biases[j] + biases[four_h + j]));
+    }
     let mut gates = Vec::with_capacity(rows * width);
     for _ in 0..rows {
-        for q in 0..4 {
-            let col = q * d.h + u0;
-            gates.extend((col..col + hh).map(|j| biases[j] + biases[four_h + j]));
-        }
+        gates.extend_from_slice(&bias);
     }
     for q in 0..4 {
-        gemm_acc::<T, TILE>(&mut gates[q * hh..], width, x, d.i, &w_ih[q * d.h + u0..], four_h, rows, d.i, hh);
+        let panel = gate_panel::<T, TILE>(w_ih, d, q, u0, hh);
+        let x = Lhs::RowMajor(x, d.i);
+        gemm_acc::<T, TILE>(&mut gates[q * hh..], width, x, &panel, rows, d.i, hh);
     }
     gates
 }
 
-/// Adds h (rows x H) W_hh restricted to the member's units to `gates`.
+/// Adds h (B x H) W_hh restricted to the member's units to `gates`; `panels` are the
+/// four gates' [`gate_panel`]s of W_hh.
 #[inline(always)]
-fn add_recurrent<T: Real, const TILE: usize>(gates: &mut [T], h: &[T], w_hh: &[T], d: Dims, u0: usize, hh: usize) {
-    for q in 0..4 {
-        gemm_acc::<T, TILE>(&mut gates[q * hh..], 4 * hh, h, d.h, &w_hh[q * d.h + u0..], 4 * d.h, d.b, d.h, hh);
+fn add_recurrent<T: Real, const TILE: usize>(gates: &mut [T], h: &[T], panels: &[Vec<T>], d: Dims, hh: usize) {
+    for (q, panel) in panels.iter().enumerate() {
+        gemm_acc::<T, TILE>(&mut gates[q * hh..], 4 * hh, Lhs::RowMajor(h, d.h), panel, d.b, d.h, hh);
     }
 }
 
@@ -116,22 +132,24 @@ fn cell_forward<T: Real>(gates: &mut [T], c_prev: &[T], c_next: &mut [T], h_next
 
 /// The gate gradients of one row of one step, from the gradient reaching its hidden
 /// state (`dh_t` from the output plus `dh_next` from the next step) and its cell state;
-/// writes them to `d_gates` (i, f, g, o), leaves the cell gradient for the step before
-/// in `dc_next` and zeroes `dh_next`.
+/// writes them to `d_gates` (i, f, g, o, like `gates`), leaves the cell gradient for the
+/// step before in `dc_next` and zeroes `dh_next`.
 #[inline(always)]
 fn cell_backward<T: Real>(
     gates: &[T],
     c_prev: &[T],
     c_now: &[T],
     dh_t: &[T],
-    d_gates: [&mut [T]; 4],
+    d_gates: &mut [T],
     dh_next: &mut [T],
     dc_next: &mut [T],
 ) {
     let hd = c_prev.len();
     let (gi, gf, gg, go) = (&gates[..hd], &gates[hd..2 * hd], &gates[2 * hd..3 * hd], &gates[3 * hd..4 * hd]);
-    let [di, df, dgg, dgo] = d_gates;
-    let (di, df, dgg, dgo) = (&mut di[..hd], &mut df[..hd], &mut dgg[..hd], &mut dgo[..hd]);
+    let (di, rest) = d_gates.split_at_mut(hd);
+    let (df, rest) = rest.split_at_mut(hd);
+    let (dgg, dgo) = rest.split_at_mut(hd);
+    let dgo = &mut dgo[..hd];
     let (c_now, dh_t, dh_next, dc_next) = (&c_now[..hd], &dh_t[..hd], &mut dh_next[..hd], &mut dc_next[..hd]);
     for j in 0..hd {
         let (i, f, g, o) = (gi[j], gf[j], gg[j], go[j]);
@@ -212,6 +230,7 @@ fn forward_member<T: Real, const TILE: usize>(
     let (u0, hh, bh) = (units.start, units.len(), d.b * d.h);
     let width = 4 * hh;
     let w_hh = split_params(params, d).1;
+    let panels: Vec<Vec<T>> = (0..4).map(|q| gate_panel::<T, TILE>(w_hh, d, q, u0, hh)).collect();
     let mut gates = project::<T, TILE>(x, params, d, u0, hh, d.t * d.b);
     let mut c = vec![T::ZERO; (d.t + 1) * d.b * hh];
     for r in 0..d.b {
@@ -220,7 +239,7 @@ fn forward_member<T: Real, const TILE: usize>(
     for t in 0..d.t {
         let g = &mut gates[t * d.b * width..(t + 1) * d.b * width];
         // SAFETY: h[t] was written before the last barrier and is not written again.
-        add_recurrent::<T, TILE>(g, unsafe { h.part(t * bh..(t + 1) * bh) }, w_hh, d, u0, hh);
+        add_recurrent::<T, TILE>(g, unsafe { h.part(t * bh..(t + 1) * bh) }, &panels, d, hh);
         let (c_prev, c_next) = c[t * d.b * hh..(t + 2) * d.b * hh].split_at_mut(d.b * hh);
         for r in 0..d.b {
             let start = (t + 1) * bh + r * d.h + u0;
@@ -252,7 +271,7 @@ fn backward<T: Real>(saved: &Saved<T>, dh_out: &[T], d: Dims, input_grad: bool) 
     (input_grad.then_some(dx), d_params, d_init)
 }
 
-/// The backward pass's outputs, shared by the members.
+/// The backward pass's buffers, shared by the members.
 struct Grads<'a, T> {
     /// All steps' gate gradients, T x B x 4H in (i, f, g, o) order.
     d_gates: Shared<'a, T>,
@@ -289,38 +308,47 @@ fn backward_member<T: Real, const TILE: usize>(m: &Member, saved: &Saved<T>, dh_
     let (w_ih, w_hh, _) = split_params(&saved.params, d);
     // W_hh's rows of this member's units, transposed: dh[:, units] = dG W_hh[units, :]^T
     // becomes a plain product.
-    let mut w_t = vec![T::ZERO; four_h * hh];
-    for u in 0..hh {
-        for (j, &w) in w_hh[(u0 + u) * four_h..(u0 + u + 1) * four_h].iter().enumerate() {
-            w_t[j * hh + u] = w;
-        }
-    }
+    let w_t = pack::<T, TILE>(four_h, hh, |j, u| w_hh[(u0 + u) * four_h + j]);
+    // This member's gate gradients again, per gate and packed, for its weight
+    // gradients, and their sums over steps and rows, the bias gradients.
+    let mut own: Vec<Vec<T>> = (0..4).map(|_| vec![T::ZERO; hh.div_ceil(TILE) * TILE * tb]).collect();
+    let mut bias_sums = vec![T::ZERO; width];
+    let mut d_row = vec![T::ZERO; width];
     let mut dh_next = vec![T::ZERO; d.b * hh];
     let mut dc_next = vec![T::ZERO; d.b * hh];
     for t in (0..d.t).rev() {
         let gates = &mine.gates[t * d.b * width..(t + 1) * d.b * width];
         let (c_prev, c_now) = (&mine.c[t * d.b * hh..(t + 1) * d.b * hh], &mine.c[(t + 1) * d.b * hh..]);
         for r in 0..d.b {
-            let row = (t * d.b + r) * four_h;
-            // SAFETY: this member's columns of row (t, r): nobody else writes them, and
-            // they are read only after the barrier below.
-            let d_gates =
-                [0, 1, 2, 3].map(|q| unsafe { out.d_gates.part_mut(row + q * d.h + u0..row + q * d.h + u0 + hh) });
             let rows = r * hh..(r + 1) * hh;
             cell_backward(
                 &gates[r * width..(r + 1) * width],
                 &c_prev[rows.clone()],
                 &c_now[rows.clone()],
                 &dh_out[t * bh + r * d.h + u0..][..hh],
-                d_gates,
+                &mut d_row,
                 &mut dh_next[rows.clone()],
                 &mut dc_next[rows],
             );
+            for (sum, &g) in bias_sums.iter_mut().zip(&d_row) {
+                *sum += g;
+            }
+            let step_row = t * d.b + r;
+            for (q, (own, gate)) in own.iter_mut().zip(d_row.chunks_exact(hh)).enumerate() {
+                let start = step_row * four_h + q * d.h + u0;
+                // SAFETY: this member's columns of row (t, r): nobody else writes them,
+                // and they are read only after the barrier below.
+                unsafe { out.d_gates.part_mut(start..start + hh) }.copy_from_slice(gate);
+                for (n, segment) in gate.chunks(TILE).enumerate() {
+                    let at = packed_index::<TILE>(tb, step_row, n * TILE);
+                    own[at..at + segment.len()].copy_from_slice(segment);
+                }
+            }
         }
         m.wait();
         // SAFETY: step t's gate gradients are complete (barrier) and not written again.
         let dg_t = unsafe { out.d_gates.part(t * d.b * four_h..(t + 1) * d.b * four_h) };
-        gemm_acc::<T, TILE>(&mut dh_next, hh, dg_t, four_h, &w_t, hh, d.b, four_h, hh);
+        gemm_acc::<T, TILE>(&mut dh_next, hh, Lhs::RowMajor(dg_t, four_h), &w_t, d.b, four_h, hh);
     }
     for r in 0..d.b {
         let start = r * d.h + u0;
@@ -330,57 +358,34 @@ fn backward_member<T: Real, const TILE: usize>(m: &Member, saved: &Saved<T>, dh_
             out.d_init.part_mut(bh + start..bh + start + hh).copy_from_slice(&dc_next[r * hh..(r + 1) * hh]);
         }
     }
-    // Every member passed the last step's barrier after its last write: all gate
-    // gradients are there, and nobody writes them any more.
-    // SAFETY: as said.
-    let d_gates = unsafe { out.d_gates.part(0..tb * four_h) };
-    // dW[k][j] = sum over steps and rows of z[k] dG[j], z = (x, h_prev): rows k of
-    // (W_ih; W_hh) split among the members, z transposed so it is a plain product.
-    let rows = m.share(d.i + d.h);
-    let mut z_t = vec![T::ZERO; rows.len() * tb];
-    for (n, k) in rows.clone().enumerate() {
-        let z = &mut z_t[n * tb..(n + 1) * tb];
-        for (s, z) in z.iter_mut().enumerate() {
-            *z = if k < d.i { saved.x[s * d.i + k] } else { saved.h[s * d.h + k - d.i] };
+    // dW[k][j] = sum over steps and rows of z[k] dG[j], z = (x, h_prev), for this
+    // member's gate columns: x and h are the products' left operands as stored,
+    // transposed.
+    let mut dw = vec![T::ZERO; (d.i + d.h) * width];
+    let (dw_ih, dw_hh) = dw.split_at_mut(d.i * width);
+    for (q, own) in own.iter().enumerate() {
+        gemm_acc::<T, TILE>(&mut dw_ih[q * hh..], width, Lhs::Transposed(&saved.x, d.i), own, d.i, tb, hh);
+        gemm_acc::<T, TILE>(&mut dw_hh[q * hh..], width, Lhs::Transposed(&saved.h, d.h), own, d.h, tb, hh);
+    }
+    // The weights' rows, then both bias rows (b_ih and b_hh get the same gradient).
+    for (k, row) in dw.chunks_exact(width).chain([&bias_sums[..], &bias_sums[..]]).enumerate() {
+        for q in 0..4 {
+            let start = k * four_h + q * d.h + u0;
+            // SAFETY: this member's columns of d_params.
+            unsafe { out.d_params.part_mut(start..start + hh) }.copy_from_slice(&row[q * hh..(q + 1) * hh]);
         }
     }
-    // SAFETY: this member's rows of d_params.
-    let dw = unsafe { out.d_params.part_mut(rows.start * four_h..rows.end * four_h) };
-    gemm_acc::<T, TILE>(dw, four_h, &z_t, tb, d_gates, four_h, rows.len(), tb, four_h);
-    // Both bias vectors get the column sums of the gate gradients; columns split.
-    let cols = m.share(four_h);
-    let mut sums = vec![T::ZERO; cols.len()];
-    for s in 0..tb {
-        for (sum, &g) in sums.iter_mut().zip(&d_gates[s * four_h + cols.start..s * four_h + cols.end]) {
-            *sum += g;
-        }
-    }
-    for bias in [d.i + d.h, d.i + d.h + 1] {
-        // SAFETY: this member's columns of the bias rows.
-        unsafe { out.d_params.part_mut(bias * four_h + cols.start..bias * four_h + cols.end) }.copy_from_slice(&sums);
-    }
-    // dx = dG W_ih^T, the steps split among the members.
+    // dx = dG W_ih^T, the steps split among the members. Every member passed the last
+    // step's barrier after its last write of the gate gradients: they are complete.
     if let Some(dx) = &out.dx {
-        let mut w_ih_t = vec![T::ZERO; four_h * d.i];
-        for k in 0..d.i {
-            for (j, &w) in w_ih[k * four_h..(k + 1) * four_h].iter().enumerate() {
-                w_ih_t[j * d.i + k] = w;
-            }
-        }
+        // SAFETY: as said, nobody writes them any more.
+        let d_gates = unsafe { out.d_gates.part(0..tb * four_h) };
+        let w_ih_t = pack::<T, TILE>(four_h, d.i, |j, k| w_ih[k * four_h + j]);
         let steps = m.share(tb);
         // SAFETY: this member's rows of dx.
         let part = unsafe { dx.part_mut(steps.start * d.i..steps.end * d.i) };
-        gemm_acc::<T, TILE>(
-            part,
-            d.i,
-            &d_gates[steps.start * four_h..],
-            four_h,
-            &w_ih_t,
-            d.i,
-            steps.len(),
-            four_h,
-            d.i,
-        );
+        let dg = Lhs::RowMajor(&d_gates[steps.start * four_h..], four_h);
+        gemm_acc::<T, TILE>(part, d.i, dg, &w_ih_t, steps.len(), four_h, d.i);
     }
 }
 
@@ -506,8 +511,10 @@ impl<T: Real> Simd for StepMember<'_, T> {
 fn step_member<T: Real, const TILE: usize>(m: &Member, x: &[T], params: &[T], state: &[T], next: &Shared<T>, d: Dims) {
     let units = m.share(d.h);
     let (u0, hh, bh) = (units.start, units.len(), d.b * d.h);
+    let w_hh = split_params(params, d).1;
+    let panels: Vec<Vec<T>> = (0..4).map(|q| gate_panel::<T, TILE>(w_hh, d, q, u0, hh)).collect();
     let mut gates = project::<T, TILE>(x, params, d, u0, hh, d.b);
-    add_recurrent::<T, TILE>(&mut gates, &state[..bh], split_params(params, d).1, d, u0, hh);
+    add_recurrent::<T, TILE>(&mut gates, &state[..bh], &panels, d, hh);
     for r in 0..d.b {
         let start = r * d.h + u0;
         // SAFETY: this member's units of the next state; nobody reads it here.

@@ -86,23 +86,55 @@ pub fn tanh<T: Real>(x: T) -> T {
     T::ONE - two / (T::ONE + (two * x).exp())
 }
 
-/// `out` (rows x cols) += `a` (rows x inner) `w` (inner x cols), all row-major with
-/// leading dimensions `ldo`, `lda`, `ldw` (each slice starts at its matrix's first
-/// element). Blocks of up to four rows times `TILE` columns accumulate in registers over
-/// the whole inner dimension, with no packing; the column tiles are the outer loop, so
-/// one tile of `w` (inner x TILE) stays in cache while every row block passes over it.
-/// Each output element is the same chain of fused multiply-adds over `k = 0..inner` in
-/// every path (tile or edge, any instruction set), so splitting a product by rows or
-/// columns between threads does not change a bit of it.
+/// The left-hand operand of [`gemm_acc`], (rows x inner), its slice starting at element
+/// (0, 0).
+#[derive(Clone, Copy)]
+pub enum Lhs<'a, T> {
+    /// Row-major with leading dimension `ld`.
+    RowMajor(&'a [T], usize),
+    /// Stored as its transpose, row-major with leading dimension `ld`: element (r, k)
+    /// at `k * ld + r`. The weight gradients take their (steps x units) inputs this way
+    /// without a transposed copy; the four rows of a block are then adjacent.
+    Transposed(&'a [T], usize),
+}
+
+/// Where element (k, j) of a packed matrix of `inner` rows lies.
+#[inline(always)]
+pub fn packed_index<const TILE: usize>(inner: usize, k: usize, j: usize) -> usize {
+    (j / TILE) * inner * TILE + k * TILE + j % TILE
+}
+
+/// Packs the (inner x cols) matrix whose element (k, j) is `at(k, j)` into column tiles
+/// of `TILE` (the last one padded with zeros), each `inner` rows of `TILE` contiguous:
+/// the right-hand operand of [`gemm_acc`]. One tile is then one run of memory, which
+/// the hardware prefetches and the TLB covers (a column tile of a row-major 4H-wide
+/// matrix touches a new page every row: measured, packing took the recurrent product
+/// from 24 to 14 microseconds a step).
+#[inline(always)]
+pub fn pack<T: Real, const TILE: usize>(inner: usize, cols: usize, at: impl Fn(usize, usize) -> T) -> Vec<T> {
+    let mut out = vec![T::ZERO; cols.div_ceil(TILE) * TILE * inner];
+    for k in 0..inner {
+        for j in 0..cols {
+            out[packed_index::<TILE>(inner, k, j)] = at(k, j);
+        }
+    }
+    out
+}
+
+/// `out` (rows x cols) += `a` (rows x inner) `w` (inner x cols), `out` row-major with
+/// leading dimension `ldo` (its slice starting at element (0, 0)), `w` [`pack`]ed. Blocks of up to four rows times `TILE` columns accumulate in registers over
+/// the whole inner dimension; the column tiles are the outer loop, so one tile of `w`
+/// (inner x TILE) stays in cache while every row block passes over it. Each output
+/// element is the same chain of fused multiply-adds over `k = 0..inner` in every path
+/// (tile or edge, any instruction set), so splitting a product by rows
+/// or columns between threads does not change a bit of it.
 #[allow(clippy::too_many_arguments)]
 #[inline(always)]
 pub fn gemm_acc<T: Real, const TILE: usize>(
     out: &mut [T],
     ldo: usize,
-    a: &[T],
-    lda: usize,
+    a: Lhs<T>,
     w: &[T],
-    ldw: usize,
     rows: usize,
     inner: usize,
     cols: usize,
@@ -110,22 +142,29 @@ pub fn gemm_acc<T: Real, const TILE: usize>(
     if rows == 0 || cols == 0 {
         return;
     }
-    assert!(out.len() >= (rows - 1) * ldo + cols && a.len() >= (rows - 1) * lda + inner, "gemm: out or a too short");
-    assert!(inner == 0 || w.len() >= (inner - 1) * ldw + cols, "gemm: w too short");
+    assert!(out.len() >= (rows - 1) * ldo + cols, "gemm: out too short");
+    // Element (r, k) of a at r * ars + k * acs.
+    let (a, ars, acs) = match a {
+        Lhs::RowMajor(a, ld) => (a, ld, 1),
+        Lhs::Transposed(a, ld) => (a, 1, ld),
+    };
+    assert!(inner == 0 || a.len() > (rows - 1) * ars + (inner - 1) * acs, "gemm: a too short");
+    assert!(w.len() >= cols.div_ceil(TILE) * TILE * inner, "gemm: packed w too short");
     let mut j0 = 0;
     while j0 < cols {
         let width = (cols - j0).min(TILE);
+        let (w, ldw) = (&w[j0 * inner..], TILE);
         let mut r0 = 0;
         while r0 < rows {
             let block = (rows - r0).min(4);
-            let (out, a) = (&mut out[r0 * ldo + j0..], &a[r0 * lda..]);
-            let w = &w[j0..];
+            let (out, a) = (&mut out[r0 * ldo + j0..], &a[r0 * ars..]);
+            let a = (a, ars, acs);
             match (block, width == TILE) {
-                (4, true) => tile::<T, 4, TILE>(out, ldo, a, lda, w, ldw, inner),
-                (3, true) => tile::<T, 3, TILE>(out, ldo, a, lda, w, ldw, inner),
-                (2, true) => tile::<T, 2, TILE>(out, ldo, a, lda, w, ldw, inner),
-                (1, true) => tile::<T, 1, TILE>(out, ldo, a, lda, w, ldw, inner),
-                _ => edge(out, ldo, a, lda, w, ldw, block, inner, width),
+                (4, true) => tile::<T, 4, TILE>(out, ldo, a, w, ldw, inner),
+                (3, true) => tile::<T, 3, TILE>(out, ldo, a, w, ldw, inner),
+                (2, true) => tile::<T, 2, TILE>(out, ldo, a, w, ldw, inner),
+                (1, true) => tile::<T, 1, TILE>(out, ldo, a, w, ldw, inner),
+                _ => edge(out, ldo, a, w, ldw, block, inner, width),
             }
             r0 += block;
         }
@@ -137,8 +176,7 @@ pub fn gemm_acc<T: Real, const TILE: usize>(
 fn tile<T: Real, const R: usize, const TILE: usize>(
     out: &mut [T],
     ldo: usize,
-    a: &[T],
-    lda: usize,
+    (a, ars, acs): (&[T], usize, usize),
     w: &[T],
     ldw: usize,
     inner: usize,
@@ -150,7 +188,7 @@ fn tile<T: Real, const R: usize, const TILE: usize>(
     for k in 0..inner {
         let wk: &[T; TILE] = w[k * ldw..k * ldw + TILE].try_into().expect("tile");
         for (r, acc) in acc.iter_mut().enumerate() {
-            let s = a[r * lda + k];
+            let s = a[r * ars + k * acs];
             for (acc, &wv) in acc.iter_mut().zip(wk) {
                 *acc = s.mul_add(wv, *acc);
             }
@@ -167,8 +205,7 @@ fn tile<T: Real, const R: usize, const TILE: usize>(
 fn edge<T: Real>(
     out: &mut [T],
     ldo: usize,
-    a: &[T],
-    lda: usize,
+    (a, ars, acs): (&[T], usize, usize),
     w: &[T],
     ldw: usize,
     rows: usize,
@@ -179,7 +216,7 @@ fn edge<T: Real>(
         for j in 0..cols {
             let mut s = out[r * ldo + j];
             for k in 0..inner {
-                s = a[r * lda + k].mul_add(w[k * ldw + j], s);
+                s = a[r * ars + k * acs].mul_add(w[k * ldw + j], s);
             }
             out[r * ldo + j] = s;
         }
@@ -227,12 +264,11 @@ pub(crate) fn dispatch<S: Simd>(job: S) -> S::Output {
 mod tests {
     use super::*;
 
-    /// gemm_acc as a dispatched job, as the fused ops run it.
+    /// gemm_acc as a dispatched job, as the fused ops run it, w row-major.
     struct Gemm<'a, T> {
         out: &'a mut [T],
         ldo: usize,
-        a: &'a [T],
-        lda: usize,
+        a: Lhs<'a, T>,
         w: &'a [T],
         ldw: usize,
         shape: (usize, usize, usize),
@@ -243,7 +279,8 @@ mod tests {
         #[inline(always)]
         fn run<const TILE: usize>(self) {
             let (rows, inner, cols) = self.shape;
-            gemm_acc::<T, TILE>(self.out, self.ldo, self.a, self.lda, self.w, self.ldw, rows, inner, cols);
+            let panel = pack::<T, TILE>(inner, cols, |k, j| self.w[k * self.ldw + j]);
+            gemm_acc::<T, TILE>(self.out, self.ldo, self.a, &panel, rows, inner, cols);
         }
     }
 
@@ -274,21 +311,31 @@ mod tests {
 
     #[test]
     fn gemm_matches_the_textbook_product_for_every_block_shape() {
-        // 1..=6 rows cover the 4-row block and each remainder; 37 columns a tile and an
-        // edge; the leading dimensions exceed the widths (sub-matrices of larger ones).
-        let (inner, cols, pad) = (7, 37, 3);
-        for rows in [1, 2, 3, 4, 5, 6, 11] {
+        // 1..=6 rows cover the 4-row block and each remainder; 137 columns two or more
+        // tiles and an edge at every tile width; the leading dimensions exceed the
+        // widths (sub-matrices of larger ones); a stored row-major and transposed.
+        let (inner, cols, pad) = (7, 137, 3);
+        for (rows, transposed) in [1, 2, 3, 4, 5, 6, 11].into_iter().flat_map(|r| [(r, false), (r, true)]) {
             let (lda, ldw, ldo) = (inner + pad, cols + pad, cols + 2 * pad);
             let a: Vec<f64> = (0..rows * lda).map(|i| (i as f64 * 0.37).sin()).collect();
+            // a's transpose with leading dimension rows + pad; NaN where nothing may be read.
+            let ld_t = rows + pad;
+            let a_t: Vec<f64> = (0..inner * ld_t)
+                .map(|i| if i % ld_t < rows { a[(i % ld_t) * lda + i / ld_t] } else { f64::NAN })
+                .collect();
             let w: Vec<f64> = (0..inner * ldw).map(|i| (i as f64 * 0.11).cos()).collect();
             let start: Vec<f64> = (0..rows * ldo).map(|i| i as f64).collect();
             let mut out = start.clone();
-            dispatch(Gemm { out: &mut out, ldo, a: &a, lda, w: &w, ldw, shape: (rows, inner, cols) });
+            let lhs = if transposed { Lhs::Transposed(&a_t, ld_t) } else { Lhs::RowMajor(&a, lda) };
+            dispatch(Gemm { out: &mut out, ldo, a: lhs, w: &w, ldw, shape: (rows, inner, cols) });
             for r in 0..rows {
                 for j in 0..ldo {
                     let expected = start[r * ldo + j]
                         + if j < cols { (0..inner).map(|k| a[r * lda + k] * w[k * ldw + j]).sum::<f64>() } else { 0.0 };
-                    assert!((out[r * ldo + j] - expected).abs() < 1e-12, "rows {rows}: ({r}, {j})");
+                    assert!(
+                        (out[r * ldo + j] - expected).abs() < 1e-12,
+                        "rows {rows} transposed {transposed}: ({r}, {j})"
+                    );
                 }
             }
         }
@@ -297,18 +344,19 @@ mod tests {
     #[test]
     fn gemm_gives_the_same_bits_however_the_product_is_split() {
         // The team splits products by rows and by columns; the parts must equal the whole.
-        let (rows, inner, cols) = (9, 50, 70);
+        let (rows, inner, cols) = (9, 50, 150);
         let a: Vec<f32> = (0..rows * inner).map(|i| (i as f32 * 0.37).sin()).collect();
         let w: Vec<f32> = (0..inner * cols).map(|i| (i as f32 * 0.11).cos()).collect();
         let mut whole = vec![0.5f32; rows * cols];
-        dispatch(Gemm { out: &mut whole, ldo: cols, a: &a, lda: inner, w: &w, ldw: cols, shape: (rows, inner, cols) });
+        let shape = (rows, inner, cols);
+        let a_rows = Lhs::RowMajor(&a, inner);
+        dispatch(Gemm { out: &mut whole, ldo: cols, a: a_rows, w: &w, ldw: cols, shape });
         let mut parts = vec![0.5f32; rows * cols];
-        for (r0, r1, j0, j1) in [(0, 5, 0, 33), (5, 9, 0, 33), (0, 2, 33, 70), (2, 9, 33, 70)] {
+        for (r0, r1, j0, j1) in [(0, 5, 0, 77), (5, 9, 0, 77), (0, 2, 77, 150), (2, 9, 77, 150)] {
             dispatch(Gemm {
                 out: &mut parts[r0 * cols + j0..],
                 ldo: cols,
-                a: &a[r0 * inner..],
-                lda: inner,
+                a: Lhs::RowMajor(&a[r0 * inner..], inner),
                 w: &w[j0..],
                 ldw: cols,
                 shape: (r1 - r0, inner, j1 - j0),
