@@ -3,11 +3,14 @@
 //!
 //! cargo xtask bench   (or: cargo bench -p tvsyn-policy --bench training_step)
 //!
+//! A training step is forward, loss, backward and the Adam update, at 190 samples.
 //! Arguments select cases for profiling one: `-- Proposed/4 --fused-only` runs only the
-//! fused training step of the proposed model at batch 4 (the matrix-product reference always runs).
+//! fused training step of the proposed model at batch 4 (the matrix-product reference
+//! always runs).
 //!
-//! Each figure is the median of repeated runs after a warm-up. Threads: whatever
-//! CANDLE_NUM_THREADS / RAYON_NUM_THREADS say (the xtask sets 1: see docs/policy.md).
+//! Each figure is the median of repeated runs after a warm-up. Threads: the fused ops
+//! use `tvsyn_policy::threads()` (TVSYN_THREADS, else every core); candle's own ops
+//! whatever CANDLE_NUM_THREADS / RAYON_NUM_THREADS say (the xtask sets 1: docs/policy.md).
 
 use std::time::{Duration, Instant};
 
@@ -16,7 +19,7 @@ use candle_nn::rnn::{LSTMConfig, RNN};
 use candle_nn::{VarBuilder, VarMap};
 use faer::linalg::matmul::matmul;
 use faer::{Accum, Mat, Par};
-use tvsyn_policy::{rollout, Batch, Model, ModelConfig, ModelKind, Sequence, TrainingSet};
+use tvsyn_policy::{rollout, Adam, Batch, Model, ModelConfig, ModelKind, Sequence, TrainingSet};
 use tvsyn_synergy::Synergies;
 
 const SAMPLES: usize = 190;
@@ -90,6 +93,37 @@ fn lstm_flops(config: &ModelConfig, batch: usize) -> f64 {
     3.0 * (per_step * SAMPLES) as f64
 }
 
+/// One training step of the fused model: forward, loss, backward, Adam.
+fn fused_step(model: &Model, batch: &Batch, adam: &mut Adam) {
+    let vars: Vec<&Var> = model.named_vars().into_iter().map(|(_, v)| v).collect();
+    let fwd = model.forward(&batch.inputs, &batch.anchors).unwrap();
+    adam.step(&vars, &model.loss(&fwd, &batch.targets, None).unwrap()).unwrap();
+}
+
+fn adam_for(model: &Model) -> Adam {
+    let vars: Vec<&Var> = model.named_vars().into_iter().map(|(_, v)| v).collect();
+    Adam::new(&vars, 1e-4).unwrap()
+}
+
+fn new_model(kind: ModelKind) -> Model {
+    let synergies = (kind == ModelKind::Proposed).then(|| Synergies::random(4, 25, 4, 1).unwrap());
+    Model::new(ModelConfig::paper(kind, 4, 25), synergies, 0, DType::F32, &Device::Cpu).unwrap()
+}
+
+fn batch_of(model: &Model, size: usize) -> Batch {
+    let set = TrainingSet::new(&sequences(size), model.config.position_scale, None).unwrap();
+    set.batch(&(0..size).collect::<Vec<_>>(), DType::F32, &Device::Cpu).unwrap()
+}
+
+/// Generation of `count` trajectories of `steps` steps, all in one batch.
+fn generate_seconds(model: &Model, budget: Duration, count: usize, steps: usize) -> f64 {
+    let starts = vec![[0.0, 0.0]; count];
+    let tasks = vec![vec![-1.0, 0.0, 1.0]; count];
+    median_seconds(budget, || {
+        rollout(model, &starts, &tasks, steps).unwrap();
+    })
+}
+
 fn main() {
     tvsyn_policy::keep_freed_memory();
     let args: Vec<String> = std::env::args().skip(1).collect();
@@ -108,52 +142,85 @@ fn main() {
     let matmul_seconds =
         median_seconds(budget, || matmul(c.as_mut(), Accum::Replace, a.as_ref(), b.as_ref(), 1.0, Par::Seq));
     let peak = 2.0 * (n * n * n) as f64 / matmul_seconds / 1e9;
-    println!("large matmul (1024^3 f32, faer, one core): {:.1} ms, {peak:.1} GFLOP/s\n", matmul_seconds * 1e3);
-    println!("| model | batch | fused step ms | GFLOP/s (% of matmul) | candle_nn LSTM step ms | speed-up | generate 81 x 280 s |");
+    let threads = tvsyn_policy::threads();
+    println!("large matmul (1024^3 f32, faer, one core): {:.1} ms, {peak:.1} GFLOP/s", matmul_seconds * 1e3);
+    println!("fused ops: {threads} thread(s); GFLOP/s per core in brackets as % of the matmul\n");
+    println!("| model | batch | fused step ms | GFLOP/s (% of matmul x threads) | candle_nn LSTM step ms | speed-up | generate 190 steps ms |");
     println!("|---|---|---|---|---|---|---|");
-    let device = Device::Cpu;
+    let mut generation = Vec::new();
     for kind in [ModelKind::Proposed, ModelKind::BaselineB] {
         if !wanted(kind, 4) && !wanted(kind, 48) {
             continue;
         }
-        let synergies = (kind == ModelKind::Proposed).then(|| Synergies::random(4, 25, 4, 1).unwrap());
-        let model = Model::new(ModelConfig::paper(kind, 4, 25), synergies, 0, DType::F32, &device).unwrap();
+        let model = new_model(kind);
         let plain = PlainLstm::new(&model);
-        let starts = vec![[0.0, 0.0]; 81];
-        let tasks = vec![vec![-1.0, 0.0, 1.0]; 81];
-        let generate = if fused_only {
-            f64::NAN
-        } else {
-            median_seconds(budget, || {
-                rollout(&model, &starts, &tasks, 280).unwrap();
-            })
-        };
+        if !fused_only {
+            generation.push((kind, generate_seconds(&model, budget, 81, 280)));
+        }
         for batch_size in [4, 48].into_iter().filter(|&b| wanted(kind, b)) {
-            let set = TrainingSet::new(&sequences(batch_size), model.config.position_scale, None).unwrap();
-            let batch = set.batch(&(0..batch_size).collect::<Vec<_>>(), DType::F32, &device).unwrap();
-            let fused = median_seconds(budget, || {
-                let fwd = model.forward(&batch.inputs, &batch.anchors).unwrap();
-                std::hint::black_box(model.loss(&fwd, &batch.targets, None).unwrap().backward().unwrap());
-            });
-            let plain_step = if fused_only {
-                f64::NAN
+            let batch = batch_of(&model, batch_size);
+            let mut adam = adam_for(&model);
+            let fused = median_seconds(budget, || fused_step(&model, &batch, &mut adam));
+            let (plain_step, generate) = if fused_only {
+                (f64::NAN, f64::NAN)
             } else {
-                median_seconds(budget, || {
-                    let grads = plain.loss(&model, &batch).backward().unwrap();
-                    std::hint::black_box(plain.vars.iter().filter_map(|v| grads.get(v.as_tensor())).count());
-                })
+                let plain_vars: Vec<&Var> = plain.vars.iter().collect();
+                let mut plain_adam = Adam::new(&plain_vars, 1e-4).unwrap();
+                let plain_step = median_seconds(budget, || {
+                    plain_adam.step(&plain_vars, &plain.loss(&model, &batch)).unwrap();
+                });
+                (plain_step, generate_seconds(&model, budget, batch_size, SAMPLES))
             };
             let gflops = lstm_flops(&model.config, batch_size) / fused / 1e9;
             println!(
-                "| {kind:?} {}x{} | {batch_size} | {:.1} | {gflops:.1} ({:.0} %) | {:.0} | {:.1} x | {} |",
+                "| {kind:?} {}x{} | {batch_size} | {:.1} | {gflops:.1} ({:.0} %) | {:.0} | {:.1} x | {:.0} |",
                 model.config.layers,
                 model.config.hidden,
                 fused * 1e3,
-                100.0 * gflops / peak,
+                100.0 * gflops / (peak * threads as f64),
                 plain_step * 1e3,
                 plain_step / fused,
-                if batch_size == 4 { format!("{generate:.2}") } else { String::new() },
+                generate * 1e3,
             );
         }
     }
+    for (kind, seconds) in generation {
+        println!("\ngeneration of 81 trajectories x 280 steps, {kind:?}: {seconds:.2} s");
+    }
+    if !fused_only && wanted(ModelKind::Proposed, 4) {
+        side_by_side(budget);
+    }
+}
+
+/// The pipeline's arrangement: two trainings at once, one thread each, against one
+/// training with every thread.
+fn side_by_side(budget: Duration) {
+    let models = [new_model(ModelKind::Proposed), new_model(ModelKind::Proposed)];
+    let batch = batch_of(&models[0], 4);
+    let all = tvsyn_policy::threads();
+    tvsyn_policy::set_threads(1);
+    let mut adam = adam_for(&models[0]);
+    let alone = median_seconds(budget, || fused_step(&models[0], &batch, &mut adam));
+    let pair: Vec<f64> = std::thread::scope(|scope| {
+        let runs: Vec<_> = models
+            .iter()
+            .map(|m| {
+                let batch = &batch;
+                scope.spawn(move || {
+                    let mut adam = adam_for(m);
+                    median_seconds(budget, || fused_step(m, batch, &mut adam))
+                })
+            })
+            .collect();
+        runs.into_iter().map(|r| r.join().unwrap()).collect()
+    });
+    tvsyn_policy::set_threads(all);
+    println!(
+        "\nthreads, proposed at batch 4: one training at {all} thread(s) above; at 1 thread alone {:.1} ms; \
+         two side by side at 1 thread each {:.1} and {:.1} ms (throughput {:.1} ms per step)",
+        alone * 1e3,
+        pair[0] * 1e3,
+        pair[1] * 1e3,
+        1e3 / (1.0 / pair[0] + 1.0 / pair[1]),
+    );
 }

@@ -1,8 +1,12 @@
 //! Adam (Kingma and Ba) with its state in plain tensors, so that a checkpoint holds it
 //! and a resumed run continues exactly. candle's AdamW keeps its moments private.
+//!
+//! The update runs in place, one pass over each of the moments and the parameter: as
+//! candle ops it was about ten temporary tensors per variable and step.
 
-use candle_core::{Tensor, Var};
+use candle_core::{CpuStorage, InplaceOp2, InplaceOp3, Layout, Tensor, Var, WithDType};
 
+use crate::kernels::Real;
 use crate::Result;
 
 pub struct Adam {
@@ -39,16 +43,147 @@ impl Adam {
         let (c1, c2) = (1.0 - self.beta1.powi(t), 1.0 - self.beta2.powi(t));
         for (i, var) in vars.iter().enumerate() {
             let Some(g) = grads.get(var.as_tensor()) else { continue };
-            // Detached: the moments must not keep this step's graph (and with it every
-            // step's activations) alive.
-            let g = g.detach();
-            self.m[i] = ((&self.m[i] * self.beta1)? + (&g * (1.0 - self.beta1))?)?.detach();
-            self.v[i] = ((&self.v[i] * self.beta2)? + (g.sqr()? * (1.0 - self.beta2))?)?.detach();
-            let m_hat = (&self.m[i] / c1)?;
-            let v_hat = (&self.v[i] / c2)?;
-            let update = (m_hat / (v_hat.sqrt()? + self.eps)?)?;
-            var.set(&(var.as_tensor() - (update * self.lr)?)?)?;
+            self.m[i].inplace_op2(g, &Moment { decay: self.beta1, square: false })?;
+            self.v[i].inplace_op2(g, &Moment { decay: self.beta2, square: true })?;
+            let update = Update { lr: self.lr, c1, c2, eps: self.eps };
+            var.as_tensor().inplace_op3(&self.m[i], &self.v[i], &update)?;
         }
         Ok(())
+    }
+}
+
+fn contiguous<'a, T: WithDType>(v: &'a [T], layout: &Layout) -> candle_core::Result<&'a [T]> {
+    let (start, end) = layout
+        .contiguous_offsets()
+        .ok_or_else(|| candle_core::Error::Msg("adam: tensors must be contiguous".into()))?;
+    Ok(&v[start..end])
+}
+
+fn contiguous_mut<'a, T: WithDType>(v: &'a mut [T], layout: &Layout) -> candle_core::Result<&'a mut [T]> {
+    let (start, end) = layout
+        .contiguous_offsets()
+        .ok_or_else(|| candle_core::Error::Msg("adam: tensors must be contiguous".into()))?;
+    Ok(&mut v[start..end])
+}
+
+/// A moment's running average: m = decay m + (1 - decay) g, or of g^2 with `square`.
+struct Moment {
+    decay: f64,
+    square: bool,
+}
+
+impl Moment {
+    fn apply<T: Real>(&self, m: &mut [T], g: &[T]) {
+        let (decay, rest) = (T::from_f64(self.decay), T::from_f64(1.0 - self.decay));
+        for (m, &g) in m.iter_mut().zip(g) {
+            let x = if self.square { g * g } else { g };
+            *m = decay * *m + rest * x;
+        }
+    }
+}
+
+impl InplaceOp2 for Moment {
+    fn name(&self) -> &'static str {
+        "adam-moment"
+    }
+
+    fn cpu_fwd(&self, s1: &mut CpuStorage, l1: &Layout, s2: &CpuStorage, l2: &Layout) -> candle_core::Result<()> {
+        match (s1, s2) {
+            (CpuStorage::F32(m), CpuStorage::F32(g)) => self.apply(contiguous_mut(m, l1)?, contiguous(g, l2)?),
+            (CpuStorage::F64(m), CpuStorage::F64(g)) => self.apply(contiguous_mut(m, l1)?, contiguous(g, l2)?),
+            _ => return Err(candle_core::Error::Msg("adam: f32 or f64, both alike".into())),
+        }
+        Ok(())
+    }
+}
+
+/// The parameter's step: p -= lr (m / c1) / (sqrt(v / c2) + eps).
+struct Update {
+    lr: f64,
+    c1: f64,
+    c2: f64,
+    eps: f64,
+}
+
+impl Update {
+    fn apply<T: Real>(&self, p: &mut [T], m: &[T], v: &[T]) {
+        let (lr, c1, c2, eps) =
+            (T::from_f64(self.lr), T::from_f64(self.c1), T::from_f64(self.c2), T::from_f64(self.eps));
+        for ((p, &m), &v) in p.iter_mut().zip(m).zip(v) {
+            *p = *p - lr * (m / c1) / ((v / c2).sqrt() + eps);
+        }
+    }
+}
+
+impl InplaceOp3 for Update {
+    fn name(&self) -> &'static str {
+        "adam-update"
+    }
+
+    fn cpu_fwd(
+        &self,
+        s1: &mut CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+        s3: &CpuStorage,
+        l3: &Layout,
+    ) -> candle_core::Result<()> {
+        match (s1, s2, s3) {
+            (CpuStorage::F32(p), CpuStorage::F32(m), CpuStorage::F32(v)) => {
+                self.apply(contiguous_mut(p, l1)?, contiguous(m, l2)?, contiguous(v, l3)?)
+            }
+            (CpuStorage::F64(p), CpuStorage::F64(m), CpuStorage::F64(v)) => {
+                self.apply(contiguous_mut(p, l1)?, contiguous(m, l2)?, contiguous(v, l3)?)
+            }
+            _ => return Err(candle_core::Error::Msg("adam: f32 or f64, all alike".into())),
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use candle_core::{DType, Device};
+
+    use super::*;
+
+    #[test]
+    fn three_steps_follow_the_textbook_update() {
+        // loss = sum(w * p): the gradient is w, whatever p is; the textbook's recursion
+        // in f64 beside it.
+        let p0 = [0.5, -1.0, 2.0, 0.0];
+        let weights = [[1.0, -2.0, 0.5, 0.0], [0.5, -2.0, 1.0, 3.0], [-1.0, 1.0, 0.25, 3.0]];
+        let var = Var::from_tensor(&Tensor::new(&p0, &Device::Cpu).unwrap()).unwrap();
+        let mut adam = Adam::new(&[&var], 0.01).unwrap();
+        let (mut p, mut m, mut v) = (p0, [0.0; 4], [0.0; 4]);
+        for (t, w) in weights.iter().enumerate() {
+            let loss = (var.as_tensor() * Tensor::new(w, &Device::Cpu).unwrap()).unwrap().sum_all().unwrap();
+            adam.step(&[&var], &loss).unwrap();
+            let t = t as i32 + 1;
+            for j in 0..4 {
+                m[j] = 0.9 * m[j] + 0.1 * w[j];
+                v[j] = 0.999 * v[j] + 0.001 * w[j] * w[j];
+                let (m_hat, v_hat) = (m[j] / (1.0 - 0.9f64.powi(t)), v[j] / (1.0 - 0.999f64.powi(t)));
+                p[j] -= 0.01 * m_hat / (v_hat.sqrt() + 1e-8);
+            }
+            let got: Vec<f64> = var.as_tensor().to_vec1().unwrap();
+            for (g, e) in got.iter().zip(&p) {
+                assert!((g - e).abs() < 1e-15, "step {t}: {g} vs {e}");
+            }
+        }
+        assert_eq!(adam.step, 3);
+    }
+
+    #[test]
+    fn the_first_step_moves_each_parameter_by_lr_against_its_gradient() {
+        // m_hat / sqrt(v_hat) = g / |g| after one step; no gradient, no move.
+        let var = Var::from_tensor(&Tensor::new(&[1.0f32, 1.0, 1.0], &Device::Cpu).unwrap()).unwrap();
+        let mut adam = Adam::new(&[&var], 0.1).unwrap();
+        let w = Tensor::new(&[3.0f32, -0.5, 0.0], &Device::Cpu).unwrap();
+        adam.step(&[&var], &(var.as_tensor() * w).unwrap().sum_all().unwrap()).unwrap();
+        let got: Vec<f32> = var.as_tensor().to_vec1().unwrap();
+        assert!((got[0] - 0.9).abs() < 1e-6 && (got[1] - 1.1).abs() < 1e-6 && got[2] == 1.0, "{got:?}");
+        assert_eq!(adam.m[0].dtype(), DType::F32);
     }
 }

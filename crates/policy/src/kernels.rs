@@ -10,7 +10,6 @@ use std::ops::{Add, AddAssign, Div, Mul, Neg, Sub};
 /// The two element types the fused LSTM runs in (f32 to train, f64 for gradient tests).
 pub trait Real:
     candle_core::WithDType
-    + faer::traits::ComplexField
     + Copy
     + Send
     + Sync
@@ -27,6 +26,7 @@ pub trait Real:
     /// e^x; for f32 a polynomial within 2 ulp that vectorises (no libm call).
     fn exp(self) -> Self;
     fn mul_add(self, a: Self, b: Self) -> Self;
+    fn sqrt(self) -> Self;
 }
 
 impl Real for f32 {
@@ -57,6 +57,11 @@ impl Real for f32 {
     fn mul_add(self, a: f32, b: f32) -> f32 {
         f32::mul_add(self, a, b)
     }
+
+    #[inline(always)]
+    fn sqrt(self) -> f32 {
+        f32::sqrt(self)
+    }
 }
 
 impl Real for f64 {
@@ -71,6 +76,11 @@ impl Real for f64 {
     #[inline(always)]
     fn mul_add(self, a: f64, b: f64) -> f64 {
         f64::mul_add(self, a, b)
+    }
+
+    #[inline(always)]
+    fn sqrt(self) -> f64 {
+        f64::sqrt(self)
     }
 }
 
@@ -122,12 +132,14 @@ pub fn pack<T: Real, const TILE: usize>(inner: usize, cols: usize, at: impl Fn(u
 }
 
 /// `out` (rows x cols) += `a` (rows x inner) `w` (inner x cols), `out` row-major with
-/// leading dimension `ldo` (its slice starting at element (0, 0)), `w` [`pack`]ed. Blocks of up to four rows times `TILE` columns accumulate in registers over
-/// the whole inner dimension; the column tiles are the outer loop, so one tile of `w`
-/// (inner x TILE) stays in cache while every row block passes over it. Each output
-/// element is the same chain of fused multiply-adds over `k = 0..inner` in every path
-/// (tile or edge, any instruction set), so splitting a product by rows
-/// or columns between threads does not change a bit of it.
+/// leading dimension `ldo` (its slice starting at element (0, 0)), `w` [`pack`]ed.
+/// Blocks of eight rows (four or fewer at the end, and for the batch of a recurrent
+/// step) times `TILE` columns accumulate in registers over the whole inner dimension;
+/// the column tiles are the outer loop, so one tile of `w` (inner x TILE) stays in
+/// cache while every row block passes over it. Each output element is the same chain
+/// of fused multiply-adds over `k = 0..inner` in every path (any block, tile or edge,
+/// any instruction set), so splitting a product by rows or columns between threads
+/// does not change a bit of it.
 #[allow(clippy::too_many_arguments)]
 #[inline(always)]
 pub fn gemm_acc<T: Real, const TILE: usize>(
@@ -156,10 +168,11 @@ pub fn gemm_acc<T: Real, const TILE: usize>(
         let (w, ldw) = (&w[j0 * inner..], TILE);
         let mut r0 = 0;
         while r0 < rows {
-            let block = (rows - r0).min(4);
+            let block = if rows - r0 >= 8 && width == TILE { 8 } else { (rows - r0).min(4) };
             let (out, a) = (&mut out[r0 * ldo + j0..], &a[r0 * ars..]);
             let a = (a, ars, acs);
             match (block, width == TILE) {
+                (8, true) => tile::<T, 8, TILE>(out, ldo, a, w, ldw, inner),
                 (4, true) => tile::<T, 4, TILE>(out, ldo, a, w, ldw, inner),
                 (3, true) => tile::<T, 3, TILE>(out, ldo, a, w, ldw, inner),
                 (2, true) => tile::<T, 2, TILE>(out, ldo, a, w, ldw, inner),

@@ -19,6 +19,7 @@ mod model;
 mod team;
 mod train;
 
+pub use adam::Adam;
 pub use checkpoint::{load_checkpoint, save_checkpoint, Checkpoint, Loaded, CHECKPOINT_FILE, CHECKPOINT_FORMAT};
 pub use data::{Batch, Sequence, TrainingSet};
 pub use generate::{rollout, Stepper};
