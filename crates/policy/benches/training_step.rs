@@ -6,7 +6,7 @@
 //! A training step is forward, loss, backward and the Adam update, at 190 samples.
 //! Arguments select cases for profiling one: `-- Proposed/4 --fused-only` runs only the
 //! fused training step of the proposed model at batch 4 (the matrix-product reference
-//! always runs).
+//! always runs); `-- BaselineB --generate-only` only the generation of 81 x 280.
 //!
 //! Each figure is the median of repeated runs after a warm-up. Threads: the fused ops
 //! use `tvsyn_policy::threads()` (TVSYN_THREADS, else every core); candle's own ops
@@ -128,6 +128,7 @@ fn main() {
     tvsyn_policy::keep_freed_memory();
     let args: Vec<String> = std::env::args().skip(1).collect();
     let fused_only = args.iter().any(|a| a == "--fused-only");
+    let generate_only = args.iter().any(|a| a == "--generate-only");
     let filter = args.iter().find(|a| !a.starts_with('-'));
     let wanted = |kind: ModelKind, batch: usize| {
         filter.is_none_or(|f| *f == format!("{kind:?}") || *f == format!("{kind:?}/{batch}"))
@@ -157,7 +158,7 @@ fn main() {
         if !fused_only {
             generation.push((kind, generate_seconds(&model, budget, 81, 280)));
         }
-        for batch_size in [4, 48].into_iter().filter(|&b| wanted(kind, b)) {
+        for batch_size in [4, 48].into_iter().filter(|&b| wanted(kind, b) && !generate_only) {
             let batch = batch_of(&model, batch_size);
             let mut adam = adam_for(&model);
             let fused = median_seconds(budget, || fused_step(&model, &batch, &mut adam));
@@ -187,7 +188,7 @@ fn main() {
     for (kind, seconds) in generation {
         println!("\ngeneration of 81 trajectories x 280 steps, {kind:?}: {seconds:.2} s");
     }
-    if !fused_only && wanted(ModelKind::Proposed, 4) {
+    if !fused_only && !generate_only && wanted(ModelKind::Proposed, 4) {
         side_by_side(budget);
     }
 }

@@ -110,7 +110,7 @@ impl Update {
         let (lr, c1, c2, eps) =
             (T::from_f64(self.lr), T::from_f64(self.c1), T::from_f64(self.c2), T::from_f64(self.eps));
         for ((p, &m), &v) in p.iter_mut().zip(m).zip(v) {
-            *p = *p - lr * (m / c1) / ((v / c2).sqrt() + eps);
+            *p -= lr * (m / c1) / ((v / c2).sqrt() + eps);
         }
     }
 }

@@ -60,43 +60,54 @@ fn split_params<T>(params: &[T], d: Dims) -> (&[T], &[T], &[T]) {
     (w_ih, w_hh, biases)
 }
 
-/// One gate's columns of a member's units in W (k rows x 4H), packed for the products.
-#[inline(always)]
-fn gate_panel<T: Real, const TILE: usize>(w: &[T], d: Dims, q: usize, u0: usize, hh: usize) -> Vec<T> {
-    let four_h = 4 * d.h;
-    let rows = w.len() / four_h;
-    pack::<T, TILE>(rows, hh, |k, u| w[k * four_h + q * d.h + u0 + u])
+/// One member's parameters, packed for its products: per gate, its units' columns of
+/// W_ih and W_hh ([`pack`]ed), and the sum of both biases.
+struct MemberPanels<T> {
+    /// The column tile they are packed for (the instruction set's).
+    tile: usize,
+    w_ih: Vec<Vec<T>>,
+    w_hh: Vec<Vec<T>>,
+    /// b_ih + b_hh for (i, f, g, o) of the member's units.
+    bias: Vec<T>,
 }
 
-/// Pre-activations of one member's gates for `rows` inputs: both biases plus `x` (rows x
-/// I) W_ih restricted to the member's units, laid out per row as (i, f, g, o) of its
-/// `hh` units.
 #[inline(always)]
-fn project<T: Real, const TILE: usize>(x: &[T], params: &[T], d: Dims, u0: usize, hh: usize, rows: usize) -> Vec<T> {
-    let (w_ih, _, biases) = split_params(params, d);
-    let (four_h, width) = (4 * d.h, 4 * hh);
-    let mut bias = Vec::with_capacity(width);
+fn member_panels<T: Real, const TILE: usize>(params: &[T], d: Dims, u0: usize, hh: usize) -> MemberPanels<T> {
+    let (w_ih, w_hh, biases) = split_params(params, d);
+    let four_h = 4 * d.h;
+    let gate = |w: &[T], q: usize| pack::<T, TILE>(w.len() / four_h, hh, |k, u| w[k * four_h + q * d.h + u0 + u]);
+    let mut bias = Vec::with_capacity(4 * hh);
     for q in 0..4 {
         let col = q * d.h + u0;
         bias.extend((col..col + hh).map(|j| biases[j] + biases[four_h + j]));
     }
+    MemberPanels {
+        tile: TILE,
+        w_ih: (0..4).map(|q| gate(w_ih, q)).collect(),
+        w_hh: (0..4).map(|q| gate(w_hh, q)).collect(),
+        bias,
+    }
+}
+
+/// Pre-activations of one member's gates for `rows` inputs x (rows x I): both biases
+/// plus x W_ih, laid out per row as (i, f, g, o) of its `hh` units.
+#[inline(always)]
+fn project<T: Real, const TILE: usize>(x: &[T], panels: &MemberPanels<T>, d: Dims, hh: usize, rows: usize) -> Vec<T> {
+    let width = 4 * hh;
     let mut gates = Vec::with_capacity(rows * width);
     for _ in 0..rows {
-        gates.extend_from_slice(&bias);
+        gates.extend_from_slice(&panels.bias);
     }
-    for q in 0..4 {
-        let panel = gate_panel::<T, TILE>(w_ih, d, q, u0, hh);
-        let x = Lhs::RowMajor(x, d.i);
-        gemm_acc::<T, TILE>(&mut gates[q * hh..], width, x, &panel, rows, d.i, hh);
+    for (q, panel) in panels.w_ih.iter().enumerate() {
+        gemm_acc::<T, TILE>(&mut gates[q * hh..], width, Lhs::RowMajor(x, d.i), panel, rows, d.i, hh);
     }
     gates
 }
 
-/// Adds h (B x H) W_hh restricted to the member's units to `gates`; `panels` are the
-/// four gates' [`gate_panel`]s of W_hh.
+/// Adds h (B x H) W_hh, restricted to the member's units, to `gates`.
 #[inline(always)]
-fn add_recurrent<T: Real, const TILE: usize>(gates: &mut [T], h: &[T], panels: &[Vec<T>], d: Dims, hh: usize) {
-    for (q, panel) in panels.iter().enumerate() {
+fn add_recurrent<T: Real, const TILE: usize>(gates: &mut [T], h: &[T], panels: &MemberPanels<T>, d: Dims, hh: usize) {
+    for (q, panel) in panels.w_hh.iter().enumerate() {
         gemm_acc::<T, TILE>(&mut gates[q * hh..], 4 * hh, Lhs::RowMajor(h, d.h), panel, d.b, d.h, hh);
     }
 }
@@ -229,9 +240,8 @@ fn forward_member<T: Real, const TILE: usize>(
     let units = m.share(d.h);
     let (u0, hh, bh) = (units.start, units.len(), d.b * d.h);
     let width = 4 * hh;
-    let w_hh = split_params(params, d).1;
-    let panels: Vec<Vec<T>> = (0..4).map(|q| gate_panel::<T, TILE>(w_hh, d, q, u0, hh)).collect();
-    let mut gates = project::<T, TILE>(x, params, d, u0, hh, d.t * d.b);
+    let panels = member_panels::<T, TILE>(params, d, u0, hh);
+    let mut gates = project::<T, TILE>(x, &panels, d, hh, d.t * d.b);
     let mut c = vec![T::ZERO; (d.t + 1) * d.b * hh];
     for r in 0..d.b {
         c[r * hh..(r + 1) * hh].copy_from_slice(&init[bh + r * d.h + u0..][..hh]);
@@ -476,14 +486,46 @@ impl CustomOp3 for LstmSequence {
 
 /// One step of one layer without autograd, for generation: inputs x (B, I), the packed
 /// parameters, the state (2, B, H) (h then c); output the next state (2, B, H). The same
-/// arithmetic as [`LstmSequence`]'s forward.
-pub struct LstmStep;
+/// arithmetic as [`LstmSequence`]'s forward. The op keeps the parameters as its first
+/// call packed them (about a third of a step's time): make one per generation run, for
+/// parameters that do not change during it.
+pub struct LstmStep {
+    panels: Mutex<Option<PanelsAny>>,
+}
 
-fn step<T: Real>(x: &[T], params: &[T], state: &[T], d: Dims, members: usize) -> Vec<T> {
+enum PanelsAny {
+    F32(Vec<MemberPanels<f32>>),
+    F64(Vec<MemberPanels<f64>>),
+}
+
+impl LstmStep {
+    pub fn new() -> Self {
+        LstmStep { panels: Mutex::new(None) }
+    }
+}
+
+/// Each member's panels.
+struct PackMember<'a, T> {
+    m: &'a Member<'a>,
+    params: &'a [T],
+    d: Dims,
+}
+
+impl<T: Real> Simd for PackMember<'_, T> {
+    type Output = MemberPanels<T>;
+
+    #[inline(always)]
+    fn run<const TILE: usize>(self) -> MemberPanels<T> {
+        let units = self.m.share(self.d.h);
+        member_panels::<T, TILE>(self.params, self.d, units.start, units.len())
+    }
+}
+
+fn step<T: Real>(x: &[T], panels: &[MemberPanels<T>], state: &[T], d: Dims) -> Vec<T> {
     let bh = d.b * d.h;
     let mut next = vec![T::ZERO; 2 * bh];
     let shared = Shared::new(&mut next);
-    team::run(members, |m| dispatch(StepMember { m, x, params, state, next: &shared, d }));
+    team::run(panels.len(), |m| dispatch(StepMember { m, x, panels: &panels[m.index], state, next: &shared, d }));
     next
 }
 
@@ -491,7 +533,7 @@ fn step<T: Real>(x: &[T], params: &[T], state: &[T], d: Dims, members: usize) ->
 struct StepMember<'a, T> {
     m: &'a Member<'a>,
     x: &'a [T],
-    params: &'a [T],
+    panels: &'a MemberPanels<T>,
     state: &'a [T],
     next: &'a Shared<'a, T>,
     d: Dims,
@@ -502,25 +544,19 @@ impl<T: Real> Simd for StepMember<'_, T> {
 
     #[inline(always)]
     fn run<const TILE: usize>(self) {
-        let StepMember { m, x, params, state, next, d } = self;
-        step_member::<T, TILE>(m, x, params, state, next, d)
-    }
-}
-
-#[inline(always)]
-fn step_member<T: Real, const TILE: usize>(m: &Member, x: &[T], params: &[T], state: &[T], next: &Shared<T>, d: Dims) {
-    let units = m.share(d.h);
-    let (u0, hh, bh) = (units.start, units.len(), d.b * d.h);
-    let w_hh = split_params(params, d).1;
-    let panels: Vec<Vec<T>> = (0..4).map(|q| gate_panel::<T, TILE>(w_hh, d, q, u0, hh)).collect();
-    let mut gates = project::<T, TILE>(x, params, d, u0, hh, d.b);
-    add_recurrent::<T, TILE>(&mut gates, &state[..bh], &panels, d, hh);
-    for r in 0..d.b {
-        let start = r * d.h + u0;
-        // SAFETY: this member's units of the next state; nobody reads it here.
-        let (h_next, c_next) =
-            unsafe { (next.part_mut(start..start + hh), next.part_mut(bh + start..bh + start + hh)) };
-        cell_forward(&mut gates[r * 4 * hh..(r + 1) * 4 * hh], &state[bh + start..][..hh], c_next, h_next);
+        let StepMember { m, x, panels, state, next, d } = self;
+        assert_eq!(panels.tile, TILE, "packed for another instruction set");
+        let units = m.share(d.h);
+        let (u0, hh, bh) = (units.start, units.len(), d.b * d.h);
+        let mut gates = project::<T, TILE>(x, panels, d, hh, d.b);
+        add_recurrent::<T, TILE>(&mut gates, &state[..bh], panels, d, hh);
+        for r in 0..d.b {
+            let start = r * d.h + u0;
+            // SAFETY: this member's units of the next state; nobody reads it here.
+            let (h_next, c_next) =
+                unsafe { (next.part_mut(start..start + hh), next.part_mut(bh + start..bh + start + hh)) };
+            cell_forward(&mut gates[r * 4 * hh..(r + 1) * 4 * hh], &state[bh + start..][..hh], c_next, h_next);
+        }
     }
 }
 
@@ -544,13 +580,20 @@ impl CustomOp3 for LstmStep {
             return Err(candle_core::Error::Msg(format!("lstm step: state {:?}", l3.shape())));
         }
         let members = team::members_for(b * (i + d.h) * 4 * d.h, d.h);
+        let mut cache = self.panels.lock().expect("not poisoned");
+        macro_rules! run {
+            ($variant:ident, $x:expr, $p:expr, $s:expr) => {{
+                let (x, p, s) = (slice($x, l1)?, slice($p, l2)?, slice($s, l3)?);
+                if !matches!(&*cache, Some(PanelsAny::$variant(panels)) if panels.len() == members) {
+                    *cache = Some(PanelsAny::$variant(team::run(members, |m| dispatch(PackMember { m, params: p, d }))));
+                }
+                let Some(PanelsAny::$variant(panels)) = &*cache else { unreachable!("just packed") };
+                CpuStorage::$variant(step(x, panels, s, d))
+            }};
+        }
         let out = match (s1, s2, s3) {
-            (CpuStorage::F32(x), CpuStorage::F32(p), CpuStorage::F32(s)) => {
-                CpuStorage::F32(step(slice(x, l1)?, slice(p, l2)?, slice(s, l3)?, d, members))
-            }
-            (CpuStorage::F64(x), CpuStorage::F64(p), CpuStorage::F64(s)) => {
-                CpuStorage::F64(step(slice(x, l1)?, slice(p, l2)?, slice(s, l3)?, d, members))
-            }
+            (CpuStorage::F32(x), CpuStorage::F32(p), CpuStorage::F32(s)) => run!(F32, x, p, s),
+            (CpuStorage::F64(x), CpuStorage::F64(p), CpuStorage::F64(s)) => run!(F64, x, p, s),
             _ => return Err(candle_core::Error::Msg("lstm step: f32 or f64, all alike".into())),
         };
         Ok((out, Shape::from((2, b, d.h))))
@@ -577,7 +620,9 @@ mod tests {
         let run = |members: usize| {
             let (out, saved) = forward(&x, &params, &init, d, members);
             let (dx, dp, di) = backward(&saved, &dh_out, d, true);
-            let next = step(&x[..d.b * d.i], &params, &init, Dims { t: 1, ..d }, members);
+            let one_step = Dims { t: 1, ..d };
+            let panels = team::run(members, |m| dispatch(PackMember { m, params: &params, d: one_step }));
+            let next = step(&x[..d.b * d.i], &panels, &init, one_step);
             (out, dx.unwrap(), dp, di, next)
         };
         let one = run(1);

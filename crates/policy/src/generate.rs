@@ -5,14 +5,16 @@
 use candle_core::Tensor;
 use tvsyn_decoder::{StreamingDecoder, SynergyDecoder};
 
+use crate::lstm::LstmStep;
 use crate::{invalid, Model, ModelKind, Result};
 
 /// B policies' recurrent state, decoders and position commands (model units).
 struct Batch<'a> {
     model: &'a Model,
     tasks: Vec<Vec<f64>>,
-    /// Each layer's packed parameters and state (2, B, H).
+    /// Each layer's packed parameters, step op and state (2, B, H).
     packed: Vec<Tensor>,
+    steps: Vec<LstmStep>,
     state: Vec<Tensor>,
     decoders: Vec<StreamingDecoder>,
     commands: Vec<[f64; 2]>,
@@ -44,7 +46,16 @@ impl<'a> Batch<'a> {
             }
             _ => Vec::new(),
         };
-        Ok(Batch { model, tasks: tasks.to_vec(), packed, state, decoders, commands, output: vec![Vec::new(); b] })
+        Ok(Batch {
+            model,
+            tasks: tasks.to_vec(),
+            packed,
+            steps: model.layers.iter().map(|_| LstmStep::new()).collect(),
+            state,
+            decoders,
+            commands,
+            output: vec![Vec::new(); b],
+        })
     }
 
     /// One step from observed positions (model units): updates and returns the commands.
@@ -57,8 +68,10 @@ impl<'a> Batch<'a> {
             .flat_map(|(p, z)| p.iter().chain(z).copied().collect::<Vec<_>>())
             .collect();
         let mut x = Tensor::from_vec(input, (b, model.config.input_size()), &model.device)?.to_dtype(model.dtype)?;
-        for ((layer, packed), state) in model.layers.iter().zip(&self.packed).zip(self.state.iter_mut()) {
-            *state = layer.step(packed, &x, state)?;
+        for (((layer, packed), op), state) in
+            model.layers.iter().zip(&self.packed).zip(&self.steps).zip(self.state.iter_mut())
+        {
+            *state = layer.step(op, packed, &x, state)?;
             x = state.get(0)?;
         }
         let head = x.matmul(model.w_out.as_tensor())?.broadcast_add(model.b_out.as_tensor())?;

@@ -5,7 +5,7 @@
 //! each hot loop runs through [`dispatch`]: the same code compiled for AVX-512, for
 //! AVX2 + FMA and for the baseline, the best one picked at run time.
 
-use std::ops::{Add, AddAssign, Div, Mul, Neg, Sub};
+use std::ops::{Add, AddAssign, Div, Mul, Neg, Sub, SubAssign};
 
 /// The two element types the fused LSTM runs in (f32 to train, f64 for gradient tests).
 pub trait Real:
@@ -19,6 +19,7 @@ pub trait Real:
     + Div<Output = Self>
     + Neg<Output = Self>
     + AddAssign
+    + SubAssign
     + 'static
 {
     const ZERO: Self;

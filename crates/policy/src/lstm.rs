@@ -5,7 +5,8 @@
 use candle_core::{DType, Device, Tensor, Var};
 use tvsyn_rng::Rng;
 
-use crate::fused::{LstmSequence, LstmStep};
+use crate::fused::LstmSequence;
+pub use crate::fused::LstmStep;
 
 use crate::Result;
 
@@ -80,10 +81,11 @@ impl LstmLayer {
         Ok(Tensor::cat(&[self.w_ih.as_tensor(), self.w_hh.as_tensor(), &b_ih, &b_hh], 0)?)
     }
 
-    /// One step for generation, in one op without autograd ([`LstmStep`]): input x
-    /// (B, I), `packed` from [`LstmLayer::packed`], state (2, B, H); returns the next state.
-    pub fn step(&self, packed: &Tensor, x: &Tensor, state: &Tensor) -> Result<Tensor> {
-        Ok(x.contiguous()?.apply_op3_no_bwd(packed, state, &LstmStep)?)
+    /// One step for generation, in one op without autograd: input x (B, I), `packed`
+    /// from [`LstmLayer::packed`], state (2, B, H); returns the next state. `op` keeps
+    /// the parameters as its first call packed them: one op per generation run.
+    pub fn step(&self, op: &LstmStep, packed: &Tensor, x: &Tensor, state: &Tensor) -> Result<Tensor> {
+        Ok(x.contiguous()?.apply_op3_no_bwd(packed, state, op)?)
     }
 
     /// The same step in candle's differentiable ops: the test oracle's form.

@@ -10,6 +10,7 @@
 use std::marker::PhantomData;
 use std::ops::Range;
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+use std::sync::OnceLock;
 
 /// 0: not set, use the default.
 static THREADS: AtomicUsize = AtomicUsize::new(0);
@@ -24,12 +25,16 @@ pub fn set_threads(threads: usize) {
 /// The thread count of [`set_threads`], or else `TVSYN_THREADS`, or else every core
 /// this process may use.
 pub fn threads() -> usize {
+    // Looked up once: available_parallelism reads the cgroup quota, and every op asks.
+    static DEFAULT: OnceLock<usize> = OnceLock::new();
     match THREADS.load(Ordering::Relaxed) {
-        0 => std::env::var("TVSYN_THREADS")
-            .ok()
-            .and_then(|v| v.parse().ok())
-            .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()))
-            .max(1),
+        0 => *DEFAULT.get_or_init(|| {
+            std::env::var("TVSYN_THREADS")
+                .ok()
+                .and_then(|v| v.parse().ok())
+                .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()))
+                .max(1)
+        }),
         n => n,
     }
 }
