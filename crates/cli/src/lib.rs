@@ -55,12 +55,26 @@ pub enum Command {
 }
 
 /// Parses `args` (the first one is the program name) and runs the command.
+/// candle's own thread pool gets one thread unless the user chose otherwise: the heavy
+/// work runs in the fused LSTM's team of threads (`tvsyn_policy::threads`, every core
+/// by default, `TVSYN_THREADS` to change), and candle's pool at two threads only spins
+/// beside it on the small ops (measured: 12.8 against 14.5 ms per training step). Set
+/// before candle's pool starts.
+fn one_thread_for_candle() {
+    for var in ["CANDLE_NUM_THREADS", "RAYON_NUM_THREADS"] {
+        if std::env::var_os(var).is_none() {
+            std::env::set_var(var, "1");
+        }
+    }
+}
+
 pub fn run<I, T>(args: I) -> Result<()>
 where
     I: IntoIterator<Item = T>,
     T: Into<OsString> + Clone,
 {
     let cli = Cli::try_parse_from(args)?;
+    one_thread_for_candle();
     match cli.command {
         Command::Demos(c) => demos::run(c),
         Command::Synergy(c) => synergy::run(c),

@@ -122,7 +122,9 @@ pub struct ReproduceArgs {
     /// Use a folder that holds another run's results: its contents are deleted first.
     #[arg(long)]
     pub force: bool,
-    /// Trainings run side by side, one core each.
+    /// Trainings run side by side. The cores are divided among the trainings running
+    /// (one each with two of them on two cores; all of them for the last one), unless
+    /// TVSYN_THREADS fixes the threads per training. Results do not depend on either.
     #[arg(long, default_value_t = 2)]
     pub jobs: usize,
 }
@@ -354,12 +356,6 @@ fn check_corpus(corpus: &Corpus, source: &Path) -> Result<()> {
 
 pub fn run(args: ReproduceArgs) -> Result<()> {
     let wall = Instant::now();
-    // One thread per training for candle; set before candle's pools start.
-    for var in ["CANDLE_NUM_THREADS", "RAYON_NUM_THREADS"] {
-        if std::env::var_os(var).is_none() {
-            std::env::set_var(var, "1");
-        }
-    }
     let profile = args.profile;
     let out = args.out.clone().unwrap_or_else(|| PathBuf::from("results").join(profile.name()));
     let seeds = args.seeds.unwrap_or(profile.default_seeds());
@@ -493,6 +489,7 @@ pub fn run(args: ReproduceArgs) -> Result<()> {
     overall.set_style(ProgressStyle::with_template("trainings {pos}/{len} [{elapsed}]").expect("valid template"));
     let queue = Mutex::new(pending.into_iter());
     let failures: Mutex<Vec<String>> = Mutex::new(Vec::new());
+    let running = ThreadShare::new();
     std::thread::scope(|scope| {
         for _ in 0..args.jobs {
             scope.spawn(|| loop {
@@ -500,6 +497,7 @@ pub fn run(args: ReproduceArgs) -> Result<()> {
                 if stop.load(Ordering::SeqCst) {
                     break;
                 }
+                let _share = running.join();
                 let bar = bars.add(ProgressBar::new(run.schedule.epochs as u64));
                 bar.set_style(
                     ProgressStyle::with_template("{prefix:>22} {bar:30} {pos}/{len} {msg} [{elapsed}<{eta}]")
@@ -583,6 +581,45 @@ fn fig8_rasters<'a>(
         .iter()
         .map(|p| corpus.demos().iter().zip(encodings).filter(|(d, _)| d.pattern.to_string() == *p).collect())
         .collect()
+}
+
+/// Divides the cores among the trainings running: each training that starts or ends
+/// sets the fused LSTM's threads to cores / trainings (the team spins while it waits,
+/// so two trainings of two threads each on two cores would cost dearly). Left alone
+/// when TVSYN_THREADS fixes the count.
+struct ThreadShare {
+    running: Mutex<usize>,
+    cores: usize,
+    fixed: bool,
+}
+
+impl ThreadShare {
+    fn new() -> Self {
+        let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+        ThreadShare { running: Mutex::new(0), cores, fixed: std::env::var_os("TVSYN_THREADS").is_some() }
+    }
+
+    /// One more training runs until the guard drops.
+    fn join(&self) -> ThreadShareGuard<'_> {
+        self.change(1);
+        ThreadShareGuard(self)
+    }
+
+    fn change(&self, by: isize) {
+        let mut running = self.running.lock().expect("not poisoned");
+        *running = running.saturating_add_signed(by);
+        if !self.fixed {
+            tvsyn_policy::set_threads((self.cores / (*running).max(1)).max(1));
+        }
+    }
+}
+
+struct ThreadShareGuard<'a>(&'a ThreadShare);
+
+impl Drop for ThreadShareGuard<'_> {
+    fn drop(&mut self) {
+        self.0.change(-1);
+    }
 }
 
 /// Trains (or resumes) one run, then generates from every demonstration's start and
