@@ -57,8 +57,9 @@ fn main() -> Result<()> {
         Job::Bench => bench(),
         Job::Smoke { bless } => smoke(bless),
         Job::ReproducePaper { args } => {
-            // A release build: the fused LSTM's loops run about 5 times slower in the dev
-            // profile's build of the same code (measured: 239 against 55 ms per step).
+            // A release build: the robot stage runs 4 times slower in the dev profile's
+            // build (measured: 8.9 against 2.2 s for 27 trials; the kinematics' iterator
+            // code), the training as fast (see Cargo.toml's dev profile of tvsyn-policy).
             let status = std::process::Command::new(env!("CARGO"))
                 .args(["run", "--release", "--quiet", "-p", "tvsyn-cli", "--", "reproduce-paper"])
                 .args(&args)

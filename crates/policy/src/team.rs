@@ -15,11 +15,12 @@ use std::sync::OnceLock;
 /// 0: not set, use the default.
 static THREADS: AtomicUsize = AtomicUsize::new(0);
 
-/// Sets how many threads each fused LSTM op may use (at least 1). Results do not depend
-/// on it. A program that trains several models at once should divide the cores among
-/// them: the team spins while it waits, so more threads than cores costs dearly.
+/// Sets how many threads each fused LSTM op may use; 0 goes back to the default of
+/// [`threads`]. Results do not depend on it. A program that trains several models at
+/// once should divide the cores among them: the team spins while it waits, so more
+/// threads than cores costs dearly.
 pub fn set_threads(threads: usize) {
-    THREADS.store(threads.max(1), Ordering::Relaxed);
+    THREADS.store(threads, Ordering::Relaxed);
 }
 
 /// The thread count of [`set_threads`], or else `TVSYN_THREADS`, or else every core

@@ -180,6 +180,39 @@ fn training_is_deterministic_and_resumes_exactly() {
 }
 
 #[test]
+fn training_does_not_depend_on_the_thread_count() {
+    // 64 units, 40 steps, batch 4: enough work per op for a team of two (a million
+    // multiply-adds per member), two layers so the input gradient is split as well.
+    let mut rng = Rng::new(5);
+    let seqs: Vec<Sequence> = (0..4).map(|i| sequence(&mut rng, 38 + i, vec![1.0, 0.0, -1.0])).collect();
+    let config = TrainConfig {
+        epochs: 2,
+        batch: 4,
+        lr: 1e-2,
+        seed: 1,
+        mask_padding: false,
+        checkpoint_every: 2,
+        validation_every: 1,
+        lr_final: None,
+    };
+    let run = |threads: usize| {
+        set_threads(threads);
+        let model =
+            Model::new(ModelConfig { hidden: 64, ..tiny(ModelKind::BaselineB, 2) }, None, 4, DType::F32, &Device::Cpu)
+                .unwrap();
+        let set = TrainingSet::new(&seqs, model.config.position_scale, None).unwrap();
+        let dir = TempDir::new(&format!("threads{threads}"));
+        train_fresh(&model, &set, &config, &dir.0, false).unwrap();
+        let values: Vec<Vec<f32>> =
+            model.named_vars().iter().map(|(_, v)| v.as_tensor().flatten_all().unwrap().to_vec1().unwrap()).collect();
+        values
+    };
+    let (one, two) = (run(1), run(2));
+    set_threads(0);
+    assert!(one == two, "parameters after training at 1 and 2 threads differ");
+}
+
+#[test]
 fn each_model_overfits_one_demonstration() {
     let mut rng = Rng::new(3);
     let seq = vec![sequence(&mut rng, 40, vec![0.0, 1.0, -1.0])];
