@@ -224,44 +224,32 @@ impl<T: Real> Simd for ForwardMember<'_, T> {
     #[inline(always)]
     fn run<const TILE: usize>(self) -> MemberSaved<T> {
         let ForwardMember { m, x, params, init, h, d } = self;
-        forward_member::<T, TILE>(m, x, params, init, h, d)
-    }
-}
-
-#[inline(always)]
-fn forward_member<T: Real, const TILE: usize>(
-    m: &Member,
-    x: &[T],
-    params: &[T],
-    init: &[T],
-    h: &Shared<T>,
-    d: Dims,
-) -> MemberSaved<T> {
-    let units = m.share(d.h);
-    let (u0, hh, bh) = (units.start, units.len(), d.b * d.h);
-    let width = 4 * hh;
-    let panels = member_panels::<T, TILE>(params, d, u0, hh);
-    let mut gates = project::<T, TILE>(x, &panels, d, hh, d.t * d.b);
-    let mut c = vec![T::ZERO; (d.t + 1) * d.b * hh];
-    for r in 0..d.b {
-        c[r * hh..(r + 1) * hh].copy_from_slice(&init[bh + r * d.h + u0..][..hh]);
-    }
-    for t in 0..d.t {
-        let g = &mut gates[t * d.b * width..(t + 1) * d.b * width];
-        // SAFETY: h[t] was written before the last barrier and is not written again.
-        add_recurrent::<T, TILE>(g, unsafe { h.part(t * bh..(t + 1) * bh) }, &panels, d, hh);
-        let (c_prev, c_next) = c[t * d.b * hh..(t + 2) * d.b * hh].split_at_mut(d.b * hh);
+        let units = m.share(d.h);
+        let (u0, hh, bh) = (units.start, units.len(), d.b * d.h);
+        let width = 4 * hh;
+        let panels = member_panels::<T, TILE>(params, d, u0, hh);
+        let mut gates = project::<T, TILE>(x, &panels, d, hh, d.t * d.b);
+        let mut c = vec![T::ZERO; (d.t + 1) * d.b * hh];
         for r in 0..d.b {
-            let start = (t + 1) * bh + r * d.h + u0;
-            // SAFETY: this member's units of h[t + 1]: nobody else writes them, and the
-            // others read them only after the barrier below.
-            let h_next = unsafe { h.part_mut(start..start + hh) };
-            let rows = r * hh..(r + 1) * hh;
-            cell_forward(&mut g[r * width..(r + 1) * width], &c_prev[rows.clone()], &mut c_next[rows], h_next);
+            c[r * hh..(r + 1) * hh].copy_from_slice(&init[bh + r * d.h + u0..][..hh]);
         }
-        m.wait();
+        for t in 0..d.t {
+            let g = &mut gates[t * d.b * width..(t + 1) * d.b * width];
+            // SAFETY: h[t] was written before the last barrier and is not written again.
+            add_recurrent::<T, TILE>(g, unsafe { h.part(t * bh..(t + 1) * bh) }, &panels, d, hh);
+            let (c_prev, c_next) = c[t * d.b * hh..(t + 2) * d.b * hh].split_at_mut(d.b * hh);
+            for r in 0..d.b {
+                let start = (t + 1) * bh + r * d.h + u0;
+                // SAFETY: this member's units of h[t + 1]: nobody else writes them, and the
+                // others read them only after the barrier below.
+                let h_next = unsafe { h.part_mut(start..start + hh) };
+                let rows = r * hh..(r + 1) * hh;
+                cell_forward(&mut g[r * width..(r + 1) * width], &c_prev[rows.clone()], &mut c_next[rows], h_next);
+            }
+            m.wait();
+        }
+        MemberSaved { gates, c }
     }
-    MemberSaved { gates, c }
 }
 
 /// The gradients (dx or nothing, d_params, d_init) for the gradient `dh_out` of the outputs.
@@ -305,97 +293,92 @@ impl<T: Real> Simd for BackwardMember<'_, T> {
     #[inline(always)]
     fn run<const TILE: usize>(self) {
         let BackwardMember { m, saved, dh_out, out, d } = self;
-        backward_member::<T, TILE>(m, saved, dh_out, out, d)
-    }
-}
-
-#[inline(always)]
-fn backward_member<T: Real, const TILE: usize>(m: &Member, saved: &Saved<T>, dh_out: &[T], out: &Grads<T>, d: Dims) {
-    let units = m.share(d.h);
-    let (u0, hh, bh, tb, four_h) = (units.start, units.len(), d.b * d.h, d.t * d.b, 4 * d.h);
-    let width = 4 * hh;
-    let mine = &saved.members[m.index];
-    let (w_ih, w_hh, _) = split_params(&saved.params, d);
-    // W_hh's rows of this member's units, transposed: dh[:, units] = dG W_hh[units, :]^T
-    // becomes a plain product.
-    let w_t = pack::<T, TILE>(four_h, hh, |j, u| w_hh[(u0 + u) * four_h + j]);
-    // This member's gate gradients again, per gate and packed, for its weight
-    // gradients, and their sums over steps and rows, the bias gradients.
-    let mut own: Vec<Vec<T>> = (0..4).map(|_| vec![T::ZERO; hh.div_ceil(TILE) * TILE * tb]).collect();
-    let mut bias_sums = vec![T::ZERO; width];
-    let mut d_row = vec![T::ZERO; width];
-    let mut dh_next = vec![T::ZERO; d.b * hh];
-    let mut dc_next = vec![T::ZERO; d.b * hh];
-    for t in (0..d.t).rev() {
-        let gates = &mine.gates[t * d.b * width..(t + 1) * d.b * width];
-        let (c_prev, c_now) = (&mine.c[t * d.b * hh..(t + 1) * d.b * hh], &mine.c[(t + 1) * d.b * hh..]);
-        for r in 0..d.b {
-            let rows = r * hh..(r + 1) * hh;
-            cell_backward(
-                &gates[r * width..(r + 1) * width],
-                &c_prev[rows.clone()],
-                &c_now[rows.clone()],
-                &dh_out[t * bh + r * d.h + u0..][..hh],
-                &mut d_row,
-                &mut dh_next[rows.clone()],
-                &mut dc_next[rows],
-            );
-            for (sum, &g) in bias_sums.iter_mut().zip(&d_row) {
-                *sum += g;
-            }
-            let step_row = t * d.b + r;
-            for (q, (own, gate)) in own.iter_mut().zip(d_row.chunks_exact(hh)).enumerate() {
-                let start = step_row * four_h + q * d.h + u0;
-                // SAFETY: this member's columns of row (t, r): nobody else writes them,
-                // and they are read only after the barrier below.
-                unsafe { out.d_gates.part_mut(start..start + hh) }.copy_from_slice(gate);
-                for (n, segment) in gate.chunks(TILE).enumerate() {
-                    let at = packed_index::<TILE>(tb, step_row, n * TILE);
-                    own[at..at + segment.len()].copy_from_slice(segment);
+        let units = m.share(d.h);
+        let (u0, hh, bh, tb, four_h) = (units.start, units.len(), d.b * d.h, d.t * d.b, 4 * d.h);
+        let width = 4 * hh;
+        let mine = &saved.members[m.index];
+        let (w_ih, w_hh, _) = split_params(&saved.params, d);
+        // W_hh's rows of this member's units, transposed: dh[:, units] = dG W_hh[units, :]^T
+        // becomes a plain product.
+        let w_t = pack::<T, TILE>(four_h, hh, |j, u| w_hh[(u0 + u) * four_h + j]);
+        // This member's gate gradients again, per gate and packed, for its weight
+        // gradients, and their sums over steps and rows, the bias gradients.
+        let mut own: Vec<Vec<T>> = (0..4).map(|_| vec![T::ZERO; hh.div_ceil(TILE) * TILE * tb]).collect();
+        let mut bias_sums = vec![T::ZERO; width];
+        let mut d_row = vec![T::ZERO; width];
+        let mut dh_next = vec![T::ZERO; d.b * hh];
+        let mut dc_next = vec![T::ZERO; d.b * hh];
+        for t in (0..d.t).rev() {
+            let gates = &mine.gates[t * d.b * width..(t + 1) * d.b * width];
+            let (c_prev, c_now) = (&mine.c[t * d.b * hh..(t + 1) * d.b * hh], &mine.c[(t + 1) * d.b * hh..]);
+            for r in 0..d.b {
+                let rows = r * hh..(r + 1) * hh;
+                cell_backward(
+                    &gates[r * width..(r + 1) * width],
+                    &c_prev[rows.clone()],
+                    &c_now[rows.clone()],
+                    &dh_out[t * bh + r * d.h + u0..][..hh],
+                    &mut d_row,
+                    &mut dh_next[rows.clone()],
+                    &mut dc_next[rows],
+                );
+                for (sum, &g) in bias_sums.iter_mut().zip(&d_row) {
+                    *sum += g;
+                }
+                let step_row = t * d.b + r;
+                for (q, (own, gate)) in own.iter_mut().zip(d_row.chunks_exact(hh)).enumerate() {
+                    let start = step_row * four_h + q * d.h + u0;
+                    // SAFETY: this member's columns of row (t, r): nobody else writes them,
+                    // and they are read only after the barrier below.
+                    unsafe { out.d_gates.part_mut(start..start + hh) }.copy_from_slice(gate);
+                    for (n, segment) in gate.chunks(TILE).enumerate() {
+                        let at = packed_index::<TILE>(tb, step_row, n * TILE);
+                        own[at..at + segment.len()].copy_from_slice(segment);
+                    }
                 }
             }
+            m.wait();
+            // SAFETY: step t's gate gradients are complete (barrier) and not written again.
+            let dg_t = unsafe { out.d_gates.part(t * d.b * four_h..(t + 1) * d.b * four_h) };
+            gemm_acc::<T, TILE>(&mut dh_next, hh, Lhs::RowMajor(dg_t, four_h), &w_t, d.b, four_h, hh);
         }
-        m.wait();
-        // SAFETY: step t's gate gradients are complete (barrier) and not written again.
-        let dg_t = unsafe { out.d_gates.part(t * d.b * four_h..(t + 1) * d.b * four_h) };
-        gemm_acc::<T, TILE>(&mut dh_next, hh, Lhs::RowMajor(dg_t, four_h), &w_t, d.b, four_h, hh);
-    }
-    for r in 0..d.b {
-        let start = r * d.h + u0;
-        // SAFETY: this member's units of the initial state's gradient.
-        unsafe {
-            out.d_init.part_mut(start..start + hh).copy_from_slice(&dh_next[r * hh..(r + 1) * hh]);
-            out.d_init.part_mut(bh + start..bh + start + hh).copy_from_slice(&dc_next[r * hh..(r + 1) * hh]);
+        for r in 0..d.b {
+            let start = r * d.h + u0;
+            // SAFETY: this member's units of the initial state's gradient.
+            unsafe {
+                out.d_init.part_mut(start..start + hh).copy_from_slice(&dh_next[r * hh..(r + 1) * hh]);
+                out.d_init.part_mut(bh + start..bh + start + hh).copy_from_slice(&dc_next[r * hh..(r + 1) * hh]);
+            }
         }
-    }
-    // dW[k][j] = sum over steps and rows of z[k] dG[j], z = (x, h_prev), for this
-    // member's gate columns: x and h are the products' left operands as stored,
-    // transposed.
-    let mut dw = vec![T::ZERO; (d.i + d.h) * width];
-    let (dw_ih, dw_hh) = dw.split_at_mut(d.i * width);
-    for (q, own) in own.iter().enumerate() {
-        gemm_acc::<T, TILE>(&mut dw_ih[q * hh..], width, Lhs::Transposed(&saved.x, d.i), own, d.i, tb, hh);
-        gemm_acc::<T, TILE>(&mut dw_hh[q * hh..], width, Lhs::Transposed(&saved.h, d.h), own, d.h, tb, hh);
-    }
-    // The weights' rows, then both bias rows (b_ih and b_hh get the same gradient).
-    for (k, row) in dw.chunks_exact(width).chain([&bias_sums[..], &bias_sums[..]]).enumerate() {
-        for q in 0..4 {
-            let start = k * four_h + q * d.h + u0;
-            // SAFETY: this member's columns of d_params.
-            unsafe { out.d_params.part_mut(start..start + hh) }.copy_from_slice(&row[q * hh..(q + 1) * hh]);
+        // dW[k][j] = sum over steps and rows of z[k] dG[j], z = (x, h_prev), for this
+        // member's gate columns: x and h are the products' left operands as stored,
+        // transposed.
+        let mut dw = vec![T::ZERO; (d.i + d.h) * width];
+        let (dw_ih, dw_hh) = dw.split_at_mut(d.i * width);
+        for (q, own) in own.iter().enumerate() {
+            gemm_acc::<T, TILE>(&mut dw_ih[q * hh..], width, Lhs::Transposed(&saved.x, d.i), own, d.i, tb, hh);
+            gemm_acc::<T, TILE>(&mut dw_hh[q * hh..], width, Lhs::Transposed(&saved.h, d.h), own, d.h, tb, hh);
         }
-    }
-    // dx = dG W_ih^T, the steps split among the members. Every member passed the last
-    // step's barrier after its last write of the gate gradients: they are complete.
-    if let Some(dx) = &out.dx {
-        // SAFETY: as said, nobody writes them any more.
-        let d_gates = unsafe { out.d_gates.part(0..tb * four_h) };
-        let w_ih_t = pack::<T, TILE>(four_h, d.i, |j, k| w_ih[k * four_h + j]);
-        let steps = m.share(tb);
-        // SAFETY: this member's rows of dx.
-        let part = unsafe { dx.part_mut(steps.start * d.i..steps.end * d.i) };
-        let dg = Lhs::RowMajor(&d_gates[steps.start * four_h..], four_h);
-        gemm_acc::<T, TILE>(part, d.i, dg, &w_ih_t, steps.len(), four_h, d.i);
+        // The weights' rows, then both bias rows (b_ih and b_hh get the same gradient).
+        for (k, row) in dw.chunks_exact(width).chain([&bias_sums[..], &bias_sums[..]]).enumerate() {
+            for q in 0..4 {
+                let start = k * four_h + q * d.h + u0;
+                // SAFETY: this member's columns of d_params.
+                unsafe { out.d_params.part_mut(start..start + hh) }.copy_from_slice(&row[q * hh..(q + 1) * hh]);
+            }
+        }
+        // dx = dG W_ih^T, the steps split among the members. Every member passed the last
+        // step's barrier after its last write of the gate gradients: they are complete.
+        if let Some(dx) = &out.dx {
+            // SAFETY: as said, nobody writes them any more.
+            let d_gates = unsafe { out.d_gates.part(0..tb * four_h) };
+            let w_ih_t = pack::<T, TILE>(four_h, d.i, |j, k| w_ih[k * four_h + j]);
+            let steps = m.share(tb);
+            // SAFETY: this member's rows of dx.
+            let part = unsafe { dx.part_mut(steps.start * d.i..steps.end * d.i) };
+            let dg = Lhs::RowMajor(&d_gates[steps.start * four_h..], four_h);
+            gemm_acc::<T, TILE>(part, d.i, dg, &w_ih_t, steps.len(), four_h, d.i);
+        }
     }
 }
 
