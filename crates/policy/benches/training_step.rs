@@ -79,6 +79,22 @@ impl PlainLstm {
         let fwd = model.finish(&features, &batch.anchors).unwrap();
         model.loss(&fwd, &batch.targets, None).unwrap()
     }
+
+    /// Generation's work with candle_nn's cell: `steps` steps of `count` rows, each
+    /// through every layer and the head, its output read back as ours is.
+    fn generate(&self, model: &Model, count: usize, steps: usize) {
+        let mut states: Vec<_> = self.layers.iter().map(|l| l.zero_state(count).unwrap()).collect();
+        let input = Tensor::zeros((count, model.config.input_size()), DType::F32, &Device::Cpu).unwrap();
+        for _ in 0..steps {
+            let mut x = input.clone();
+            for (layer, state) in self.layers.iter().zip(states.iter_mut()) {
+                *state = layer.step(&x, state).unwrap();
+                x = state.h().clone();
+            }
+            let head = x.matmul(model.w_out.as_tensor()).unwrap().broadcast_add(model.b_out.as_tensor()).unwrap();
+            std::hint::black_box(head.to_vec2::<f32>().unwrap());
+        }
+    }
 }
 
 /// Multiply-adds x 2 of one training step's LSTM work: forward, then backward (the
@@ -146,7 +162,7 @@ fn main() {
     let threads = tvsyn_policy::threads();
     println!("large matmul (1024^3 f32, faer, one core): {:.1} ms, {peak:.1} GFLOP/s", matmul_seconds * 1e3);
     println!("fused ops: {threads} thread(s); GFLOP/s per core in brackets as % of the matmul\n");
-    println!("| model | batch | fused step ms | GFLOP/s (% of matmul x threads) | candle_nn LSTM step ms | speed-up | generate 190 steps ms |");
+    println!("| model | batch | fused step ms | GFLOP/s (% of matmul x threads) | candle_nn LSTM step ms | speed-up | generate 190 steps ms (candle_nn) |");
     println!("|---|---|---|---|---|---|---|");
     let mut generation = Vec::new();
     for kind in [ModelKind::Proposed, ModelKind::BaselineB] {
@@ -162,19 +178,20 @@ fn main() {
             let batch = batch_of(&model, batch_size);
             let mut adam = adam_for(&model);
             let fused = median_seconds(budget, || fused_step(&model, &batch, &mut adam));
-            let (plain_step, generate) = if fused_only {
-                (f64::NAN, f64::NAN)
+            let (plain_step, generate, plain_generate) = if fused_only {
+                (f64::NAN, f64::NAN, f64::NAN)
             } else {
                 let plain_vars: Vec<&Var> = plain.vars.iter().collect();
                 let mut plain_adam = Adam::new(&plain_vars, 1e-4).unwrap();
                 let plain_step = median_seconds(budget, || {
                     plain_adam.step(&plain_vars, &plain.loss(&model, &batch)).unwrap();
                 });
-                (plain_step, generate_seconds(&model, budget, batch_size, SAMPLES))
+                let plain_generate = median_seconds(budget, || plain.generate(&model, batch_size, SAMPLES));
+                (plain_step, generate_seconds(&model, budget, batch_size, SAMPLES), plain_generate)
             };
             let gflops = lstm_flops(&model.config, batch_size) / fused / 1e9;
             println!(
-                "| {kind:?} {}x{} | {batch_size} | {:.1} | {gflops:.1} ({:.0} %) | {:.0} | {:.1} x | {:.0} |",
+                "| {kind:?} {}x{} | {batch_size} | {:.1} | {gflops:.1} ({:.0} %) | {:.0} | {:.1} x | {:.0} ({:.0}) |",
                 model.config.layers,
                 model.config.hidden,
                 fused * 1e3,
@@ -182,6 +199,7 @@ fn main() {
                 plain_step * 1e3,
                 plain_step / fused,
                 generate * 1e3,
+                plain_generate * 1e3,
             );
         }
     }
