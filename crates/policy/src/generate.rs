@@ -5,7 +5,7 @@
 use candle_core::Tensor;
 use tvsyn_decoder::{StreamingDecoder, SynergyDecoder};
 
-use crate::lstm::LstmStep;
+use crate::fused::LstmStep;
 use crate::{invalid, Model, ModelKind, Result};
 
 /// B policies' recurrent state, decoders and position commands (model units).

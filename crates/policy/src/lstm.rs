@@ -5,8 +5,7 @@
 use candle_core::{DType, Device, Tensor, Var};
 use tvsyn_rng::Rng;
 
-use crate::fused::LstmSequence;
-pub use crate::fused::LstmStep;
+use crate::fused::{LstmSequence, LstmStep};
 
 use crate::Result;
 

@@ -429,7 +429,7 @@ fn the_generation_step_matches_the_plain_cell() {
         let inputs = model.config.input_size();
         let (x, h, c) = (random(&mut rng, b, inputs), random(&mut rng, b, hidden), random(&mut rng, b, hidden));
         let state = Tensor::stack(&[&h, &c], 0).unwrap();
-        let next = layer.step(&crate::lstm::LstmStep::new(), &layer.packed().unwrap(), &x, &state).unwrap();
+        let next = layer.step(&crate::fused::LstmStep::new(), &layer.packed().unwrap(), &x, &state).unwrap();
         let proj = x.matmul(layer.w_ih.as_tensor()).unwrap().broadcast_add(layer.b_ih.as_tensor()).unwrap();
         let (h2, c2) = layer.step_plain(&proj, &h, &c).unwrap();
         for (a, e) in [(next.get(0).unwrap(), h2), (next.get(1).unwrap(), c2)] {
