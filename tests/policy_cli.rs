@@ -67,6 +67,25 @@ fn train_resume_and_generate() {
 }
 
 #[test]
+fn the_thread_count_does_not_change_the_training() {
+    // 32 units: enough work per op (about 4 million multiply-adds) for two threads.
+    let dir = TempDir::new("policy-threads");
+    let train = |threads: &str| {
+        let out = dir.join(&format!("threads{threads}"));
+        let args = ["train", "--model", "baseline-a", "--demos", &corpus(), "--hidden", "32", "--epochs", "1"];
+        tvsyn(&[&args[..], &["--lr", "0.01", "--threads", threads, "--out", &out]].concat()).unwrap();
+        log_lines(&out).iter().map(|l| l.split(',').take(4).collect::<Vec<_>>().join(",")).collect::<Vec<_>>()
+    };
+    assert_eq!(train("1"), train("2"));
+    let e = format!(
+        "{:#}",
+        tvsyn(&["train", "--model", "baseline-a", "--demos", &corpus(), "--threads", "0", "--out", &dir.join("zero")])
+            .unwrap_err()
+    );
+    assert!(e.contains("--threads") || e.contains("zero"), "{e}");
+}
+
+#[test]
 fn bad_policy_input_is_refused() {
     let dir = TempDir::new("policy-bad");
     let e = tvsyn_error(&["train", "--model", "proposed", "--demos", &corpus(), "--out", &dir.join("x")]);

@@ -47,6 +47,23 @@ pub enum Profile {
     Paper,
 }
 
+/// How many threads the fused LSTM uses.
+#[derive(Args, Debug)]
+pub struct ThreadsArg {
+    /// Threads of the fused LSTM [default: TVSYN_THREADS, else every core]. The numbers do
+    /// not depend on it; more threads than free cores slow it down (the threads spin).
+    #[arg(long)]
+    pub threads: Option<std::num::NonZeroUsize>,
+}
+
+impl ThreadsArg {
+    pub fn apply(&self) {
+        if let Some(n) = self.threads {
+            tvsyn_policy::set_threads(n.get());
+        }
+    }
+}
+
 #[derive(Args, Debug)]
 pub struct TrainArgs {
     #[arg(long, value_enum)]
@@ -95,6 +112,8 @@ pub struct TrainArgs {
     /// Continue the run in --out (exactly: same losses as if never stopped).
     #[arg(long)]
     pub resume: bool,
+    #[command(flatten)]
+    pub threads: ThreadsArg,
 }
 
 /// The policy's view of demonstrations: positions and task signal.
@@ -120,6 +139,7 @@ fn write_log(path: &Path, history: &[EpochRecord]) -> Result<()> {
 }
 
 pub fn run_train(args: TrainArgs) -> Result<()> {
+    args.threads.apply();
     let corpus = args.demos.load()?;
     let learned: Vec<&Demonstration> = corpus.with_split(Split::Learned).collect();
     let unlearned: Vec<&Demonstration> = corpus.with_split(Split::Unlearned).collect();
@@ -258,6 +278,8 @@ pub struct GenerateArgs {
     /// Output folder: trajectories.mcap, csv/, generated.png/svg.
     #[arg(long)]
     pub out: PathBuf,
+    #[command(flatten)]
+    pub threads: ThreadsArg,
 }
 
 /// The paper's autoregressive evaluation input: the model writes each demonstration's
@@ -279,6 +301,7 @@ pub fn generate_from_every_start(model: &Model, corpus: &Corpus) -> Result<Corpu
 }
 
 pub fn run_generate(args: GenerateArgs) -> Result<()> {
+    args.threads.apply();
     let loaded = load_checkpoint(&args.checkpoint, DType::F32, &Device::Cpu)?;
     let corpus = args.demos.load()?;
     let steps = corpus.max_len() - 1;
