@@ -52,14 +52,17 @@ fn root() -> PathBuf {
 pub const DATASET: &str = "datasets/jqk-synthetic";
 
 fn main() -> Result<()> {
+    // `smoke` trains in process through candle, as `tvsyn` does (keep_freed_memory's doc).
+    tvsyn_policy::keep_freed_memory();
     match Xtask::parse().job {
         Job::GenDataset => gen_dataset(),
         Job::Bench => bench(),
         Job::Smoke { bless } => smoke(bless),
         Job::ReproducePaper { args } => {
-            // A release build: the robot stage runs 4 times slower in the dev profile's
-            // build (measured: 8.9 against 2.2 s for 27 trials; the kinematics' iterator
-            // code), the training as fast (see Cargo.toml's dev profile of tvsyn-policy).
+            // A release build: the dev profile's build gives the same numbers (measured: the
+            // quick profile's report.json equal but for the times) about 20 % slower (a
+            // training step of the proposed model at one thread: 31.6 against 25.4 ms; the
+            // quick profile 15.6 against 13.0 min).
             let status = std::process::Command::new(env!("CARGO"))
                 .args(["run", "--release", "--quiet", "-p", "tvsyn-cli", "--", "reproduce-paper"])
                 .args(&args)
