@@ -4,10 +4,10 @@
 //! The update runs in place, one pass over each of the moments and the parameter: as
 //! candle ops it was about ten temporary tensors per variable and step.
 
-use candle_core::{CpuStorage, InplaceOp2, InplaceOp3, Layout, Tensor, Var, WithDType};
+use candle_core::{CpuStorage, InplaceOp2, InplaceOp3, Layout, Tensor, Var};
 
 use crate::kernels::Real;
-use crate::Result;
+use crate::{contiguous, contiguous_mut, Result};
 
 pub struct Adam {
     pub lr: f64,
@@ -50,20 +50,6 @@ impl Adam {
         }
         Ok(())
     }
-}
-
-fn contiguous<'a, T: WithDType>(v: &'a [T], layout: &Layout) -> candle_core::Result<&'a [T]> {
-    let (start, end) = layout
-        .contiguous_offsets()
-        .ok_or_else(|| candle_core::Error::Msg("adam: tensors must be contiguous".into()))?;
-    Ok(&v[start..end])
-}
-
-fn contiguous_mut<'a, T: WithDType>(v: &'a mut [T], layout: &Layout) -> candle_core::Result<&'a mut [T]> {
-    let (start, end) = layout
-        .contiguous_offsets()
-        .ok_or_else(|| candle_core::Error::Msg("adam: tensors must be contiguous".into()))?;
-    Ok(&mut v[start..end])
 }
 
 /// A moment's running average: m = decay m + (1 - decay) g, or of g^2 with `square`.

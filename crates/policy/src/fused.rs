@@ -15,8 +15,9 @@
 
 use std::sync::Mutex;
 
-use candle_core::{CpuStorage, CustomOp3, Layout, Shape, Tensor, WithDType};
+use candle_core::{CpuStorage, CustomOp3, Layout, Shape, Tensor};
 
+use crate::contiguous;
 use crate::kernels::{dispatch, gemm_acc, pack, packed_index, sigmoid, tanh, Lhs, Real, Simd};
 use crate::team::{self, Member, Shared};
 
@@ -44,13 +45,6 @@ impl Dims {
         }
         Ok(Dims { t, b, i, h })
     }
-}
-
-fn slice<'a, T: WithDType>(v: &'a [T], layout: &Layout) -> candle_core::Result<&'a [T]> {
-    let (start, end) = layout
-        .contiguous_offsets()
-        .ok_or_else(|| candle_core::Error::Msg("fused lstm: inputs must be contiguous".into()))?;
-    Ok(&v[start..end])
 }
 
 /// The parameters' parts: W_ih, W_hh, and the two bias rows.
@@ -421,12 +415,12 @@ impl CustomOp3 for LstmSequence {
         let mut saved = self.saved.lock().expect("not poisoned");
         let out = match (s1, s2, s3) {
             (CpuStorage::F32(x), CpuStorage::F32(p), CpuStorage::F32(s)) => {
-                let (out, kept) = forward(slice(x, l1)?, slice(p, l2)?, slice(s, l3)?, d, members);
+                let (out, kept) = forward(contiguous(x, l1)?, contiguous(p, l2)?, contiguous(s, l3)?, d, members);
                 *saved = Some(SavedAny::F32(kept));
                 CpuStorage::F32(out)
             }
             (CpuStorage::F64(x), CpuStorage::F64(p), CpuStorage::F64(s)) => {
-                let (out, kept) = forward(slice(x, l1)?, slice(p, l2)?, slice(s, l3)?, d, members);
+                let (out, kept) = forward(contiguous(x, l1)?, contiguous(p, l2)?, contiguous(s, l3)?, d, members);
                 *saved = Some(SavedAny::F64(kept));
                 CpuStorage::F64(out)
             }
@@ -566,7 +560,7 @@ impl CustomOp3 for LstmStep {
         let mut cache = self.panels.lock().expect("not poisoned");
         macro_rules! run {
             ($variant:ident, $x:expr, $p:expr, $s:expr) => {{
-                let (x, p, s) = (slice($x, l1)?, slice($p, l2)?, slice($s, l3)?);
+                let (x, p, s) = (contiguous($x, l1)?, contiguous($p, l2)?, contiguous($s, l3)?);
                 if !matches!(&*cache, Some(PanelsAny::$variant(panels)) if panels.len() == members) {
                     *cache = Some(PanelsAny::$variant(team::run(members, |m| dispatch(PackMember { m, params: p, d }))));
                 }

@@ -10,6 +10,7 @@
 use candle_core::{CpuStorage, CustomOp1, Layout, Shape, Tensor};
 use tvsyn_synergy::Synergies;
 
+use crate::contiguous;
 use crate::kernels::Real;
 
 /// The op: (B, T, N) -> (B, T, M).
@@ -108,13 +109,6 @@ impl CausalIntegral {
         }
         dx
     }
-}
-
-fn contiguous<'a, T: candle_core::WithDType>(v: &'a [T], layout: &Layout) -> candle_core::Result<&'a [T]> {
-    let (start, end) = layout
-        .contiguous_offsets()
-        .ok_or_else(|| candle_core::Error::Msg("causal integral: the input must be contiguous".into()))?;
-    Ok(&v[start..end])
 }
 
 impl CustomOp1 for CausalIntegral {

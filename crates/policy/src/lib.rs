@@ -44,6 +44,29 @@ pub(crate) fn invalid(message: impl Into<String>) -> Error {
 
 pub type Result<T> = std::result::Result<T, Error>;
 
+/// The elements of a CPU storage that a contiguous `layout` covers: how the custom ops
+/// read their tensors (their callers make them contiguous).
+pub(crate) fn contiguous<'a, T: candle_core::WithDType>(
+    v: &'a [T],
+    layout: &candle_core::Layout,
+) -> candle_core::Result<&'a [T]> {
+    let (start, end) = layout
+        .contiguous_offsets()
+        .ok_or_else(|| candle_core::Error::Msg("tvsyn's custom ops take contiguous tensors".into()))?;
+    Ok(&v[start..end])
+}
+
+/// [`contiguous`] for the tensor an in-place op writes.
+pub(crate) fn contiguous_mut<'a, T: candle_core::WithDType>(
+    v: &'a mut [T],
+    layout: &candle_core::Layout,
+) -> candle_core::Result<&'a mut [T]> {
+    let (start, end) = layout
+        .contiguous_offsets()
+        .ok_or_else(|| candle_core::Error::Msg("tvsyn's custom ops take contiguous tensors".into()))?;
+    Ok(&mut v[start..end])
+}
+
 /// Keeps freed memory in the process instead of returning it to the system (glibc's
 /// mmap and trim thresholds raised to 256 MiB and 1 GiB). candle allocates every
 /// tensor afresh; with glibc's defaults each training step maps and unmaps megabytes,
