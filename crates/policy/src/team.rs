@@ -1,5 +1,7 @@
 //! A fork-join team for the fused LSTM: a few threads that run the same closure, each on
-//! its own share of the hidden units, meeting at a spin barrier once per time step.
+//! its own share of the hidden units, meeting at a spin barrier once per time step. The
+//! calling thread is one member; the others are helper threads it keeps for its
+//! lifetime, which spin briefly between ops and then sleep.
 //!
 //! Why not candle's or faer's thread pool: one training step has 2 x 190 sequential time
 //! steps of a few microseconds each; a pool's per-call dispatch (or a futex wake-up per
@@ -7,10 +9,14 @@
 //! output element is computed by one member with the same arithmetic as with one
 //! thread, so the numbers do not depend on the thread count.
 
+use std::any::Any;
+use std::cell::RefCell;
 use std::marker::PhantomData;
 use std::ops::Range;
+use std::panic::AssertUnwindSafe;
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
-use std::sync::OnceLock;
+use std::sync::{Arc, Mutex, OnceLock};
+use std::time::{Duration, Instant};
 
 /// 0: not set, use the default.
 static THREADS: AtomicUsize = AtomicUsize::new(0);
@@ -73,26 +79,152 @@ impl Member<'_> {
     }
 }
 
-/// Runs `f` on `count` members (the calling thread is member 0) and returns their
-/// results in member order.
+/// Runs `f` on `count` members (the calling thread is member 0, the others are this
+/// thread's [`Helpers`]) and returns their results in member order. `f` must not call
+/// `run` itself.
 pub(crate) fn run<R: Send>(count: usize, f: impl Fn(&Member) -> R + Sync) -> Vec<R> {
     let barrier = SpinBarrier::new(count);
+    let results: Vec<Mutex<Option<R>>> = (0..count).map(|_| Mutex::new(None)).collect();
     let member = |index: usize| {
         // If a member panics, the others would wait for it forever: poison the barrier.
         let guard = PoisonOnUnwind(&barrier);
         let out = f(&Member { index, count, barrier: &barrier });
         std::mem::forget(guard);
-        out
+        *results[index].lock().unwrap_or_else(|e| e.into_inner()) = Some(out);
     };
     if count == 1 {
-        return vec![member(0)];
+        member(0);
+    } else {
+        HELPERS.with(|helpers| helpers.borrow_mut().run(count - 1, &member));
     }
-    std::thread::scope(|scope| {
-        let others: Vec<_> = (1..count).map(|index| scope.spawn(move || member(index))).collect();
-        let mut out = vec![member(0)];
-        out.extend(others.into_iter().map(|h| h.join().unwrap_or_else(|e| std::panic::resume_unwind(e))));
-        out
-    })
+    results.into_iter().map(|r| r.into_inner().unwrap_or_else(|e| e.into_inner()).expect("every member ran")).collect()
+}
+
+/// A member's work as the helpers see it: run member `index`.
+type Job<'a> = &'a (dyn Fn(usize) + Sync);
+
+thread_local! {
+    /// Each thread that runs fused ops has its own helpers: two trainings on two threads
+    /// never share (or wait for) a team.
+    static HELPERS: RefCell<Helpers> = RefCell::new(Helpers::default());
+}
+
+/// How long an idle helper spins for the next op before it sleeps. The ops of a
+/// training step follow each other within a millisecond or two; a sleeping helper
+/// must be woken by the scheduler, which on a virtual machine took from 20 us to 4 ms
+/// (measured: a new thread's start, the cost this team had when it spawned its
+/// members for every op).
+const HELPER_SPIN: Duration = Duration::from_millis(3);
+
+/// The helper threads of one thread, started on first use and kept until it ends.
+#[derive(Default)]
+struct Helpers {
+    workers: Vec<Worker>,
+}
+
+struct Worker {
+    slot: Arc<Slot>,
+    thread: Option<std::thread::JoinHandle<()>>,
+}
+
+/// One helper's mailbox.
+#[derive(Default)]
+struct Slot {
+    /// The job of the last post and the member index to run.
+    job: Mutex<Option<(Job<'static>, usize)>>,
+    posted: AtomicUsize,
+    finished: AtomicUsize,
+    panic: Mutex<Option<Box<dyn Any + Send>>>,
+    shutdown: AtomicBool,
+}
+
+impl Helpers {
+    /// Runs members 1..=helpers of `job` on helpers and member 0 here; returns when all
+    /// have finished, re-raising the first panic.
+    fn run(&mut self, helpers: usize, job: Job) {
+        while self.workers.len() < helpers {
+            let slot = Arc::new(Slot::default());
+            let thread = std::thread::Builder::new()
+                .name("tvsyn-lstm-helper".to_string())
+                .spawn({
+                    let slot = slot.clone();
+                    move || helper_loop(&slot)
+                })
+                .expect("starting an LSTM helper thread");
+            self.workers.push(Worker { slot, thread: Some(thread) });
+        }
+        // SAFETY: the job is only called until every helper has marked it finished, and
+        // this function does not return (nor unwind) before that: the borrow outlives
+        // every use.
+        let job_static: Job<'static> = unsafe { std::mem::transmute::<Job, Job<'static>>(job) };
+        let workers = &self.workers[..helpers];
+        for (i, w) in workers.iter().enumerate() {
+            *w.slot.job.lock().unwrap_or_else(|e| e.into_inner()) = Some((job_static, i + 1));
+            w.slot.posted.fetch_add(1, Ordering::Release);
+            if let Some(t) = &w.thread {
+                t.thread().unpark();
+            }
+        }
+        let own = std::panic::catch_unwind(AssertUnwindSafe(|| job(0)));
+        let mut spins = 0u32;
+        for w in workers {
+            while w.slot.finished.load(Ordering::Acquire) != w.slot.posted.load(Ordering::Relaxed) {
+                spins += 1;
+                if spins < 20_000 {
+                    std::hint::spin_loop();
+                } else {
+                    std::thread::yield_now();
+                }
+            }
+        }
+        // Re-raise the panic that started it, not a member's "another one panicked".
+        let mut payloads: Vec<Box<dyn Any + Send>> = own.err().into_iter().collect();
+        payloads.extend(workers.iter().filter_map(|w| w.slot.panic.lock().unwrap_or_else(|e| e.into_inner()).take()));
+        if let Some(i) = payloads.iter().position(|p| !p.is::<Poisoned>()).or((!payloads.is_empty()).then_some(0)) {
+            std::panic::resume_unwind(payloads.swap_remove(i));
+        }
+    }
+}
+
+fn helper_loop(slot: &Slot) {
+    let mut seen = 0;
+    loop {
+        let idle = Instant::now();
+        let mut spins = 0u32;
+        while slot.posted.load(Ordering::Acquire) == seen {
+            if slot.shutdown.load(Ordering::Acquire) {
+                return;
+            }
+            spins = spins.wrapping_add(1);
+            if !spins.is_multiple_of(256) || idle.elapsed() < HELPER_SPIN {
+                std::hint::spin_loop();
+            } else {
+                // Woken by the next post (or the shutdown); a timeout guards nothing but
+                // costs nothing either.
+                std::thread::park_timeout(Duration::from_millis(100));
+            }
+        }
+        seen += 1;
+        let job = slot.job.lock().unwrap_or_else(|e| e.into_inner()).take();
+        if let Some((job, index)) = job {
+            if let Err(payload) = std::panic::catch_unwind(AssertUnwindSafe(|| job(index))) {
+                *slot.panic.lock().unwrap_or_else(|e| e.into_inner()) = Some(payload);
+            }
+        }
+        slot.finished.store(seen, Ordering::Release);
+    }
+}
+
+impl Drop for Helpers {
+    fn drop(&mut self) {
+        for w in &mut self.workers {
+            w.slot.shutdown.store(true, Ordering::Release);
+            if let Some(t) = w.thread.take() {
+                t.thread().unpark();
+                let _ = t.join();
+            }
+        }
+    }
 }
 
 struct SpinBarrier {
@@ -120,7 +252,7 @@ impl SpinBarrier {
         let mut spins = 0u32;
         while self.generation.load(Ordering::Acquire) == generation {
             if self.poisoned.load(Ordering::Relaxed) {
-                panic!("another member of the LSTM team panicked");
+                std::panic::panic_any(Poisoned);
             }
             // Spin for a while (the others are a few microseconds behind), then yield
             // in case the cores are oversubscribed.
@@ -135,6 +267,10 @@ impl SpinBarrier {
 }
 
 struct PoisonOnUnwind<'a>(&'a SpinBarrier);
+
+/// The panic of a member that found another member had panicked.
+#[derive(Debug)]
+struct Poisoned;
 
 impl Drop for PoisonOnUnwind<'_> {
     fn drop(&mut self) {
@@ -216,6 +352,32 @@ mod tests {
         });
         assert_eq!(sums.len(), count);
         assert!(sums.windows(2).all(|w| w[0] == w[1]));
+    }
+
+    #[test]
+    fn helpers_are_kept_between_runs_and_each_thread_has_its_own() {
+        let ids = || run(3, |_| std::thread::current().id());
+        let (first, second) = (ids(), ids());
+        assert_eq!(first, second, "the same helpers serve every run");
+        assert_eq!(first[0], std::thread::current().id(), "the caller is member 0");
+        assert!(first[1] != first[2] && first[1] != first[0]);
+        let elsewhere = std::thread::spawn(ids).join().unwrap();
+        assert!(elsewhere.iter().all(|id| !first.contains(id)), "another thread gets other helpers");
+    }
+
+    #[test]
+    fn a_panicking_helper_reaches_the_caller_and_the_team_still_works() {
+        let result = std::panic::catch_unwind(|| {
+            run(2, |m| {
+                if m.index == 1 {
+                    panic!("member 1 fails");
+                }
+                m.wait();
+            })
+        });
+        let message = result.unwrap_err();
+        assert_eq!(message.downcast_ref::<&str>(), Some(&"member 1 fails"));
+        assert_eq!(run(2, |m| m.index), vec![0, 1]);
     }
 
     #[test]
