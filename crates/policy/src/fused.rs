@@ -13,12 +13,13 @@
 //! Both ops take a layer's parameters packed as one (I + H + 2, 4H) tensor: the rows of
 //! W_ih (I x 4H), of W_hh (H x 4H), then b_ih and b_hh (see `LstmLayer::packed`).
 
+use std::ops::Range;
 use std::sync::Mutex;
 
 use candle_core::{CpuStorage, CustomOp3, Layout, Shape, Tensor};
 
 use crate::contiguous;
-use crate::kernels::{dispatch, gemm_acc, pack, packed_index, sigmoid, tanh, Lhs, Real, Simd};
+use crate::kernels::{dispatch, gemm_acc, pack_columns, pack_transposed, packed_index, sigmoid, tanh, Lhs, Real, Simd};
 use crate::team::{self, Member, Shared};
 
 /// The sizes of one call: steps, batch, input and hidden units.
@@ -54,31 +55,32 @@ fn split_params<T>(params: &[T], d: Dims) -> (&[T], &[T], &[T]) {
     (w_ih, w_hh, biases)
 }
 
-/// One member's parameters, packed for its products: per gate, its units' columns of
-/// W_ih and W_hh ([`pack`]ed), and the sum of both biases.
+/// One member's parameters, packed for its products: its units' columns of W_ih and of
+/// W_hh, gate after gate (i, f, g, o: the layout of a row of `gates`), and the sum of
+/// both biases.
 struct MemberPanels<T> {
     /// The column tile they are packed for (the instruction set's).
     tile: usize,
-    w_ih: Vec<Vec<T>>,
-    w_hh: Vec<Vec<T>>,
+    w_ih: Vec<T>,
+    w_hh: Vec<T>,
     /// b_ih + b_hh for (i, f, g, o) of the member's units.
     bias: Vec<T>,
+}
+
+/// The columns of a (., 4H) matrix that hold the gates of units `u0..u0 + hh`, gate after gate.
+fn gate_columns(d: Dims, u0: usize, hh: usize) -> [Range<usize>; 4] {
+    std::array::from_fn(|q| q * d.h + u0..q * d.h + u0 + hh)
 }
 
 #[inline(always)]
 fn member_panels<T: Real, const TILE: usize>(params: &[T], d: Dims, u0: usize, hh: usize) -> MemberPanels<T> {
     let (w_ih, w_hh, biases) = split_params(params, d);
-    let four_h = 4 * d.h;
-    let gate = |w: &[T], q: usize| pack::<T, TILE>(w.len() / four_h, hh, |k, u| w[k * four_h + q * d.h + u0 + u]);
-    let mut bias = Vec::with_capacity(4 * hh);
-    for q in 0..4 {
-        let col = q * d.h + u0;
-        bias.extend((col..col + hh).map(|j| biases[j] + biases[four_h + j]));
-    }
+    let (four_h, columns) = (4 * d.h, gate_columns(d, u0, hh));
+    let bias = columns.iter().flat_map(|c| c.clone()).map(|j| biases[j] + biases[four_h + j]).collect();
     MemberPanels {
         tile: TILE,
-        w_ih: (0..4).map(|q| gate(w_ih, q)).collect(),
-        w_hh: (0..4).map(|q| gate(w_hh, q)).collect(),
+        w_ih: pack_columns::<T, TILE>(w_ih, four_h, d.i, &columns),
+        w_hh: pack_columns::<T, TILE>(w_hh, four_h, d.h, &columns),
         bias,
     }
 }
@@ -92,18 +94,14 @@ fn project<T: Real, const TILE: usize>(x: &[T], panels: &MemberPanels<T>, d: Dim
     for _ in 0..rows {
         gates.extend_from_slice(&panels.bias);
     }
-    for (q, panel) in panels.w_ih.iter().enumerate() {
-        gemm_acc::<T, TILE>(&mut gates[q * hh..], width, Lhs::RowMajor(x, d.i), panel, rows, d.i, hh);
-    }
+    gemm_acc::<T, TILE>(&mut gates, width, Lhs::RowMajor(x, d.i), &panels.w_ih, rows, d.i, width);
     gates
 }
 
 /// Adds h (B x H) W_hh, restricted to the member's units, to `gates`.
 #[inline(always)]
 fn add_recurrent<T: Real, const TILE: usize>(gates: &mut [T], h: &[T], panels: &MemberPanels<T>, d: Dims, hh: usize) {
-    for (q, panel) in panels.w_hh.iter().enumerate() {
-        gemm_acc::<T, TILE>(&mut gates[q * hh..], 4 * hh, Lhs::RowMajor(h, d.h), panel, d.b, d.h, hh);
-    }
+    gemm_acc::<T, TILE>(gates, 4 * hh, Lhs::RowMajor(h, d.h), &panels.w_hh, d.b, d.h, 4 * hh);
 }
 
 /// One row of one step: pre-activations `gates` (i, f, g, o, each of the member's units)
@@ -294,10 +292,11 @@ impl<T: Real> Simd for BackwardMember<'_, T> {
         let (w_ih, w_hh, _) = split_params(&saved.params, d);
         // W_hh's rows of this member's units, transposed: dh[:, units] = dG W_hh[units, :]^T
         // becomes a plain product.
-        let w_t = pack::<T, TILE>(four_h, hh, |j, u| w_hh[(u0 + u) * four_h + j]);
-        // This member's gate gradients again, per gate and packed, for its weight
-        // gradients, and their sums over steps and rows, the bias gradients.
-        let mut own: Vec<Vec<T>> = (0..4).map(|_| vec![T::ZERO; hh.div_ceil(TILE) * TILE * tb]).collect();
+        let w_t = pack_transposed::<T, TILE>(w_hh, four_h, units.clone());
+        // This member's gate gradients again, packed (steps and rows by its 4 hh gate
+        // columns), for its weight gradients, and their sums over steps and rows, the bias
+        // gradients.
+        let mut own = vec![T::ZERO; width.div_ceil(TILE) * TILE * tb];
         let mut bias_sums = vec![T::ZERO; width];
         let mut d_row = vec![T::ZERO; width];
         let mut dh_next = vec![T::ZERO; d.b * hh];
@@ -320,15 +319,15 @@ impl<T: Real> Simd for BackwardMember<'_, T> {
                     *sum += g;
                 }
                 let step_row = t * d.b + r;
-                for (q, (own, gate)) in own.iter_mut().zip(d_row.chunks_exact(hh)).enumerate() {
+                for (q, gate) in d_row.chunks_exact(hh).enumerate() {
                     let start = step_row * four_h + q * d.h + u0;
                     // SAFETY: this member's columns of row (t, r): nobody else writes them,
                     // and they are read only after the barrier below.
                     unsafe { out.d_gates.part_mut(start..start + hh) }.copy_from_slice(gate);
-                    for (n, segment) in gate.chunks(TILE).enumerate() {
-                        let at = packed_index::<TILE>(tb, step_row, n * TILE);
-                        own[at..at + segment.len()].copy_from_slice(segment);
-                    }
+                }
+                for (n, segment) in d_row.chunks(TILE).enumerate() {
+                    let at = packed_index::<TILE>(tb, step_row, n * TILE);
+                    own[at..at + segment.len()].copy_from_slice(segment);
                 }
             }
             m.wait();
@@ -349,10 +348,8 @@ impl<T: Real> Simd for BackwardMember<'_, T> {
         // transposed.
         let mut dw = vec![T::ZERO; (d.i + d.h) * width];
         let (dw_ih, dw_hh) = dw.split_at_mut(d.i * width);
-        for (q, own) in own.iter().enumerate() {
-            gemm_acc::<T, TILE>(&mut dw_ih[q * hh..], width, Lhs::Transposed(&saved.x, d.i), own, d.i, tb, hh);
-            gemm_acc::<T, TILE>(&mut dw_hh[q * hh..], width, Lhs::Transposed(&saved.h, d.h), own, d.h, tb, hh);
-        }
+        gemm_acc::<T, TILE>(dw_ih, width, Lhs::Transposed(&saved.x, d.i), &own, d.i, tb, width);
+        gemm_acc::<T, TILE>(dw_hh, width, Lhs::Transposed(&saved.h, d.h), &own, d.h, tb, width);
         // The weights' rows, then both bias rows (b_ih and b_hh get the same gradient).
         for (k, row) in dw.chunks_exact(width).chain([&bias_sums[..], &bias_sums[..]]).enumerate() {
             for q in 0..4 {
@@ -366,7 +363,7 @@ impl<T: Real> Simd for BackwardMember<'_, T> {
         if let Some(dx) = &out.dx {
             // SAFETY: as said, nobody writes them any more.
             let d_gates = unsafe { out.d_gates.part(0..tb * four_h) };
-            let w_ih_t = pack::<T, TILE>(four_h, d.i, |j, k| w_ih[k * four_h + j]);
+            let w_ih_t = pack_transposed::<T, TILE>(w_ih, four_h, 0..d.i);
             let steps = m.share(tb);
             // SAFETY: this member's rows of dx.
             let part = unsafe { dx.part_mut(steps.start * d.i..steps.end * d.i) };

@@ -5,7 +5,7 @@
 //! each hot loop runs through [`dispatch`]: the same code compiled for AVX-512, for
 //! AVX2 + FMA and for the baseline, the best one picked at run time.
 
-use std::ops::{Add, AddAssign, Div, Mul, Neg, Sub, SubAssign};
+use std::ops::{Add, AddAssign, Div, Mul, Neg, Range, Sub, SubAssign};
 
 /// The two element types the fused LSTM runs in (f32 to train, f64 for gradient tests).
 pub trait Real:
@@ -109,19 +109,20 @@ pub enum Lhs<'a, T> {
     Transposed(&'a [T], usize),
 }
 
-/// Where element (k, j) of a packed matrix of `inner` rows lies.
+/// Where element (k, j) of a packed matrix of `inner` rows lies: column tiles of
+/// `TILE`, the last padded with zeros, each `inner` rows of `TILE` contiguous (one tile
+/// is one run of memory, which the hardware prefetches and the TLB covers: a column
+/// tile of a row-major 4H-wide matrix touches a new page every row; measured, packing
+/// took the recurrent product from 24 to 14 microseconds a step).
 #[inline(always)]
 pub fn packed_index<const TILE: usize>(inner: usize, k: usize, j: usize) -> usize {
     (j / TILE) * inner * TILE + k * TILE + j % TILE
 }
 
-/// Packs the (inner x cols) matrix whose element (k, j) is `at(k, j)` into column tiles
-/// of `TILE` (the last one padded with zeros), each `inner` rows of `TILE` contiguous:
-/// the right-hand operand of [`gemm_acc`]. One tile is then one run of memory, which
-/// the hardware prefetches and the TLB covers (a column tile of a row-major 4H-wide
-/// matrix touches a new page every row: measured, packing took the recurrent product
-/// from 24 to 14 microseconds a step).
-#[inline(always)]
+/// Packs the (inner x cols) matrix whose element (k, j) is `at(k, j)` (see
+/// [`packed_index`]) one element at a time: the reference of the packers below, which
+/// copy runs.
+#[cfg(test)]
 pub fn pack<T: Real, const TILE: usize>(inner: usize, cols: usize, at: impl Fn(usize, usize) -> T) -> Vec<T> {
     let mut out = vec![T::ZERO; cols.div_ceil(TILE) * TILE * inner];
     for k in 0..inner {
@@ -132,8 +133,45 @@ pub fn pack<T: Real, const TILE: usize>(inner: usize, cols: usize, at: impl Fn(u
     out
 }
 
+/// Packs (see [`packed_index`]) the columns `ranges` (one after the other) of the row-major matrix `src`
+/// of `inner` rows and leading dimension `ld`, copied run by run.
+#[inline(always)]
+pub fn pack_columns<T: Real, const TILE: usize>(src: &[T], ld: usize, inner: usize, ranges: &[Range<usize>]) -> Vec<T> {
+    let cols: usize = ranges.iter().map(|r| r.len()).sum();
+    let mut out = vec![T::ZERO; cols.div_ceil(TILE) * TILE * inner];
+    for k in 0..inner {
+        let mut j = 0;
+        for range in ranges {
+            let mut row = &src[k * ld + range.start..k * ld + range.end];
+            while !row.is_empty() {
+                // Up to the end of output column j's tile.
+                let run = row.len().min(TILE - j % TILE);
+                let at = packed_index::<TILE>(inner, k, j);
+                out[at..at + run].copy_from_slice(&row[..run]);
+                (row, j) = (&row[run..], j + run);
+            }
+        }
+    }
+    out
+}
+
+/// Packs (see [`packed_index`]) the transpose of rows `rows` of the row-major matrix `src` (leading
+/// dimension and row length `inner`): element (k, j) is `src[(rows.start + j) * inner + k]`.
+#[inline(always)]
+pub fn pack_transposed<T: Real, const TILE: usize>(src: &[T], inner: usize, rows: Range<usize>) -> Vec<T> {
+    let cols = rows.len();
+    let mut out = vec![T::ZERO; cols.div_ceil(TILE) * TILE * inner];
+    for (j, r) in rows.enumerate() {
+        let tile = &mut out[(j / TILE) * inner * TILE + j % TILE..];
+        for (k, &v) in src[r * inner..(r + 1) * inner].iter().enumerate() {
+            tile[k * TILE] = v;
+        }
+    }
+    out
+}
+
 /// `out` (rows x cols) += `a` (rows x inner) `w` (inner x cols), `out` row-major with
-/// leading dimension `ldo` (its slice starting at element (0, 0)), `w` [`pack`]ed.
+/// leading dimension `ldo` (its slice starting at element (0, 0)), `w` packed (see [`packed_index`]).
 /// Blocks of eight rows (four or fewer at the end, and for the batch of a recurrent
 /// step) times `TILE` columns accumulate in registers over the whole inner dimension;
 /// the column tiles are the outer loop, so one tile of `w` (inner x TILE) stays in
@@ -296,6 +334,26 @@ mod tests {
             let panel = pack::<T, TILE>(inner, cols, |k, j| self.w[k * self.ldw + j]);
             gemm_acc::<T, TILE>(self.out, self.ldo, self.a, &panel, rows, inner, cols);
         }
+    }
+
+    #[test]
+    fn packing_runs_and_transposes_equal_packing_element_by_element() {
+        // 9 rows x 70 columns, leading dimension 75: runs cross tile boundaries at every
+        // tile width, and the last tile is padded.
+        let (inner, ld) = (9, 75);
+        let src: Vec<f64> = (0..inner * ld).map(|i| i as f64).collect();
+        let ranges = [3..20, 30..31, 40..70];
+        let columns: Vec<usize> = ranges.iter().flat_map(|r| r.clone()).collect();
+        fn both<const TILE: usize>(src: &[f64], inner: usize, ld: usize, ranges: &[Range<usize>], columns: &[usize]) {
+            let expected = pack::<f64, TILE>(inner, columns.len(), |k, j| src[k * ld + columns[j]]);
+            assert_eq!(pack_columns::<f64, TILE>(src, ld, inner, ranges), expected, "columns, tile {TILE}");
+            // The transpose of rows 2..8 of src read as (rows of length ld).
+            let expected = pack::<f64, TILE>(ld, 6, |k, j| src[(2 + j) * ld + k]);
+            assert_eq!(pack_transposed::<f64, TILE>(src, ld, 2..8), expected, "transposed, tile {TILE}");
+        }
+        both::<8>(&src, inner, ld, &ranges, &columns);
+        both::<16>(&src, inner, ld, &ranges, &columns);
+        both::<32>(&src, inner, ld, &ranges, &columns);
     }
 
     #[test]
