@@ -76,7 +76,7 @@ impl<'a> Batch<'a> {
         }
         let head = x.matmul(model.w_out.as_tensor())?.broadcast_add(model.b_out.as_tensor())?;
         let head = match model.config.kind {
-            ModelKind::Proposed => crate::model::softplus(&(head + model.config.offset)?)?,
+            ModelKind::Proposed => crate::softplus::softplus(&(head + model.config.offset)?)?,
             _ => head,
         };
         let rows: Vec<Vec<f64>> = head.to_dtype(candle_core::DType::F64)?.to_vec2()?;

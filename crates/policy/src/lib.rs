@@ -16,12 +16,13 @@ mod integral;
 mod kernels;
 mod lstm;
 mod model;
+mod softplus;
 mod team;
 mod train;
 
 pub use adam::Adam;
 pub use checkpoint::{load_checkpoint, save_checkpoint, Checkpoint, Loaded, CHECKPOINT_FILE, CHECKPOINT_FORMAT};
-pub use data::{Batch, Sequence, TrainingSet};
+pub use data::{Batch, Padding, Sequence, TrainingSet};
 pub use generate::{rollout, Stepper};
 pub use model::{Forward, Model, ModelConfig, ModelKind};
 pub use team::{set_threads, threads};

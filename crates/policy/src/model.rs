@@ -8,6 +8,7 @@ use tvsyn_synergy::Synergies;
 
 use crate::integral::CausalIntegral;
 use crate::lstm::{uniform_var, LstmLayer};
+use crate::softplus::softplus;
 use crate::{invalid, Result};
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
@@ -240,9 +241,4 @@ impl Model {
         };
         Ok((mse + (activity * self.config.alpha)?)?)
     }
-}
-
-/// softplus(x) = relu(x) + log(1 + exp(-|x|)): stable for large |x| (candle has none).
-pub fn softplus(x: &Tensor) -> Result<Tensor> {
-    Ok((x.relu()? + (x.abs()?.neg()?.exp()? + 1.0)?.log()?)?)
 }
