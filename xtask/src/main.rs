@@ -34,6 +34,15 @@ enum Job {
         #[arg(trailing_var_arg = true, allow_hyphen_values = true)]
         args: Vec<String>,
     },
+    /// tvsyn's policies against an independent PyTorch model (tests/reference/policy_reference.py)
+    /// at the paper's sizes (hidden 256, 262 steps, batch 4): positions, loss, every
+    /// gradient, one Adam step and a rollout, f64 and f32. Needs python3 with torch,
+    /// numpy and safetensors (pip install torch numpy safetensors). --fixture rewrites the
+    /// small fixture that `cargo test` checks without PyTorch.
+    TorchReference {
+        #[arg(long)]
+        fixture: bool,
+    },
     /// CI's regression check: the smoke profile into target/smoke, its report.json compared
     /// with tests/expected/smoke-report.json (tolerances in docs/reproduce.md). --bless
     /// writes the new report there instead, when a change of the numbers is intended.
@@ -58,6 +67,7 @@ fn main() -> Result<()> {
         Job::GenDataset => gen_dataset(),
         Job::Bench => bench(),
         Job::Smoke { bless } => smoke(bless),
+        Job::TorchReference { fixture } => torch_reference(fixture),
         Job::ReproducePaper { args } => {
             // A release build: the dev profile's build gives the same numbers (measured: the
             // quick profile's report.json equal but for the times) about 20 % slower (a
@@ -103,6 +113,42 @@ fn bench() -> Result<()> {
         let status = command.status()?;
         anyhow::ensure!(status.success(), "cargo bench -p {package} --bench {bench} failed: {status}");
     }
+    Ok(())
+}
+
+/// The committed small fixture of the PyTorch reference, and the sizes it is written at.
+const TORCH_FIXTURE: &str = "tests/fixtures/torch-reference-small.safetensors";
+const TORCH_FIXTURE_SIZES: [&str; 10] =
+    ["--hidden", "12", "--steps", "24", "--batch", "2", "--rollout-steps", "24", "--k", "5"];
+
+fn torch_reference(fixture: bool) -> Result<()> {
+    std::env::set_current_dir(root())?;
+    let python = std::env::var("PYTHON").unwrap_or_else(|_| "python3".to_string());
+    let probe = std::process::Command::new(&python).args(["-c", "import torch, numpy, safetensors"]).status();
+    if !probe.is_ok_and(|s| s.success()) {
+        anyhow::bail!(
+            "{python} cannot import torch, numpy and safetensors: pip install torch numpy safetensors (or set PYTHON)"
+        );
+    }
+    let script = "tests/reference/policy_reference.py";
+    let run_python = |out: &str, extra: &[&str]| -> Result<()> {
+        let status = std::process::Command::new(&python).args([script, "--out", out]).args(extra).status()?;
+        anyhow::ensure!(status.success(), "{script} failed: {status}");
+        Ok(())
+    };
+    if fixture {
+        run_python(TORCH_FIXTURE, &TORCH_FIXTURE_SIZES)?;
+        return Ok(());
+    }
+    std::fs::create_dir_all("target/torch-reference")?;
+    let out = "target/torch-reference/paper-sizes.safetensors";
+    run_python(out, &[])?;
+    let status = std::process::Command::new(env!("CARGO"))
+        .args(["test", "--release", "--locked", "-p", "tvsyn-policy", "--test", "torch_reference", "--"])
+        .args(["--ignored", "--nocapture", "the_papers_sizes"])
+        .env("TVSYN_TORCH_REFERENCE", out)
+        .status()?;
+    anyhow::ensure!(status.success(), "tvsyn differs from the PyTorch reference (the table above)");
     Ok(())
 }
 
