@@ -13,8 +13,8 @@ use tvsyn_demos::files::{csv, mcap_corpus};
 use tvsyn_demos::similarity::TopTwoRule;
 use tvsyn_demos::{Corpus, Demonstration, Split};
 use tvsyn_policy::{
-    load_checkpoint, rollout, train, EpochRecord, Model, ModelConfig, ModelKind, Sequence, TrainConfig, TrainState,
-    TrainingSet, CHECKPOINT_FILE,
+    load_checkpoint, rollout, train, EpochRecord, Model, ModelConfig, ModelKind, Padding, Sequence, TrainConfig,
+    TrainState, TrainingSet, CHECKPOINT_FILE,
 };
 
 use crate::demos::DemosArg;
@@ -37,6 +37,23 @@ impl ModelArg {
             ModelArg::Proposed => ModelKind::Proposed,
             ModelArg::BaselineA => ModelKind::BaselineA,
             ModelArg::BaselineB => ModelKind::BaselineB,
+        }
+    }
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+pub enum PaddingArg {
+    /// Every batch to the longest training sequence (the paper).
+    Longest,
+    /// Each batch to its own longest, batches from length buckets.
+    Batch,
+}
+
+impl From<PaddingArg> for Padding {
+    fn from(arg: PaddingArg) -> Self {
+        match arg {
+            PaddingArg::Longest => Padding::Longest,
+            PaddingArg::Batch => Padding::Batch,
         }
     }
 }
@@ -98,6 +115,11 @@ pub struct TrainArgs {
     /// Leave the padding of short sequences out of the loss.
     #[arg(long)]
     pub mask_padding: bool,
+    /// How far each batch is padded: `longest` (the paper: to the longest training
+    /// sequence) or `batch` (to the batch's own longest, batches drawn from length buckets:
+    /// a step costs about the mean length).
+    #[arg(long, value_enum, default_value_t = PaddingArg::Longest)]
+    pub padding: PaddingArg,
     #[arg(long, default_value_t = 100)]
     pub checkpoint_every: usize,
     /// Let the learning rate fall to this along a half cosine over the run (constant when absent).
@@ -191,6 +213,7 @@ pub fn run_train(args: TrainArgs) -> Result<()> {
             lr: args.lr.unwrap_or(lr),
             seed: args.seed,
             mask_padding: args.mask_padding,
+            padding: args.padding.into(),
             checkpoint_every: args.checkpoint_every,
             validation_every: args.validation_every,
             lr_final: args.lr_final,

@@ -25,7 +25,8 @@ use tvsyn_demos::{Corpus, Demonstration, Pattern, Split};
 use tvsyn_eval::paper::PaperTables;
 use tvsyn_eval::{over_seeds, OverSeeds, SuccessRates};
 use tvsyn_policy::{
-    load_checkpoint, train, Model, ModelConfig, ModelKind, TrainConfig, TrainState, TrainingSet, CHECKPOINT_FILE,
+    load_checkpoint, train, Model, ModelConfig, ModelKind, Padding, TrainConfig, TrainState, TrainingSet,
+    CHECKPOINT_FILE,
 };
 
 use crate::demos::DemosArg;
@@ -73,6 +74,7 @@ impl Profile {
             lr,
             seed: 0,
             mask_padding: false,
+            padding: Padding::Longest,
             checkpoint_every: 100,
             validation_every,
             lr_final: None,

@@ -19,7 +19,7 @@ use candle_nn::rnn::{LSTMConfig, RNN};
 use candle_nn::{VarBuilder, VarMap};
 use faer::linalg::matmul::matmul;
 use faer::{Accum, Mat, Par};
-use tvsyn_policy::{rollout, Adam, Batch, Model, ModelConfig, ModelKind, Sequence, TrainingSet};
+use tvsyn_policy::{rollout, Adam, Batch, Model, ModelConfig, ModelKind, Padding, Sequence, TrainingSet};
 use tvsyn_synergy::Synergies;
 
 const SAMPLES: usize = 190;
@@ -128,7 +128,7 @@ fn new_model(kind: ModelKind) -> Model {
 
 fn batch_of(model: &Model, size: usize) -> Batch {
     let set = TrainingSet::new(&sequences(size), model.config.position_scale, None).unwrap();
-    set.batch(&(0..size).collect::<Vec<_>>(), DType::F32, &Device::Cpu).unwrap()
+    set.batch(&(0..size).collect::<Vec<_>>(), Padding::Longest, DType::F32, &Device::Cpu).unwrap()
 }
 
 /// Generation of `count` trajectories of `steps` steps, all in one batch.

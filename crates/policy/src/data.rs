@@ -1,10 +1,26 @@
-//! Training sequences: inputs o[t] = [p[t], z], targets p[t+1], padded to the longest
-//! sequence by repeating the last value (method.md section 4), with a mask of the
-//! real steps for those who want the padding out of the loss.
+//! Training sequences: inputs o[t] = [p[t], z], targets p[t+1], padded by repeating the
+//! last value (method.md section 4), with a mask of the real steps for those who want
+//! the padding out of the loss. A batch is padded to the longest training sequence (the
+//! paper's rule) or to its own longest ([`Padding`]).
 
 use candle_core::{DType, Device, Tensor};
+use serde::{Deserialize, Serialize};
 
 use crate::{invalid, Result};
+
+/// How far the sequences of a batch are padded.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Padding {
+    /// Every batch to the longest training sequence: the paper's (and its
+    /// implementation's) rule, and what the loss of `method.md` means.
+    #[default]
+    Longest,
+    /// Each batch to its own longest sequence, the batches drawn from buckets of
+    /// sequences of similar length: a step costs about the mean length instead of the
+    /// longest. The loss then sees less padding (the repeated last position).
+    Batch,
+}
 
 /// One demonstration as the policy sees it: positions (metres) and the task signal.
 #[derive(Clone, Debug, PartialEq)]
@@ -21,6 +37,9 @@ pub struct TrainingSet {
     targets: Vec<Vec<f64>>,
     anchors: Vec<Vec<f64>>,
     masks: Vec<Vec<f64>>,
+    /// Real steps of each sequence (its samples - 1).
+    lengths: Vec<usize>,
+    /// The padded length: the longest sequence's steps, or more when asked.
     pub steps: usize,
     pub input_size: usize,
     pub m: usize,
@@ -55,6 +74,7 @@ impl TrainingSet {
             targets: vec![],
             anchors: vec![],
             masks: vec![],
+            lengths: sequences.iter().map(|s| s.positions.len() - 1).collect(),
             steps,
             input_size: m + task,
             m,
@@ -87,18 +107,30 @@ impl TrainingSet {
         self.inputs.is_empty()
     }
 
-    /// The sequences `indices` as one batch.
-    pub fn batch(&self, indices: &[usize], dtype: DType, device: &Device) -> Result<Batch> {
+    /// Real steps of each sequence, in order.
+    pub fn lengths(&self) -> &[usize] {
+        &self.lengths
+    }
+
+    /// The sequences `indices` as one batch, padded as `padding` says.
+    pub fn batch(&self, indices: &[usize], padding: Padding, dtype: DType, device: &Device) -> Result<Batch> {
         let b = indices.len();
-        let gather = |v: &Vec<Vec<f64>>| indices.iter().flat_map(|&i| v[i].iter().copied()).collect::<Vec<f64>>();
+        let steps = match padding {
+            Padding::Longest => self.steps,
+            Padding::Batch => indices.iter().map(|&i| self.lengths[i]).max().unwrap_or(0),
+        };
+        // Every sequence is stored padded to `self.steps`: a shorter padding is its
+        // beginning. `gather(v, n)` takes the first n values of each.
+        let gather =
+            |v: &Vec<Vec<f64>>, n: usize| indices.iter().flat_map(|&i| v[i][..n].iter().copied()).collect::<Vec<f64>>();
         let tensor = |data: Vec<f64>, shape: &[usize]| -> Result<Tensor> {
             Ok(Tensor::from_vec(data, shape, device)?.to_dtype(dtype)?)
         };
         Ok(Batch {
-            inputs: tensor(gather(&self.inputs), &[b, self.steps, self.input_size])?,
-            targets: tensor(gather(&self.targets), &[b, self.steps, self.m])?,
-            anchors: tensor(gather(&self.anchors), &[b, self.m])?,
-            mask: tensor(gather(&self.masks), &[b, self.steps])?,
+            inputs: tensor(gather(&self.inputs, steps * self.input_size), &[b, steps, self.input_size])?,
+            targets: tensor(gather(&self.targets, steps * self.m), &[b, steps, self.m])?,
+            anchors: tensor(gather(&self.anchors, self.m), &[b, self.m])?,
+            mask: tensor(gather(&self.masks, steps), &[b, steps])?,
         })
     }
 }
@@ -119,5 +151,30 @@ mod tests {
         assert_eq!(set.masks[1], vec![1.0, 0.0]);
         assert_eq!(set.targets[0], vec![1.0, 0.0, 2.0, 1.0]);
         assert!(TrainingSet::new(&[], 1.0, None).is_err());
+    }
+
+    #[test]
+    fn a_batch_is_padded_to_the_longest_sequence_or_to_its_own() {
+        let line = |samples: usize| Sequence {
+            positions: (0..samples).map(|t| [t as f64, 0.0]).collect(),
+            task: vec![0.0, 0.0, 0.0],
+        };
+        let set = TrainingSet::new(&[line(6), line(3), line(4)], 1.0, None).unwrap();
+        assert_eq!((set.steps, set.lengths()), (5, &[5, 2, 3][..]));
+        let dims = |indices: &[usize], padding| {
+            let b = set.batch(indices, padding, DType::F64, &Device::Cpu).unwrap();
+            (b.inputs.dims().to_vec(), b.targets.dims().to_vec(), b.mask.dims().to_vec())
+        };
+        assert_eq!(dims(&[1, 2], Padding::Longest), (vec![2, 5, 5], vec![2, 5, 2], vec![2, 5]));
+        assert_eq!(dims(&[1, 2], Padding::Batch), (vec![2, 3, 5], vec![2, 3, 2], vec![2, 3]));
+        // The shorter padding is the beginning of the longer one.
+        let short = set.batch(&[1, 2], Padding::Batch, DType::F64, &Device::Cpu).unwrap();
+        let long = set.batch(&[1, 2], Padding::Longest, DType::F64, &Device::Cpu).unwrap();
+        let head = long.targets.narrow(1, 0, 3).unwrap().flatten_all().unwrap().to_vec1::<f64>().unwrap();
+        assert_eq!(short.targets.flatten_all().unwrap().to_vec1::<f64>().unwrap(), head);
+        // Sequence 1 (2 steps) padded to 3: its last target repeated, masked out.
+        assert_eq!(short.targets.get(0).unwrap().to_vec2::<f64>().unwrap(), vec![[1.0, 0.0], [2.0, 0.0], [2.0, 0.0]]);
+        assert_eq!(short.mask.to_vec2::<f64>().unwrap(), vec![vec![1.0, 1.0, 0.0], vec![1.0, 1.0, 1.0]]);
+        assert_eq!(short.anchors.to_vec2::<f64>().unwrap(), vec![vec![0.0, 0.0], vec![0.0, 0.0]]);
     }
 }

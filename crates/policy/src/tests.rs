@@ -58,7 +58,7 @@ fn every_gradient_matches_finite_differences() {
         for mask in [false, true] {
             let model = model(kind, layers, DType::F64);
             let set = TrainingSet::new(&seqs, model.config.position_scale, None).unwrap();
-            let batch = set.batch(&[0, 1], DType::F64, &Device::Cpu).unwrap();
+            let batch = set.batch(&[0, 1], Padding::Longest, DType::F64, &Device::Cpu).unwrap();
             let fwd = model.forward(&batch.inputs, &batch.anchors).unwrap();
             let grads = model.loss(&fwd, &batch.targets, mask.then_some(&batch.mask)).unwrap().backward().unwrap();
             for (name, var) in model.named_vars() {
@@ -124,6 +124,7 @@ fn train_run(kind: ModelKind, epochs: usize, dir: &std::path::Path, resume: bool
         lr: 1e-2,
         seed: 9,
         mask_padding: false,
+        padding: Padding::Longest,
         checkpoint_every: 1,
         validation_every: 1,
         lr_final: None,
@@ -191,6 +192,7 @@ fn training_does_not_depend_on_the_thread_count() {
         lr: 1e-2,
         seed: 1,
         mask_padding: false,
+        padding: Padding::Longest,
         checkpoint_every: 2,
         validation_every: 1,
         lr_final: None,
@@ -236,6 +238,7 @@ fn each_model_overfits_one_demonstration() {
             lr,
             seed: 1,
             mask_padding: false,
+            padding: Padding::Longest,
             checkpoint_every: 1000,
             validation_every: 1,
             lr_final: None,
@@ -307,6 +310,7 @@ fn bad_input_is_refused() {
         lr: 1e-3,
         seed: 0,
         mask_padding: false,
+        padding: Padding::Longest,
         checkpoint_every: 1,
         validation_every: 1,
         lr_final: None,
@@ -329,6 +333,7 @@ fn a_stop_request_ends_the_run_with_a_checkpoint_after_the_epoch() {
         lr: 1e-3,
         seed: 0,
         mask_padding: true,
+        padding: Padding::Longest,
         checkpoint_every: 1000,
         validation_every: 1,
         lr_final: None,
@@ -361,7 +366,7 @@ fn fused_lstm_matches_the_plain_one_in_outputs_and_every_gradient() {
             let syn = (kind == ModelKind::Proposed).then(synergies);
             let model = Model::new(ModelConfig { hidden, ..tiny(kind, layers) }, syn, 3, dtype, &Device::Cpu).unwrap();
             let set = TrainingSet::new(&seqs, model.config.position_scale, None).unwrap();
-            let batch = set.batch(&[0, 1, 2, 3, 4], dtype, &Device::Cpu).unwrap();
+            let batch = set.batch(&[0, 1, 2, 3, 4], Padding::Longest, dtype, &Device::Cpu).unwrap();
             let run = |plain: bool| {
                 let fwd = if plain {
                     model.forward_plain(&batch.inputs, &batch.anchors)
@@ -403,6 +408,7 @@ fn the_cosine_schedule_starts_at_lr_ends_at_lr_final_and_falls_monotonically() {
         lr: 1e-3,
         seed: 0,
         mask_padding: false,
+        padding: Padding::Longest,
         checkpoint_every: 1,
         validation_every: 1,
         lr_final: Some(1e-5),

@@ -8,7 +8,7 @@ use tvsyn_rng::Rng;
 
 use crate::adam::Adam;
 use crate::checkpoint::{save_checkpoint, Checkpoint};
-use crate::{invalid, Error, Model, Result, TrainingSet};
+use crate::{invalid, Error, Model, Padding, Result, TrainingSet};
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct TrainConfig {
@@ -18,6 +18,9 @@ pub struct TrainConfig {
     pub seed: u64,
     /// Leave the padding out of the loss (the paper does not).
     pub mask_padding: bool,
+    /// How far each batch is padded (the paper: to the longest training sequence).
+    #[serde(default)]
+    pub padding: Padding,
     /// Save a checkpoint every this many epochs (and at the end).
     pub checkpoint_every: usize,
     /// Compute the validation loss every this many epochs (and at the end).
@@ -63,19 +66,42 @@ pub struct TrainState {
     pub history: Vec<EpochRecord>,
 }
 
-/// The order of the sequences in `epoch`: a permutation drawn from (seed, epoch) alone,
-/// so that a resumed run shuffles as the uninterrupted one did.
-fn epoch_order(seed: u64, epoch: usize, count: usize) -> Vec<usize> {
-    let mut order: Vec<usize> = (0..count).collect();
-    Rng::new(seed).fork(epoch as u64).shuffle(&mut order);
-    order
+/// Sequences of similar length per bucket, in batches: with [`Padding::Batch`], a batch
+/// is drawn from one bucket of this many batches' worth of neighbouring lengths.
+/// Measured on the committed corpus (48 learned demonstrations of 144 to 262 steps,
+/// mean 195): one batch per bucket pads to 199 steps on average, two to 202, four to
+/// 208, no buckets to 221; two keep 70 ways to fill each batch.
+const BUCKET_BATCHES: usize = 2;
+
+/// The batches of `epoch`, drawn from (seed, epoch) alone, so that a resumed run
+/// shuffles as the uninterrupted one did. [`Padding::Longest`]: a permutation cut into
+/// batches. [`Padding::Batch`]: the permutation grouped by length bucket (its order kept
+/// within each), cut into batches, and the batches shuffled.
+fn epoch_batches(seed: u64, epoch: usize, lengths: &[usize], batch: usize, padding: Padding) -> Vec<Vec<usize>> {
+    let mut rng = Rng::new(seed).fork(epoch as u64);
+    let mut order: Vec<usize> = (0..lengths.len()).collect();
+    rng.shuffle(&mut order);
+    if padding == Padding::Batch {
+        let mut by_length: Vec<usize> = (0..lengths.len()).collect();
+        by_length.sort_by_key(|&i| (lengths[i], i));
+        let mut bucket = vec![0; lengths.len()];
+        for (rank, &i) in by_length.iter().enumerate() {
+            bucket[i] = rank / (BUCKET_BATCHES * batch);
+        }
+        order.sort_by_key(|&i| bucket[i]);
+    }
+    let mut batches: Vec<Vec<usize>> = order.chunks(batch).map(<[usize]>::to_vec).collect();
+    if padding == Padding::Batch {
+        rng.shuffle(&mut batches);
+    }
+    batches
 }
 
-fn mean_loss(model: &Model, set: &TrainingSet, batch: usize, mask: bool) -> Result<f64> {
+fn mean_loss(model: &Model, set: &TrainingSet, batch: usize, mask: bool, padding: Padding) -> Result<f64> {
     let mut total = 0.0;
     let indices: Vec<usize> = (0..set.len()).collect();
     for chunk in indices.chunks(batch) {
-        let b = set.batch(chunk, model.dtype, &model.device)?;
+        let b = set.batch(chunk, padding, model.dtype, &model.device)?;
         let fwd = model.forward(&b.inputs, &b.anchors)?;
         let loss = model.loss(&fwd, &b.targets, mask.then_some(&b.mask))?;
         total += loss.to_dtype(candle_core::DType::F64)?.to_scalar::<f64>()? * chunk.len() as f64;
@@ -121,10 +147,10 @@ pub fn train(
     };
     for epoch in state.epochs_done..config.epochs {
         adam.lr = config.lr_at(epoch);
-        let order = epoch_order(config.seed, epoch, train_set.len());
+        let batches = epoch_batches(config.seed, epoch, train_set.lengths(), config.batch, config.padding);
         let mut total = 0.0;
-        for chunk in order.chunks(config.batch) {
-            let b = train_set.batch(chunk, model.dtype, &model.device)?;
+        for chunk in &batches {
+            let b = train_set.batch(chunk, config.padding, model.dtype, &model.device)?;
             let fwd = model.forward(&b.inputs, &b.anchors)?;
             let loss = model.loss(&fwd, &b.targets, config.mask_padding.then_some(&b.mask))?;
             let value = loss.to_dtype(candle_core::DType::F64)?.to_scalar::<f64>()?;
@@ -142,7 +168,7 @@ pub fn train(
         let validate = epoch + 1 == config.epochs || (epoch + 1).is_multiple_of(config.validation_every.max(1));
         let validation_loss = match validation {
             // One batch of up to 64: forward only, so a large batch is cheap per sequence.
-            Some(v) if !v.is_empty() && validate => Some(mean_loss(model, v, 64, config.mask_padding)?),
+            Some(v) if !v.is_empty() && validate => Some(mean_loss(model, v, 64, config.mask_padding, config.padding)?),
             _ => None,
         };
         let record = EpochRecord {
@@ -164,4 +190,42 @@ pub fn train(
         }
     }
     Ok(state)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn longest_padding_cuts_one_seeded_permutation_into_batches() {
+        let lengths = [5, 9, 3, 7, 4, 8, 6];
+        let batches = epoch_batches(3, 2, &lengths, 3, Padding::Longest);
+        let mut order: Vec<usize> = (0..7).collect();
+        Rng::new(3).fork(2).shuffle(&mut order);
+        assert_eq!(batches, order.chunks(3).map(<[usize]>::to_vec).collect::<Vec<_>>());
+    }
+
+    #[test]
+    fn batch_padding_draws_each_batch_from_one_length_bucket() {
+        // 16 sequences, batches of 2: buckets of 4 sequences of neighbouring length.
+        let lengths: Vec<usize> = (0..16).map(|i| (i * 7) % 16 + 100).collect();
+        let rank = |i: usize| lengths[i] - 100;
+        let mut compositions = std::collections::BTreeSet::new();
+        for epoch in 0..20 {
+            let batches = epoch_batches(1, epoch, &lengths, 2, Padding::Batch);
+            assert_eq!(batches, epoch_batches(1, epoch, &lengths, 2, Padding::Batch), "seeded");
+            let mut seen: Vec<usize> = batches.iter().flatten().copied().collect();
+            seen.sort();
+            assert_eq!(seen, (0..16).collect::<Vec<_>>(), "every sequence once");
+            for b in &batches {
+                assert_eq!(b.len(), 2);
+                assert_eq!(rank(b[0]) / 4, rank(b[1]) / 4, "batch {b:?} spans two buckets");
+                let mut key = b.clone();
+                key.sort();
+                compositions.insert(key);
+            }
+        }
+        // Each bucket of 4 can be split into pairs 3 ways: 6 pairs per bucket, 24 in all.
+        assert!(compositions.len() > 16, "the shuffle varies the batches: {} seen", compositions.len());
+    }
 }
