@@ -13,14 +13,14 @@ use tvsyn_demos::stats::MeanSd;
 use tvsyn_demos::{Corpus, Demonstration, Split};
 use tvsyn_synergy::{
     encode, extract, r2, Encoding, ExtractionConfig, OnsetRange, R2Definition, Signals, Synergies, SynergyUpdate,
-    DEFAULT_AMPLITUDE_THRESHOLD, DEFAULT_GRADIENT_STEP,
+    DEFAULT_AMPLITUDE_THRESHOLD, DEFAULT_GRADIENT_STEP, DEFAULT_STEP_FRACTION,
 };
 
 use tvsyn_eval::{table3, Table3};
 
 use crate::demos::DemosArg;
 use crate::figures::{self, SweepFigure, SynergyFigure};
-use crate::synergy_files::{self, SynergyMetadata, FORMAT};
+use crate::synergy_files::{self, SynergyMetadata, SynergyUseJson, FORMAT};
 
 #[derive(Subcommand, Debug)]
 pub enum SynergyCommand {
@@ -64,12 +64,14 @@ pub enum SynergyCommand {
         out: PathBuf,
     },
     /// Compare the paper's algorithm with the project's options (synergy update,
-    /// amplitude refit) at the paper's three (N, K): R2 and time.
+    /// amplitude refit) at the paper's three (N, K) over seeds: R2, iterations, time, and
+    /// how many synergies each fit uses and leaves at their random start.
     Compare {
         #[command(flatten)]
         demos: DemosArg,
-        #[arg(long, default_value_t = 0)]
-        seed: u64,
+        /// Seeds 0..SEEDS of the initialisation.
+        #[arg(long, default_value_t = 5)]
+        seeds: u64,
         /// Write the table (markdown) here too.
         #[arg(long)]
         out: Option<PathBuf>,
@@ -94,6 +96,9 @@ pub enum SynergyCommand {
 pub enum UpdateArg {
     /// The paper's projected gradient step.
     Gradient,
+    /// The paper's projected gradient with a step per synergy (a fraction of the Newton
+    /// step along its own picks): no synergy stays at its random start.
+    ScaledGradient,
     /// Multiplicative update (step-free).
     Multiplicative,
     /// Least-squares synergies for the current picks, projected onto W >= 0.
@@ -153,6 +158,9 @@ pub struct AlgorithmOptions {
     /// implementation's 1e-3 on this corpus in centimetres).
     #[arg(long, default_value_t = DEFAULT_GRADIENT_STEP)]
     pub step: f64,
+    /// The scaled gradient's step as a fraction of the Newton step of each synergy.
+    #[arg(long, default_value_t = DEFAULT_STEP_FRACTION)]
+    pub fraction: f64,
     /// Amplitude threshold relative to the data's rms (the default equals the
     /// implementation's 1e-3 on this corpus in centimetres).
     #[arg(long, default_value_t = DEFAULT_AMPLITUDE_THRESHOLD)]
@@ -188,6 +196,7 @@ impl ExtractOptions {
             },
             update: match a.update {
                 UpdateArg::Gradient => SynergyUpdate::Gradient { step: a.step },
+                UpdateArg::ScaledGradient => SynergyUpdate::ScaledGradient { fraction: a.fraction },
                 UpdateArg::Multiplicative => SynergyUpdate::Multiplicative,
                 UpdateArg::LeastSquares => SynergyUpdate::LeastSquares,
             },
@@ -218,6 +227,7 @@ pub struct Fit {
 fn algorithm_name(config: &ExtractionConfig) -> String {
     let update = match config.update {
         SynergyUpdate::Gradient { .. } => "gradient",
+        SynergyUpdate::ScaledGradient { .. } => "scaled-gradient",
         SynergyUpdate::Multiplicative => "multiplicative",
         SynergyUpdate::LeastSquares => "least-squares",
     };
@@ -277,8 +287,34 @@ pub fn fit(corpus: &Corpus, source: &str, options: &ExtractOptions, show_progres
         seconds,
         r2_grand_mean_history: extraction.history.iter().map(|r| r.r2_grand_mean).collect(),
         r2_paper_history: extraction.history.iter().map(|r| r.r2_paper).collect(),
+        usage: tvsyn_synergy::usage(&extraction.encodings, options.n)
+            .iter()
+            .enumerate()
+            .map(|(i, u)| SynergyUseJson {
+                events: u.events,
+                share: u.share,
+                cosine_to_start: extraction.synergies.cosine(&extraction.start, i),
+            })
+            .collect(),
     };
     Ok(Fit { synergies: extraction.synergies, metadata, signals, encodings, table3 })
+}
+
+/// One line per synergy: how often the fit uses it and whether it left its start.
+pub fn usage_text(usage: &[SynergyUseJson]) -> String {
+    usage
+        .iter()
+        .enumerate()
+        .map(|(i, u)| {
+            format!(
+                "synergy {}: {} activations, {:.1} % of the reconstruction energy, cosine to its random start {:.3}\n",
+                i + 1,
+                u.events,
+                100.0 * u.share,
+                u.cosine_to_start
+            )
+        })
+        .collect()
 }
 
 pub fn table3_text(t: &Table3) -> String {
@@ -322,6 +358,7 @@ pub fn run(command: SynergyCommand) -> Result<()> {
                 m.r2_paper_history.last().copied().unwrap_or(f64::NAN),
             );
             print!("{}", table3_text(&fit.table3));
+            print!("{}", usage_text(&fit.metadata.usage));
             synergy_files::write_synergies(&out, &fit.synergies, &fit.metadata)?;
             let all: Vec<&Demonstration> = corpus.demos().iter().collect();
             let activity = synergy_files::activity_path(&out);
@@ -347,7 +384,7 @@ pub fn run(command: SynergyCommand) -> Result<()> {
             Ok(())
         }
         SynergyCommand::Sweep { demos, n, k, seeds, algorithm, out } => sweep(&demos, &n, &k, seeds, &algorithm, &out),
-        SynergyCommand::Compare { demos, seed, out } => compare(&demos, seed, out.as_deref()),
+        SynergyCommand::Compare { demos, seeds, out } => compare(&demos, seeds, out.as_deref()),
         SynergyCommand::Plot { synergies, demos, patterns, out } => {
             let (syn, meta) = synergy_files::read_synergies(&synergies)?;
             let corpus = demos.load()?;
@@ -465,41 +502,126 @@ fn sweep(
     Ok(())
 }
 
-fn compare(demos: &DemosArg, seed: u64, out: Option<&Path>) -> Result<()> {
+/// A synergy counts as used when it carries at least this share of the reconstruction
+/// energy, and as still random when its cosine to its initialisation is above
+/// `STILL_RANDOM`: the paper's gradient left dead synergies at 0.1-1.4 % and 0.98-0.99,
+/// every used one was below 0.8 (docs/synergies.md).
+pub const USED_SHARE: f64 = 0.01;
+pub const STILL_RANDOM: f64 = 0.95;
+
+/// How many of a fit's synergies are used and how many still random.
+pub fn used_and_random(usage: &[SynergyUseJson]) -> (usize, usize) {
+    (
+        usage.iter().filter(|u| u.share >= USED_SHARE).count(),
+        usage.iter().filter(|u| u.cosine_to_start > STILL_RANDOM).count(),
+    )
+}
+
+/// One algorithm at one (N, K) over seeds.
+#[derive(Clone, Debug, Serialize)]
+struct CompareRow {
+    n: usize,
+    k: usize,
+    algorithm: String,
+    seeds: Vec<u64>,
+    iterations: Vec<usize>,
+    r2_fit: Vec<f64>,
+    table3_learned: Vec<f64>,
+    table3_unlearned: Vec<f64>,
+    used: Vec<usize>,
+    still_random: Vec<usize>,
+    seconds: Vec<f64>,
+}
+
+fn compare(demos: &DemosArg, seeds: u64, out: Option<&Path>) -> Result<()> {
     let corpus = demos.load()?;
     let source = demos.path.display().to_string();
-    let mut table = String::from(
-        "| N, K | algorithm | iterations | seconds | R2 fit (grand mean) | Table 3 learned (eq. 17) | Table 3 unlearned (eq. 17) |\n\
-         | --- | --- | ---: | ---: | ---: | --- | --- |\n",
+    let algorithms = [
+        (UpdateArg::Gradient, false),
+        (UpdateArg::ScaledGradient, false),
+        (UpdateArg::Gradient, true),
+        (UpdateArg::Multiplicative, false),
+        (UpdateArg::Multiplicative, true),
+        (UpdateArg::LeastSquares, false),
+        (UpdateArg::LeastSquares, true),
+    ];
+    let bar = ProgressBar::new(3 * algorithms.len() as u64 * seeds);
+    bar.set_style(
+        ProgressStyle::with_template("compare [{bar:30}] {pos}/{len} {msg} [{elapsed}<{eta}]").expect("valid template"),
     );
+    let mut rows = Vec::new();
     for (n, k) in [(4, 25), (6, 10), (3, 80)] {
-        for update in [UpdateArg::Gradient, UpdateArg::Multiplicative, UpdateArg::LeastSquares] {
-            for refit in [false, true] {
+        for (update, refit) in algorithms {
+            let mut row = CompareRow {
+                n,
+                k,
+                algorithm: String::new(),
+                seeds: (0..seeds).collect(),
+                iterations: vec![],
+                r2_fit: vec![],
+                table3_learned: vec![],
+                table3_unlearned: vec![],
+                used: vec![],
+                still_random: vec![],
+                seconds: vec![],
+            };
+            for seed in 0..seeds {
                 let mut options = default_options(n, k, seed);
                 options.algorithm.update = update;
                 options.algorithm.refit = refit;
                 let fit = fit(&corpus, &source, &options, false)?;
                 let m = &fit.metadata;
-                let row = format!(
-                    "| {n}, {k} | {}{} | {} | {:.3} | {:.4} | {:.3} +- {:.3} | {:.3} +- {:.3} |\n",
-                    m.algorithm,
-                    if update == UpdateArg::Gradient && !refit { " (paper)" } else { "" },
-                    m.iterations,
-                    m.seconds,
-                    m.r2_grand_mean_history.last().copied().unwrap_or(f64::NAN),
-                    fit.table3.learned_paper.mean,
-                    fit.table3.learned_paper.sd,
-                    fit.table3.unlearned_paper.mean,
-                    fit.table3.unlearned_paper.sd
-                );
-                print!("{row}");
-                table += &row;
+                bar.set_message(format!("N={n} K={k} {} seed {seed}", m.algorithm));
+                row.algorithm = m.algorithm.clone();
+                row.iterations.push(m.iterations);
+                row.r2_fit.push(m.r2_grand_mean_history.last().copied().unwrap_or(f64::NAN));
+                row.table3_learned.push(fit.table3.learned_paper.mean);
+                row.table3_unlearned.push(fit.table3.unlearned_paper.mean);
+                let (used, random) = used_and_random(&m.usage);
+                row.used.push(used);
+                row.still_random.push(random);
+                row.seconds.push(m.seconds);
+                bar.inc(1);
             }
+            rows.push(row);
         }
     }
+    bar.finish_and_clear();
+    let stat = |v: &[f64]| {
+        let m = MeanSd::of_population(v);
+        format!("{:.3} +- {:.3}", m.mean, m.sd)
+    };
+    let list = |v: &[usize]| v.iter().map(usize::to_string).collect::<Vec<_>>().join(" ");
+    let mut table = format!(
+        "Seeds {}; mean +- sd over seeds; Table 3 is the mean over patterns (eq. 17); used: synergies with at least \
+         {:.0} % of the reconstruction energy, per seed; still random: cosine to the initialisation above {STILL_RANDOM}\n\n\
+         | N, K | algorithm | iterations | seconds | R2 fit (grand mean) | Table 3 learned | Table 3 unlearned | used | still random |\n\
+         | --- | --- | --- | ---: | --- | --- | --- | --- | --- |\n",
+        list(&(0..seeds as usize).collect::<Vec<_>>()),
+        100.0 * USED_SHARE
+    );
+    for r in &rows {
+        table += &format!(
+            "| {}, {} | {}{} | {} | {:.2} | {} | {} | {} | {} | {} |\n",
+            r.n,
+            r.k,
+            r.algorithm,
+            if r.algorithm == "gradient" { " (paper)" } else { "" },
+            list(&r.iterations),
+            r.seconds.iter().sum::<f64>() / r.seconds.len() as f64,
+            stat(&r.r2_fit),
+            stat(&r.table3_learned),
+            stat(&r.table3_unlearned),
+            list(&r.used),
+            list(&r.still_random),
+        );
+    }
+    print!("{table}");
     if let Some(out) = out {
         tvsyn_demos::files::atomic::write_bytes(out, table.as_bytes())?;
-        println!("wrote {}", out.display());
+        let json = out.with_extension("json");
+        tvsyn_demos::files::atomic::write_bytes(&json, serde_json::to_string_pretty(&rows)?.as_bytes())?;
+        println!("wrote {} and {}", out.display(), json.display());
     }
     Ok(())
 }

@@ -44,6 +44,19 @@ pub struct SynergyMetadata {
     /// R2 of the fit after each iteration, both definitions.
     pub r2_grand_mean_history: Vec<f64>,
     pub r2_paper_history: Vec<f64>,
+    /// How much the fit uses each synergy, on the fitted demonstrations.
+    #[serde(default)]
+    pub usage: Vec<SynergyUseJson>,
+}
+
+/// One synergy's use in the fit.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct SynergyUseJson {
+    pub events: usize,
+    /// Share of the reconstruction energy (sum of squared amplitudes).
+    pub share: f64,
+    /// Cosine similarity to its random initialisation: near 1, it never left it.
+    pub cosine_to_start: f64,
 }
 
 pub fn write_synergies(path: &Path, synergies: &Synergies, metadata: &SynergyMetadata) -> Result<()> {

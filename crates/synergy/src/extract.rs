@@ -41,6 +41,12 @@ pub enum SynergyUpdate {
     /// `step` is relative: eta = step / rms^2 of the signals, which makes the step
     /// scale-free (dL/dW grows with the square of the data).
     Gradient { step: f64 },
+    /// The same projected gradient with a step per synergy: `fraction` of the Newton
+    /// step along each synergy's own picks (eta_k = fraction / (2 sum of its squared
+    /// amplitudes)), then unit norm. Every synergy then moves at the same pace however
+    /// rarely or weakly it is picked; with one step for all, a weakly picked synergy
+    /// stays at its random start. Unit-free without a constant.
+    ScaledGradient { fraction: f64 },
     /// Multiplicative (non-negative, step-free): W <- W * (sum c X) / (sum c X^), then unit norm.
     Multiplicative,
     /// The exact least-squares synergies for the current picks (one Cholesky solve of
@@ -77,6 +83,11 @@ pub struct ExtractionConfig {
 /// non-negative signal has rms 0.0913 cm: 1e-3 / 0.0913 and 1e-3 * 0.0913^2.
 pub const DEFAULT_AMPLITUDE_THRESHOLD: f64 = 0.011;
 pub const DEFAULT_GRADIENT_STEP: f64 = 8.3e-6;
+
+/// The scaled gradient's fraction of the Newton step. Measured on the canonical corpus
+/// (3 seeds of each of the paper's three (N, K)): 0.1, 0.3 and 0.5 all left every
+/// synergy used; 0.5 converged in the fewest iterations (23-93) at the same R2.
+pub const DEFAULT_STEP_FRACTION: f64 = 0.5;
 
 impl ExtractionConfig {
     pub fn new(n: usize, k: usize) -> Self {
@@ -140,6 +151,8 @@ pub struct IterationRecord {
 #[derive(Clone, Debug, PartialEq)]
 pub struct Extraction {
     pub synergies: Synergies,
+    /// The initialisation the fit started from.
+    pub start: Synergies,
     /// The encodings of the fitted signals under the final synergies.
     pub encodings: Vec<Encoding>,
     pub history: Vec<IterationRecord>,
@@ -252,7 +265,8 @@ pub fn extract(
         return Err(invalid("every signal is all zeros: nothing to extract"));
     }
     let threshold = config.amplitude_threshold * scale;
-    let mut synergies = Synergies::random(config.n, config.k, signals.channels(), config.seed)?;
+    let start = Synergies::random(config.n, config.k, signals.channels(), config.seed)?;
+    let mut synergies = start.clone();
     let mut states: Vec<SignalState> = (0..signals.len())
         .map(|_| SignalState { workspace: Workspace::default(), events: Vec::with_capacity(config.max_events) })
         .collect();
@@ -288,6 +302,9 @@ pub fn extract(
             .collect();
         match config.update {
             SynergyUpdate::Gradient { step } => update::gradient_step(&mut synergies, &picks, step / (scale * scale)),
+            SynergyUpdate::ScaledGradient { fraction } => {
+                update::scaled_gradient_step(&mut synergies, &picks, fraction)
+            }
             SynergyUpdate::Multiplicative => update::multiplicative(&mut synergies, &picks, scale),
             SynergyUpdate::LeastSquares => update::least_squares(&mut synergies, &picks),
         }
@@ -298,7 +315,7 @@ pub fn extract(
         .enumerate()
         .map(|(m, s)| Encoding { samples: signals.samples(m), events: s.events.clone() })
         .collect();
-    Ok(Extraction { synergies, encodings, history, converged, threshold })
+    Ok(Extraction { synergies, start, encodings, history, converged, threshold })
 }
 
 /// Encodes `signals` with `synergies` held fixed (matching pursuit only, plus the refit
@@ -448,9 +465,12 @@ mod tests {
 
     #[test]
     fn scaling_the_data_by_100_changes_nothing() {
-        for update in
-            [SynergyUpdate::Gradient { step: 1e-3 }, SynergyUpdate::Multiplicative, SynergyUpdate::LeastSquares]
-        {
+        for update in [
+            SynergyUpdate::Gradient { step: 1e-3 },
+            SynergyUpdate::ScaledGradient { fraction: 0.5 },
+            SynergyUpdate::Multiplicative,
+            SynergyUpdate::LeastSquares,
+        ] {
             let config = ExtractionConfig { update, max_iterations: 60, ..ExtractionConfig::new(3, 8) };
             let a = extract(&corpus_like_signals(4, 1e-3), &config, |_| {}).unwrap();
             let b = extract(&corpus_like_signals(4, 1e-1), &config, |_| {}).unwrap();

@@ -16,7 +16,7 @@ mod update;
 
 pub use extract::{
     encode, extract, r2, Extraction, ExtractionConfig, IterationRecord, OnsetRange, R2Definition, SynergyUpdate,
-    DEFAULT_AMPLITUDE_THRESHOLD, DEFAULT_GRADIENT_STEP,
+    DEFAULT_AMPLITUDE_THRESHOLD, DEFAULT_GRADIENT_STEP, DEFAULT_STEP_FRACTION,
 };
 pub use matching_pursuit::MatchingPursuit;
 
@@ -172,6 +172,19 @@ impl Synergies {
         &mut self.data
     }
 
+    /// Cosine similarity of synergy `i` here and synergy `i` of `other` (same shape):
+    /// 1 when it has not changed direction.
+    pub fn cosine(&self, other: &Synergies, i: usize) -> f64 {
+        let (a, b) = (self.get(i), other.get(i));
+        let dot = |x: &[f64], y: &[f64]| x.iter().zip(y).map(|(p, q)| p * q).sum::<f64>();
+        let norms = (dot(a, a) * dot(b, b)).sqrt();
+        if norms > 0.0 {
+            dot(a, b) / norms
+        } else {
+            0.0
+        }
+    }
+
     /// Scales every synergy to unit Frobenius norm. A synergy that became all zeros is
     /// left as it is (matching pursuit never picks it).
     pub fn normalise(&mut self) {
@@ -191,6 +204,28 @@ pub struct Event {
     pub synergy: usize,
     pub onset: usize,
     pub amplitude: f64,
+}
+
+/// How much one synergy is used by a set of encodings.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct SynergyUse {
+    /// Activations of the synergy over every signal.
+    pub events: usize,
+    /// Its share of the reconstruction energy, the sum of c^2 over its activations
+    /// (each synergy has unit norm) over the same sum for all synergies.
+    pub share: f64,
+}
+
+/// The use of each of `n` synergies in `encodings`.
+pub fn usage(encodings: &[Encoding], n: usize) -> Vec<SynergyUse> {
+    let mut events = vec![0usize; n];
+    let mut energy = vec![0.0; n];
+    for e in encodings.iter().flat_map(|enc| &enc.events) {
+        events[e.synergy] += 1;
+        energy[e.synergy] += e.amplitude * e.amplitude;
+    }
+    let total: f64 = energy.iter().sum();
+    (0..n).map(|i| SynergyUse { events: events[i], share: if total > 0.0 { energy[i] / total } else { 0.0 } }).collect()
 }
 
 /// The activations found in one signal.

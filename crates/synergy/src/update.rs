@@ -35,6 +35,32 @@ pub(crate) fn gradient_step(synergies: &mut Synergies, picks: &[Picks], eta: f64
     }
 }
 
+/// The paper's projected gradient step with a step of its own for each synergy:
+/// `fraction` of the Newton step of W_k's own picks, eta_k = fraction / (2 sum c^2)
+/// over the picks of synergy k (the curvature of the loss along W_k, overlaps between
+/// picks left out). With one step for all, a synergy that matching pursuit picks only
+/// at small amplitudes gets a gradient as small as its amplitudes and stays where it
+/// started (measured: 3 of 5 seeds of N = 4, K = 25 kept one synergy at a cosine of
+/// 0.98 with its random start). Unit-free: the curvature grows with the data as the
+/// gradient does.
+pub(crate) fn scaled_gradient_step(synergies: &mut Synergies, picks: &[Picks], fraction: f64) {
+    let size = synergies.k() * synergies.channels();
+    let mut curvature = vec![0.0; synergies.n()];
+    for (_, _, events) in picks {
+        for e in *events {
+            curvature[e.synergy] += 2.0 * e.amplitude * e.amplitude;
+        }
+    }
+    let grad = gradient(synergies, picks);
+    for ((w, g), &c) in synergies.as_mut_slice().chunks_exact_mut(size).zip(grad.chunks_exact(size)).zip(&curvature) {
+        if c > 0.0 {
+            for (w, g) in w.iter_mut().zip(g) {
+                *w = (*w - fraction / c * g).max(0.0);
+            }
+        }
+    }
+}
+
 /// The multiplicative update of convolutive non-negative factorisation:
 /// W <- W * (sum c X[window]) / (sum c X^[window]); X^ = X - E.
 pub(crate) fn multiplicative(synergies: &mut Synergies, picks: &[Picks], scale: f64) {
