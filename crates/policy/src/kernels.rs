@@ -3,7 +3,8 @@
 //!
 //! The workspace builds for baseline x86-64, where the compiler may use SSE2 only, so
 //! each hot loop runs through [`dispatch`]: the same code compiled for AVX-512, for
-//! AVX2 + FMA and for the baseline, the best one picked at run time.
+//! AVX2 + FMA and for the baseline, the fastest on this CPU measured once at run time
+//! ([`simd`]).
 
 use std::ops::{Add, AddAssign, Div, Mul, Neg, Range, Sub, SubAssign};
 
@@ -287,9 +288,136 @@ pub(crate) trait Simd {
     fn run<const TILE: usize>(self) -> Self::Output;
 }
 
-/// Runs `job` compiled for AVX-512, for AVX2 + FMA or for baseline x86-64, whichever is
-/// the best this CPU has.
+/// The instruction sets the hot loops are compiled for.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Isa {
+    /// AVX-512F (with AVX2 and FMA): column tiles of 32 f32.
+    Avx512,
+    /// AVX2 and FMA: tiles of 16.
+    Avx2,
+    /// Baseline x86-64 (SSE2), or any other architecture: tiles of 8.
+    Baseline,
+}
+
+impl Isa {
+    /// Those this CPU has, best first.
+    pub fn available() -> Vec<Isa> {
+        let mut out = Vec::new();
+        #[cfg(target_arch = "x86_64")]
+        {
+            let (avx2, fma) = (std::arch::is_x86_feature_detected!("avx2"), std::arch::is_x86_feature_detected!("fma"));
+            if std::arch::is_x86_feature_detected!("avx512f") && avx2 && fma {
+                out.push(Isa::Avx512);
+            }
+            if avx2 && fma {
+                out.push(Isa::Avx2);
+            }
+        }
+        out.push(Isa::Baseline);
+        out
+    }
+
+    fn name(self) -> &'static str {
+        match self {
+            Isa::Avx512 => "avx512",
+            Isa::Avx2 => "avx2",
+            Isa::Baseline => "baseline",
+        }
+    }
+}
+
+/// Which instruction set the fused ops use, and why.
+#[derive(Clone, Debug, serde::Serialize)]
+pub struct SimdChoice {
+    pub isa: Isa,
+    /// Microseconds of the calibration product per instruction set tried (empty when
+    /// TVSYN_SIMD chose, or when only one is available).
+    pub calibration_us: Vec<(Isa, f64)>,
+}
+
+/// The instruction set of [`dispatch`], chosen once per process: `TVSYN_SIMD` (avx512,
+/// avx2 or baseline) when set and available, else the cheapest of those this CPU has on
+/// the two kinds of product a training step is made of, timed here (a few ms): a
+/// recurrent step's (4 x 256 by 256 x 512, bound by the cache's bandwidth: it counts
+/// twice, as the forward and backward passes each have one per time step) and a
+/// projection's (64 rows, bound by the multiply-adds). A narrower set must be 5 %
+/// cheaper to be chosen: one calibration product is noisy on a shared machine (measured:
+/// 10.2 against 11.1 us in one run, 12.4 against 11.2 in the next). The widest is not
+/// always the fastest (some CPUs slow down or split 512-bit work), and every path
+/// computes the same bits, so the choice changes speed, never a number.
+pub fn simd() -> &'static SimdChoice {
+    static CHOICE: std::sync::OnceLock<SimdChoice> = std::sync::OnceLock::new();
+    CHOICE.get_or_init(|| {
+        let available = Isa::available();
+        if let Ok(wanted) = std::env::var("TVSYN_SIMD") {
+            if let Some(&isa) = available.iter().find(|i| i.name() == wanted) {
+                return SimdChoice { isa, calibration_us: Vec::new() };
+            }
+            eprintln!(
+                "TVSYN_SIMD={wanted}: not one of this CPU's {:?}; choosing by measurement",
+                available.iter().map(|i| i.name()).collect::<Vec<_>>()
+            );
+        }
+        let vector: Vec<Isa> = available.into_iter().filter(|&i| i != Isa::Baseline).collect();
+        match vector.as_slice() {
+            [] => SimdChoice { isa: Isa::Baseline, calibration_us: Vec::new() },
+            [one] => SimdChoice { isa: *one, calibration_us: Vec::new() },
+            several => {
+                // Widest first; a later one replaces the choice only when 5 % cheaper.
+                let calibration_us: Vec<(Isa, f64)> = several.iter().map(|&isa| (isa, calibrate(isa))).collect();
+                let mut best = calibration_us[0];
+                for &c in &calibration_us[1..] {
+                    if c.1 < 0.95 * best.1 {
+                        best = c;
+                    }
+                }
+                SimdChoice { isa: best.0, calibration_us }
+            }
+        }
+    })
+}
+
+/// The calibration's cost of `isa` in microseconds: twice the recurrent step's product
+/// plus the projection's scaled to the same multiply-adds, each the best of 7 runs.
+fn calibrate(isa: Isa) -> f64 {
+    struct Product<'a> {
+        a: &'a [f32],
+        w: &'a [f32],
+        out: &'a mut [f32],
+        rows: usize,
+    }
+    impl Simd for Product<'_> {
+        type Output = f64;
+        #[inline(always)]
+        fn run<const TILE: usize>(self) -> f64 {
+            let (inner, cols) = (256, 512);
+            let panel = pack_columns::<f32, TILE>(self.w, cols, inner, &[0..cols]);
+            let mut best = f64::INFINITY;
+            for _ in 0..7 {
+                let started = std::time::Instant::now();
+                gemm_acc::<f32, TILE>(self.out, cols, Lhs::RowMajor(self.a, inner), &panel, self.rows, inner, cols);
+                best = best.min(started.elapsed().as_secs_f64());
+            }
+            std::hint::black_box(&self.out);
+            best * 1e6
+        }
+    }
+    let a: Vec<f32> = (0..64 * 256).map(|i| (i as f32 * 0.37).sin()).collect();
+    let w: Vec<f32> = (0..256 * 512).map(|i| (i as f32 * 0.11).cos()).collect();
+    let mut out = vec![0.0f32; 64 * 512];
+    let mut time = |rows| dispatch_with(isa, Product { a: &a, w: &w, out: &mut out, rows });
+    2.0 * time(4) + time(64) / 16.0
+}
+
+/// Runs `job` with the instruction set of [`simd`].
 pub(crate) fn dispatch<S: Simd>(job: S) -> S::Output {
+    dispatch_with(simd().isa, job)
+}
+
+/// Runs `job` compiled for `isa`, which must be one of [`Isa::available`].
+pub(crate) fn dispatch_with<S: Simd>(isa: Isa, job: S) -> S::Output {
+    assert!(Isa::available().contains(&isa), "this CPU has no {isa:?}");
     #[cfg(target_arch = "x86_64")]
     {
         #[target_feature(enable = "avx512f,avx2,fma")]
@@ -300,13 +428,12 @@ pub(crate) fn dispatch<S: Simd>(job: S) -> S::Output {
         unsafe fn avx2<S: Simd>(job: S) -> S::Output {
             job.run::<16>()
         }
-        if std::arch::is_x86_feature_detected!("avx512f") {
-            // SAFETY: the CPU has the features the function is compiled for.
-            return unsafe { avx512(job) };
-        }
-        if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
+        match isa {
+            // SAFETY: the CPU has the features the function is compiled for (asserted).
+            Isa::Avx512 => return unsafe { avx512(job) },
             // SAFETY: as above.
-            return unsafe { avx2(job) };
+            Isa::Avx2 => return unsafe { avx2(job) },
+            Isa::Baseline => {}
         }
     }
     job.run::<8>()
@@ -397,17 +524,23 @@ mod tests {
                 .collect();
             let w: Vec<f64> = (0..inner * ldw).map(|i| (i as f64 * 0.11).cos()).collect();
             let start: Vec<f64> = (0..rows * ldo).map(|i| i as f64).collect();
-            let mut out = start.clone();
             let lhs = if transposed { Lhs::Transposed(&a_t, ld_t) } else { Lhs::RowMajor(&a, lda) };
-            dispatch(Gemm { out: &mut out, ldo, a: lhs, w: &w, ldw, shape: (rows, inner, cols) });
-            for r in 0..rows {
-                for j in 0..ldo {
-                    let expected = start[r * ldo + j]
-                        + if j < cols { (0..inner).map(|k| a[r * lda + k] * w[k * ldw + j]).sum::<f64>() } else { 0.0 };
-                    assert!(
-                        (out[r * ldo + j] - expected).abs() < 1e-12,
-                        "rows {rows} transposed {transposed}: ({r}, {j})"
-                    );
+            for isa in Isa::available() {
+                let mut out = start.clone();
+                dispatch_with(isa, Gemm { out: &mut out, ldo, a: lhs, w: &w, ldw, shape: (rows, inner, cols) });
+                for r in 0..rows {
+                    for j in 0..ldo {
+                        let expected = start[r * ldo + j]
+                            + if j < cols {
+                                (0..inner).map(|k| a[r * lda + k] * w[k * ldw + j]).sum::<f64>()
+                            } else {
+                                0.0
+                            };
+                        assert!(
+                            (out[r * ldo + j] - expected).abs() < 1e-12,
+                            "{isa:?}, rows {rows} transposed {transposed}: ({r}, {j})"
+                        );
+                    }
                 }
             }
         }
@@ -435,5 +568,18 @@ mod tests {
             });
         }
         assert_eq!(whole, parts);
+        // And every instruction set gives the same bits as the one chosen.
+        for isa in Isa::available() {
+            let mut other = vec![0.5f32; rows * cols];
+            dispatch_with(isa, Gemm { out: &mut other, ldo: cols, a: a_rows, w: &w, ldw: cols, shape });
+            assert_eq!(whole, other, "{isa:?}");
+        }
+    }
+
+    #[test]
+    fn the_choice_is_one_this_cpu_has() {
+        let choice = simd();
+        assert!(Isa::available().contains(&choice.isa));
+        assert!(choice.calibration_us.iter().all(|(isa, us)| Isa::available().contains(isa) && *us > 0.0));
     }
 }

@@ -24,6 +24,7 @@ pub use adam::Adam;
 pub use checkpoint::{load_checkpoint, save_checkpoint, Checkpoint, Loaded, CHECKPOINT_FILE, CHECKPOINT_FORMAT};
 pub use data::{Batch, Padding, Sequence, TrainingSet};
 pub use generate::{rollout, Stepper};
+pub use kernels::{simd, Isa, SimdChoice};
 pub use model::{Forward, Model, ModelConfig, ModelKind};
 pub use team::{set_threads, threads};
 pub use train::{train, EpochRecord, TrainConfig, TrainState};
