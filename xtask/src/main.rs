@@ -102,16 +102,61 @@ fn gen_dataset() -> Result<()> {
 }
 
 fn bench() -> Result<()> {
+    std::env::set_current_dir(root())?;
+    std::fs::create_dir_all("target/bench")?;
+    let ours_json = root().join("target/bench/training_step.json");
     for (package, bench, candle_threads) in
         [("tvsyn-policy", "training_step", Some("1")), ("tvsyn-synergy", "extraction", None)]
     {
         let mut command = std::process::Command::new(env!("CARGO"));
-        command.args(["bench", "-p", package, "--bench", bench]).current_dir(root());
+        command.args(["bench", "--locked", "-p", package, "--bench", bench]).env("TVSYN_BENCH_JSON", &ours_json);
         if let Some(threads) = candle_threads {
             command.env("CANDLE_NUM_THREADS", threads).env("RAYON_NUM_THREADS", threads);
         }
         let status = command.status()?;
         anyhow::ensure!(status.success(), "cargo bench -p {package} --bench {bench} failed: {status}");
+        if package == "tvsyn-policy" {
+            against_pytorch(&ours_json)?;
+        }
+    }
+    Ok(())
+}
+
+/// The same training steps in PyTorch (tests/reference/policy_bench.py), right after
+/// ours on the same machine and threads, when python3 has torch; else says how to get it.
+fn against_pytorch(ours_json: &Path) -> Result<()> {
+    let python = std::env::var("PYTHON").unwrap_or_else(|_| "python3".to_string());
+    let ours: serde_json::Value = serde_json::from_slice(&std::fs::read(ours_json)?)?;
+    let threads = ours["threads"].as_u64().unwrap_or(1).to_string();
+    let output = std::process::Command::new(&python)
+        .args(["tests/reference/policy_bench.py", "--threads", &threads])
+        .stderr(std::process::Stdio::inherit())
+        .output();
+    let output = match output {
+        Ok(o) if o.status.success() => o,
+        _ => {
+            println!("\nPyTorch: not compared ({python} with torch, numpy and safetensors runs it: pip install torch numpy safetensors)");
+            return Ok(());
+        }
+    };
+    let torch: serde_json::Value = serde_json::from_slice(&output.stdout).context("policy_bench.py's output")?;
+    println!(
+        "\nagainst PyTorch {} in the same run ({} threads each, {}):\n\n| model | batch | tvsyn step ms | PyTorch step ms | tvsyn speed-up |\n|---|---|---|---|---|",
+        torch["torch"].as_str().unwrap_or("?"),
+        threads,
+        ours["cpu"].as_str().unwrap_or("?")
+    );
+    for theirs in torch["steps"].as_array().into_iter().flatten() {
+        let same = |o: &&serde_json::Value| o["model"] == theirs["model"] && o["batch"] == theirs["batch"];
+        if let Some(o) = ours["steps"].as_array().into_iter().flatten().find(same) {
+            let (a, b) = (o["ms"].as_f64().unwrap_or(f64::NAN), theirs["ms"].as_f64().unwrap_or(f64::NAN));
+            println!(
+                "| {} | {} | {a:.1} | {b:.1} | {:.2} x |",
+                theirs["model"].as_str().unwrap_or("?"),
+                theirs["batch"],
+                b / a
+            );
+        }
     }
     Ok(())
 }

@@ -11,6 +11,9 @@
 //! Each figure is the median of repeated runs after a warm-up. Threads: the fused ops
 //! use `tvsyn_policy::threads()` (TVSYN_THREADS, else every core); candle's own ops
 //! whatever CANDLE_NUM_THREADS / RAYON_NUM_THREADS say (the xtask sets 1: docs/policy.md).
+//! It prints the CPU it ran on and the instruction set the fused ops chose first; with
+//! TVSYN_BENCH_JSON set it also writes the fused step times there (for the xtask's
+//! comparison with PyTorch).
 
 use std::time::{Duration, Instant};
 
@@ -140,8 +143,29 @@ fn generate_seconds(model: &Model, budget: Duration, count: usize, steps: usize)
     })
 }
 
+/// The CPU's model name and its L2 cache per core, as Linux reports them.
+fn cpu() -> String {
+    let info = std::fs::read_to_string("/proc/cpuinfo").unwrap_or_default();
+    let model = info
+        .lines()
+        .find_map(|l| l.strip_prefix("model name").and_then(|r| r.split(':').nth(1)))
+        .map_or("unknown CPU".to_string(), |m| m.trim().to_string());
+    let l2 = std::fs::read_to_string("/sys/devices/system/cpu/cpu0/cache/index2/size").unwrap_or_default();
+    format!("{model}, {} cores, L2 {} per core", std::thread::available_parallelism().map_or(1, |n| n.get()), l2.trim())
+}
+
 fn main() {
     tvsyn_policy::keep_freed_memory();
+    let simd = tvsyn_policy::simd();
+    let calibration: Vec<String> = simd.calibration_us.iter().map(|(isa, us)| format!("{isa:?} {us:.1} us")).collect();
+    println!(
+        "CPU: {}\nfused ops: {:?} (instruction sets on this CPU: {:?}; calibration product: {})",
+        cpu(),
+        simd.isa,
+        tvsyn_policy::Isa::available(),
+        if calibration.is_empty() { "not run".to_string() } else { calibration.join(", ") }
+    );
+    let mut fused_times = Vec::new();
     let args: Vec<String> = std::env::args().skip(1).collect();
     let fused_only = args.iter().any(|a| a == "--fused-only");
     let generate_only = args.iter().any(|a| a == "--generate-only");
@@ -190,6 +214,7 @@ fn main() {
                 (plain_step, generate_seconds(&model, budget, batch_size, SAMPLES), plain_generate)
             };
             let gflops = lstm_flops(&model.config, batch_size) / fused / 1e9;
+            fused_times.push(serde_json::json!({"model": format!("{kind:?}"), "batch": batch_size, "ms": fused * 1e3}));
             println!(
                 "| {kind:?} {}x{} | {batch_size} | {:.1} | {gflops:.1} ({:.0} %) | {:.0} | {:.1} x | {:.0} ({:.0}) |",
                 model.config.layers,
@@ -205,6 +230,10 @@ fn main() {
     }
     for (kind, seconds) in generation {
         println!("\ngeneration of 81 trajectories x 280 steps, {kind:?}: {seconds:.2} s");
+    }
+    if let Some(path) = std::env::var_os("TVSYN_BENCH_JSON") {
+        let json = serde_json::json!({"cpu": cpu(), "isa": simd.isa, "threads": threads, "steps": fused_times});
+        std::fs::write(&path, json.to_string()).expect("writing TVSYN_BENCH_JSON");
     }
     if !fused_only && !generate_only && wanted(ModelKind::Proposed, 4) {
         side_by_side(budget);
