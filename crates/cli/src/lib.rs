@@ -85,3 +85,16 @@ where
         Command::Serve(a) => serve::run(a),
     }
 }
+
+/// The CPU's model name as Linux reports it ("unknown CPU" elsewhere): reports and
+/// benchmarks name the machine their figures come from.
+pub fn cpu_model() -> String {
+    std::fs::read_to_string("/proc/cpuinfo")
+        .ok()
+        .and_then(|info| {
+            info.lines().find_map(|l| {
+                l.strip_prefix("model name").and_then(|r| r.split(':').nth(1)).map(str::trim).map(String::from)
+            })
+        })
+        .unwrap_or_else(|| "unknown CPU".to_string())
+}

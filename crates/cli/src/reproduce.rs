@@ -33,7 +33,7 @@ use crate::demos::DemosArg;
 use crate::figures::{self, CorpusFigure, SynergyFigure};
 use crate::policy::{generate_from_every_start, sequences};
 use crate::robot::{self, RobotConfig, RobotResult};
-use crate::synergy::{default_options, fit};
+use crate::synergy::{default_options, fit, used_and_random};
 use crate::synergy_files::{read_synergies, write_synergies};
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum, Serialize, Deserialize)]
@@ -92,10 +92,13 @@ impl Profile {
         config
     }
 
+    /// Seeds per model: a claim about learning rests on three at least (one seed of the
+    /// quick profile moves by 20-40 points with the rounding of another CPU).
     fn default_seeds(self) -> usize {
         match self {
             Profile::Smoke => 2,
-            Profile::Quick | Profile::Paper => 1,
+            Profile::Quick => 3,
+            Profile::Paper => 1,
         }
     }
 }
@@ -246,6 +249,9 @@ pub struct Table4Entry {
 #[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct Report {
     pub profile: String,
+    /// The CPU the run was made on (its model name as Linux reports it).
+    #[serde(default)]
+    pub cpu: String,
     pub demos: DemosJson,
     pub table3: BTreeMap<String, Table3Json>,
     pub table4: Table4Json,
@@ -271,6 +277,14 @@ pub struct Table3Json {
     pub unlearned: MeanSdJson,
     pub iterations: usize,
     pub seconds: f64,
+    /// The synergy update, and how many synergies the fit uses (at least 1 % of the
+    /// reconstruction energy) and leaves at their random start.
+    #[serde(default)]
+    pub algorithm: String,
+    #[serde(default)]
+    pub used: usize,
+    #[serde(default)]
+    pub still_random: usize,
 }
 
 #[derive(Clone, Debug, Serialize, Deserialize)]
@@ -391,8 +405,7 @@ pub fn run(args: ReproduceArgs) -> Result<()> {
     for (n, k) in SYNERGY_SETS {
         let key = synergy_key(n, k);
         let options = default_options(n, k, 0);
-        let config = options.config();
-        let hash = Hash::new().bytes(demos_hash.as_bytes()).json(&(n, k, format!("{config:?}"))).hex();
+        let hash = Hash::new().bytes(demos_hash.as_bytes()).json(&options).hex();
         let dir = out.join("synergies");
         let file = dir.join(format!("{key}.safetensors"));
         let stage = dir.join(format!("{key}.stage.json"));
@@ -406,11 +419,15 @@ pub fn run(args: ReproduceArgs) -> Result<()> {
                 let fitted = fit(&corpus, &source, &options, true)?;
                 write_synergies(&file, &fitted.synergies, &fitted.metadata)?;
                 let t = &fitted.table3;
+                let (used, still_random) = used_and_random(&fitted.metadata.usage);
                 let entry = Table3Json {
                     learned: MeanSdJson { mean: t.learned_paper.mean, sd: t.learned_paper.sd },
                     unlearned: MeanSdJson { mean: t.unlearned_paper.mean, sd: t.unlearned_paper.sd },
                     iterations: fitted.metadata.iterations,
                     seconds: fitted.metadata.seconds,
+                    algorithm: fitted.metadata.algorithm.clone(),
+                    used,
+                    still_random,
                 };
                 let record =
                     StageRecord { hash: hash.clone(), seconds: started.elapsed().as_secs_f64(), result: entry };
@@ -424,9 +441,10 @@ pub fn run(args: ReproduceArgs) -> Result<()> {
                     },
                     &out.join("figures").join(format!("fig8-synergies-{key}.png")),
                 )?;
+                let r = &record.result;
                 println!(
-                    "synergies {key}: R2 learned {:.3}, unlearned {:.3} ({} iterations, {:.1} s)",
-                    record.result.learned.mean, record.result.unlearned.mean, record.result.iterations, record.seconds
+                    "synergies {key} ({}): R2 learned {:.3}, unlearned {:.3} ({} iterations, {:.1} s); {} of {n} synergies used, {} still random",
+                    r.algorithm, r.learned.mean, r.unlearned.mean, r.iterations, record.seconds, r.used, r.still_random
                 );
                 record
             }
@@ -557,6 +575,7 @@ pub fn run(args: ReproduceArgs) -> Result<()> {
     seconds.insert("wall_this_invocation".to_string(), wall.elapsed().as_secs_f64());
     let report = Report {
         profile: profile.name().to_string(),
+        cpu: crate::cpu_model(),
         demos: DemosJson { source: source.clone(), count: corpus.len() },
         table3,
         table4: Table4Json { autoregressive, robot },
@@ -742,13 +761,22 @@ fn fmt_paper(v: Option<f64>) -> String {
     v.map_or("-".to_string(), |v| format!("{v:.1}"))
 }
 
+/// A rate over seeds: "mean +- sd (seed 0, seed 1, ...)", or the one value.
+fn over_seeds_text(e: &OverSeeds, rate: fn(&SuccessRates) -> f64, mean: f64, sd: f64) -> String {
+    if e.seeds <= 1 {
+        return format!("{mean:.1}");
+    }
+    let each: Vec<String> = e.per_seed.iter().map(|r| format!("{:.1}", rate(r))).collect();
+    format!("{mean:.1} +- {sd:.1} ({})", each.join(", "))
+}
+
 /// Tables 3 and 4, ours beside the paper's.
 fn tables_markdown(report: &Report) -> String {
     let paper = PaperTables::get();
     let mut s = String::new();
     s += "### Table 3: R2 of the reconstruction (eq. 17), mean +- sd over patterns\n\n";
-    s += "| N, K | learned (ours) | learned (paper) | unlearned (ours) | unlearned (paper) | iterations | seconds |\n";
-    s += "|---|---|---|---|---|---|---|\n";
+    s += "| N, K | learned (ours) | learned (paper) | unlearned (ours) | unlearned (paper) | update | iterations | synergies used | seconds |\n";
+    s += "|---|---|---|---|---|---|---|---|---|\n";
     for (n, k) in SYNERGY_SETS {
         let key = synergy_key(n, k);
         let (ours, theirs) = (&report.table3[&key], paper.table3_r2.get(&key));
@@ -759,58 +787,57 @@ fn tables_markdown(report: &Report) -> String {
             })
         };
         s += &format!(
-            "| {n}, {k} | {:.3} +- {:.3} | {} | {:.3} +- {:.3} | {} | {} | {:.1} |\n",
+            "| {n}, {k} | {:.3} +- {:.3} | {} | {:.3} +- {:.3} | {} | {} | {} | {} of {n} | {:.1} |\n",
             ours.learned.mean,
             ours.learned.sd,
             p(|t| (t.learned.0, t.learned.1)),
             ours.unlearned.mean,
             ours.unlearned.sd,
             p(|t| (t.unlearned.0, t.unlearned.1)),
+            ours.algorithm,
             ours.iterations,
+            ours.used,
             ours.seconds
         );
     }
-    s += "\n### Table 4 (autoregressive): success %, at least one of the two nearest demonstrations has the commanded pattern\n\n";
-    s += "| model | learned (ours) | learned (paper) | unlearned (ours) | unlearned (paper) | total (ours) | total (paper) | seeds | both-rule total |\n";
-    s += "|---|---|---|---|---|---|---|---|---|\n";
+    let seeds = report.table4.autoregressive.values().map(|e| e.rates.seeds).max().unwrap_or(1);
+    let per_seed =
+        if seeds > 1 { format!(": mean +- sd over {seeds} seeds (each seed's value)") } else { String::new() };
+    s += &format!("\n### Table 4 (autoregressive): success %{per_seed}; at least one of the two nearest demonstrations has the commanded pattern\n\n");
+    s += "| model | learned (ours) | learned (paper) | unlearned (ours) | unlearned (paper) | total (ours) | total (paper) | both-rule total |\n";
+    s += "|---|---|---|---|---|---|---|---|\n";
     for spec in MODELS {
         let (e, both) =
             (&report.table4.autoregressive[spec.key].rates, &report.table4.autoregressive[spec.key].both_rule);
         let theirs = paper.table4_success_percent.autoregressive.get(spec.key);
-        let sd = |v: f64| if e.seeds > 1 { format!(" +- {v:.1}") } else { String::new() };
         s += &format!(
-            "| {} | {:.1}{} | {} | {:.1}{} | {} | {:.1}{} | {} | {} | {:.1} |\n",
+            "| {} | {} | {} | {} | {} | {} | {} | {} |\n",
             spec.key,
-            e.learned,
-            sd(e.sd_learned),
+            over_seeds_text(e, |r| r.learned, e.learned, e.sd_learned),
             fmt_paper(theirs.map(|t| t.learned)),
-            e.unlearned,
-            sd(e.sd_unlearned),
+            over_seeds_text(e, |r| r.unlearned, e.unlearned, e.sd_unlearned),
             fmt_paper(theirs.map(|t| t.unlearned)),
-            e.total,
-            sd(e.sd_total),
+            over_seeds_text(e, |r| r.total, e.total, e.sd_total),
             fmt_paper(theirs.map(|t| t.total)),
-            e.seeds,
-            both.total
+            over_seeds_text(both, |r| r.total, both.total, both.sd_total),
         );
     }
-    s += "\n### Table 4 (robot, simulated arm): success %, one trial per pattern and seed\n\n";
-    s += "| model | learned (ours) | learned (paper) | unlearned (ours) | unlearned (paper) | total (ours) | total (paper) | stopped | seeds |\n";
-    s += "|---|---|---|---|---|---|---|---|---|\n";
+    s += &format!("\n### Table 4 (robot, simulated arm): success %{per_seed}; one trial per pattern and seed\n\n");
+    s += "| model | learned (ours) | learned (paper) | unlearned (ours) | unlearned (paper) | total (ours) | total (paper) | stopped |\n";
+    s += "|---|---|---|---|---|---|---|---|\n";
     for (key, entry) in &report.table4.robot {
         let (e, stopped) = (&entry.rates, entry.stopped);
         let theirs = paper.table4_success_percent.robot.get(key);
         s += &format!(
-            "| {key} | {:.1} | {} | {:.1} | {} | {:.1} | {} | {} of {} | {} |\n",
-            e.learned,
+            "| {key} | {} | {} | {} | {} | {} | {} | {} of {} |\n",
+            over_seeds_text(e, |r| r.learned, e.learned, e.sd_learned),
             fmt_paper(theirs.map(|t| t.learned)),
-            e.unlearned,
+            over_seeds_text(e, |r| r.unlearned, e.unlearned, e.sd_unlearned),
             fmt_paper(theirs.map(|t| t.unlearned)),
-            e.total,
+            over_seeds_text(e, |r| r.total, e.total, e.sd_total),
             fmt_paper(theirs.map(|t| t.total)),
             stopped,
             (e.n_learned + e.n_unlearned) * e.seeds,
-            e.seeds
         );
     }
     s
@@ -818,11 +845,16 @@ fn tables_markdown(report: &Report) -> String {
 
 fn report_markdown(report: &Report, runs: &[Run]) -> Result<String> {
     let mut s = format!(
-        "# tvsyn reproduce-paper: profile {}\n\n{} demonstrations from `{}`; chance level of the success rule {:.1} %.\n\n",
-        report.profile, report.demos.count, report.demos.source, report.chance_percent
+        "# tvsyn reproduce-paper: profile {}\n\n{} demonstrations from `{}`; chance level of the success rule {:.1} %. Made on: {}.\n\n",
+        report.profile, report.demos.count, report.demos.source, report.chance_percent, report.cpu
     );
     s += &tables_markdown(report);
-    s += "\nLearned: 48 trajectories (16 patterns x 3 start points), unlearned: 33 (11 x 3). With several seeds, ours is the mean +- sd over seeds.\n";
+    if let Some(e) = report.table4.autoregressive.values().next() {
+        s += &format!(
+            "\nAutoregressive: {} learned and {} unlearned trajectories per seed (one from each demonstration's start); the arm: one trial per pattern. With several seeds, ours is the mean +- sd (sample) over seeds, each seed's value in brackets.\n",
+            e.rates.n_learned, e.rates.n_unlearned
+        );
+    }
     s += "\n### Schedules\n\n| model | epochs | batch | lr | parameters |\n|---|---|---|---|---|\n";
     for spec in MODELS {
         let c = &report.schedules[spec.key];
@@ -861,25 +893,65 @@ fn report_markdown(report: &Report, runs: &[Run]) -> Result<String> {
     Ok(s)
 }
 
-/// A short reading of how ours compares with the paper, from the numbers themselves.
+/// In how many seeds `holds(seed)` is true, as "every seed", "k of n seeds" or "no seed".
+fn in_seeds(seeds: usize, holds: impl Fn(usize) -> bool) -> (bool, String) {
+    let k = (0..seeds).filter(|&i| holds(i)).count();
+    let text = match k {
+        k if k == seeds && seeds == 1 => "the one seed".to_string(),
+        k if k == seeds => "every seed".to_string(),
+        0 => "no seed".to_string(),
+        k => format!("{k} of {seeds} seeds"),
+    };
+    (k == seeds, text)
+}
+
+/// A short reading of how ours compares with the paper, from the numbers themselves: an
+/// ordering is stated only when every seed shows it.
 fn reading(report: &Report) -> String {
     let t4 = &report.table4.autoregressive;
-    let proposed: Vec<&OverSeeds> =
-        MODELS.iter().filter(|m| m.kind == ModelKind::Proposed).map(|m| &t4[m.key].rates).collect();
-    let (a, b) = (&t4["baseline_a"].rates, &t4["baseline_b"].rates);
-    let best_baseline = a.total.max(b.total);
-    let min_learned = proposed.iter().map(|e| e.learned).fold(f64::INFINITY, f64::min);
-    let beat = proposed.iter().filter(|e| e.total > best_baseline).count();
-    let a_worst = a.total < proposed.iter().map(|e| e.total).fold(f64::INFINITY, f64::min) && a.total < b.total;
-    let mut s = format!(
-        "- The paper's qualitative result needs the proposed models at 100 % (here: at least 95 %) on learned patterns: the lowest here is {min_learned:.1} %.\n\
-         - {beat} of 3 proposed models beat both baselines in total (best baseline {best_baseline:.1} %).\n\
-         - Baseline-A is {}the worst model.\n",
-        if a_worst { "" } else { "not " }
+    let rates = |key: &str| &t4[key].rates;
+    let proposed: Vec<&ModelSpec> = MODELS.iter().filter(|m| m.kind == ModelKind::Proposed).collect();
+    let seeds = MODELS.iter().map(|m| rates(m.key).per_seed.len()).min().unwrap_or(0);
+    let total = |key: &str, seed: usize| rates(key).per_seed[seed].total;
+    let mut s = String::new();
+    let min_learned = proposed.iter().map(|m| rates(m.key).learned).fold(f64::INFINITY, f64::min);
+    s += &format!(
+        "- Learned patterns (the paper: 100 % for every proposed model): the lowest proposed model's mean here is {min_learned:.1} %.\n"
     );
-    if report.profile != "paper" {
-        s += "- This profile trains for far fewer epochs than Table 2's 100 000 (see the schedules above and docs/reproduce.md): low success here says how far a short schedule gets, not what the method reaches.\n";
+    for m in &proposed {
+        let (_, text) = in_seeds(seeds, |i| total(m.key, i) > total("baseline_a", i).max(total("baseline_b", i)));
+        s += &format!("- {} writes more words in total than both baselines in {text}.\n", m.key);
     }
-    s += "- Table 3: our synergies come from the synthetic corpus (the paper's recordings were never published) and the paper's gradient, which stops early; docs/synergies.md compares the updates.\n";
+    let (_, a_worst) = in_seeds(seeds, |i| {
+        MODELS.iter().filter(|m| m.key != "baseline_a").all(|m| total(m.key, i) > total("baseline_a", i))
+    });
+    s += &format!("- Baseline-A is the worst model in {a_worst}.\n");
+    let robot = &report.table4.robot;
+    if let Some(b) = robot.get("baseline_b") {
+        let (_, drops) =
+            in_seeds(seeds.min(b.rates.per_seed.len()), |i| b.rates.per_seed[i].total < total("baseline_b", i));
+        s += &format!(
+            "- Baseline-B on the simulated arm: {:.1} % against {:.1} % autoregressive (the paper: 65.4 -> 11.1 %); lower on the arm in {drops}.\n",
+            b.rates.total,
+            rates("baseline_b").total
+        );
+    }
+    for m in &proposed {
+        if let Some(r) = robot.get(m.key) {
+            s += &format!(
+                "- {} on the arm: {:.1} % total against {:.1} % autoregressive.\n",
+                m.key,
+                r.rates.total,
+                rates(m.key).total
+            );
+        }
+    }
+    if seeds < 3 {
+        s += "- Fewer than 3 seeds: one seed of a short schedule moves by 20-40 points with the rounding of another CPU; these numbers carry no claim.\n";
+    }
+    if report.profile != "paper" {
+        s += "- This profile trains for far fewer epochs than Table 2's 100 000 (see the schedules above and docs/reproduce.md): its numbers say how far a short schedule gets, not what the method reaches.\n";
+    }
+    s += "- Table 3: our synergies come from the synthetic corpus (the paper's recordings were never published); docs/synergies.md compares the updates.\n";
     s
 }

@@ -92,7 +92,8 @@ pub enum SynergyCommand {
     },
 }
 
-#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum, Serialize)]
+#[serde(rename_all = "kebab-case")]
 pub enum UpdateArg {
     /// The paper's projected gradient step.
     Gradient,
@@ -105,7 +106,8 @@ pub enum UpdateArg {
     LeastSquares,
 }
 
-#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum, Serialize)]
+#[serde(rename_all = "kebab-case")]
 pub enum OnsetArg {
     /// [0, T-K), the authors' implementation (default).
     Implementation,
@@ -113,7 +115,8 @@ pub enum OnsetArg {
     Full,
 }
 
-#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum, Serialize)]
+#[serde(rename_all = "kebab-case")]
 pub enum FilterArg {
     /// First-order IIR, tau = 0.5 (the authors' implementation; default).
     Iir,
@@ -133,8 +136,9 @@ impl FilterArg {
     }
 }
 
-/// What to extract: N, K and the seed, and how.
-#[derive(Args, Debug, Clone)]
+/// What to extract: N, K and the seed, and how. Serialised (all but the thread count,
+/// which changes no number) as the key of the pipeline's synergy stage.
+#[derive(Args, Debug, Clone, Serialize)]
 pub struct ExtractOptions {
     /// Number of synergies.
     #[arg(long, default_value_t = 4)]
@@ -150,9 +154,12 @@ pub struct ExtractOptions {
 }
 
 /// How to extract: the options shared by every command that extracts.
-#[derive(Args, Debug, Clone)]
+#[derive(Args, Debug, Clone, Serialize)]
 pub struct AlgorithmOptions {
-    #[arg(long, value_enum, default_value_t = UpdateArg::Gradient)]
+    /// The synergy update. The default, the scaled gradient, is the paper's projected
+    /// gradient with a step per synergy; `gradient` is the paper's exactly, which can leave
+    /// a synergy at its random start (docs/synergies.md).
+    #[arg(long, value_enum, default_value_t = UpdateArg::ScaledGradient)]
     pub update: UpdateArg,
     /// Gradient step relative to the data: eta = step / rms^2 (the default equals the
     /// implementation's 1e-3 on this corpus in centimetres).
@@ -181,6 +188,7 @@ pub struct AlgorithmOptions {
     pub max_iterations: usize,
     /// Worker threads (results do not depend on it).
     #[arg(long, default_value_t = 2)]
+    #[serde(skip)]
     pub threads: usize,
 }
 

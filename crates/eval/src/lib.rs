@@ -142,6 +142,9 @@ pub struct OverSeeds {
     pub n_learned: usize,
     pub n_unlearned: usize,
     pub seeds: usize,
+    /// Each seed's rates, in seed order.
+    #[serde(default)]
+    pub per_seed: Vec<SuccessRates>,
 }
 
 pub fn over_seeds(per_seed: &[SuccessRates]) -> OverSeeds {
@@ -164,6 +167,7 @@ pub fn over_seeds(per_seed: &[SuccessRates]) -> OverSeeds {
         n_learned: first.map_or(0, |r| r.n_learned),
         n_unlearned: first.map_or(0, |r| r.n_unlearned),
         seeds: n,
+        per_seed: per_seed.to_vec(),
     }
 }
 

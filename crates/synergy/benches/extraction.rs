@@ -1,5 +1,6 @@
 //! One whole extraction on the 48 learned demos of the canonical corpus, for the
-//! paper's three (N, K), with the paper's algorithm and the project's defaults.
+//! paper's three (N, K), with the default (scaled gradient), the paper's gradient and
+//! least squares with the amplitude refit.
 //! Before timing, prints iterations, R2 and ms per iteration of one run.
 //!
 //! cargo bench -p tvsyn-synergy --bench extraction
@@ -10,7 +11,7 @@ use std::time::Instant;
 use criterion::{criterion_group, criterion_main, Criterion};
 use tvsyn_demos::preprocess::synergy_input;
 use tvsyn_demos::Split;
-use tvsyn_synergy::{extract, ExtractionConfig, Signals, SynergyUpdate};
+use tvsyn_synergy::{extract, ExtractionConfig, Signals, SynergyUpdate, DEFAULT_GRADIENT_STEP};
 
 fn learned_signals() -> Signals {
     let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../datasets/jqk-synthetic/corpus.mcap");
@@ -26,7 +27,8 @@ fn bench(c: &mut Criterion) {
     group.sample_size(10);
     for (n, k) in [(4, 25), (6, 10), (3, 80)] {
         for (name, update, refit) in [
-            ("paper", ExtractionConfig::new(n, k).update, false),
+            ("scaled-gradient", ExtractionConfig::new(n, k).update, false),
+            ("paper", SynergyUpdate::Gradient { step: DEFAULT_GRADIENT_STEP }, false),
             ("least-squares+refit", SynergyUpdate::LeastSquares, true),
         ] {
             for threads in [1, 2] {

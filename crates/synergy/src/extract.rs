@@ -99,7 +99,7 @@ impl ExtractionConfig {
             amplitude_threshold: DEFAULT_AMPLITUDE_THRESHOLD,
             refractory: None,
             onset_range: OnsetRange::Implementation,
-            update: SynergyUpdate::Gradient { step: DEFAULT_GRADIENT_STEP },
+            update: SynergyUpdate::ScaledGradient { fraction: DEFAULT_STEP_FRACTION },
             refit_amplitudes: false,
             tolerance: 1e-5,
             convergence: R2Definition::GrandMean,
@@ -544,5 +544,47 @@ mod tests {
         assert!(Synergies::random(0, 5, 4, 1).is_err());
         let zeros = Signals::new(2, vec![vec![0.0; 40]]).unwrap();
         assert!(extract(&zeros, &ExtractionConfig::new(1, 5), |_| {}).unwrap_err().to_string().contains("zeros"));
+    }
+
+    /// Signals of 4 known synergies (K = 12) at random onsets, with a little noise.
+    fn four_synergy_signals() -> Signals {
+        let truth = Synergies::random(4, 12, 4, 77).unwrap();
+        let mut rng = Rng::new(5);
+        let data = (0..12)
+            .map(|_| {
+                let events: Vec<Event> = (0..25)
+                    .map(|_| Event {
+                        synergy: rng.below(4),
+                        onset: rng.below(190),
+                        amplitude: rng.uniform_in(0.2, 1.0),
+                    })
+                    .collect();
+                let mut x = Encoding { samples: 200, events }.reconstruct(&truth);
+                x.iter_mut().for_each(|v| *v += 0.02 * rng.uniform());
+                x
+            })
+            .collect();
+        Signals::new(4, data).unwrap()
+    }
+
+    #[test]
+    fn the_scaled_gradient_leaves_no_synergy_at_its_random_start_where_the_papers_does() {
+        let signals = four_synergy_signals();
+        let dead = |update: SynergyUpdate, seed: u64| {
+            let ex =
+                extract(&signals, &ExtractionConfig { seed, update, ..ExtractionConfig::new(4, 12) }, |_| {}).unwrap();
+            let usage = crate::usage(&ex.encodings, 4);
+            (0..4).filter(|&i| ex.synergies.cosine(&ex.start, i) > 0.95 || usage[i].share < 0.01).count()
+        };
+        let seeds = 0..6;
+        let paper: usize =
+            seeds.clone().map(|s| dead(SynergyUpdate::Gradient { step: DEFAULT_GRADIENT_STEP }, s)).sum();
+        assert!(
+            paper > 0,
+            "the paper's gradient should leave some synergy at its start here (the failure this guards)"
+        );
+        for seed in seeds {
+            assert_eq!(dead(SynergyUpdate::ScaledGradient { fraction: DEFAULT_STEP_FRACTION }, seed), 0, "seed {seed}");
+        }
     }
 }
