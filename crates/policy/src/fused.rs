@@ -19,7 +19,9 @@ use std::sync::Mutex;
 use candle_core::{CpuStorage, CustomOp3, Layout, Shape, Tensor};
 
 use crate::contiguous;
-use crate::kernels::{dispatch, gemm_acc, pack_columns, pack_transposed, packed_index, sigmoid, tanh, Lhs, Real, Simd};
+use crate::kernels::{
+    dispatch_with, gemm_acc, pack_columns, pack_transposed, packed_index, sigmoid, simd, tanh, Isa, Lhs, Real, Simd,
+};
 use crate::team::{self, Member, Shared};
 
 /// The sizes of one call: steps, batch, input and hidden units.
@@ -183,6 +185,8 @@ struct Saved<T> {
     /// Hidden states of all units, the initial one first: (T + 1) x B x H.
     h: Vec<T>,
     members: Vec<MemberSaved<T>>,
+    /// The instruction set the forward ran with; the backward runs with it too.
+    isa: Isa,
 }
 
 enum SavedAny {
@@ -191,13 +195,13 @@ enum SavedAny {
 }
 
 /// Forward through time; returns the hidden states (T x B x H) and what backward needs.
-fn forward<T: Real>(x: &[T], params: &[T], init: &[T], d: Dims, members: usize) -> (Vec<T>, Saved<T>) {
+fn forward<T: Real>(x: &[T], params: &[T], init: &[T], d: Dims, members: usize, isa: Isa) -> (Vec<T>, Saved<T>) {
     let bh = d.b * d.h;
     let mut h = vec![T::ZERO; (d.t + 1) * bh];
     h[..bh].copy_from_slice(&init[..bh]);
     let shared_h = Shared::new(&mut h);
-    let parts = team::run(members, |m| dispatch(ForwardMember { m, x, params, init, h: &shared_h, d }));
-    (h[bh..].to_vec(), Saved { x: x.to_vec(), params: params.to_vec(), h, members: parts })
+    let parts = team::run(members, |m| dispatch_with(isa, ForwardMember { m, x, params, init, h: &shared_h, d }));
+    (h[bh..].to_vec(), Saved { x: x.to_vec(), params: params.to_vec(), h, members: parts, isa })
 }
 
 /// One member's forward pass over its units.
@@ -257,7 +261,7 @@ fn backward<T: Real>(saved: &Saved<T>, dh_out: &[T], d: Dims, input_grad: bool) 
         d_init: Shared::new(&mut d_init),
         dx: input_grad.then(|| Shared::new(&mut dx)),
     };
-    team::run(saved.members.len(), |m| dispatch(BackwardMember { m, saved, dh_out, out: &shared, d }));
+    team::run(saved.members.len(), |m| dispatch_with(saved.isa, BackwardMember { m, saved, dh_out, out: &shared, d }));
     (input_grad.then_some(dx), d_params, d_init)
 }
 
@@ -412,12 +416,14 @@ impl CustomOp3 for LstmSequence {
         let mut saved = self.saved.lock().expect("not poisoned");
         let out = match (s1, s2, s3) {
             (CpuStorage::F32(x), CpuStorage::F32(p), CpuStorage::F32(s)) => {
-                let (out, kept) = forward(contiguous(x, l1)?, contiguous(p, l2)?, contiguous(s, l3)?, d, members);
+                let (out, kept) =
+                    forward(contiguous(x, l1)?, contiguous(p, l2)?, contiguous(s, l3)?, d, members, simd().isa);
                 *saved = Some(SavedAny::F32(kept));
                 CpuStorage::F32(out)
             }
             (CpuStorage::F64(x), CpuStorage::F64(p), CpuStorage::F64(s)) => {
-                let (out, kept) = forward(contiguous(x, l1)?, contiguous(p, l2)?, contiguous(s, l3)?, d, members);
+                let (out, kept) =
+                    forward(contiguous(x, l1)?, contiguous(p, l2)?, contiguous(s, l3)?, d, members, simd().isa);
                 *saved = Some(SavedAny::F64(kept));
                 CpuStorage::F64(out)
             }
@@ -495,11 +501,13 @@ impl<T: Real> Simd for PackMember<'_, T> {
     }
 }
 
-fn step<T: Real>(x: &[T], panels: &[MemberPanels<T>], state: &[T], d: Dims) -> Vec<T> {
+fn step<T: Real>(x: &[T], panels: &[MemberPanels<T>], state: &[T], d: Dims, isa: Isa) -> Vec<T> {
     let bh = d.b * d.h;
     let mut next = vec![T::ZERO; 2 * bh];
     let shared = Shared::new(&mut next);
-    team::run(panels.len(), |m| dispatch(StepMember { m, x, panels: &panels[m.index], state, next: &shared, d }));
+    team::run(panels.len(), |m| {
+        dispatch_with(isa, StepMember { m, x, panels: &panels[m.index], state, next: &shared, d })
+    });
     next
 }
 
@@ -554,15 +562,16 @@ impl CustomOp3 for LstmStep {
             return Err(candle_core::Error::Msg(format!("lstm step: state {:?}", l3.shape())));
         }
         let members = team::members_for(b * (i + d.h) * 4 * d.h, d.h);
+        let isa = simd().isa;
         let mut cache = self.panels.lock().expect("not poisoned");
         macro_rules! run {
             ($variant:ident, $x:expr, $p:expr, $s:expr) => {{
                 let (x, p, s) = (contiguous($x, l1)?, contiguous($p, l2)?, contiguous($s, l3)?);
                 if !matches!(&*cache, Some(PanelsAny::$variant(panels)) if panels.len() == members) {
-                    *cache = Some(PanelsAny::$variant(team::run(members, |m| dispatch(PackMember { m, params: p, d }))));
+                    *cache = Some(PanelsAny::$variant(team::run(members, |m| dispatch_with(isa, PackMember { m, params: p, d }))));
                 }
                 let Some(PanelsAny::$variant(panels)) = &*cache else { unreachable!("just packed") };
-                CpuStorage::$variant(step(x, panels, s, d))
+                CpuStorage::$variant(step(x, panels, s, d, isa))
             }};
         }
         let out = match (s1, s2, s3) {
@@ -578,31 +587,36 @@ impl CustomOp3 for LstmStep {
 mod tests {
     use super::*;
 
-    /// Deterministic values in (-1, 1).
-    fn values(n: usize, seed: f32) -> Vec<f32> {
-        (0..n).map(|k| (k as f32 * 0.618 + seed).sin()).collect()
-    }
-
     #[test]
-    fn the_numbers_do_not_depend_on_the_member_count() {
+    fn the_numbers_do_not_depend_on_the_member_count_nor_the_instruction_set() {
         // 70 units split 1, 2, 3 and 5 ways (tiles and edges at different places), two
-        // rows; every output and gradient must be the same bits.
-        let d = Dims { t: 6, b: 2, i: 33, h: 70 };
-        let (x, params, init) =
-            (values(d.t * d.b * d.i, 0.1), values((d.i + d.h + 2) * 4 * d.h, 0.2), values(2 * d.b * d.h, 0.3));
-        let dh_out = values(d.t * d.b * d.h, 0.4);
-        let run = |members: usize| {
-            let (out, saved) = forward(&x, &params, &init, d, members);
+        // rows, in every instruction set this CPU has (full tiles of 32, 16 and 8 gate
+        // columns and their edges); every output and gradient must be the same bits.
+        /// Outputs, input/parameter/initial-state gradients and one stepped state.
+        type Numbers<T> = [Vec<T>; 5];
+        fn run<T: Real>(d: Dims, members: usize, isa: Isa) -> Numbers<T> {
+            let values = |n: usize, seed: f64| -> Vec<T> {
+                (0..n).map(|k| T::from_f64((k as f64 * 0.618 + seed).sin())).collect()
+            };
+            let (x, params, init) =
+                (values(d.t * d.b * d.i, 0.1), values((d.i + d.h + 2) * 4 * d.h, 0.2), values(2 * d.b * d.h, 0.3));
+            let dh_out = values(d.t * d.b * d.h, 0.4);
+            let (out, saved) = forward(&x, &params, &init, d, members, isa);
             let (dx, dp, di) = backward(&saved, &dh_out, d, true);
             let one_step = Dims { t: 1, ..d };
-            let panels = team::run(members, |m| dispatch(PackMember { m, params: &params, d: one_step }));
-            let next = step(&x[..d.b * d.i], &panels, &init, one_step);
-            (out, dx.unwrap(), dp, di, next)
-        };
-        let one = run(1);
-        assert!(one.2.iter().all(|v| v.is_finite()) && one.2.iter().any(|&v| v != 0.0));
-        for members in [2, 3, 5] {
-            assert!(run(members) == one, "{members} members differ from one");
+            let panels = team::run(members, |m| dispatch_with(isa, PackMember { m, params: &params, d: one_step }));
+            let next = step(&x[..d.b * d.i], &panels, &init, one_step, isa);
+            [out, dx.unwrap(), dp, di, next]
+        }
+        let d = Dims { t: 6, b: 2, i: 33, h: 70 };
+        let one = run::<f32>(d, 1, Isa::Baseline);
+        assert!(one[2].iter().all(|v| v.is_finite()) && one[2].iter().any(|&v| v != 0.0));
+        let one64 = run::<f64>(d, 1, Isa::Baseline);
+        for isa in Isa::available() {
+            for members in [1, 2, 3, 5] {
+                assert!(run::<f32>(d, members, isa) == one, "f32, {isa:?}, {members} members differ from one scalar");
+                assert!(run::<f64>(d, members, isa) == one64, "f64, {isa:?}, {members} members differ");
+            }
         }
     }
 }

@@ -2,7 +2,7 @@
 //! sigmoid and tanh, written so the compiler vectorises them.
 //!
 //! The workspace builds for baseline x86-64, where the compiler may use SSE2 only, so
-//! each hot loop runs through [`dispatch`]: the same code compiled for AVX-512, for
+//! each hot loop runs through [`dispatch_with`]: the same code compiled for AVX-512, for
 //! AVX2 + FMA and for the baseline, the fastest on this CPU measured once at run time
 //! ([`simd`]).
 
@@ -277,9 +277,9 @@ fn edge<T: Real>(
 }
 
 /// A computation to compile for several instruction sets and run with the best one
-/// this CPU has ([`dispatch`]). `run` must be `#[inline(always)]`, and so must what it
+/// this CPU has ([`dispatch_with`]). `run` must be `#[inline(always)]`, and so must what it
 /// calls in its hot loops: inlined, they are compiled with the target features of
-/// `dispatch`'s wrappers. (A closure would do as well only when the compiler chooses
+/// `dispatch_with`'s wrappers. (A closure would do as well only when the compiler chooses
 /// to inline it; measured, it did not for the team members, which then ran scalar
 /// code calling libm's fmaf: 70 times slower.)
 pub(crate) trait Simd {
@@ -336,7 +336,7 @@ pub struct SimdChoice {
     pub calibration_us: Vec<(Isa, f64)>,
 }
 
-/// The instruction set of [`dispatch`], chosen once per process: `TVSYN_SIMD` (avx512,
+/// The instruction set the fused ops run with ([`dispatch_with`]), chosen once per process: `TVSYN_SIMD` (avx512,
 /// avx2 or baseline) when set and available, else the cheapest of those this CPU has on
 /// the two kinds of product a training step is made of, timed here (a few ms): a
 /// recurrent step's (4 x 256 by 256 x 512, bound by the cache's bandwidth: it counts
@@ -392,7 +392,8 @@ fn calibrate(isa: Isa) -> f64 {
         #[inline(always)]
         fn run<const TILE: usize>(self) -> f64 {
             let (inner, cols) = (256, 512);
-            let panel = pack_columns::<f32, TILE>(self.w, cols, inner, &[0..cols]);
+            let whole = 0..cols;
+            let panel = pack_columns::<f32, TILE>(self.w, cols, inner, std::slice::from_ref(&whole));
             let mut best = f64::INFINITY;
             for _ in 0..7 {
                 let started = std::time::Instant::now();
@@ -408,11 +409,6 @@ fn calibrate(isa: Isa) -> f64 {
     let mut out = vec![0.0f32; 64 * 512];
     let mut time = |rows| dispatch_with(isa, Product { a: &a, w: &w, out: &mut out, rows });
     2.0 * time(4) + time(64) / 16.0
-}
-
-/// Runs `job` with the instruction set of [`simd`].
-pub(crate) fn dispatch<S: Simd>(job: S) -> S::Output {
-    dispatch_with(simd().isa, job)
 }
 
 /// Runs `job` compiled for `isa`, which must be one of [`Isa::available`].
@@ -555,17 +551,20 @@ mod tests {
         let mut whole = vec![0.5f32; rows * cols];
         let shape = (rows, inner, cols);
         let a_rows = Lhs::RowMajor(&a, inner);
-        dispatch(Gemm { out: &mut whole, ldo: cols, a: a_rows, w: &w, ldw: cols, shape });
+        dispatch_with(simd().isa, Gemm { out: &mut whole, ldo: cols, a: a_rows, w: &w, ldw: cols, shape });
         let mut parts = vec![0.5f32; rows * cols];
         for (r0, r1, j0, j1) in [(0, 5, 0, 77), (5, 9, 0, 77), (0, 2, 77, 150), (2, 9, 77, 150)] {
-            dispatch(Gemm {
-                out: &mut parts[r0 * cols + j0..],
-                ldo: cols,
-                a: Lhs::RowMajor(&a[r0 * inner..], inner),
-                w: &w[j0..],
-                ldw: cols,
-                shape: (r1 - r0, inner, j1 - j0),
-            });
+            dispatch_with(
+                simd().isa,
+                Gemm {
+                    out: &mut parts[r0 * cols + j0..],
+                    ldo: cols,
+                    a: Lhs::RowMajor(&a[r0 * inner..], inner),
+                    w: &w[j0..],
+                    ldw: cols,
+                    shape: (r1 - r0, inner, j1 - j0),
+                },
+            );
         }
         assert_eq!(whole, parts);
         // And every instruction set gives the same bits as the one chosen.
