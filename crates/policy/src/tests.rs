@@ -252,9 +252,33 @@ fn each_model_overfits_one_demonstration() {
 }
 
 #[test]
+fn a_stepper_fed_the_teachers_positions_writes_the_teacher_forced_positions() {
+    // Generation and training run the same model through different code (one op per step
+    // against one op per sequence): fed the demonstration's own positions, the policy's
+    // commands must be the positions forward() predicts from them, for every model kind.
+    let mut rng = Rng::new(4);
+    let seq = sequence(&mut rng, 12, vec![1.0, -1.0, 0.0]);
+    for (kind, layers) in [(ModelKind::Proposed, 1), (ModelKind::BaselineA, 1), (ModelKind::BaselineB, 2)] {
+        let model = model(kind, layers, DType::F64);
+        let set = TrainingSet::new(std::slice::from_ref(&seq), model.config.position_scale, None).unwrap();
+        let batch = set.batch(&[0], Padding::Longest, DType::F64, &Device::Cpu).unwrap();
+        let forward = model.forward(&batch.inputs, &batch.anchors).unwrap();
+        let predicted: Vec<Vec<f64>> = forward.positions.get(0).unwrap().to_vec2().unwrap();
+        let scale = model.config.position_scale;
+        let mut stepper = Stepper::new(&model, seq.positions[0], seq.task.clone()).unwrap();
+        for (t, p) in predicted.iter().enumerate() {
+            let command = stepper.step(seq.positions[t]).unwrap();
+            for d in 0..2 {
+                assert!((command[d] * scale - p[d]).abs() < 1e-10, "{kind:?} step {t}: {command:?} vs {p:?}");
+            }
+        }
+    }
+}
+
+#[test]
 fn stepper_fed_its_own_commands_equals_the_rollout() {
-    for kind in [ModelKind::Proposed, ModelKind::BaselineB] {
-        let model = model(kind, 2, DType::F64);
+    for (kind, layers) in [(ModelKind::Proposed, 1), (ModelKind::BaselineA, 1), (ModelKind::BaselineB, 2)] {
+        let model = model(kind, layers, DType::F64);
         let starts = [[0.01, 0.02], [-0.03, 0.0]];
         let tasks = vec![vec![-1.0, 0.0, 1.0], vec![1.0, 1.0, 1.0]];
         let batch = rollout(&model, &starts, &tasks, 25).unwrap();
@@ -359,9 +383,11 @@ fn fused_lstm_matches_the_plain_one_in_outputs_and_every_gradient() {
         sequence(&mut rng, 7, vec![0.0, 0.0, 1.0]),
         sequence(&mut rng, 9, vec![1.0, 0.0, 0.0]),
     ];
-    // f64 with 5 units runs the kernels' remainder paths against libm's exp; f32 with
-    // 40 units (160 gate columns) and 5 rows runs the vectorised tiles and fast exp.
-    for (dtype, hidden, tolerance) in [(DType::F64, 5, 1e-10), (DType::F32, 40, 2e-4)] {
+    // f64 with 5 units runs the kernels' remainder paths, with 40 units (160 gate
+    // columns: full tiles of 32, 16 and 8) the vectorised tiles, against libm's exp; f32
+    // with 40 units and 5 rows the tiles with the fast exp. Each value against its own
+    // (1 + |value|), not against the tensor's largest.
+    for (dtype, hidden, tolerance) in [(DType::F64, 5, 1e-10), (DType::F64, 40, 1e-10), (DType::F32, 40, 2e-4)] {
         for (kind, layers) in [(ModelKind::Proposed, 1), (ModelKind::BaselineA, 1), (ModelKind::BaselineB, 3)] {
             let syn = (kind == ModelKind::Proposed).then(synergies);
             let model = Model::new(ModelConfig { hidden, ..tiny(kind, layers) }, syn, 3, dtype, &Device::Cpu).unwrap();
@@ -388,11 +414,10 @@ fn fused_lstm_matches_the_plain_one_in_outputs_and_every_gradient() {
                 assert!((a - b).abs() < tolerance * (1.0 + b.abs()), "{dtype:?} {kind:?}: positions {a} vs {b}");
             }
             for ((name, _), (ga, gb)) in model.named_vars().iter().zip(fused.1.iter().zip(&plain.1)) {
-                let scale = gb.iter().fold(0.0f64, |m, x| m.max(x.abs()));
                 for (a, b) in ga.iter().zip(gb) {
                     assert!(
-                        (a - b).abs() < tolerance * (1.0 + scale),
-                        "{dtype:?} {kind:?} {name}: gradient {a} vs {b}"
+                        (a - b).abs() < tolerance * (1.0 + b.abs()),
+                        "{dtype:?} {hidden} units {kind:?} {name}: gradient {a} vs {b}"
                     );
                 }
             }
@@ -448,4 +473,103 @@ fn the_generation_step_matches_the_plain_cell() {
             }
         }
     }
+}
+
+/// A checkpoint of a tiny model after one epoch, in `dir`; its bytes.
+fn one_epoch_checkpoint(dir: &std::path::Path) -> Vec<u8> {
+    train_run(ModelKind::Proposed, 1, dir, false);
+    std::fs::read(dir.join(CHECKPOINT_FILE)).unwrap()
+}
+
+/// The checkpoint `bytes` rewritten: `edit` changes its metadata JSON and its tensors.
+fn rewrite_checkpoint(
+    bytes: &[u8],
+    edit: impl FnOnce(&mut serde_json::Value, &mut Vec<(String, Vec<usize>, Vec<u8>)>),
+) -> Vec<u8> {
+    let (_, header) = safetensors::SafeTensors::read_metadata(bytes).unwrap();
+    let mut meta: serde_json::Value = serde_json::from_str(&header.metadata().as_ref().unwrap()["tvsyn"]).unwrap();
+    let file = safetensors::SafeTensors::deserialize(bytes).unwrap();
+    let mut tensors: Vec<(String, Vec<usize>, Vec<u8>)> =
+        file.tensors().into_iter().map(|(n, v)| (n, v.shape().to_vec(), v.data().to_vec())).collect();
+    edit(&mut meta, &mut tensors);
+    let views: Vec<(String, safetensors::tensor::TensorView)> = tensors
+        .iter()
+        .map(|(n, s, d)| {
+            (n.clone(), safetensors::tensor::TensorView::new(safetensors::Dtype::F64, s.clone(), d).unwrap())
+        })
+        .collect();
+    let info = std::collections::HashMap::from([("tvsyn".to_string(), meta.to_string())]);
+    safetensors::serialize(views, Some(info)).unwrap()
+}
+
+#[test]
+fn damaged_or_foreign_checkpoints_are_refused_with_the_file_and_the_reason() {
+    let dir = TempDir::new("refused");
+    let good = one_epoch_checkpoint(&dir.0);
+    let path = dir.0.join(CHECKPOINT_FILE);
+    let refusal = |bytes: &[u8]| {
+        std::fs::write(&path, bytes).unwrap();
+        let e = load_checkpoint(&dir.0, DType::F32, &Device::Cpu).err().expect("refused").to_string();
+        assert!(e.contains(&path.display().to_string()), "the error names the file: {e}");
+        e
+    };
+    let e = refusal(&rewrite_checkpoint(&good, |meta, _| meta["format"] = "tvsyn-checkpoint/2".into()));
+    assert!(e.contains("tvsyn-checkpoint/2") && e.contains(CHECKPOINT_FORMAT), "{e}");
+    let e = refusal(&rewrite_checkpoint(&good, |meta, _| meta["model"]["hidden"] = 6.into()));
+    assert!(e.contains("param.lstm.0.w_ih has shape") && e.contains("the model needs"), "{e}");
+    let e = refusal(&rewrite_checkpoint(&good, |_, tensors| tensors.retain(|t| t.0 != "adam_v.head.bias")));
+    assert!(e.contains("adam_v.head.bias"), "{e}");
+    let e = refusal(&good[..good.len() / 2]);
+    assert!(e.contains("not a tvsyn checkpoint, or damaged"), "{e}");
+    let e = refusal(&rewrite_checkpoint(&good, |meta, _| {
+        meta.as_object_mut().unwrap().remove("train");
+    }));
+    assert!(e.contains("train"), "{e}");
+    // And the untouched file still loads.
+    std::fs::write(&path, &good).unwrap();
+    assert!(load_checkpoint(&dir.0, DType::F32, &Device::Cpu).is_ok());
+}
+
+#[test]
+fn a_run_stopped_and_resumed_on_a_decaying_rate_ends_as_the_uninterrupted_one() {
+    let mut rng = Rng::new(7);
+    let seqs: Vec<Sequence> = (0..5).map(|i| sequence(&mut rng, 10 + i, vec![1.0, -1.0, 0.0])).collect();
+    let config = TrainConfig {
+        epochs: 5,
+        batch: 2,
+        lr: 1e-2,
+        seed: 4,
+        mask_padding: false,
+        padding: Padding::Batch,
+        checkpoint_every: 100,
+        validation_every: 1,
+        lr_final: Some(1e-4),
+    };
+    let fresh = || model(ModelKind::Proposed, 1, DType::F32);
+    let set = TrainingSet::new(&seqs, 100.0, None).unwrap();
+    let (straight_dir, stopped_dir) = (TempDir::new("straight"), TempDir::new("stopped"));
+    let straight = train_fresh(&fresh(), &set, &config, &straight_dir.0, false).unwrap();
+    // Stopped (as Ctrl-C does) after its first epoch, then resumed from the checkpoint.
+    let first = train_fresh(&fresh(), &set, &config, &stopped_dir.0, true).unwrap();
+    assert_eq!(first.epochs_done, 1);
+    let loaded = load_checkpoint(&stopped_dir.0, DType::F32, &Device::Cpu).unwrap();
+    let resumed = train(
+        &loaded.model,
+        Some(loaded.adam),
+        &set,
+        None,
+        &loaded.train,
+        loaded.state,
+        &stopped_dir.0,
+        &AtomicBool::new(false),
+        |_| {},
+    )
+    .unwrap();
+    let losses = |s: &TrainState| s.history.iter().map(|r| (r.epoch, r.step, r.loss)).collect::<Vec<_>>();
+    assert_eq!(losses(&straight), losses(&resumed));
+    let params = |dir: &std::path::Path| -> Vec<Vec<f32>> {
+        let m = load_checkpoint(dir, DType::F32, &Device::Cpu).unwrap().model;
+        m.named_vars().iter().map(|(_, v)| v.as_tensor().flatten_all().unwrap().to_vec1().unwrap()).collect()
+    };
+    assert_eq!(params(&straight_dir.0), params(&stopped_dir.0));
 }
