@@ -291,6 +291,69 @@ mod tests {
         assert!(trial.ink.iter().all(|p| p.is_some()), "the pen stays on the paper");
     }
 
+    /// A straight line from the start, `step` metres per policy tick along `direction`.
+    fn line(start: [f64; 2], direction: [f64; 2], step: f64, ticks: usize) -> Vec<[f64; 2]> {
+        (0..=ticks)
+            .map(|i| [start[0] + direction[0] * step * i as f64, start[1] + direction[1] * step * i as f64])
+            .collect()
+    }
+
+    #[test]
+    fn the_workspace_stop_fires_once_the_pen_leaves_the_workspace_and_not_before() {
+        let chain = Chain::arm5();
+        let mut loop_params = LoopParams::default();
+        loop_params.safety.workspace_radius = 0.05;
+        // 2 mm a tick to the right: past 5 cm from the paper's origin after about 25 ticks.
+        let points = line([0.0, 0.0], [1.0, 0.0], 0.002, 60);
+        let trial =
+            run_trial(&chain, &frictionless(), &loop_params, &mut Scripted::new(points.clone()), points[0], 60, 2)
+                .unwrap();
+        let Some(Stop::Workspace { time }) = trial.stop else {
+            panic!("not stopped by the workspace: {:?}", trial.stop)
+        };
+        let last = trial.trace.last().unwrap();
+        assert!(last[0].hypot(last[1]) > 0.05, "stopped at {last:?}, inside the workspace");
+        let before = trial.trace[trial.trace.len() - 2];
+        assert!(before[0].hypot(before[1]) <= 0.05, "the tick before was already outside: {before:?}");
+        assert!((0.9..2.0).contains(&time), "stopped at {time} s");
+        // The same line inside the default workspace is not stopped.
+        let trial = run_trial(
+            &chain,
+            &frictionless(),
+            &LoopParams::default(),
+            &mut Scripted::new(points.clone()),
+            points[0],
+            60,
+            2,
+        )
+        .unwrap();
+        assert_eq!(trial.stop, None);
+    }
+
+    #[test]
+    fn the_joint_limit_stop_fires_when_a_joint_passes_its_limit() {
+        let mut chain = Chain::arm5();
+        let loop_params = LoopParams::default();
+        let start = [0.0, 0.0];
+        let paper_z = frictionless().contact.paper_height;
+        let (q0, _) =
+            pen_down_pose(&chain, [start[0] + loop_params.origin[0], start[1] + loop_params.origin[1]], paper_z)
+                .unwrap();
+        // Moving the pen along y turns the base joint: give it 0.02 rad of room either way.
+        chain.joints[0].lower = q0[0] - 0.02;
+        chain.joints[0].upper = q0[0] + 0.02;
+        let points = line(start, [0.0, 1.0], 0.002, 60);
+        let trial = run_trial(&chain, &frictionless(), &loop_params, &mut Scripted::new(points), start, 60, 3).unwrap();
+        match &trial.stop {
+            Some(Stop::JointLimit { joint, time }) => {
+                assert_eq!(joint, &chain.joints[0].name);
+                assert!(*time < 3.0, "stopped at {time} s");
+            }
+            other => panic!("not stopped by the joint limit: {other:?}"),
+        }
+        assert!(trial.records.len() < 60, "the trial went on after the stop");
+    }
+
     /// Drives the tip along x at a slow constant commanded speed for 4 s at 1 kHz and
     /// returns (the fraction of ticks it sticks, below 10 % of that speed; its peak speed
     /// over that speed), from the second second on.
