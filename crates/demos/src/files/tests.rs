@@ -182,3 +182,56 @@ fn unfinished_mcap_writer_leaves_nothing() {
     }
     assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 0);
 }
+
+/// A valid MCAP file with one channel of `samples` pen messages and this `metadata`.
+fn mcap_with(path: &Path, metadata: &[(&str, &str)], samples: usize) {
+    let mut w = mcap_json::JsonMcapWriter::create(path).unwrap();
+    let meta = metadata.iter().map(|(k, v)| (k.to_string(), v.to_string())).collect();
+    let c = w.add_channel("/demos/jqk/1/pen", "tvsyn.PenSample", &serde_json::json!({}), &meta).unwrap();
+    for k in 0..samples {
+        let t = k as f64 * 0.05;
+        w.write(c, t, &serde_json::json!({"t": t, "x": 0.001 * k as f64, "y": 0.0})).unwrap();
+    }
+    w.finish().unwrap();
+}
+
+#[test]
+fn a_valid_mcap_file_that_is_not_a_corpus_is_refused() {
+    let dir = TempDir::new("mcap-foreign");
+    let full = [
+        ("format", "tvsyn-corpus/1"),
+        ("pattern", "jqk"),
+        ("trial", "1"),
+        ("split", "learned"),
+        ("dt", "0.05"),
+        ("samples", "30"),
+    ];
+    let path = dir.path().join("ok.mcap");
+    mcap_with(&path, &full, 30);
+    assert_eq!(load(&path).unwrap().len(), 1, "the well-formed one loads");
+
+    let bare = dir.path().join("bare.mcap");
+    mcap_with(&bare, &[], 30);
+    let e = error_of(load(&bare));
+    assert!(
+        e.contains("bare.mcap") && e.contains("no \"samples\" metadata") && e.contains("not a tvsyn corpus"),
+        "{e}"
+    );
+
+    let short = dir.path().join("short.mcap");
+    mcap_with(&short, &full, 20);
+    let e = error_of(load(&short));
+    assert!(e.contains("short.mcap") && e.contains("20 samples stored, 30 expected"), "{e}");
+
+    let wrong = dir.path().join("wrong.mcap");
+    let mut odd = full;
+    odd[1] = ("pattern", "jxk");
+    mcap_with(&wrong, &odd, 30);
+    let e = error_of(load(&wrong));
+    assert!(e.contains("wrong.mcap") && e.contains("pattern"), "{e}");
+
+    let empty = dir.path().join("empty.mcap");
+    mcap_json::JsonMcapWriter::create(&empty).unwrap().finish().unwrap();
+    let e = error_of(load(&empty));
+    assert!(e.contains("empty.mcap"), "{e}");
+}
