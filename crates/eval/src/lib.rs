@@ -201,6 +201,34 @@ mod tests {
     }
 
     #[test]
+    fn table3_on_a_hand_computed_case() {
+        // One synergy of one sample and one channel, W = [1]; two-sample signals.
+        // jjj trial 1: x = [0, 4], picked at 1 with 3: residual [0, 1], SSE 1, SST about its
+        // mean 2 is 8. jjj trial 2: x = [2, 6], picked at 1 with 6: residual [2, 0], SSE 4,
+        // SST 8. Pooled, eq. 17: 1 - 5/16; about the grand mean 3 of [0, 4, 2, 6] (SST 20):
+        // 1 - 5/20. jqj: x = [1, 3], picked at 1 with 3: residual [1, 0]: both 1 - 1/2.
+        // kkk (unlearned): x = [2, 0], no pick: SSE 4, SST 2: both -1.
+        let corpus =
+            Corpus::new(vec![demo("jjj", 1, 0.01), demo("jjj", 2, 0.01), demo("jqj", 1, 0.0), demo("kkk", 1, 0.0)])
+                .unwrap();
+        let signals = Signals::new(1, vec![vec![0.0, 4.0], vec![2.0, 6.0], vec![1.0, 3.0], vec![2.0, 0.0]]).unwrap();
+        let synergies = Synergies::new(1, 1, 1, vec![1.0]).unwrap();
+        let pick = |amplitude: f64| Encoding {
+            samples: 2,
+            events: vec![tvsyn_synergy::Event { synergy: 0, onset: 1, amplitude }],
+        };
+        let encodings = vec![pick(3.0), pick(6.0), pick(3.0), Encoding { samples: 2, events: vec![] }];
+        let t = table3(&corpus, &signals, &encodings, &synergies);
+        let r2: Vec<(String, f64, f64)> =
+            t.patterns.iter().map(|p| (p.pattern.clone(), p.r2_paper, p.r2_grand_mean)).collect();
+        assert_eq!(r2, vec![("jjj".into(), 0.6875, 0.75), ("jqj".into(), 0.5, 0.5), ("kkk".into(), -1.0, -1.0)]);
+        // Learned: mean and population sd of [0.6875, 0.5] and of [0.75, 0.5].
+        assert_eq!((t.learned_paper.mean, t.learned_paper.sd), (0.59375, 0.09375));
+        assert_eq!((t.learned_grand_mean.mean, t.learned_grand_mean.sd), (0.625, 0.125));
+        assert_eq!((t.unlearned_paper.mean, t.unlearned_paper.sd), (-1.0, 0.0));
+    }
+
+    #[test]
     fn over_seeds_gives_mean_and_sample_sd() {
         let rates = |total: f64| SuccessRates { learned: total, unlearned: 0.0, total, n_learned: 48, n_unlearned: 33 };
         let s = over_seeds(&[rates(40.0), rates(50.0), rates(60.0)]);
