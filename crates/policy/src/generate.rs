@@ -74,11 +74,7 @@ impl<'a> Batch<'a> {
             *state = layer.step(op, packed, &x, state)?;
             x = state.get(0)?;
         }
-        let head = x.matmul(model.w_out.as_tensor())?.broadcast_add(model.b_out.as_tensor())?;
-        let head = match model.config.kind {
-            ModelKind::Proposed => crate::softplus::softplus(&(head + model.config.offset)?)?,
-            _ => head,
-        };
+        let head = model.head_rows(&x)?;
         let rows: Vec<Vec<f64>> = head.to_dtype(candle_core::DType::F64)?.to_vec2()?;
         for (i, row) in rows.into_iter().enumerate() {
             if model.config.kind == ModelKind::Proposed {

@@ -16,6 +16,7 @@ mod integral;
 mod kernels;
 mod lstm;
 mod model;
+mod product;
 mod softplus;
 mod team;
 mod train;

@@ -8,6 +8,7 @@ use tvsyn_synergy::Synergies;
 
 use crate::integral::CausalIntegral;
 use crate::lstm::{uniform_var, LstmLayer};
+use crate::product::ordered_matmul;
 use crate::softplus::softplus;
 use crate::{invalid, Result};
 
@@ -167,12 +168,13 @@ impl Model {
     /// (softplus(. + offset)) or displacements.
     pub fn head(&self, features: &Tensor) -> Result<Tensor> {
         let (b, t, h) = features.dims3()?;
-        let flat = features.contiguous()?.reshape((b * t, h))?;
-        let y = flat.matmul(self.w_out.as_tensor())?.broadcast_add(self.b_out.as_tensor())?.reshape((
-            b,
-            t,
-            self.config.output_size(),
-        ))?;
+        let rows = self.head_rows(&features.contiguous()?.reshape((b * t, h))?)?;
+        Ok(rows.reshape((b, t, self.config.output_size()))?)
+    }
+
+    /// The head on rows of features (R, H) -> (R, out), the product in a fixed order.
+    pub(crate) fn head_rows(&self, features: &Tensor) -> Result<Tensor> {
+        let y = ordered_matmul(features, self.w_out.as_tensor())?.broadcast_add(self.b_out.as_tensor())?;
         Ok(match self.config.kind {
             ModelKind::Proposed => softplus(&(y + self.config.offset)?)?,
             _ => y,

@@ -1,0 +1,124 @@
+//! The head's matrix product as one candle op whose sums run in a fixed order, so that
+//! a training gives the same bits on every x86-64 CPU. candle's matmul goes to the
+//! `gemm` crate, which picks its kernel and its blocking of the inner dimension from
+//! the CPU it finds (AVX2 or AVX-512, the L1 size): the head's weight gradient, a sum
+//! over the batch's thousand rows, then rounds differently on an AMD and an Intel
+//! machine, and a training of a few hundred epochs drifts apart by several words of
+//! success. The fused LSTM's kernels already sum in the same order on every
+//! instruction set; this op closes the last gap of the training step. It is small
+//! (rows x hidden x outputs, outputs at most 6), so plain loops cost little.
+
+use candle_core::{CpuStorage, CustomOp2, Layout, Shape, Tensor};
+
+use crate::contiguous;
+use crate::kernels::Real;
+
+/// `a` (R, K) times `b` (K, C), row-major; `out[r][c]` sums `a[r][k] b[k][c]` for k
+/// in increasing order (each step one multiply and one add, never fused).
+fn product<T: Real>(a: &[T], b: &[T], (rows, inner, cols): (usize, usize, usize)) -> Vec<T> {
+    let mut out = vec![T::ZERO; rows * cols];
+    for (a_row, out_row) in a.chunks_exact(inner).zip(out.chunks_exact_mut(cols)) {
+        for (&a_rk, b_row) in a_row.iter().zip(b.chunks_exact(cols)) {
+            for (o, &b_kc) in out_row.iter_mut().zip(b_row) {
+                *o = *o + a_rk * b_kc;
+            }
+        }
+    }
+    out
+}
+
+struct OrderedProduct;
+
+impl CustomOp2 for OrderedProduct {
+    fn name(&self) -> &'static str {
+        "ordered-product"
+    }
+
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+    ) -> candle_core::Result<(CpuStorage, Shape)> {
+        let ((rows, inner), (inner2, cols)) = (l1.shape().dims2()?, l2.shape().dims2()?);
+        if inner != inner2 {
+            return Err(candle_core::Error::Msg(format!(
+                "ordered product: ({rows}, {inner}) times ({inner2}, {cols})"
+            )));
+        }
+        let dims = (rows, inner, cols);
+        let out = match (s1, s2) {
+            (CpuStorage::F32(a), CpuStorage::F32(b)) => {
+                CpuStorage::F32(product(contiguous(a, l1)?, contiguous(b, l2)?, dims))
+            }
+            (CpuStorage::F64(a), CpuStorage::F64(b)) => {
+                CpuStorage::F64(product(contiguous(a, l1)?, contiguous(b, l2)?, dims))
+            }
+            _ => return Err(candle_core::Error::Msg("ordered product: two f32 or two f64 tensors".into())),
+        };
+        Ok((out, Shape::from((rows, cols))))
+    }
+
+    fn bwd(
+        &self,
+        a: &Tensor,
+        b: &Tensor,
+        _res: &Tensor,
+        grad: &Tensor,
+    ) -> candle_core::Result<(Option<Tensor>, Option<Tensor>)> {
+        // d a = grad b^T and d b = a^T grad, in the same fixed order.
+        let da = ordered_matmul(grad, &b.t()?)?;
+        let db = ordered_matmul(&a.t()?, grad)?;
+        Ok((Some(da), Some(db)))
+    }
+}
+
+/// `a` (R, K) times `b` (K, C) with sums in a fixed order (see the module doc).
+pub(crate) fn ordered_matmul(a: &Tensor, b: &Tensor) -> candle_core::Result<Tensor> {
+    a.contiguous()?.apply_op2(&b.contiguous()?, OrderedProduct)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use candle_core::{DType, Device, Var};
+
+    #[test]
+    fn a_hand_checked_product_and_its_gradients() {
+        // [[1, 2], [3, 4]] [[5], [6]] = [[17], [39]]; for the loss sum(out * [1, 10]):
+        // d a = [[5, 6], [50, 60]], d b = a^T [1, 10] = [[31], [42]].
+        let a = Var::from_vec(vec![1f32, 2., 3., 4.], (2, 2), &Device::Cpu).unwrap();
+        let b = Var::from_vec(vec![5f32, 6.], (2, 1), &Device::Cpu).unwrap();
+        let out = ordered_matmul(a.as_tensor(), b.as_tensor()).unwrap();
+        assert_eq!(out.to_vec2::<f32>().unwrap(), [[17.], [39.]]);
+        let weights = Tensor::from_vec(vec![1f32, 10.], (2, 1), &Device::Cpu).unwrap();
+        let grads = (out * weights).unwrap().sum_all().unwrap().backward().unwrap();
+        assert_eq!(grads.get(a.as_tensor()).unwrap().to_vec2::<f32>().unwrap(), [[5., 6.], [50., 60.]]);
+        assert_eq!(grads.get(b.as_tensor()).unwrap().to_vec2::<f32>().unwrap(), [[31.], [42.]]);
+    }
+
+    #[test]
+    fn it_agrees_with_candles_product_and_sums_in_order() {
+        let values = |n: usize, seed: f64| -> Vec<f64> { (0..n).map(|k| (k as f64 * 0.618 + seed).sin()).collect() };
+        let a = Tensor::from_vec(values(37 * 29, 0.1), (37, 29), &Device::Cpu).unwrap();
+        let b = Tensor::from_vec(values(29 * 5, 0.2), (29, 5), &Device::Cpu).unwrap();
+        let ours = ordered_matmul(&a, &b).unwrap().to_vec2::<f64>().unwrap();
+        let candle = a.matmul(&b).unwrap().to_vec2::<f64>().unwrap();
+        for (r, (x, y)) in ours.iter().zip(&candle).enumerate() {
+            for (c, (x, y)) in x.iter().zip(y).enumerate() {
+                assert!((x - y).abs() <= 1e-13, "row {r} column {c}: {x} against {y}");
+            }
+        }
+        // The order is the textbook one: each entry equals its own left-to-right sum.
+        let (av, bv) = (a.to_vec2::<f64>().unwrap(), b.to_vec2::<f64>().unwrap());
+        let entry = |r: usize, c: usize| (0..29).fold(0.0, |s, k| s + av[r][k] * bv[k][c]);
+        assert!(ours.iter().enumerate().all(|(r, row)| row.iter().enumerate().all(|(c, &v)| v == entry(r, c))));
+        // Transposed (non-contiguous) inputs are taken too; a mismatched shape is refused.
+        let at = a.t().unwrap().contiguous().unwrap().t().unwrap();
+        assert!(!at.is_contiguous());
+        assert_eq!(ordered_matmul(&at, &b).unwrap().to_vec2::<f64>().unwrap(), ours);
+        assert!(ordered_matmul(&b, &b).is_err());
+        assert!(ordered_matmul(&a.to_dtype(DType::F32).unwrap(), &b).is_err());
+    }
+}
