@@ -15,6 +15,7 @@ pub mod synergy;
 pub mod synergy_files;
 
 use std::ffi::OsString;
+use std::sync::atomic::{AtomicBool, Ordering};
 
 use anyhow::Result;
 use clap::{Parser, Subcommand};
@@ -54,13 +55,14 @@ pub enum Command {
     Serve(serve::ServeArgs),
 }
 
-/// Parses `args` (the first one is the program name) and runs the command.
-/// candle's own thread pool gets one thread unless the user chose otherwise: the heavy
-/// work runs in the fused LSTM's team of threads (`tvsyn_policy::threads`, every core
-/// by default, `TVSYN_THREADS` to change), and candle's pool at two threads only spins
-/// beside it on the small ops (measured: 12.8 against 14.5 ms per training step). Set
-/// before candle's pool starts.
-fn one_thread_for_candle() {
+/// For a program's `main`, before it starts any thread: candle's own thread pool gets
+/// one thread unless the user chose otherwise. The heavy work runs in the fused LSTM's
+/// team of threads (`tvsyn_policy::threads`, every core by default, `TVSYN_THREADS` to
+/// change), and candle's pool at two threads only spins beside it on the small ops
+/// (measured: 12.8 against 14.5 ms per training step). The environment is the only way
+/// to tell candle, and changing it is sound only while no other thread runs: libraries
+/// and tests never call this.
+pub fn one_thread_for_candle() {
     for var in ["CANDLE_NUM_THREADS", "RAYON_NUM_THREADS"] {
         if std::env::var_os(var).is_none() {
             std::env::set_var(var, "1");
@@ -68,13 +70,33 @@ fn one_thread_for_candle() {
     }
 }
 
+/// Set by the program's Ctrl-C handler ([`stop_on_ctrl_c`]): long commands (training,
+/// the pipeline) end their current epochs, save, and return.
+static STOP: AtomicBool = AtomicBool::new(false);
+
+/// Whether a stop was asked for.
+pub fn stop_flag() -> &'static AtomicBool {
+    &STOP
+}
+
+/// For a program's `main`: the process's one Ctrl-C handler. The first Ctrl-C asks the
+/// running command to stop after saving; a second ends the process at once.
+pub fn stop_on_ctrl_c() -> Result<()> {
+    ctrlc::set_handler(|| {
+        if STOP.swap(true, Ordering::SeqCst) {
+            std::process::exit(130);
+        }
+    })?;
+    Ok(())
+}
+
+/// Parses `args` (the first one is the program name) and runs the command.
 pub fn run<I, T>(args: I) -> Result<()>
 where
     I: IntoIterator<Item = T>,
     T: Into<OsString> + Clone,
 {
     let cli = Cli::try_parse_from(args)?;
-    one_thread_for_candle();
     match cli.command {
         Command::Demos(c) => demos::run(c),
         Command::Synergy(c) => synergy::run(c),

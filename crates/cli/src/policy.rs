@@ -2,8 +2,7 @@
 
 use std::io::Write as _;
 use std::path::{Path, PathBuf};
-use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::Arc;
+use std::sync::atomic::Ordering;
 
 use anyhow::{bail, Context, Result};
 use candle_core::{DType, Device};
@@ -242,16 +241,7 @@ pub fn run_train(args: TrainArgs) -> Result<()> {
     std::fs::create_dir_all(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
     let log = args.out.join("log.csv");
     write_log(&log, &state.history)?;
-    let stop = Arc::new(AtomicBool::new(false));
-    {
-        let stop = stop.clone();
-        // A second Ctrl-C while saving still ends the process.
-        let _ = ctrlc::set_handler(move || {
-            if stop.swap(true, Ordering::SeqCst) {
-                std::process::exit(130);
-            }
-        });
-    }
+    let stop = crate::stop_flag();
     let bar = ProgressBar::new(train_config.epochs as u64);
     bar.set_style(
         ProgressStyle::with_template("{bar:30} epoch {pos}/{len} {msg} [{elapsed}<{eta}]").expect("valid template"),
@@ -262,7 +252,7 @@ pub fn run_train(args: TrainArgs) -> Result<()> {
     let first_epoch = state.epochs_done;
     let mut log_file =
         std::fs::OpenOptions::new().append(true).open(&log).with_context(|| format!("opening {}", log.display()))?;
-    let result = train(&model, adam, &train_set, validation.as_ref(), &train_config, state, &args.out, &stop, |r| {
+    let result = train(&model, adam, &train_set, validation.as_ref(), &train_config, state, &args.out, stop, |r| {
         let done = (r.epoch - first_epoch) as f64;
         let rate = done * steps_per_epoch as f64 / started.elapsed().as_secs_f64();
         let val = r.validation_loss.map_or("-".into(), |v| format!("{v:.4e}"));

@@ -11,10 +11,10 @@
 //!   command, which the controller should hold; then it closes the connection.
 //!   A client ends early by sending `{"stop": true}` or closing the connection.
 
-use std::io::{BufRead, BufReader, Write};
+use std::io::{Read, Write};
 use std::net::{TcpListener, TcpStream};
 use std::path::PathBuf;
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result};
 use candle_core::{DType, Device};
@@ -76,8 +76,66 @@ fn send(stream: &mut TcpStream, reply: &Reply) -> Result<()> {
     Ok(())
 }
 
+/// The longest request line accepted (a request is a few dozen bytes).
+const MAX_LINE: usize = 64 << 10;
+
+/// What reading one request line gave.
+enum Line {
+    Text(String),
+    /// The client closed the connection.
+    Closed,
+    /// No whole line within the deadline.
+    TimedOut,
+    /// Longer than [`MAX_LINE`] or not UTF-8.
+    Invalid(String),
+}
+
+/// Reads request lines with a deadline per line, not per read: a client that trickles
+/// a byte at a time still has `timeout` for the whole request.
+struct LineReader {
+    stream: TcpStream,
+    pending: Vec<u8>,
+    timeout: Duration,
+}
+
+impl LineReader {
+    fn next_line(&mut self) -> std::io::Result<Line> {
+        let deadline = Instant::now() + self.timeout;
+        loop {
+            if let Some(end) = self.pending.iter().position(|&b| b == b'\n') {
+                let line: Vec<u8> = self.pending.drain(..=end).collect();
+                return Ok(match String::from_utf8(line) {
+                    Ok(text) => Line::Text(text),
+                    Err(_) => Line::Invalid("a request that is not UTF-8".to_string()),
+                });
+            }
+            if self.pending.len() > MAX_LINE {
+                return Ok(Line::Invalid(format!("a request line longer than {MAX_LINE} bytes")));
+            }
+            let left = deadline.saturating_duration_since(Instant::now());
+            if left.is_zero() {
+                return Ok(Line::TimedOut);
+            }
+            self.stream.set_read_timeout(Some(left))?;
+            let mut buffer = [0u8; 4096];
+            match self.stream.read(&mut buffer) {
+                Ok(0) => return Ok(Line::Closed),
+                Ok(n) => self.pending.extend_from_slice(&buffer[..n]),
+                Err(e) if matches!(e.kind(), std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut) => {
+                    return Ok(Line::TimedOut)
+                }
+                Err(e) if matches!(e.kind(), std::io::ErrorKind::ConnectionReset | std::io::ErrorKind::BrokenPipe) => {
+                    return Ok(Line::Closed)
+                }
+                Err(e) if e.kind() == std::io::ErrorKind::Interrupted => {}
+                Err(e) => return Err(e),
+            }
+        }
+    }
+}
+
 /// Serves one word on `stream`: handshake, then request/reply until the word is done,
-/// the client stops, or it stays silent for `timeout`.
+/// the client stops, or a request does not arrive whole within `timeout`.
 pub fn session(
     model: &Model,
     stream: TcpStream,
@@ -85,69 +143,81 @@ pub fn session(
     policy_hz: f64,
     timeout: Duration,
 ) -> Result<SessionEnd> {
-    stream.set_read_timeout(Some(timeout))?;
     stream.set_nodelay(true)?;
     let mut writer = stream.try_clone()?;
-    let mut reader = BufReader::new(stream);
-    let mut line = String::new();
-    let mut read = |line: &mut String| -> std::io::Result<usize> {
-        line.clear();
-        reader.read_line(line)
+    let mut reader = LineReader { stream, pending: Vec::new(), timeout };
+    // A reply to a client that is gone cannot be delivered; the session's end says so.
+    let stop = |writer: &mut TcpStream, stop: String, command: [f64; 2]| {
+        let _ = send(writer, &Reply::Stop { stop, command });
     };
-    let timed_out =
-        |e: &std::io::Error| matches!(e.kind(), std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut);
     // Handshake.
-    let (start, pattern) = match read(&mut line) {
-        Ok(0) => return Ok(SessionEnd::ClientStopped { steps: 0 }),
-        Ok(_) => match serde_json::from_str::<Request>(&line) {
+    let (start, pattern) = match reader.next_line()? {
+        Line::Closed => return Ok(SessionEnd::ClientStopped { steps: 0 }),
+        Line::TimedOut => {
+            stop(&mut writer, "timeout".to_string(), [0.0, 0.0]);
+            return Ok(SessionEnd::Timeout { steps: 0 });
+        }
+        Line::Invalid(what) => {
+            let message = format!("error: {what}");
+            stop(&mut writer, message.clone(), [0.0, 0.0]);
+            return Ok(SessionEnd::Error(message));
+        }
+        Line::Text(line) => match serde_json::from_str::<Request>(&line) {
             Ok(Request::Start { start, pattern }) => (start, pattern),
             _ => {
                 let message =
                     format!("error: expected {{\"start\": [x, y], \"pattern\": \"jqk\"}}, got {}", line.trim());
-                send(&mut writer, &Reply::Stop { stop: message.clone(), command: [0.0, 0.0] })?;
+                stop(&mut writer, message.clone(), [0.0, 0.0]);
                 return Ok(SessionEnd::Error(message));
             }
         },
-        Err(e) if timed_out(&e) => return Ok(SessionEnd::Timeout { steps: 0 }),
-        Err(e) => return Err(e.into()),
     };
     let pattern: Pattern = match pattern.parse() {
         Ok(p) => p,
         Err(e) => {
             let message = format!("error: pattern {pattern}: {e}");
-            send(&mut writer, &Reply::Stop { stop: message.clone(), command: start })?;
+            stop(&mut writer, message.clone(), start);
             return Ok(SessionEnd::Error(message));
         }
     };
     let mut stepper = Stepper::new(model, start, pattern.task_signal())?;
-    send(&mut writer, &Reply::Ready { ready: true, policy_hz, steps })?;
+    if send(&mut writer, &Reply::Ready { ready: true, policy_hz, steps }).is_err() {
+        return Ok(SessionEnd::ClientStopped { steps: 0 });
+    }
     let mut last = start;
     for step in 0..steps {
-        match read(&mut line) {
-            Ok(0) => return Ok(SessionEnd::ClientStopped { steps: step }),
-            Ok(_) => match serde_json::from_str::<Request>(&line) {
-                Ok(Request::Measured { measured }) => {
+        match reader.next_line()? {
+            Line::Closed => return Ok(SessionEnd::ClientStopped { steps: step }),
+            Line::TimedOut => {
+                stop(&mut writer, "timeout".to_string(), last);
+                return Ok(SessionEnd::Timeout { steps: step });
+            }
+            Line::Invalid(what) => {
+                let message = format!("error: {what}");
+                stop(&mut writer, message.clone(), last);
+                return Ok(SessionEnd::Error(message));
+            }
+            Line::Text(line) => match serde_json::from_str::<Request>(&line) {
+                Ok(Request::Measured { measured }) if measured.iter().all(|v| v.is_finite()) => {
                     last = stepper.step(measured)?;
-                    send(&mut writer, &Reply::Command { command: last, output: stepper.output().to_vec() })?;
+                    let reply = Reply::Command { command: last, output: stepper.output().to_vec() };
+                    if send(&mut writer, &reply).is_err() {
+                        return Ok(SessionEnd::ClientStopped { steps: step });
+                    }
                 }
                 Ok(Request::Stop { stop: true }) => {
-                    send(&mut writer, &Reply::Stop { stop: "client".to_string(), command: last })?;
+                    stop(&mut writer, "client".to_string(), last);
                     return Ok(SessionEnd::ClientStopped { steps: step });
                 }
                 _ => {
-                    let message = format!("error: expected {{\"measured\": [x, y]}}, got {}", line.trim());
-                    send(&mut writer, &Reply::Stop { stop: message.clone(), command: last })?;
+                    let message = format!("error: expected {{\"measured\": [x, y]}} (finite), got {}", line.trim());
+                    stop(&mut writer, message.clone(), last);
                     return Ok(SessionEnd::Error(message));
                 }
             },
-            Err(e) if timed_out(&e) => {
-                send(&mut writer, &Reply::Stop { stop: "timeout".to_string(), command: last })?;
-                return Ok(SessionEnd::Timeout { steps: step });
-            }
-            Err(e) => return Err(e.into()),
         }
     }
-    send(&mut writer, &Reply::Stop { stop: "done".to_string(), command: last })?;
+    stop(&mut writer, "done".to_string(), last);
     Ok(SessionEnd::Done { steps })
 }
 
@@ -176,6 +246,7 @@ pub fn run(args: ServeArgs) -> Result<()> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use std::io::{BufRead, BufReader};
     use tvsyn_policy::{ModelConfig, ModelKind};
 
     fn model() -> Model {
@@ -232,24 +303,99 @@ mod tests {
         assert_eq!(server.join().unwrap(), SessionEnd::Done { steps: 5 });
     }
 
-    #[test]
-    fn a_silent_client_times_out_and_a_bad_request_is_answered_with_the_reason() {
-        let (address, server) = serve_once(100, 0.2);
-        let mut writer = TcpStream::connect(&address).unwrap();
-        let mut reader = BufReader::new(writer.try_clone().unwrap());
-        exchange(&mut reader, &mut writer, r#"{"start": [0.0, 0.0], "pattern": "kkk"}"#);
-        exchange(&mut reader, &mut writer, r#"{"measured": [0.0, 0.0]}"#);
+    /// A connected client: its writer and a line reader of the server's replies.
+    fn client(address: &str) -> (BufReader<TcpStream>, TcpStream) {
+        let writer = TcpStream::connect(address).unwrap();
+        writer.set_read_timeout(Some(Duration::from_secs(30))).unwrap();
+        (BufReader::new(writer.try_clone().unwrap()), writer)
+    }
+
+    fn reply(reader: &mut BufReader<TcpStream>) -> serde_json::Value {
         let mut line = String::new();
-        reader.read_line(&mut line).unwrap(); // the server's stop after 0.2 s of silence
-        let stop: serde_json::Value = serde_json::from_str(&line).unwrap();
-        assert_eq!(stop["stop"], "timeout");
-        assert_eq!(server.join().unwrap(), SessionEnd::Timeout { steps: 1 });
+        reader.read_line(&mut line).unwrap();
+        serde_json::from_str(&line).unwrap_or_else(|e| panic!("{line:?}: {e}"))
+    }
+
+    const START: &str = r#"{"start": [0.0, 0.0], "pattern": "kkk"}"#;
+    const MEASURED: &str = r#"{"measured": [0.0, 0.0]}"#;
+
+    #[test]
+    fn a_silent_client_times_out_in_the_handshake_and_mid_word() {
+        let (address, server) = serve_once(100, 2.0);
+        let (mut reader, _writer) = client(&address);
+        assert_eq!(reply(&mut reader)["stop"], "timeout");
+        assert_eq!(server.join().unwrap(), SessionEnd::Timeout { steps: 0 });
 
         let (address, server) = serve_once(100, 2.0);
-        let mut writer = TcpStream::connect(&address).unwrap();
-        let mut reader = BufReader::new(writer.try_clone().unwrap());
-        let reply = exchange(&mut reader, &mut writer, r#"{"start": [0.0, 0.0], "pattern": "jxq"}"#);
-        assert!(reply["stop"].as_str().unwrap().starts_with("error: pattern jxq"), "{reply}");
+        let (mut reader, mut writer) = client(&address);
+        exchange(&mut reader, &mut writer, START);
+        exchange(&mut reader, &mut writer, MEASURED);
+        let stop = reply(&mut reader); // after 2 s of silence
+        assert_eq!(stop["stop"], "timeout");
+        assert!(stop["command"].is_array(), "the stop holds the last command: {stop}");
+        assert_eq!(server.join().unwrap(), SessionEnd::Timeout { steps: 1 });
+    }
+
+    #[test]
+    fn a_client_that_trickles_a_request_byte_by_byte_gets_the_deadline_of_one_request() {
+        let (address, server) = serve_once(100, 2.0);
+        let (mut reader, mut writer) = client(&address);
+        exchange(&mut reader, &mut writer, START);
+        // Half a second per byte: each read succeeds, the request as a whole is late.
+        let started = Instant::now();
+        for b in MEASURED.bytes() {
+            if writer.write_all(&[b]).is_err() {
+                break;
+            }
+            std::thread::sleep(Duration::from_millis(500));
+            if started.elapsed() > Duration::from_secs(3) {
+                break;
+            }
+        }
+        assert_eq!(reply(&mut reader)["stop"], "timeout");
+        assert_eq!(server.join().unwrap(), SessionEnd::Timeout { steps: 0 });
+    }
+
+    #[test]
+    fn wrong_first_messages_and_malformed_requests_are_answered_with_the_reason() {
+        let (address, server) = serve_once(100, 5.0);
+        let (mut reader, mut writer) = client(&address);
+        let stop = exchange(&mut reader, &mut writer, r#"{"start": [0.0, 0.0], "pattern": "jxq"}"#);
+        assert!(stop["stop"].as_str().unwrap().starts_with("error: pattern jxq"), "{stop}");
         assert!(matches!(server.join().unwrap(), SessionEnd::Error(_)));
+
+        let (address, server) = serve_once(100, 5.0);
+        let (mut reader, mut writer) = client(&address);
+        let stop = exchange(&mut reader, &mut writer, MEASURED);
+        assert!(stop["stop"].as_str().unwrap().contains("expected {\"start\""), "{stop}");
+        assert!(matches!(server.join().unwrap(), SessionEnd::Error(_)));
+
+        // Malformed JSON in the middle of a word: the reason, the last command held.
+        let (address, server) = serve_once(100, 5.0);
+        let (mut reader, mut writer) = client(&address);
+        exchange(&mut reader, &mut writer, START);
+        let command = exchange(&mut reader, &mut writer, MEASURED)["command"].clone();
+        let stop = exchange(&mut reader, &mut writer, r#"{"measured": [0.0, "#);
+        assert!(stop["stop"].as_str().unwrap().starts_with("error: expected {\"measured\""), "{stop}");
+        assert_eq!(stop["command"], command);
+        assert!(matches!(server.join().unwrap(), SessionEnd::Error(_)));
+    }
+
+    #[test]
+    fn a_client_ends_a_word_by_stop_or_by_closing() {
+        let (address, server) = serve_once(100, 5.0);
+        let (mut reader, mut writer) = client(&address);
+        exchange(&mut reader, &mut writer, START);
+        exchange(&mut reader, &mut writer, MEASURED);
+        assert_eq!(exchange(&mut reader, &mut writer, r#"{"stop": true}"#)["stop"], "client");
+        assert_eq!(server.join().unwrap(), SessionEnd::ClientStopped { steps: 1 });
+
+        let (address, server) = serve_once(100, 5.0);
+        let (mut reader, mut writer) = client(&address);
+        exchange(&mut reader, &mut writer, START);
+        exchange(&mut reader, &mut writer, MEASURED);
+        exchange(&mut reader, &mut writer, MEASURED);
+        drop((reader, writer));
+        assert_eq!(server.join().unwrap(), SessionEnd::ClientStopped { steps: 2 });
     }
 }
