@@ -261,15 +261,20 @@ pub fn experiment(
     let wall = started.elapsed().as_secs_f64();
     let traces = Corpus::new(traces)?;
     let inks = Corpus::new(inks.into_iter().filter(|d| d.positions.len() >= 2).collect())?;
-    let mut outcomes = tvsyn_eval::score(&traces, corpus);
-    // A stopped trial is a failure, whatever its partial trace resembles.
-    for (o, _) in outcomes.iter_mut().zip(&stopped).filter(|(_, &s)| s) {
-        (o.at_least_one, o.both) = (false, false);
-    }
-    let rates = tvsyn_eval::success_rates(&outcomes, TopTwoRule::AtLeastOne);
+    let rates = tvsyn_eval::success_rates(&robot_outcomes(&traces, corpus, &stopped), TopTwoRule::AtLeastOne);
     let result =
         RobotResult { rates, seeds, stopped: stops.len(), stops, real_time_factor: simulated / wall.max(1e-9) };
     Ok((result, traces, inks))
+}
+
+/// The paper's rule on each trial's pen-tip trace; a stopped trial (`stopped[i]`) is a
+/// failure under both readings, whatever its partial trace resembles.
+fn robot_outcomes(traces: &Corpus, corpus: &Corpus, stopped: &[bool]) -> Vec<tvsyn_eval::Outcome> {
+    let mut outcomes = tvsyn_eval::score(traces, corpus);
+    for (o, _) in outcomes.iter_mut().zip(stopped).filter(|(_, &s)| s) {
+        (o.at_least_one, o.both) = (false, false);
+    }
+    outcomes
 }
 
 fn describe(stop: &Stop) -> String {
@@ -385,5 +390,33 @@ pub fn run(command: RobotCommand) -> Result<()> {
             Ok(())
         }
         RobotCommand::Sensitivity { models, demos, out } => sensitivity(&models, &demos.load()?, &out),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use tvsyn_demos::synth::{generate_corpus, SynthConfig};
+
+    #[test]
+    fn a_stopped_trial_is_a_failure_in_the_scores() {
+        // Traces that are the demonstrations themselves all succeed; the same traces
+        // marked stopped fail, under both readings, and only those.
+        let corpus = generate_corpus(&SynthConfig::default()).unwrap();
+        let firsts: Vec<Demonstration> = Pattern::all_three_letter()
+            .iter()
+            .map(|p| corpus.demos().iter().find(|d| &d.pattern == p).unwrap().clone())
+            .collect();
+        let traces = Corpus::new(firsts).unwrap();
+        let none = robot_outcomes(&traces, &corpus, &[false; 27]);
+        assert!(none.iter().all(|o| o.at_least_one));
+        let stopped: Vec<bool> = (0..27).map(|i| i % 4 == 0).collect();
+        let some = robot_outcomes(&traces, &corpus, &stopped);
+        for (i, o) in some.iter().enumerate() {
+            let expected = if stopped[i] { (false, false) } else { (none[i].at_least_one, none[i].both) };
+            assert_eq!((o.at_least_one, o.both), expected, "trial {i}");
+        }
+        let rates = tvsyn_eval::success_rates(&some, TopTwoRule::AtLeastOne);
+        assert!((rates.total - 100.0 * 20.0 / 27.0).abs() < 1e-9, "{}", rates.total);
     }
 }
