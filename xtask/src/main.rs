@@ -27,7 +27,7 @@ enum Job {
     /// docs/policy.md measured.
     Bench,
     /// The paper's experiment end to end (`tvsyn reproduce-paper`, built in release; its
-    /// --help lists the options: --profile smoke|quick|paper, --demos, --seeds, --out,
+    /// --help lists the options: --profile smoke|regression|quick|paper, --demos, --seeds, --out,
     /// --force, --jobs).
     #[command(disable_help_flag = true)]
     ReproducePaper {
@@ -43,10 +43,12 @@ enum Job {
         #[arg(long)]
         fixture: bool,
     },
-    /// CI's regression check: the smoke profile into target/smoke, its report.json compared
-    /// with tests/expected/smoke-report.json (tolerances in docs/reproduce.md). --bless
-    /// writes the new report there instead, when a change of the numbers is intended.
-    Smoke {
+    /// CI's regression check: the regression profile (models clearly above chance) into
+    /// target/regression, every field of its report.json compared with
+    /// tests/expected/regression-report.json (tolerances in docs/reproduce.md). --bless
+    /// prints what changed and writes the new report there, when a change is intended.
+    #[command(alias = "smoke")]
+    Regression {
         #[arg(long)]
         bless: bool,
     },
@@ -61,12 +63,13 @@ fn root() -> PathBuf {
 pub const DATASET: &str = "datasets/jqk-synthetic";
 
 fn main() -> Result<()> {
-    // `smoke` trains in process through candle, as `tvsyn` does (keep_freed_memory's doc).
+    // `regression` trains in process through candle, set up as `tvsyn` sets itself up.
+    tvsyn_cli::one_thread_for_candle();
     tvsyn_policy::keep_freed_memory();
     match Xtask::parse().job {
         Job::GenDataset => gen_dataset(),
         Job::Bench => bench(),
-        Job::Smoke { bless } => smoke(bless),
+        Job::Regression { bless } => regression(bless),
         Job::TorchReference { fixture } => torch_reference(fixture),
         Job::ReproducePaper { args } => {
             // A release build: the dev profile's build gives the same numbers (measured: the
@@ -197,153 +200,235 @@ fn torch_reference(fixture: bool) -> Result<()> {
     Ok(())
 }
 
-/// Where the smoke profile's expected report lives.
-const SMOKE_EXPECTED: &str = "tests/expected/smoke-report.json";
+/// Where the regression profile's expected report lives.
+const EXPECTED: &str = "tests/expected/regression-report.json";
 
-fn smoke(bless: bool) -> Result<()> {
+fn regression(bless: bool) -> Result<()> {
     std::env::set_current_dir(root())?;
-    let out = "target/smoke";
+    let out = "target/regression";
     // From scratch: the stage cache knows inputs and configuration, not the code under test.
     if Path::new(out).exists() {
         std::fs::remove_dir_all(out)?;
     }
     let started = std::time::Instant::now();
-    tvsyn_cli::run(["tvsyn", "reproduce-paper", "--profile", "smoke", "--out", out, "--force"])?;
-    println!("smoke profile: {:.0} s", started.elapsed().as_secs_f64());
+    tvsyn_cli::run(["tvsyn", "reproduce-paper", "--profile", "regression", "--out", out, "--force"])?;
+    println!("regression profile: {:.0} s", started.elapsed().as_secs_f64());
     let report: serde_json::Value = serde_json::from_slice(&std::fs::read(Path::new(out).join("report.json"))?)?;
+    let expected: Option<serde_json::Value> =
+        std::fs::read(EXPECTED).ok().and_then(|bytes| serde_json::from_slice(&bytes).ok());
     if bless {
+        match &expected {
+            Some(expected) => {
+                let changed = report_differences(expected, &report);
+                println!("{} field(s) changed:\n  {}", changed.len(), changed.join("\n  "));
+            }
+            None => println!("no readable {EXPECTED} before: every field is new"),
+        }
         std::fs::create_dir_all("tests/expected")?;
-        std::fs::write(SMOKE_EXPECTED, serde_json::to_string_pretty(&report)? + "\n")?;
-        println!("blessed: wrote {SMOKE_EXPECTED}; commit it with the change that moved the numbers");
+        std::fs::write(EXPECTED, serde_json::to_string_pretty(&report)? + "\n")?;
+        println!("blessed: wrote {EXPECTED}; commit it with the change that moved the numbers");
         return Ok(());
     }
-    let expected: serde_json::Value = serde_json::from_slice(
-        &std::fs::read(SMOKE_EXPECTED).with_context(|| format!("reading {SMOKE_EXPECTED} (make it with --bless)"))?,
-    )?;
-    let differences = smoke_differences(&expected, &report);
+    let expected = expected.with_context(|| format!("reading {EXPECTED} (make it with --bless)"))?;
+    let differences = report_differences(&expected, &report);
     if !differences.is_empty() {
         anyhow::bail!(
-            "the smoke profile's numbers moved ({} differences):\n  {}\nIf the change is intended, run `cargo xtask smoke --bless` and commit {SMOKE_EXPECTED}.",
+            "the regression profile's numbers moved ({} differences):\n  {}\nIf the change is intended, run `cargo xtask regression --bless` and commit {EXPECTED}.",
             differences.len(),
             differences.join("\n  ")
         );
     }
-    println!("smoke report matches {SMOKE_EXPECTED}");
+    println!("the regression report matches {EXPECTED}");
     Ok(())
 }
 
-/// Compares the figures that must not move: Table 3 (R2 to 1e-6, iterations exactly),
-/// Table 4 success rates under both rules and on the arm, stopped trials (exactly: they
-/// are counts out of 48 and 33, or 16 and 11),
-/// parameter counts (exactly) and final training losses (1e-3 relative). Times and paths
-/// are left out.
-fn smoke_differences(expected: &serde_json::Value, actual: &serde_json::Value) -> Vec<String> {
-    use serde_json::Value;
+/// How a field of the report is compared, by its path.
+#[derive(Clone, Copy, Debug, PartialEq)]
+enum Tolerance {
+    /// Times, the machine's name, real-time factors: they differ between runs and machines.
+    Ignored,
+    /// Within this absolute difference.
+    Absolute(f64),
+    /// Within this difference relative to the expected value.
+    Relative(f64),
+}
+
+/// The tolerance of the field at `path` (dot-separated keys, `[i]` for array elements).
+/// Synergies are fitted in f64 and deterministically: R2 to 1e-6. Success rates and
+/// counts are fractions of 48, 33, 16 or 11 words: a change of one word is a change, so
+/// they must be equal (to rounding). The training sums in one order on every x86-64
+/// CPU (the fused kernels on any instruction set, the head's ordered product), so its
+/// final losses are the same bits on another machine; 1e-3 relative leaves room for
+/// another system's libm (exp, log) only, and any change to the model, data or
+/// optimiser moves them by far more. Everything else (counts, schedules, parameter
+/// counts, chance level, demo counts, strings) must be equal.
+fn tolerance(path: &str) -> Tolerance {
+    let last = path.rsplit('.').next().unwrap_or(path);
+    let last = last.split('[').next().unwrap_or(last);
+    if path == "cpu" || path.starts_with("seconds") || last == "seconds" || last == "real_time_factor" {
+        Tolerance::Ignored
+    } else if path.starts_with("table3.") && matches!(last, "mean" | "sd") {
+        Tolerance::Absolute(1e-6)
+    } else if last == "final_loss" || last == "final_validation_loss" {
+        Tolerance::Relative(1e-3)
+    } else {
+        Tolerance::Absolute(1e-9)
+    }
+}
+
+/// Every difference between the expected report and this run's, each with its path: a
+/// key on one side only, a type that differs, a null or a NaN anywhere, a value outside
+/// its [`tolerance`].
+fn report_differences(expected: &serde_json::Value, actual: &serde_json::Value) -> Vec<String> {
     let mut out = Vec::new();
-    let mut compare = |path: String, e: &Value, a: &Value, tolerance: f64, relative: bool| {
-        out.extend(difference(&path, e, a, tolerance, relative));
-    };
-    let keys = |v: &Value| -> Vec<String> { v.as_object().map_or(Vec::new(), |o| o.keys().cloned().collect()) };
-    for set in keys(&expected["table3"]) {
-        for split in ["learned", "unlearned"] {
-            for stat in ["mean", "sd"] {
-                let (e, a) = (&expected["table3"][&set][split][stat], &actual["table3"][&set][split][stat]);
-                compare(format!("table3.{set}.{split}.{stat}"), e, a, 1e-6, false);
-            }
-        }
-        compare(
-            format!("table3.{set}.iterations"),
-            &expected["table3"][&set]["iterations"],
-            &actual["table3"][&set]["iterations"],
-            0.0,
-            false,
-        );
-    }
-    let (e4, a4) = (&expected["table4"]["autoregressive"], &actual["table4"]["autoregressive"]);
-    for model in keys(e4) {
-        for field in ["learned", "unlearned", "total", "n_learned", "n_unlearned", "seeds"] {
-            compare(format!("table4.{model}.{field}"), &e4[&model][field], &a4[&model][field], 1e-9, false);
-        }
-        for field in ["learned", "unlearned", "total"] {
-            let (e, a) = (&e4[&model]["both_rule"][field], &a4[&model]["both_rule"][field]);
-            compare(format!("table4.{model}.both_rule.{field}"), e, a, 1e-9, false);
-        }
-        let (el, al) = (e4[&model]["final_loss"].as_array(), a4[&model]["final_loss"].as_array());
-        match (el, al) {
-            (Some(el), Some(al)) if el.len() == al.len() => {
-                for (i, (e, a)) in el.iter().zip(al).enumerate() {
-                    compare(format!("table4.{model}.final_loss[{i}]"), e, a, 1e-3, true);
-                }
-            }
-            _ => compare(
-                format!("table4.{model}.final_loss"),
-                &e4[&model]["final_loss"],
-                &a4[&model]["final_loss"],
-                0.0,
-                false,
-            ),
-        }
-    }
-    let (er, ar) = (&expected["table4"]["robot"], &actual["table4"]["robot"]);
-    for model in keys(er) {
-        for field in ["learned", "unlearned", "total", "stopped", "seeds"] {
-            compare(format!("table4.robot.{model}.{field}"), &er[&model][field], &ar[&model][field], 1e-9, false);
-        }
-    }
-    for model in keys(&expected["parameters"]) {
-        compare(
-            format!("parameters.{model}"),
-            &expected["parameters"][&model],
-            &actual["parameters"][&model],
-            0.0,
-            false,
-        );
-    }
+    compare_value("", expected, actual, &mut out);
     out
 }
 
-/// `path: expected E, got A` when `a` is further than `tolerance` from `e` (relative to
-/// |e| when `relative`); anything but numbers must be equal.
-fn difference(
-    path: &str,
-    e: &serde_json::Value,
-    a: &serde_json::Value,
-    tolerance: f64,
-    relative: bool,
-) -> Option<String> {
-    match (e.as_f64(), a.as_f64()) {
-        (Some(x), Some(y)) => {
-            let scale = if relative { x.abs().max(1e-12) } else { 1.0 };
-            (((x - y) / scale).abs() > tolerance).then(|| format!("{path}: expected {x}, got {y}"))
+fn compare_value(path: &str, e: &serde_json::Value, a: &serde_json::Value, out: &mut Vec<String>) {
+    use serde_json::Value;
+    let join = |key: &str| if path.is_empty() { key.to_string() } else { format!("{path}.{key}") };
+    if tolerance(path) == Tolerance::Ignored {
+        return;
+    }
+    match (e, a) {
+        (Value::Object(eo), Value::Object(ao)) => {
+            for (key, ev) in eo {
+                match ao.get(key) {
+                    Some(av) => compare_value(&join(key), ev, av, out),
+                    None => out.push(format!("{}: missing from this run's report", join(key))),
+                }
+            }
+            for key in ao.keys().filter(|k| !eo.contains_key(*k)) {
+                out.push(format!("{}: not in the expected report", join(key)));
+            }
         }
-        _ => (e != a).then(|| format!("{path}: expected {e}, got {a}")),
+        (Value::Array(ea), Value::Array(aa)) => {
+            if ea.len() != aa.len() {
+                out.push(format!("{path}: {} elements expected, {} found", ea.len(), aa.len()));
+            }
+            for (i, (ev, av)) in ea.iter().zip(aa).enumerate() {
+                compare_value(&format!("{path}[{i}]"), ev, av, out);
+            }
+        }
+        (Value::Null, _) | (_, Value::Null) => out.push(format!("{path}: null (expected {e}, found {a})")),
+        (Value::Number(en), Value::Number(an)) => {
+            let (x, y) = (en.as_f64().unwrap_or(f64::NAN), an.as_f64().unwrap_or(f64::NAN));
+            let off = match tolerance(path) {
+                Tolerance::Absolute(t) => (x - y).abs() > t,
+                Tolerance::Relative(t) => (x - y).abs() > t * x.abs(),
+                Tolerance::Ignored => false,
+            };
+            if !x.is_finite() || !y.is_finite() || off {
+                out.push(format!("{path}: expected {x}, found {y}"));
+            }
+        }
+        _ if e == a => {}
+        _ => out.push(format!("{path}: expected {e}, found {a}")),
     }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+    use serde_json::{json, Value};
+
+    fn report() -> Value {
+        json!({
+            "profile": "regression",
+            "cpu": "some CPU",
+            "demos": {"source": "datasets/jqk-synthetic", "count": 81},
+            "table3": {"N4_K25": {"learned": {"mean": 0.7, "sd": 0.03}, "unlearned": {"mean": 0.6, "sd": 0.05}, "iterations": 79, "seconds": 0.2}},
+            "table4": {
+                "autoregressive": {"baseline_a": {
+                    "learned": 6.25, "unlearned": 9.09, "total": 7.4, "sd_total": 1.5, "n_learned": 48, "n_unlearned": 33, "seeds": 1,
+                    "per_seed": [{"learned": 6.25, "unlearned": 9.09, "total": 7.4}],
+                    "both_rule": {"learned": 0.0, "unlearned": 3.0, "total": 1.2}, "final_loss": [12.5]}},
+                "robot": {"baseline_b": {"total": 11.1, "stopped": 1, "stops": ["oscillation at 3.2 s"], "real_time_factor": 80.0}}
+            },
+            "parameters": {"baseline_a": 269826},
+            "seconds": {"training": 10.0},
+            "chance_percent": 7.3,
+            "schedules": {"baseline_a": {"epochs": 100, "lr": 0.001, "padding": "longest"}}
+        })
+    }
+
+    /// `report()` with the value at `path` (keys separated by '/') replaced.
+    fn with(path: &str, value: Value) -> Value {
+        let mut r = report();
+        *r.pointer_mut(&format!("/{path}")).expect("the path exists") = value;
+        r
+    }
 
     #[test]
-    fn the_smoke_check_passes_equal_reports_and_names_each_moved_figure() {
-        let report = serde_json::json!({
-            "table3": {"N4_K25": {"learned": {"mean": 0.7, "sd": 0.03}, "unlearned": {"mean": 0.6, "sd": 0.05}, "iterations": 79, "seconds": 0.2}},
-            "table4": {"autoregressive": {"baseline_a": {
-                "learned": 6.25, "unlearned": 9.09, "total": 7.4, "n_learned": 48, "n_unlearned": 33, "seeds": 1,
-                "both_rule": {"learned": 0.0, "unlearned": 3.0, "total": 1.2}, "final_loss": [12.5]}}},
-            "parameters": {"baseline_a": 269826},
-            "seconds": {"training": 10.0}
-        });
-        assert!(smoke_differences(&report, &report).is_empty());
-        let mut moved = report.clone();
-        moved["seconds"]["training"] = 99.0.into(); // times are not compared
-        moved["table4"]["autoregressive"]["baseline_a"]["final_loss"][0] = 12.5001.into(); // within 1e-3
-        assert!(smoke_differences(&report, &moved).is_empty());
-        moved["table4"]["autoregressive"]["baseline_a"]["learned"] = 8.33.into();
-        moved["table3"]["N4_K25"]["iterations"] = 80.into();
-        moved["parameters"]["baseline_a"] = 1.into();
-        let found = smoke_differences(&report, &moved);
-        assert_eq!(found.len(), 3, "{found:?}");
-        assert!(found[1].starts_with("table4.baseline_a.learned: expected 6.25, got 8.33"), "{found:?}");
+    fn equal_reports_and_changed_times_pass() {
+        assert!(report_differences(&report(), &report()).is_empty());
+        for (path, value) in [
+            ("seconds/training", json!(99.0)),
+            ("table3/N4_K25/seconds", json!(3.0)),
+            ("cpu", json!("another CPU")),
+            ("table4/robot/baseline_b/real_time_factor", json!(10.0)),
+        ] {
+            assert!(report_differences(&report(), &with(path, value)).is_empty(), "{path} is not compared");
+        }
+    }
+
+    #[test]
+    fn a_value_just_outside_its_tolerance_fails_and_just_inside_passes() {
+        let cases: [(&str, f64, f64, f64); 5] = [
+            ("table3/N4_K25/learned/mean", 0.7, 0.7 + 0.9e-6, 0.7 + 1.1e-6),
+            ("table4/autoregressive/baseline_a/final_loss/0", 12.5, 12.5 * (1.0 + 0.9e-3), 12.5 * (1.0 + 1.1e-3)),
+            ("table4/autoregressive/baseline_a/learned", 6.25, 6.25 + 0.5e-9, 6.25 + 1e-6),
+            ("table4/autoregressive/baseline_a/sd_total", 1.5, 1.5, 1.5 + 1e-6),
+            ("chance_percent", 7.3, 7.3, 7.31),
+        ];
+        for (path, _, inside, outside) in cases {
+            assert!(report_differences(&report(), &with(path, json!(inside))).is_empty(), "{path} within tolerance");
+            let found = report_differences(&report(), &with(path, json!(outside)));
+            assert_eq!(found.len(), 1, "{path}: {found:?}");
+            let dotted = path.replace('/', ".").replace(".0", "[0]");
+            assert!(found[0].starts_with(&dotted), "{found:?} names {dotted}");
+        }
+    }
+
+    #[test]
+    fn counts_strings_and_schedules_must_be_equal() {
+        for (path, value) in [
+            ("table3/N4_K25/iterations", json!(80)),
+            ("parameters/baseline_a", json!(1)),
+            ("demos/count", json!(80)),
+            ("table4/robot/baseline_b/stopped", json!(0)),
+            ("table4/robot/baseline_b/stops/0", json!("joint limit at 1.0 s")),
+            ("schedules/baseline_a/padding", json!("batch")),
+            ("profile", json!("smoke")),
+        ] {
+            assert_eq!(report_differences(&report(), &with(path, value)).len(), 1, "{path}");
+        }
+    }
+
+    #[test]
+    fn missing_and_extra_keys_nulls_nans_and_lengths_fail_with_their_path() {
+        let mut missing = report();
+        missing["table4"]["robot"]["baseline_b"].as_object_mut().unwrap().remove("stopped");
+        assert_eq!(
+            report_differences(&report(), &missing),
+            vec!["table4.robot.baseline_b.stopped: missing from this run's report"]
+        );
+        assert_eq!(
+            report_differences(&missing, &report()),
+            vec!["table4.robot.baseline_b.stopped: not in the expected report"]
+        );
+        let null = with("table3/N4_K25/learned/sd", Value::Null);
+        assert!(report_differences(&report(), &null)[0].starts_with("table3.N4_K25.learned.sd: null"));
+        assert!(report_differences(&null, &report())[0].starts_with("table3.N4_K25.learned.sd: null"));
+        // JSON has no NaN: serde_json writes a NaN as null, which fails as above.
+        assert_eq!(serde_json::to_value(f64::NAN).unwrap(), Value::Null);
+        let longer = with("table4/autoregressive/baseline_a/final_loss", json!([12.5, 13.0]));
+        assert_eq!(
+            report_differences(&report(), &longer),
+            vec!["table4.autoregressive.baseline_a.final_loss: 1 elements expected, 2 found"]
+        );
+        let retyped = with("table4/autoregressive/baseline_a/seeds", json!("1"));
+        assert_eq!(report_differences(&report(), &retyped).len(), 1);
     }
 }

@@ -11,7 +11,7 @@
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::{Arc, Mutex};
+use std::sync::Mutex;
 use std::time::Instant;
 
 use anyhow::{bail, Context, Result};
@@ -39,8 +39,13 @@ use crate::synergy_files::{read_synergies, write_synergies};
 #[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum Profile {
-    /// A few epochs per model: checks that the whole pipeline runs (CI), minutes.
+    /// A few epochs per model: checks that the whole pipeline runs, a minute.
     Smoke,
+    /// CI's regression check: the quick profile's rates for a third of its epochs, one
+    /// seed; its models write at three times chance and more, and its smaller workspace
+    /// stops trials on the arm, so a broken rule, monitor or generation shows in its
+    /// numbers (7 minutes on 2 cores).
+    Regression,
     /// The cheapest schedule found that shows the paper's qualitative result (docs/reproduce.md).
     Quick,
     /// Table 2 exactly: 100 000 epochs of batch 4 (days on a CPU).
@@ -51,6 +56,7 @@ impl Profile {
     fn name(self) -> &'static str {
         match self {
             Profile::Smoke => "smoke",
+            Profile::Regression => "regression",
             Profile::Quick => "quick",
             Profile::Paper => "paper",
         }
@@ -65,6 +71,7 @@ impl Profile {
         };
         let (epochs, lr, validation_every) = match self {
             Profile::Smoke => (3, paper_lr, 1),
+            Profile::Regression => (REGRESSION_EPOCHS, 1e-3, 50),
             Profile::Quick => (QUICK_EPOCHS, 1e-3, 50),
             Profile::Paper => (100_000, paper_lr, 100),
         };
@@ -86,8 +93,20 @@ impl Profile {
     /// unit, which the paper leaves unstated).
     fn model_config(self, kind: ModelKind, n: usize, k: usize) -> ModelConfig {
         let mut config = ModelConfig::paper(kind, n, k);
-        if self == Profile::Quick && kind == ModelKind::Proposed {
+        if matches!(self, Profile::Quick | Profile::Regression) && kind == ModelKind::Proposed {
             config.alpha = QUICK_ALPHA;
+        }
+        config
+    }
+
+    /// The simulated arm: the defaults (docs/robot.md), but for the regression profile a
+    /// workspace of REGRESSION_WORKSPACE around the paper's origin, inside the words' own
+    /// reach (the demonstrations end 6 to 8.4 cm from it), so that the safety monitor
+    /// stops the trials that overshoot: a monitor that never fired would pass unseen.
+    fn robot_config(self) -> RobotConfig {
+        let mut config = RobotConfig::default();
+        if self == Profile::Regression {
+            config.control.safety.workspace_radius = REGRESSION_WORKSPACE;
         }
         config
     }
@@ -97,6 +116,7 @@ impl Profile {
     fn default_seeds(self) -> usize {
         match self {
             Profile::Smoke => 2,
+            Profile::Regression => 1,
             Profile::Quick => 3,
             Profile::Paper => 1,
         }
@@ -105,6 +125,8 @@ impl Profile {
 
 /// The quick profile's epochs and activity penalty (the schedule search in docs/reproduce.md).
 const QUICK_EPOCHS: usize = 600;
+const REGRESSION_EPOCHS: usize = 200;
+const REGRESSION_WORKSPACE: f64 = 0.07;
 const QUICK_ALPHA: f64 = 0.01;
 
 /// The three synergy sets of the paper, in its order.
@@ -305,8 +327,10 @@ pub struct Table4Json {
 pub struct RobotEntry {
     #[serde(flatten)]
     pub rates: OverSeeds,
-    /// Trials the safety monitor stopped, over all seeds.
+    /// Trials the safety monitor stopped, over all seeds, and why ("seed S: ...").
     pub stopped: usize,
+    #[serde(default)]
+    pub stops: Vec<String>,
     pub real_time_factor: f64,
 }
 
@@ -489,15 +513,7 @@ pub fn run(args: ReproduceArgs) -> Result<()> {
     let validation =
         if unlearned.is_empty() { None } else { Some(TrainingSet::new(&sequences(&unlearned), 100.0, None)?) };
     let training_started = Instant::now();
-    let stop = Arc::new(AtomicBool::new(false));
-    {
-        let stop = stop.clone();
-        let _ = ctrlc::set_handler(move || {
-            if stop.swap(true, Ordering::SeqCst) {
-                std::process::exit(130);
-            }
-        });
-    }
+    let stop = crate::stop_flag();
     let mut pending: Vec<&Run> =
         runs.iter().filter(|r| read_stage::<Evaluation>(&r.dir.join("stage.json"), &r.hash).is_none()).collect();
     // Longest first (baseline-B's 3 layers cost about three of the others), so the other
@@ -524,7 +540,7 @@ pub fn run(args: ReproduceArgs) -> Result<()> {
                         .expect("valid template"),
                 );
                 bar.set_prefix(format!("{} seed {}", run.spec.key, run.seed));
-                let result = train_and_evaluate(run, &corpus, &train_set, validation.as_ref(), &device, &stop, &bar);
+                let result = train_and_evaluate(run, &corpus, &train_set, validation.as_ref(), &device, stop, &bar);
                 bar.finish_and_clear();
                 bars.remove(&bar);
                 match result {
@@ -570,7 +586,7 @@ pub fn run(args: ReproduceArgs) -> Result<()> {
     }
     seconds.insert("training".to_string(), training_seconds);
     seconds.insert("evaluation".to_string(), evaluation_seconds);
-    let (robot, robot_seconds) = robot_stage(&out, &corpus, &runs)?;
+    let (robot, robot_seconds) = robot_stage(&out, &corpus, &runs, &profile.robot_config())?;
     seconds.insert("robot".to_string(), robot_seconds);
     seconds.insert("wall_this_invocation".to_string(), wall.elapsed().as_secs_f64());
     let report = Report {
@@ -700,22 +716,26 @@ fn train_and_evaluate(
 
 /// The robot half of Table 4: each trained proposed and baseline-B run writes every
 /// pattern once on the simulated arm (default parameters, the run's seed); cached per run.
-fn robot_stage(out: &Path, corpus: &Corpus, runs: &[Run]) -> Result<(BTreeMap<String, RobotEntry>, f64)> {
-    let config = RobotConfig::default();
+fn robot_stage(
+    out: &Path,
+    corpus: &Corpus,
+    runs: &[Run],
+    config: &RobotConfig,
+) -> Result<(BTreeMap<String, RobotEntry>, f64)> {
     let mut table = BTreeMap::new();
     let mut seconds = 0.0;
     for spec in MODELS.iter().filter(|m| m.kind != ModelKind::BaselineA) {
         let mut rates = Vec::new();
-        let (mut stopped, mut factor) = (0, 0.0);
+        let (mut stopped, mut factor, mut stops) = (0, 0.0, Vec::new());
         for run in runs.iter().filter(|r| r.spec.key == spec.key) {
-            let hash = Hash::new().bytes(run.hash.as_bytes()).json(&config).hex();
+            let hash = Hash::new().bytes(run.hash.as_bytes()).json(config).hex();
             let stage = run.dir.join("robot.json");
             let record = match read_stage::<RobotResult>(&stage, &hash) {
                 Some(r) => r,
                 None => {
                     let started = Instant::now();
                     let loaded = load_checkpoint(&run.dir, DType::F32, &Device::Cpu)?;
-                    let (result, traces, inks) = robot::experiment(&loaded.model, corpus, &config, 1, None)?;
+                    let (result, traces, inks) = robot::experiment(&loaded.model, corpus, config, 1, None)?;
                     if run.seed == 0 {
                         robot::experiment_figures(&out.join("figures"), spec.key, corpus, &traces, &inks)?;
                     }
@@ -730,11 +750,12 @@ fn robot_stage(out: &Path, corpus: &Corpus, runs: &[Run]) -> Result<(BTreeMap<St
             };
             seconds += record.seconds;
             stopped += record.result.stopped;
+            stops.extend(record.result.stops.iter().map(|s| format!("seed {}: {s}", run.seed)));
             factor += record.result.real_time_factor;
             rates.push(record.result.rates);
         }
         let real_time_factor = factor / rates.len().max(1) as f64;
-        table.insert(spec.key.to_string(), RobotEntry { rates: over_seeds(&rates), stopped, real_time_factor });
+        table.insert(spec.key.to_string(), RobotEntry { rates: over_seeds(&rates), stopped, stops, real_time_factor });
     }
     Ok((table, seconds))
 }
