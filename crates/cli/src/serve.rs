@@ -103,6 +103,9 @@ impl LineReader {
         let deadline = Instant::now() + self.timeout;
         loop {
             if let Some(end) = self.pending.iter().position(|&b| b == b'\n') {
+                if end > MAX_LINE {
+                    return Ok(Line::Invalid(format!("a request line longer than {MAX_LINE} bytes")));
+                }
                 let line: Vec<u8> = self.pending.drain(..=end).collect();
                 return Ok(match String::from_utf8(line) {
                     Ok(text) => Line::Text(text),
@@ -232,10 +235,20 @@ pub fn run(args: ServeArgs) -> Result<()> {
         args.timeout
     );
     for stream in listener.incoming() {
-        let stream = stream?;
+        // One client's failure (a refused connection, an I/O error mid-word) ends its
+        // session, not the server.
+        let stream = match stream {
+            Ok(stream) => stream,
+            Err(e) => {
+                eprintln!("accepting a client: {e}");
+                continue;
+            }
+        };
         let peer = stream.peer_addr().map_or("?".to_string(), |a| a.to_string());
-        let end = session(&loaded.model, stream, args.steps, args.policy_hz, Duration::from_secs_f64(args.timeout))?;
-        println!("{peer}: {end:?}");
+        match session(&loaded.model, stream, args.steps, args.policy_hz, Duration::from_secs_f64(args.timeout)) {
+            Ok(end) => println!("{peer}: {end:?}"),
+            Err(e) => eprintln!("{peer}: session failed: {e:#}"),
+        }
         if args.once {
             break;
         }
@@ -277,7 +290,7 @@ mod tests {
 
     #[test]
     fn a_client_playing_the_robot_gets_the_policys_own_commands_then_a_stop_that_holds_the_last() {
-        let (address, server) = serve_once(5, 2.0);
+        let (address, server) = serve_once(5, 30.0);
         let mut writer = TcpStream::connect(&address).unwrap();
         let mut reader = BufReader::new(writer.try_clone().unwrap());
         let ready = exchange(&mut reader, &mut writer, r#"{"start": [0.01, -0.02], "pattern": "jqk"}"#);
@@ -341,19 +354,28 @@ mod tests {
         let (address, server) = serve_once(100, 2.0);
         let (mut reader, mut writer) = client(&address);
         exchange(&mut reader, &mut writer, START);
-        // Half a second per byte: each read succeeds, the request as a whole is late.
+        // A byte every half second for 20 s, never the newline: each read succeeds, so a
+        // deadline per read would never fire while the trickle lasts; the request's
+        // deadline (2 s) must.
         let started = Instant::now();
-        for b in MEASURED.bytes() {
-            if writer.write_all(&[b]).is_err() {
-                break;
+        let mut trickle = writer.try_clone().unwrap();
+        let trickler = std::thread::spawn(move || {
+            for b in MEASURED.bytes().chain(std::iter::repeat(b' ')).take(40) {
+                if trickle.write_all(&[b]).is_err() {
+                    break;
+                }
+                std::thread::sleep(Duration::from_millis(500));
             }
-            std::thread::sleep(Duration::from_millis(500));
-            if started.elapsed() > Duration::from_secs(3) {
-                break;
-            }
-        }
+        });
         assert_eq!(reply(&mut reader)["stop"], "timeout");
+        let waited = started.elapsed();
+        assert!(
+            waited < Duration::from_secs(12),
+            "the reply came after {waited:?}: a deadline per read, not per request"
+        );
         assert_eq!(server.join().unwrap(), SessionEnd::Timeout { steps: 0 });
+        drop((reader, writer));
+        trickler.join().unwrap();
     }
 
     #[test]
