@@ -112,7 +112,7 @@ impl Profile {
     }
 
     /// Seeds per model: a claim about learning rests on three at least (one seed of the
-    /// quick profile moves by 20-40 points with the rounding of another CPU).
+    /// quick profile moves by 20-40 points with the seed, or with the rounding of a sum).
     fn default_seeds(self) -> usize {
         match self {
             Profile::Smoke => 2,
@@ -715,7 +715,8 @@ fn train_and_evaluate(
 }
 
 /// The robot half of Table 4: each trained proposed and baseline-B run writes every
-/// pattern once on the simulated arm (default parameters, the run's seed); cached per run.
+/// pattern once on the simulated arm (the profile's arm, `Profile::robot_config`; the arm's
+/// noise seeds are the experiment's own, the same for every run); cached per run.
 fn robot_stage(
     out: &Path,
     corpus: &Corpus,
@@ -968,7 +969,7 @@ fn reading(report: &Report) -> String {
         }
     }
     if seeds < 3 {
-        s += "- Fewer than 3 seeds: one seed of a short schedule moves by 20-40 points with the rounding of another CPU; these numbers carry no claim.\n";
+        s += "- Fewer than 3 seeds: one seed of a short schedule moves by 20-40 points with the seed or the rounding of a sum; these numbers carry no claim.\n";
     }
     if report.profile != "paper" {
         s += "- This profile trains for far fewer epochs than Table 2's 100 000 (see the schedules above and docs/reproduce.md): its numbers say how far a short schedule gets, not what the method reaches.\n";

@@ -11,7 +11,7 @@ use clap::{Args, Subcommand};
 use serde::{Deserialize, Serialize};
 use tvsyn_demos::files::mcap_json::JsonMcapWriter;
 use tvsyn_demos::similarity::TopTwoRule;
-use tvsyn_demos::{Corpus, Demonstration, Pattern};
+use tvsyn_demos::{Corpus, Demonstration, Pattern, MIN_SAMPLES};
 use tvsyn_eval::SuccessRates;
 use tvsyn_policy::{load_checkpoint, Model, Stepper};
 use tvsyn_robot::control::{run_trial, LoopParams, Policy, Stop, Trial};
@@ -245,7 +245,9 @@ pub fn experiment(
                 trial(model, config, &demo.pattern, demo.positions[0], steps, seed * 1000 + i as u64, log.as_deref())?;
             simulated += t.records.last().map_or(0.0, |r| r.time);
             if let Some(stop) = &t.stop {
-                stops.push(format!("{} seed {seed}: {}", demo.pattern, describe(stop)));
+                // The arm's noise seed, where the experiment runs several.
+                let arm_seed = if seeds > 1 { format!(" (arm seed {seed})") } else { String::new() };
+                stops.push(format!("{}{arm_seed}: {}", demo.pattern, describe(stop)));
             }
             let as_demo = |positions: Vec<[f64; 2]>| Demonstration {
                 positions,
@@ -254,13 +256,19 @@ pub fn experiment(
                 ..(*demo).clone()
             };
             stopped.push(t.stop.is_some());
-            traces.push(as_demo(t.trace.clone()));
+            // A trial stopped within its first steps holds its last position, so that its
+            // trace is a demonstration (MIN_SAMPLES long) to score: as a failure.
+            let mut trace = t.trace.clone();
+            while trace.len() < MIN_SAMPLES {
+                trace.push(*trace.last().expect("a trial starts at its start point"));
+            }
+            traces.push(as_demo(trace));
             inks.push(as_demo(t.ink.iter().flatten().copied().collect()));
         }
     }
     let wall = started.elapsed().as_secs_f64();
     let traces = Corpus::new(traces)?;
-    let inks = Corpus::new(inks.into_iter().filter(|d| d.positions.len() >= 2).collect())?;
+    let inks = Corpus::new(inks.into_iter().filter(|d| d.positions.len() >= MIN_SAMPLES).collect())?;
     let rates = tvsyn_eval::success_rates(&robot_outcomes(&traces, corpus, &stopped), TopTwoRule::AtLeastOne);
     let result =
         RobotResult { rates, seeds, stopped: stops.len(), stops, real_time_factor: simulated / wall.max(1e-9) };
@@ -271,6 +279,7 @@ pub fn experiment(
 /// failure under both readings, whatever its partial trace resembles.
 fn robot_outcomes(traces: &Corpus, corpus: &Corpus, stopped: &[bool]) -> Vec<tvsyn_eval::Outcome> {
     let mut outcomes = tvsyn_eval::score(traces, corpus);
+    assert_eq!(outcomes.len(), stopped.len(), "one stopped flag per trace");
     for (o, _) in outcomes.iter_mut().zip(stopped).filter(|(_, &s)| s) {
         (o.at_least_one, o.both) = (false, false);
     }
