@@ -217,6 +217,11 @@ fn regression(bless: bool) -> Result<()> {
     let expected: Option<serde_json::Value> =
         std::fs::read(EXPECTED).ok().and_then(|bytes| serde_json::from_slice(&bytes).ok());
     if bless {
+        // A report that differs from itself holds a null or a NaN: never the reference.
+        let unusable = report_differences(&report, &report);
+        if !unusable.is_empty() {
+            anyhow::bail!("this run's report cannot be blessed:\n  {}", unusable.join("\n  "));
+        }
         match &expected {
             Some(expected) => {
                 let changed = report_differences(expected, &report);
@@ -269,7 +274,7 @@ fn tolerance(path: &str) -> Tolerance {
         Tolerance::Ignored
     } else if path.starts_with("table3.") && matches!(last, "mean" | "sd") {
         Tolerance::Absolute(1e-6)
-    } else if last == "final_loss" || last == "final_validation_loss" {
+    } else if last == "final_loss" {
         Tolerance::Relative(1e-3)
     } else {
         Tolerance::Absolute(1e-9)

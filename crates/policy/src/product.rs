@@ -99,26 +99,41 @@ mod tests {
     }
 
     #[test]
-    fn it_agrees_with_candles_product_and_sums_in_order() {
+    fn it_agrees_with_candles_product_and_gradients_and_sums_in_order() {
         let values = |n: usize, seed: f64| -> Vec<f64> { (0..n).map(|k| (k as f64 * 0.618 + seed).sin()).collect() };
-        let a = Tensor::from_vec(values(37 * 29, 0.1), (37, 29), &Device::Cpu).unwrap();
-        let b = Tensor::from_vec(values(29 * 5, 0.2), (29, 5), &Device::Cpu).unwrap();
-        let ours = ordered_matmul(&a, &b).unwrap().to_vec2::<f64>().unwrap();
-        let candle = a.matmul(&b).unwrap().to_vec2::<f64>().unwrap();
-        for (r, (x, y)) in ours.iter().zip(&candle).enumerate() {
-            for (c, (x, y)) in x.iter().zip(y).enumerate() {
-                assert!((x - y).abs() <= 1e-13, "row {r} column {c}: {x} against {y}");
+        // `a` is a view 3 rows into a larger tensor: contiguous, at an offset.
+        let whole = Var::from_vec(values(40 * 29, 0.1), (40, 29), &Device::Cpu).unwrap();
+        let a = whole.as_tensor().narrow(0, 3, 37).unwrap();
+        let b = Var::from_vec(values(29 * 5, 0.2), (29, 5), &Device::Cpu).unwrap();
+        let weights = Tensor::from_vec(values(37 * 5, 0.3), (37, 5), &Device::Cpu).unwrap();
+        let ours_out = ordered_matmul(&a, b.as_tensor()).unwrap();
+        let candle_out = a.matmul(b.as_tensor()).unwrap();
+        let ours_grads = (&ours_out * &weights).unwrap().sum_all().unwrap().backward().unwrap();
+        let candle_grads = (&candle_out * &weights).unwrap().sum_all().unwrap().backward().unwrap();
+        let close = |what: &str, x: &Tensor, y: &Tensor| {
+            let (x, y) = (
+                x.flatten_all().unwrap().to_vec1::<f64>().unwrap(),
+                y.flatten_all().unwrap().to_vec1::<f64>().unwrap(),
+            );
+            assert_eq!(x.len(), y.len(), "{what}");
+            for (i, (x, y)) in x.iter().zip(&y).enumerate() {
+                assert!((x - y).abs() <= 1e-13 * (1.0 + y.abs()), "{what}[{i}]: {x} against {y}");
             }
+        };
+        close("product", &ours_out, &candle_out);
+        for (name, var) in [("d whole", whole.as_tensor()), ("d b", b.as_tensor())] {
+            close(name, ours_grads.get(var).unwrap(), candle_grads.get(var).unwrap());
         }
         // The order is the textbook one: each entry equals its own left-to-right sum.
-        let (av, bv) = (a.to_vec2::<f64>().unwrap(), b.to_vec2::<f64>().unwrap());
+        let (ours, av, bv) =
+            (ours_out.to_vec2::<f64>().unwrap(), a.to_vec2::<f64>().unwrap(), b.as_tensor().to_vec2::<f64>().unwrap());
         let entry = |r: usize, c: usize| (0..29).fold(0.0, |s, k| s + av[r][k] * bv[k][c]);
         assert!(ours.iter().enumerate().all(|(r, row)| row.iter().enumerate().all(|(c, &v)| v == entry(r, c))));
-        // Transposed (non-contiguous) inputs are taken too; a mismatched shape is refused.
+        // A transposed (strided) input is taken too; a mismatched shape or dtype is refused.
         let at = a.t().unwrap().contiguous().unwrap().t().unwrap();
         assert!(!at.is_contiguous());
-        assert_eq!(ordered_matmul(&at, &b).unwrap().to_vec2::<f64>().unwrap(), ours);
-        assert!(ordered_matmul(&b, &b).is_err());
-        assert!(ordered_matmul(&a.to_dtype(DType::F32).unwrap(), &b).is_err());
+        assert_eq!(ordered_matmul(&at, b.as_tensor()).unwrap().to_vec2::<f64>().unwrap(), ours);
+        assert!(ordered_matmul(b.as_tensor(), b.as_tensor()).is_err());
+        assert!(ordered_matmul(&a.to_dtype(DType::F32).unwrap(), b.as_tensor()).is_err());
     }
 }

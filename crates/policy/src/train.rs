@@ -28,7 +28,7 @@ pub struct TrainConfig {
     pub validation_every: usize,
     /// When set, the learning rate falls from `lr` to this along a half cosine over the
     /// run's epochs (set per epoch, so a resumed run follows the same schedule).
-    #[serde(default)]
+    #[serde(default, skip_serializing_if = "Option::is_none")]
     pub lr_final: Option<f64>,
 }
 
