@@ -20,7 +20,7 @@ fn product<T: Real>(a: &[T], b: &[T], (rows, inner, cols): (usize, usize, usize)
     for (a_row, out_row) in a.chunks_exact(inner).zip(out.chunks_exact_mut(cols)) {
         for (&a_rk, b_row) in a_row.iter().zip(b.chunks_exact(cols)) {
             for (o, &b_kc) in out_row.iter_mut().zip(b_row) {
-                *o = *o + a_rk * b_kc;
+                *o += a_rk * b_kc;
             }
         }
     }
