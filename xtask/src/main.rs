@@ -1,13 +1,15 @@
 //! `cargo xtask <job>`: the project's build system (aliased in `.cargo/config.toml`).
 //!
-//! Jobs are plain Rust calling the library crates, so they run the same on every
-//! machine with a Rust toolchain and nothing else.
+//! Jobs are plain Rust that run cargo and the `tvsyn` binary, so they run the same on
+//! every machine with a Rust toolchain. xtask depends on no crate of the workspace (it
+//! never compiles candle): it builds in seconds, and the heavy build is `tvsyn`'s alone.
+
+mod slurm;
 
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result};
 use clap::{Parser, Subcommand};
-use tvsyn_demos::synth::SynthConfig;
 
 #[derive(Parser)]
 #[command(name = "cargo xtask", about = "tvsyn's build jobs")]
@@ -52,6 +54,12 @@ enum Job {
         #[arg(long)]
         bless: bool,
     },
+    /// The Slurm executor against a real one-node Slurm cluster started here (root;
+    /// installs Debian's slurm-wlm and munge when missing): the regression profile through
+    /// Slurm, then with one training cancelled and one warned of its time limit and
+    /// resubmitted; both reports compared with the regression profile's expected one. The
+    /// daemons it starts are stopped at the end.
+    SlurmTest,
 }
 
 /// The workspace root: xtask lives one folder below it.
@@ -63,14 +71,12 @@ fn root() -> PathBuf {
 pub const DATASET: &str = "datasets/jqk-synthetic";
 
 fn main() -> Result<()> {
-    // `regression` trains in process through candle, set up as `tvsyn` sets itself up.
-    tvsyn_cli::one_thread_for_candle();
-    tvsyn_policy::keep_freed_memory();
     match Xtask::parse().job {
         Job::GenDataset => gen_dataset(),
         Job::Bench => bench(),
         Job::Regression { bless } => regression(bless),
         Job::TorchReference { fixture } => torch_reference(fixture),
+        Job::SlurmTest => slurm::slurm_test(),
         Job::ReproducePaper { args } => {
             // A release build: the dev profile's build gives the same numbers (measured: the
             // quick profile's report.json equal but for the times) about 20 % slower (a
@@ -86,21 +92,26 @@ fn main() -> Result<()> {
     }
 }
 
+/// Runs `tvsyn` (the dev build, which the tests share; it gives the release build's
+/// numbers) from the repository root.
+fn tvsyn(args: &[&str]) -> Result<()> {
+    let status = std::process::Command::new(env!("CARGO"))
+        .args(["run", "--quiet", "--locked", "-p", "tvsyn-cli", "--bin", "tvsyn", "--"])
+        .args(args)
+        .current_dir(root())
+        .status()?;
+    anyhow::ensure!(status.success(), "tvsyn {} failed: {status}", args.join(" "));
+    Ok(())
+}
+
 fn gen_dataset() -> Result<()> {
     // Relative paths from the root, so figures and messages are the same on every machine.
-    std::env::set_current_dir(root())?;
-    let dir = PathBuf::from(DATASET);
-    let config = SynthConfig::default();
-    let corpus = tvsyn_cli::demos::write_synthetic_corpus(&config, &dir, true)?;
-    println!("wrote {} demonstrations (seed {}) to {}", corpus.len(), config.seed, dir.display());
-    let figures = dir.join("figures");
-    let demos = dir.display().to_string();
-    let corpus_png = figures.join("corpus.png");
-    let strokes_png = figures.join("strokes-jqk-1.png");
-    let (corpus_png, strokes_png) = (corpus_png.display().to_string(), strokes_png.display().to_string());
-    tvsyn_cli::run(["tvsyn", "demos", "plot", "--demos", &demos, "--out", &corpus_png])?;
-    tvsyn_cli::run(["tvsyn", "demos", "strokes", "--pattern", "jqk", "--trial", "1", "--out", &strokes_png])?;
-    tvsyn_cli::run(["tvsyn", "demos", "stats", "--demos", &demos])?;
+    tvsyn(&["demos", "generate", "--out", DATASET, "--force"])?;
+    let corpus_png = format!("{DATASET}/figures/corpus.png");
+    let strokes_png = format!("{DATASET}/figures/strokes-jqk-1.png");
+    tvsyn(&["demos", "plot", "--demos", DATASET, "--out", &corpus_png])?;
+    tvsyn(&["demos", "strokes", "--pattern", "jqk", "--trial", "1", "--out", &strokes_png])?;
+    tvsyn(&["demos", "stats", "--demos", DATASET])?;
     Ok(())
 }
 
@@ -211,12 +222,16 @@ fn regression(bless: bool) -> Result<()> {
         std::fs::remove_dir_all(out)?;
     }
     let started = std::time::Instant::now();
-    tvsyn_cli::run(["tvsyn", "reproduce-paper", "--profile", "regression", "--out", out, "--force"])?;
+    tvsyn(&["reproduce-paper", "--profile", "regression", "--out", out, "--force"])?;
     println!("regression profile: {:.0} s", started.elapsed().as_secs_f64());
-    let report: serde_json::Value = serde_json::from_slice(&std::fs::read(Path::new(out).join("report.json"))?)?;
+    let report_file = Path::new(out).join("report.json");
+    if !bless {
+        return compare_with_expected(&report_file);
+    }
+    let report: serde_json::Value = serde_json::from_slice(&std::fs::read(&report_file)?)?;
     let expected: Option<serde_json::Value> =
         std::fs::read(EXPECTED).ok().and_then(|bytes| serde_json::from_slice(&bytes).ok());
-    if bless {
+    {
         // A report that differs from itself holds a null or a NaN: never the reference.
         let unusable = report_differences(&report, &report);
         if !unusable.is_empty() {
@@ -232,9 +247,19 @@ fn regression(bless: bool) -> Result<()> {
         std::fs::create_dir_all("tests/expected")?;
         std::fs::write(EXPECTED, serde_json::to_string_pretty(&report)? + "\n")?;
         println!("blessed: wrote {EXPECTED}; commit it with the change that moved the numbers");
-        return Ok(());
     }
-    let expected = expected.with_context(|| format!("reading {EXPECTED} (make it with --bless)"))?;
+    Ok(())
+}
+
+/// Compares a regression-profile report with the expected one, every field.
+fn compare_with_expected(report_file: &Path) -> Result<()> {
+    let report: serde_json::Value = serde_json::from_slice(
+        &std::fs::read(report_file).with_context(|| format!("reading {}", report_file.display()))?,
+    )?;
+    let expected: serde_json::Value = std::fs::read(root().join(EXPECTED))
+        .ok()
+        .and_then(|bytes| serde_json::from_slice(&bytes).ok())
+        .with_context(|| format!("reading {EXPECTED} (make it with --bless)"))?;
     let differences = report_differences(&expected, &report);
     if !differences.is_empty() {
         anyhow::bail!(
@@ -243,7 +268,7 @@ fn regression(bless: bool) -> Result<()> {
             differences.join("\n  ")
         );
     }
-    println!("the regression report matches {EXPECTED}");
+    println!("{} matches {EXPECTED}", report_file.display());
     Ok(())
 }
 
@@ -274,7 +299,7 @@ fn tolerance(path: &str) -> Tolerance {
         Tolerance::Ignored
     } else if path.starts_with("table3.") && matches!(last, "mean" | "sd") {
         Tolerance::Absolute(1e-6)
-    } else if last == "final_loss" {
+    } else if last == "final_loss" || last == "kept_loss" {
         Tolerance::Relative(1e-3)
     } else {
         Tolerance::Absolute(1e-9)
@@ -348,7 +373,8 @@ mod tests {
                 "autoregressive": {"baseline_a": {
                     "learned": 6.25, "unlearned": 9.09, "total": 7.4, "sd_total": 1.5, "n_learned": 48, "n_unlearned": 33, "seeds": 1,
                     "per_seed": [{"learned": 6.25, "unlearned": 9.09, "total": 7.4}],
-                    "both_rule": {"learned": 0.0, "unlearned": 3.0, "total": 1.2}, "final_loss": [12.5]}},
+                    "both_rule": {"learned": 0.0, "unlearned": 3.0, "total": 1.2}, "final_loss": [12.5],
+                    "kept_epoch": [90], "kept_loss": [11.5]}},
                 "robot": {"baseline_b": {"total": 11.1, "stopped": 1, "stops": ["oscillation at 3.2 s"], "real_time_factor": 80.0}}
             },
             "parameters": {"baseline_a": 269826},
@@ -380,9 +406,11 @@ mod tests {
 
     #[test]
     fn a_value_just_outside_its_tolerance_fails_and_just_inside_passes() {
-        let cases: [(&str, f64, f64, f64); 5] = [
+        let cases: [(&str, f64, f64, f64); 7] = [
             ("table3/N4_K25/learned/mean", 0.7, 0.7 + 0.9e-6, 0.7 + 1.1e-6),
             ("table4/autoregressive/baseline_a/final_loss/0", 12.5, 12.5 * (1.0 + 0.9e-3), 12.5 * (1.0 + 1.1e-3)),
+            ("table4/autoregressive/baseline_a/kept_loss/0", 11.5, 11.5 * (1.0 + 0.9e-3), 11.5 * (1.0 + 1.1e-3)),
+            ("table4/autoregressive/baseline_a/kept_epoch/0", 90.0, 90.0, 80.0),
             ("table4/autoregressive/baseline_a/learned", 6.25, 6.25 + 0.5e-9, 6.25 + 1e-6),
             ("table4/autoregressive/baseline_a/sd_total", 1.5, 1.5, 1.5 + 1e-6),
             ("chance_percent", 7.3, 7.3, 7.31),

@@ -407,6 +407,8 @@ impl Figure for SweepFigure<'_> {
 /// Training and validation loss against epoch, log scale.
 pub struct LossFigure<'a> {
     pub history: &'a [tvsyn_policy::EpochRecord],
+    /// The kept lowest-loss weights, marked where the run keeps them.
+    pub kept: Option<tvsyn_policy::Kept>,
 }
 
 impl Figure for LossFigure<'_> {
@@ -415,12 +417,18 @@ impl Figure for LossFigure<'_> {
     }
 
     fn draw<DB: DrawingBackend>(&self, root: &DrawingArea<DB, Shift>) -> Result<()> {
-        let losses = self.history.iter().flat_map(|r| std::iter::once(r.loss).chain(r.validation_loss));
+        let losses = self
+            .history
+            .iter()
+            .flat_map(|r| std::iter::once(r.loss).chain(r.validation_loss).chain(r.training_set_loss));
         let (lo, hi) = losses.fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), v| (a.min(v), b.max(v)));
         let (lo, hi) = if lo.is_finite() && lo > 0.0 { (lo * 0.8, hi * 1.25) } else { (1e-6, 1.0) };
         let epochs = self.history.last().map_or(1, |r| r.epoch).max(1) as f64;
         let mut chart = ChartBuilder::on(root)
-            .caption("loss: training (blue), validation on the unlearned demonstrations (orange)", ("sans-serif", 18))
+            .caption(
+                "loss: training (blue; dots: the whole training set, the ring: the kept weights), validation on the unlearned (orange)",
+                ("sans-serif", 15),
+            )
             .margin(12)
             .x_label_area_size(40)
             .y_label_area_size(70)
@@ -437,6 +445,12 @@ impl Figure for LossFigure<'_> {
         chart.draw_series(LineSeries::new(train, LEARNED.stroke_width(2))).map_err(plot_error)?;
         let validation = self.history.iter().filter_map(|r| r.validation_loss.map(|v| (r.epoch as f64, v)));
         chart.draw_series(LineSeries::new(validation, UNLEARNED.stroke_width(2))).map_err(plot_error)?;
+        let measured = self.history.iter().filter_map(|r| r.training_set_loss.map(|v| (r.epoch as f64, v)));
+        chart.draw_series(measured.map(|p| Circle::new(p, 2, LEARNED.filled()))).map_err(plot_error)?;
+        if let Some(k) = self.kept {
+            let ring = Circle::new((k.epoch as f64, k.loss), 7, BLACK.stroke_width(2));
+            chart.draw_series(std::iter::once(ring)).map_err(plot_error)?;
+        }
         Ok(())
     }
 }

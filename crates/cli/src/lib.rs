@@ -11,11 +11,12 @@ pub mod policy;
 pub mod reproduce;
 pub mod robot;
 pub mod serve;
+pub mod slurm;
 pub mod synergy;
 pub mod synergy_files;
 
 use std::ffi::OsString;
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicI32, Ordering};
 
 use anyhow::Result;
 use clap::{Parser, Subcommand};
@@ -70,23 +71,57 @@ pub fn one_thread_for_candle() {
     }
 }
 
-/// Set by the program's Ctrl-C handler ([`stop_on_ctrl_c`]): long commands (training,
+/// Set by the program's signal handlers ([`stop_on_signals`]): long commands (training,
 /// the pipeline) end their current epochs, save, and return.
 static STOP: AtomicBool = AtomicBool::new(false);
 
-/// Whether a stop was asked for.
+/// The signal that set [`STOP`] when it was SIGTERM or SIGUSR1 (0: none, or Ctrl-C).
+static STOP_SIGNAL: AtomicI32 = AtomicI32::new(0);
+
+/// Whether a command polls [`STOP`] (it called [`stop_flag`]): until one does, SIGTERM
+/// and SIGUSR1 end the process as their default actions do.
+static STOP_POLLED: AtomicBool = AtomicBool::new(false);
+
+/// Whether a stop was asked for; the caller promises to poll it.
 pub fn stop_flag() -> &'static AtomicBool {
+    STOP_POLLED.store(true, Ordering::SeqCst);
     &STOP
 }
 
-/// For a program's `main`: the process's one Ctrl-C handler. The first Ctrl-C asks the
-/// running command to stop after saving; a second ends the process at once.
-pub fn stop_on_ctrl_c() -> Result<()> {
+/// The signal that asked for the stop, when it was SIGTERM (`scancel`, a shutdown) or
+/// SIGUSR1 (a Slurm job's time-limit warning).
+pub fn stop_signal() -> Option<i32> {
+    Some(STOP_SIGNAL.load(Ordering::SeqCst)).filter(|&s| s != 0)
+}
+
+#[cfg(unix)]
+extern "C" fn stop_on(signal: libc::c_int) {
+    // Only atomics and _exit: async-signal-safe.
+    if !STOP_POLLED.load(Ordering::SeqCst) {
+        // SAFETY: _exit is async-signal-safe; nothing of a command that does not poll is lost.
+        unsafe { libc::_exit(128 + signal) };
+    }
+    STOP_SIGNAL.store(signal, Ordering::SeqCst);
+    STOP.store(true, Ordering::SeqCst);
+}
+
+/// For a program's `main`, before it starts any thread: the first Ctrl-C asks the
+/// running command to stop after saving, a second ends the process at once; SIGTERM
+/// and SIGUSR1 ask for the same stop (what `scancel` and a Slurm time limit send) of a
+/// command that polls it, and end any other at once.
+pub fn stop_on_signals() -> Result<()> {
     ctrlc::set_handler(|| {
         if STOP.swap(true, Ordering::SeqCst) {
             std::process::exit(130);
         }
     })?;
+    #[cfg(unix)]
+    for signal in [libc::SIGTERM, libc::SIGUSR1] {
+        // SAFETY: installs a handler that only stores to atomics, before other threads run.
+        if unsafe { libc::signal(signal, stop_on as *const () as libc::sighandler_t) } == libc::SIG_ERR {
+            anyhow::bail!("cannot handle signal {signal}");
+        }
+    }
     Ok(())
 }
 

@@ -3,8 +3,8 @@ fn main() {
     tvsyn_cli::one_thread_for_candle();
     // Training and generation allocate megabytes per step through candle (see its doc).
     tvsyn_policy::keep_freed_memory();
-    if let Err(e) = tvsyn_cli::stop_on_ctrl_c() {
-        eprintln!("warning: Ctrl-C will end the process without saving: {e:#}");
+    if let Err(e) = tvsyn_cli::stop_on_signals() {
+        eprintln!("warning: Ctrl-C and SIGTERM will end the process without saving: {e:#}");
     }
     if let Err(e) = tvsyn_cli::run(std::env::args_os()) {
         // clap errors (and --help, --version) print themselves with their own exit codes.

@@ -124,6 +124,12 @@ pub struct TrainArgs {
     /// Let the learning rate fall to this along a half cosine over the run (constant when absent).
     #[arg(long)]
     pub lr_final: Option<f64>,
+    /// Measure the weights' loss on the whole training set every this many epochs and end
+    /// the run with the lowest-loss ones (a run whose last epochs fall in one of Adam's
+    /// loss spikes keeps what it had before); 0 keeps the last epoch's weights, as the
+    /// authors' implementation does.
+    #[arg(long, default_value_t = 10, value_name = "EPOCHS")]
+    pub keep_lowest_every: usize,
     /// Compute the validation loss (on the unlearned demonstrations) every this many epochs.
     #[arg(long, default_value_t = 1)]
     pub validation_every: usize,
@@ -144,13 +150,21 @@ pub fn sequences(demos: &[&Demonstration]) -> Vec<Sequence> {
 
 /// One line of log.csv (without the newline).
 fn log_row(r: &EpochRecord) -> String {
-    let validation = r.validation_loss.map_or(String::new(), |v| v.to_string());
-    format!("{},{},{},{},{}", r.epoch, r.step, r.loss, validation, r.seconds)
+    let optional = |v: Option<f64>| v.map_or(String::new(), |v| v.to_string());
+    format!(
+        "{},{},{},{},{},{}",
+        r.epoch,
+        r.step,
+        r.loss,
+        optional(r.validation_loss),
+        optional(r.training_set_loss),
+        r.seconds
+    )
 }
 
 /// Rewrites log.csv from the history (a resumed run's log matches its checkpoint).
 fn write_log(path: &Path, history: &[EpochRecord]) -> Result<()> {
-    let mut text = String::from("epoch,step,loss,validation_loss,seconds\n");
+    let mut text = String::from("epoch,step,loss,validation_loss,training_set_loss,seconds\n");
     for r in history {
         text += &log_row(r);
         text.push('\n');
@@ -179,7 +193,7 @@ pub fn run_train(args: TrainArgs) -> Result<()> {
         if let Some(e) = args.epochs {
             config.epochs = e;
         }
-        (loaded.model, Some(loaded.adam), loaded.state, config)
+        (loaded.model, Some(loaded.resume), loaded.state, config)
     } else {
         if checkpoint.exists() {
             bail!("{} already holds a run; pass --resume to continue it or choose another --out", args.out.display());
@@ -216,6 +230,7 @@ pub fn run_train(args: TrainArgs) -> Result<()> {
             checkpoint_every: args.checkpoint_every,
             validation_every: args.validation_every,
             lr_final: args.lr_final,
+            keep_lowest_every: (args.keep_lowest_every > 0).then_some(args.keep_lowest_every),
         };
         (model, None, TrainState::default(), train_config)
     };
@@ -277,7 +292,14 @@ pub fn run_train(args: TrainArgs) -> Result<()> {
             checkpoint.display()
         );
     }
-    let (png, _) = figures::save(&LossFigure { history: &state.history }, &args.out.join("loss.png"))?;
+    if let (Some(kept), true) = (state.kept, state.epochs_done == train_config.epochs) {
+        println!(
+            "the checkpoint holds the weights of epoch {} (the lowest loss on the whole training set, {:.4e})",
+            kept.epoch, kept.loss
+        );
+    }
+    let (png, _) =
+        figures::save(&LossFigure { history: &state.history, kept: state.kept }, &args.out.join("loss.png"))?;
     println!("wrote {} and {}", log.display(), png.display());
     Ok(())
 }

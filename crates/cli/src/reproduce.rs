@@ -25,7 +25,7 @@ use tvsyn_demos::{Corpus, Demonstration, Pattern, Split};
 use tvsyn_eval::paper::PaperTables;
 use tvsyn_eval::{over_seeds, OverSeeds, SuccessRates};
 use tvsyn_policy::{
-    load_checkpoint, train, Model, ModelConfig, ModelKind, Padding, TrainConfig, TrainState, TrainingSet,
+    load_checkpoint, train, Kept, Model, ModelConfig, ModelKind, Padding, TrainConfig, TrainState, TrainingSet,
     CHECKPOINT_FILE,
 };
 
@@ -48,16 +48,20 @@ pub enum Profile {
     Regression,
     /// The cheapest schedule found that shows the paper's qualitative result (docs/reproduce.md).
     Quick,
+    /// The quick profile for twice its epochs (1200): under 2 hours on 2 cores; more of
+    /// the learned words for N6 K10 and N3 K80 (docs/reproduce.md).
+    Long,
     /// Table 2 exactly: 100 000 epochs of batch 4 (days on a CPU).
     Paper,
 }
 
 impl Profile {
-    fn name(self) -> &'static str {
+    pub(crate) fn name(self) -> &'static str {
         match self {
             Profile::Smoke => "smoke",
             Profile::Regression => "regression",
             Profile::Quick => "quick",
+            Profile::Long => "long",
             Profile::Paper => "paper",
         }
     }
@@ -69,12 +73,14 @@ impl Profile {
             ModelKind::BaselineA => 1e-4,
             ModelKind::BaselineB => 1e-3,
         };
-        let (epochs, lr, validation_every) = match self {
-            Profile::Smoke => (3, paper_lr, 1),
-            Profile::Regression => (REGRESSION_EPOCHS, 1e-3, 50),
-            Profile::Quick => (QUICK_EPOCHS, 1e-3, 50),
-            Profile::Paper => (100_000, paper_lr, 100),
+        let (epochs, lr, validation_every, keep_lowest_every) = match self {
+            Profile::Smoke => (3, paper_lr, 1, 1),
+            Profile::Regression => (REGRESSION_EPOCHS, 1e-3, 50, KEEP_LOWEST_EVERY),
+            Profile::Quick => (QUICK_EPOCHS, 1e-3, 50, KEEP_LOWEST_EVERY),
+            Profile::Long => (2 * QUICK_EPOCHS, 1e-3, 50, KEEP_LOWEST_EVERY),
+            Profile::Paper => (100_000, paper_lr, 100, 100),
         };
+        let keep_lowest_every = Some(keep_lowest_every);
         TrainConfig {
             epochs,
             batch: 4,
@@ -85,6 +91,7 @@ impl Profile {
             checkpoint_every: 100,
             validation_every,
             lr_final: None,
+            keep_lowest_every,
         }
     }
 
@@ -93,7 +100,7 @@ impl Profile {
     /// unit, which the paper leaves unstated).
     fn model_config(self, kind: ModelKind, n: usize, k: usize) -> ModelConfig {
         let mut config = ModelConfig::paper(kind, n, k);
-        if matches!(self, Profile::Quick | Profile::Regression) && kind == ModelKind::Proposed {
+        if matches!(self, Profile::Quick | Profile::Long | Profile::Regression) && kind == ModelKind::Proposed {
             config.alpha = QUICK_ALPHA;
         }
         config
@@ -117,7 +124,7 @@ impl Profile {
         match self {
             Profile::Smoke => 2,
             Profile::Regression => 1,
-            Profile::Quick => 3,
+            Profile::Quick | Profile::Long => 3,
             Profile::Paper => 1,
         }
     }
@@ -128,6 +135,10 @@ const QUICK_EPOCHS: usize = 600;
 const REGRESSION_EPOCHS: usize = 200;
 const REGRESSION_WORKSPACE: f64 = 0.07;
 const QUICK_ALPHA: f64 = 0.01;
+/// How often the quick and regression profiles measure the weights for keeping the
+/// lowest-loss ones: a 48-sequence forward pass every 10 epochs of 12 steps, about 4 %
+/// more work; the loss spikes it steps around last tens of epochs.
+const KEEP_LOWEST_EVERY: usize = 10;
 
 /// The three synergy sets of the paper, in its order.
 const SYNERGY_SETS: [(usize, usize); 3] = [(4, 25), (6, 10), (3, 80)];
@@ -140,7 +151,7 @@ pub struct ReproduceArgs {
     #[arg(long, value_name = "PATH", default_value = "datasets/jqk-synthetic")]
     pub demos: PathBuf,
     /// Training seeds per model (each model is trained once per seed); the profile's
-    /// default when omitted (smoke 2, quick 1, paper 1).
+    /// default when omitted (smoke 2, regression 1, quick 3, long 3, paper 1).
     #[arg(long)]
     pub seeds: Option<usize>,
     /// Output folder [default: results/<profile>].
@@ -154,6 +165,27 @@ pub struct ReproduceArgs {
     /// TVSYN_THREADS fixes the threads per training. Results do not depend on either.
     #[arg(long, default_value_t = 2)]
     pub jobs: usize,
+    /// Where the trainings run: `local` (this process, --jobs at a time) or `slurm` (one
+    /// Slurm job per model and seed, seeds as a job array, the report as a job that
+    /// depends on them; docs/cluster.md). The run folder must be on a file system the
+    /// jobs see.
+    #[arg(long, value_enum, default_value_t = Executor::Local)]
+    pub executor: Executor,
+    #[command(flatten)]
+    pub slurm: crate::slurm::SlurmArgs,
+    /// Train and evaluate only this model (its key in report.json, e.g. proposed_N4_K25)
+    /// in a folder the same command prepared, then exit: what each Slurm job runs.
+    #[arg(long, value_name = "MODEL", requires = "only_seed", hide_short_help = true)]
+    pub only_model: Option<String>,
+    /// The seed of --only-model (a job array's task id).
+    #[arg(long, value_name = "SEED", requires = "only_model", hide_short_help = true)]
+    pub only_seed: Option<u64>,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+pub enum Executor {
+    Local,
+    Slurm,
 }
 
 /// What a results folder holds: a run is the same run when all of this is equal.
@@ -251,6 +283,9 @@ struct Evaluation {
     confusion: Vec<Vec<usize>>,
     final_loss: f64,
     final_validation_loss: Option<f64>,
+    /// The weights evaluated, when the schedule keeps the lowest-loss ones.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    kept: Option<Kept>,
     training_seconds: f64,
     parameters: usize,
 }
@@ -265,6 +300,12 @@ pub struct Table4Entry {
     pub both_rule: OverSeeds,
     /// Final training loss of each seed (cm^2; a regression check).
     pub final_loss: Vec<f64>,
+    /// Each seed's evaluated weights, where the schedule keeps the lowest-loss ones: the
+    /// epoch they end and their loss on the whole training set (cm^2).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub kept_epoch: Vec<usize>,
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub kept_loss: Vec<f64>,
 }
 
 /// `report.json`.
@@ -346,8 +387,13 @@ struct Run {
 }
 
 /// Refuses a folder that holds another run (or anything else) unless `force`; with
-/// `force` empties it. Then writes `run.json`.
-fn claim_folder(out: &Path, identity: &RunIdentity, force: bool) -> Result<()> {
+/// `force` calls `before_delete`, then empties it. Then writes `run.json`.
+fn claim_folder(
+    out: &Path,
+    identity: &RunIdentity,
+    force: bool,
+    before_delete: impl FnOnce() -> Result<()>,
+) -> Result<()> {
     let run_json = out.join("run.json");
     let existing: Option<RunIdentity> =
         std::fs::read(&run_json).ok().and_then(|bytes| serde_json::from_slice(&bytes).ok());
@@ -369,6 +415,7 @@ fn claim_folder(out: &Path, identity: &RunIdentity, force: bool) -> Result<()> {
                 out.display()
             );
         }
+        before_delete()?;
         eprintln!("--force: deleting the contents of {}", out.display());
         std::fs::remove_dir_all(out).with_context(|| format!("deleting {}", out.display()))?;
     }
@@ -413,7 +460,20 @@ pub fn run(args: ReproduceArgs) -> Result<()> {
         demos_hash: demos_hash.clone(),
         seeds,
     };
-    claim_folder(&out, &identity, args.force)?;
+    let one_job = args.only_model.as_deref().zip(args.only_seed);
+    if one_job.is_some() {
+        // A job of a prepared folder: never claim it (other jobs are using it).
+        let existing: Option<RunIdentity> =
+            std::fs::read(out.join("run.json")).ok().and_then(|bytes| serde_json::from_slice(&bytes).ok());
+        if existing.as_ref() != Some(&identity) {
+            bail!("{} was not prepared for this run (its run.json differs or is missing)", out.display());
+        }
+    } else {
+        claim_folder(&out, &identity, args.force, || match args.executor {
+            Executor::Slurm => crate::slurm::cancel_previous(&out),
+            Executor::Local => Ok(()),
+        })?;
+    }
     println!(
         "reproduce-paper, profile {}: {} demonstrations from {source}, {seeds} seed(s), results in {}",
         profile.name(),
@@ -437,6 +497,9 @@ pub fn run(args: ReproduceArgs) -> Result<()> {
             Some(r) => {
                 println!("synergies {key}: cached");
                 r
+            }
+            None if one_job.is_some() => {
+                bail!("{}: the synergies {key} are missing; the submitting command computes them", out.display())
             }
             None => {
                 let started = Instant::now();
@@ -514,8 +577,42 @@ pub fn run(args: ReproduceArgs) -> Result<()> {
         if unlearned.is_empty() { None } else { Some(TrainingSet::new(&sequences(&unlearned), 100.0, None)?) };
     let training_started = Instant::now();
     let stop = crate::stop_flag();
-    let mut pending: Vec<&Run> =
-        runs.iter().filter(|r| read_stage::<Evaluation>(&r.dir.join("stage.json"), &r.hash).is_none()).collect();
+    let is_done = |r: &Run| read_stage::<Evaluation>(&r.dir.join("stage.json"), &r.hash).is_some();
+    if let Some((model, seed)) = one_job {
+        let run = runs
+            .iter()
+            .find(|r| r.spec.key == model && r.seed == seed)
+            .with_context(|| format!("no run {model} seed {seed} in this profile with {seeds} seed(s)"))?;
+        if is_done(run) {
+            println!("{model} seed {seed}: already done");
+            return Ok(());
+        }
+        // The job's own cores (Slurm's allocation, or every core).
+        let cores = std::env::var("SLURM_CPUS_PER_TASK").ok().and_then(|c| c.parse().ok());
+        tvsyn_policy::set_threads(cores.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get())));
+        println!("training {model} seed {seed}: {} epochs, {} thread(s)", run.schedule.epochs, tvsyn_policy::threads());
+        let bar = ProgressBar::hidden();
+        let say = |line: String| println!("{line}");
+        train_and_evaluate(run, &corpus, &train_set, validation.as_ref(), &device, stop, &bar, &say)?;
+        if !is_done(run) {
+            return crate::slurm::after_stop(run.dir.as_path()); // stopped by a signal
+        }
+        println!("{model} seed {seed}: trained and evaluated in {:.0} s", training_started.elapsed().as_secs_f64());
+        return Ok(());
+    }
+    if args.executor == Executor::Slurm {
+        let jobs: Vec<crate::slurm::TrainingJob> = runs
+            .iter()
+            .map(|r| crate::slurm::TrainingJob {
+                model: r.spec.key,
+                seed: r.seed,
+                dir: r.dir.clone(),
+                done: is_done(r),
+            })
+            .collect();
+        return crate::slurm::run(&args, &out, &jobs);
+    }
+    let mut pending: Vec<&Run> = runs.iter().filter(|r| !is_done(r)).collect();
     // Longest first (baseline-B's 3 layers cost about three of the others), so the other
     // core fills up with the short ones and neither idles at the end.
     pending.sort_by_key(|r| std::cmp::Reverse(r.config.layers * r.schedule.epochs));
@@ -540,7 +637,9 @@ pub fn run(args: ReproduceArgs) -> Result<()> {
                         .expect("valid template"),
                 );
                 bar.set_prefix(format!("{} seed {}", run.spec.key, run.seed));
-                let result = train_and_evaluate(run, &corpus, &train_set, validation.as_ref(), &device, stop, &bar);
+                let say = |line: String| bars.println(line).unwrap_or(());
+                let result =
+                    train_and_evaluate(run, &corpus, &train_set, validation.as_ref(), &device, stop, &bar, &say);
                 bar.finish_and_clear();
                 bars.remove(&bar);
                 match result {
@@ -571,17 +670,25 @@ pub fn run(args: ReproduceArgs) -> Result<()> {
         let mut at_least_one = Vec::new();
         let mut both = Vec::new();
         let mut losses = Vec::new();
+        let mut kept = Vec::new();
         for run in runs.iter().filter(|r| r.spec.key == spec.key) {
             let record = read_stage::<Evaluation>(&run.dir.join("stage.json"), &run.hash)
                 .with_context(|| format!("{}: the evaluation of {} is missing", run.dir.display(), spec.key))?;
             at_least_one.push(record.result.at_least_one);
             both.push(record.result.both);
             losses.push(record.result.final_loss);
+            kept.extend(record.result.kept);
             training_seconds += record.result.training_seconds;
             evaluation_seconds += record.seconds - record.result.training_seconds;
             parameters.insert(spec.key.to_string(), record.result.parameters);
         }
-        let entry = Table4Entry { rates: over_seeds(&at_least_one), both_rule: over_seeds(&both), final_loss: losses };
+        let entry = Table4Entry {
+            rates: over_seeds(&at_least_one),
+            both_rule: over_seeds(&both),
+            final_loss: losses,
+            kept_epoch: kept.iter().map(|k| k.epoch).collect(),
+            kept_loss: kept.iter().map(|k| k.loss).collect(),
+        };
         autoregressive.insert(spec.key.to_string(), entry);
     }
     seconds.insert("training".to_string(), training_seconds);
@@ -660,7 +767,9 @@ impl Drop for ThreadShareGuard<'_> {
 }
 
 /// Trains (or resumes) one run, then generates from every demonstration's start and
-/// scores the words; writes `stage.json` with the evaluation when done.
+/// scores the words; writes `stage.json` with the evaluation when done. `say` prints a
+/// line (above the progress bars).
+#[allow(clippy::too_many_arguments)]
 fn train_and_evaluate(
     run: &Run,
     corpus: &Corpus,
@@ -669,13 +778,15 @@ fn train_and_evaluate(
     device: &Device,
     stop: &AtomicBool,
     bar: &ProgressBar,
+    say: &dyn Fn(String),
 ) -> Result<()> {
     let hash_file = run.dir.join("hash.txt");
     let resumable = run.dir.join(CHECKPOINT_FILE).exists()
         && std::fs::read_to_string(&hash_file).is_ok_and(|h| h.trim() == run.hash);
     let (model, adam, state) = if resumable {
         let loaded = load_checkpoint(&run.dir, DType::F32, device)?;
-        (loaded.model, Some(loaded.adam), loaded.state)
+        say(format!("{} seed {}: resuming from epoch {}", run.spec.key, run.seed, loaded.state.epochs_done));
+        (loaded.model, Some(loaded.resume), loaded.state)
     } else {
         if run.dir.exists() {
             std::fs::remove_dir_all(&run.dir).with_context(|| format!("clearing {}", run.dir.display()))?;
@@ -706,6 +817,7 @@ fn train_and_evaluate(
         confusion: tvsyn_eval::confusion(&outcomes, &patterns),
         final_loss: last.map_or(f64::NAN, |r| r.loss),
         final_validation_loss: last.and_then(|r| r.validation_loss),
+        kept: state.kept,
         training_seconds,
         parameters: model.parameter_count(),
     };
@@ -793,7 +905,7 @@ fn over_seeds_text(e: &OverSeeds, rate: fn(&SuccessRates) -> f64, mean: f64, sd:
 }
 
 /// Tables 3 and 4, ours beside the paper's.
-fn tables_markdown(report: &Report) -> String {
+pub(crate) fn tables_markdown(report: &Report) -> String {
     let paper = PaperTables::get();
     let mut s = String::new();
     s += "### Table 3: R2 of the reconstruction (eq. 17), mean +- sd over patterns\n\n";

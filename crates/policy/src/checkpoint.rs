@@ -1,5 +1,6 @@
 //! Checkpoints: one folder with `checkpoint.safetensors` (every parameter, the Adam
-//! moments, and the proposed model's synergies, as f64) whose metadata holds the
+//! moments, the kept lowest-loss weights when the run keeps them, and the proposed
+//! model's synergies, as f64) whose metadata holds the
 //! model and training configuration and the training history as JSON. Written
 //! atomically: an interrupted save leaves the previous checkpoint.
 
@@ -12,7 +13,7 @@ use safetensors::{Dtype, SafeTensors};
 use serde::{Deserialize, Serialize};
 use tvsyn_synergy::Synergies;
 
-use crate::{Error, Model, ModelConfig, Result, TrainConfig, TrainState};
+use crate::{Error, Model, ModelConfig, Result, Resume, TrainConfig, TrainState};
 
 pub const CHECKPOINT_FORMAT: &str = "tvsyn-checkpoint/1";
 pub const CHECKPOINT_FILE: &str = "checkpoint.safetensors";
@@ -32,6 +33,8 @@ pub struct Checkpoint<'a> {
     pub adam_step: u64,
     pub adam_m: &'a [Tensor],
     pub adam_v: &'a [Tensor],
+    /// The kept weights of [`crate::TrainState::kept`], when the run keeps its lowest-loss ones.
+    pub kept: Option<&'a [Tensor]>,
     pub train: &'a TrainConfig,
     pub state: &'a TrainState,
 }
@@ -41,7 +44,7 @@ pub struct Loaded {
     pub model: Model,
     pub train: TrainConfig,
     pub state: TrainState,
-    pub adam: (u64, Vec<Tensor>, Vec<Tensor>),
+    pub resume: Resume,
 }
 
 fn f64_bytes(t: &Tensor) -> Result<(Vec<usize>, Vec<u8>)> {
@@ -63,6 +66,10 @@ pub fn save_checkpoint(dir: &Path, c: &Checkpoint) -> Result<PathBuf> {
         named.push((format!("adam_m.{name}"), shape, bytes));
         let (shape, bytes) = f64_bytes(&c.adam_v[i])?;
         named.push((format!("adam_v.{name}"), shape, bytes));
+        if let Some(kept) = c.kept {
+            let (shape, bytes) = f64_bytes(&kept[i])?;
+            named.push((format!("kept.{name}"), shape, bytes));
+        }
     }
     if let Some(s) = c.model.synergies() {
         let bytes = s.as_slice().iter().flat_map(|v| v.to_le_bytes()).collect();
@@ -131,7 +138,7 @@ pub fn load_checkpoint(path: &Path, dtype: DType, device: &Device) -> Result<Loa
         Err(_) => None,
     };
     let model = Model::new(meta.model.clone(), synergies, 0, dtype, device)?;
-    let (mut m, mut v) = (Vec::new(), Vec::new());
+    let (mut m, mut v, mut kept) = (Vec::new(), Vec::new(), Vec::new());
     for (name, var) in model.named_vars() {
         let expected = var.as_tensor().dims().to_vec();
         let load = |prefix: &str| -> Result<Tensor> {
@@ -144,6 +151,11 @@ pub fn load_checkpoint(path: &Path, dtype: DType, device: &Device) -> Result<Loa
         var.set(&load("param")?)?;
         m.push(load("adam_m")?);
         v.push(load("adam_v")?);
+        if meta.state.kept.is_some() {
+            kept.push(load("kept")?);
+        }
     }
-    Ok(Loaded { model, train: meta.train, state: meta.state, adam: (meta.adam_step, m, v) })
+    let kept = meta.state.kept.is_some().then_some(kept);
+    let resume = Resume { adam_step: meta.adam_step, adam_m: m, adam_v: v, kept };
+    Ok(Loaded { model, train: meta.train, state: meta.state, resume })
 }

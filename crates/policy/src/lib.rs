@@ -28,7 +28,7 @@ pub use generate::{rollout, Stepper};
 pub use kernels::{simd, Isa, SimdChoice};
 pub use model::{Forward, Model, ModelConfig, ModelKind};
 pub use team::{set_threads, threads};
-pub use train::{train, EpochRecord, TrainConfig, TrainState};
+pub use train::{train, EpochRecord, Kept, Resume, TrainConfig, TrainState};
 
 /// Errors of the policy crate; candle's are wrapped.
 #[derive(Debug, thiserror::Error)]

@@ -47,7 +47,8 @@ fn model(kind: ModelKind, layers: usize, dtype: DType) -> Model {
 
 fn loss_value(model: &Model, batch: &Batch, mask: bool) -> f64 {
     let fwd = model.forward(&batch.inputs, &batch.anchors).unwrap();
-    model.loss(&fwd, &batch.targets, mask.then_some(&batch.mask)).unwrap().to_scalar::<f64>().unwrap()
+    let loss = model.loss(&fwd, &batch.targets, mask.then_some(&batch.mask)).unwrap();
+    loss.to_dtype(DType::F64).unwrap().to_scalar::<f64>().unwrap()
 }
 
 #[test]
@@ -128,10 +129,11 @@ fn train_run(kind: ModelKind, epochs: usize, dir: &std::path::Path, resume: bool
         checkpoint_every: 1,
         validation_every: 1,
         lr_final: None,
+        keep_lowest_every: None,
     };
     let (model, adam, state) = if resume {
         let loaded = load_checkpoint(dir, DType::F32, &Device::Cpu).unwrap();
-        (loaded.model, Some(loaded.adam), loaded.state)
+        (loaded.model, Some(loaded.resume), loaded.state)
     } else {
         let syn = (kind == ModelKind::Proposed).then(synergies);
         (Model::new(tiny(kind, 1), syn, 11, DType::F32, &Device::Cpu).unwrap(), None, TrainState::default())
@@ -196,6 +198,7 @@ fn training_does_not_depend_on_the_thread_count() {
         checkpoint_every: 2,
         validation_every: 1,
         lr_final: None,
+        keep_lowest_every: None,
     };
     let run = |threads: usize| {
         set_threads(threads);
@@ -242,6 +245,7 @@ fn each_model_overfits_one_demonstration() {
             checkpoint_every: 1000,
             validation_every: 1,
             lr_final: None,
+            keep_lowest_every: None,
         };
         let state = train_fresh(&model, &set, &train_config, &dir.0, false).unwrap();
         let first = state.history[0].loss;
@@ -338,6 +342,7 @@ fn bad_input_is_refused() {
         checkpoint_every: 1,
         validation_every: 1,
         lr_final: None,
+        keep_lowest_every: None,
     };
     let out = TempDir::new("nan");
     let e = train_fresh(&model, &set, &config, &out.0, false).err().unwrap().to_string();
@@ -361,13 +366,14 @@ fn a_stop_request_ends_the_run_with_a_checkpoint_after_the_epoch() {
         checkpoint_every: 1000,
         validation_every: 1,
         lr_final: None,
+        keep_lowest_every: None,
     };
     let dir = TempDir::new("stop");
     let state = train_fresh(&model, &set, &config, &dir.0, true).unwrap();
     assert_eq!(state.epochs_done, 1);
     let loaded = load_checkpoint(&dir.0, DType::F32, &Device::Cpu).unwrap();
     assert_eq!(loaded.state.epochs_done, 1);
-    assert_eq!(loaded.adam.0, 2, "two steps of batch 2 over three sequences");
+    assert_eq!(loaded.resume.adam_step, 2, "two steps of batch 2 over three sequences");
     let config: serde_json::Value = serde_json::from_slice(&std::fs::read(dir.0.join("config.json")).unwrap()).unwrap();
     assert_eq!(config["model"]["kind"], "baseline-a");
     assert_eq!(config["epochs_done"], 1);
@@ -437,6 +443,7 @@ fn the_cosine_schedule_starts_at_lr_ends_at_lr_final_and_falls_monotonically() {
         checkpoint_every: 1,
         validation_every: 1,
         lr_final: Some(1e-5),
+        keep_lowest_every: None,
     };
     assert_eq!(config.lr_at(0), 1e-3);
     assert!((config.lr_at(10) - 1e-5).abs() < 1e-15);
@@ -544,6 +551,7 @@ fn a_run_stopped_and_resumed_on_a_decaying_rate_ends_as_the_uninterrupted_one() 
         checkpoint_every: 100,
         validation_every: 1,
         lr_final: Some(1e-4),
+        keep_lowest_every: None,
     };
     let fresh = || model(ModelKind::Proposed, 1, DType::F32);
     let set = TrainingSet::new(&seqs, 100.0, None).unwrap();
@@ -555,7 +563,7 @@ fn a_run_stopped_and_resumed_on_a_decaying_rate_ends_as_the_uninterrupted_one() 
     let loaded = load_checkpoint(&stopped_dir.0, DType::F32, &Device::Cpu).unwrap();
     let resumed = train(
         &loaded.model,
-        Some(loaded.adam),
+        Some(loaded.resume),
         &set,
         None,
         &loaded.train,
@@ -567,9 +575,75 @@ fn a_run_stopped_and_resumed_on_a_decaying_rate_ends_as_the_uninterrupted_one() 
     .unwrap();
     let losses = |s: &TrainState| s.history.iter().map(|r| (r.epoch, r.step, r.loss)).collect::<Vec<_>>();
     assert_eq!(losses(&straight), losses(&resumed));
-    let params = |dir: &std::path::Path| -> Vec<Vec<f32>> {
-        let m = load_checkpoint(dir, DType::F32, &Device::Cpu).unwrap().model;
-        m.named_vars().iter().map(|(_, v)| v.as_tensor().flatten_all().unwrap().to_vec1().unwrap()).collect()
+    assert_eq!(checkpoint_params(&straight_dir.0), checkpoint_params(&stopped_dir.0));
+}
+
+/// The parameters of the checkpoint in `dir`.
+fn checkpoint_params(dir: &std::path::Path) -> Vec<Vec<f32>> {
+    let m = load_checkpoint(dir, DType::F32, &Device::Cpu).unwrap().model;
+    m.named_vars().iter().map(|(_, v)| v.as_tensor().flatten_all().unwrap().to_vec1().unwrap()).collect()
+}
+
+#[test]
+fn a_run_keeping_its_lowest_loss_weights_ends_with_them_and_resumes_exactly() {
+    // A learning rate that rises far too high for this model: its loss falls, then
+    // climbs, so the lowest measured weights are an early epoch's, not the last.
+    let mut rng = Rng::new(3);
+    let seqs: Vec<Sequence> = (0..6).map(|i| sequence(&mut rng, 10 + i, vec![0.0, 1.0, -1.0])).collect();
+    let config = TrainConfig {
+        epochs: 12,
+        batch: 2,
+        lr: 0.03,
+        seed: 8,
+        mask_padding: false,
+        padding: Padding::Longest,
+        checkpoint_every: 100,
+        validation_every: 1,
+        lr_final: Some(3.0),
+        keep_lowest_every: Some(2),
     };
-    assert_eq!(params(&straight_dir.0), params(&stopped_dir.0));
+    let set = TrainingSet::new(&seqs, 100.0, None).unwrap();
+    let (straight_dir, stopped_dir) = (TempDir::new("kept-straight"), TempDir::new("kept-stopped"));
+    let fresh = || model(ModelKind::BaselineA, 1, DType::F32);
+    let straight = train_fresh(&fresh(), &set, &config, &straight_dir.0, false).unwrap();
+    let measured: Vec<(usize, f64)> =
+        straight.history.iter().filter_map(|r| r.training_set_loss.map(|l| (r.epoch, l))).collect();
+    assert_eq!(measured.iter().map(|m| m.0).collect::<Vec<_>>(), [2, 4, 6, 8, 10, 12]);
+    let lowest = measured.iter().copied().min_by(|a, b| a.1.total_cmp(&b.1)).unwrap();
+    let kept = straight.kept.unwrap();
+    assert_eq!((kept.epoch, kept.loss), lowest);
+    assert!(kept.epoch < 12 && kept.loss < measured[5].1 / 2.0, "the case needs a late rise: {measured:?}");
+    // The checkpoint holds the kept weights: their loss is the one measured at that epoch.
+    let loaded = load_checkpoint(&straight_dir.0, DType::F32, &Device::Cpu).unwrap();
+    let b = set.batch(&(0..set.len()).collect::<Vec<_>>(), Padding::Longest, DType::F32, &Device::Cpu).unwrap();
+    assert!((loss_value(&loaded.model, &b, false) - kept.loss).abs() <= 1e-6 * kept.loss);
+
+    // Stopped after epoch 7 (weights of epoch 6 or earlier kept), then resumed.
+    let stop = AtomicBool::new(false);
+    let stopped = train(&fresh(), None, &set, None, &config, TrainState::default(), &stopped_dir.0, &stop, |r| {
+        if r.epoch == 7 {
+            stop.store(true, std::sync::atomic::Ordering::SeqCst);
+        }
+    })
+    .unwrap();
+    assert_eq!(stopped.epochs_done, 7);
+    assert!(stopped.kept.is_some());
+    let loaded = load_checkpoint(&stopped_dir.0, DType::F32, &Device::Cpu).unwrap();
+    let resumed = train(
+        &loaded.model,
+        Some(loaded.resume),
+        &set,
+        None,
+        &loaded.train,
+        loaded.state,
+        &stopped_dir.0,
+        &AtomicBool::new(false),
+        |_| {},
+    )
+    .unwrap();
+    let losses =
+        |s: &TrainState| s.history.iter().map(|r| (r.epoch, r.step, r.loss, r.training_set_loss)).collect::<Vec<_>>();
+    assert_eq!(losses(&resumed), losses(&straight));
+    assert_eq!(resumed.kept, straight.kept);
+    assert_eq!(checkpoint_params(&straight_dir.0), checkpoint_params(&stopped_dir.0));
 }

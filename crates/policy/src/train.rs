@@ -30,6 +30,15 @@ pub struct TrainConfig {
     /// run's epochs (set per epoch, so a resumed run follows the same schedule).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub lr_final: Option<f64>,
+    /// When set, the loss of the current weights on the whole training set is measured
+    /// every this many epochs (and at the last), and the run ends with the weights that
+    /// measured lowest. Adam at a constant rate spikes now and then (the loss jumps 3 to
+    /// 10 times and recovers within tens of epochs); a run whose last epochs fall in a
+    /// spike writes far worse than it did a few epochs before (docs/policy.md). Only the
+    /// training sequences are seen. Unset: the last epoch's weights (the authors'
+    /// implementation).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub keep_lowest_every: Option<usize>,
 }
 
 impl TrainConfig {
@@ -56,7 +65,18 @@ pub struct EpochRecord {
     pub step: u64,
     pub loss: f64,
     pub validation_loss: Option<f64>,
+    /// The loss of the weights at the end of the epoch on the whole training set (only
+    /// on the epochs [`TrainConfig::keep_lowest_every`] measures).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub training_set_loss: Option<f64>,
     pub seconds: f64,
+}
+
+/// The weights kept by [`TrainConfig::keep_lowest_every`]: the epoch they end and their loss.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Kept {
+    pub epoch: usize,
+    pub loss: f64,
 }
 
 /// Where a run stands: what a checkpoint restores.
@@ -64,6 +84,24 @@ pub struct EpochRecord {
 pub struct TrainState {
     pub epochs_done: usize,
     pub history: Vec<EpochRecord>,
+    /// The lowest-loss weights so far (their values travel in the checkpoint).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub kept: Option<Kept>,
+}
+
+/// Adam's state and the kept weights: what a run needs besides the model to go on
+/// exactly where it stopped (a checkpoint holds both).
+pub struct Resume {
+    pub adam_step: u64,
+    pub adam_m: Vec<candle_core::Tensor>,
+    pub adam_v: Vec<candle_core::Tensor>,
+    /// The values of [`TrainState::kept`], one tensor per `Model::named_vars`.
+    pub kept: Option<Vec<candle_core::Tensor>>,
+}
+
+/// A copy of every parameter's current values.
+fn snapshot(model: &Model) -> Result<Vec<candle_core::Tensor>> {
+    Ok(model.named_vars().iter().map(|(_, v)| v.as_tensor().copy()).collect::<candle_core::Result<_>>()?)
 }
 
 /// Sequences of similar length per bucket, in batches: with [`Padding::Batch`], a batch
@@ -109,14 +147,17 @@ fn mean_loss(model: &Model, set: &TrainingSet, batch: usize, mask: bool, padding
     Ok(total / set.len() as f64)
 }
 
-/// Trains `model` on `train_set` (validating on `validation`, when given) from `state`,
-/// writing checkpoints into `out`. `on_epoch` sees every epoch; `stop` ends the run
-/// at the end of the current epoch with a checkpoint (Ctrl-C). A non-finite loss stops the run
-/// with an error and leaves the last good checkpoint in place.
+/// Trains `model` on `train_set` (validating on `validation`, when given) from `state`
+/// (and `resume`, a checkpoint's optimiser state and kept weights), writing checkpoints
+/// into `out`. `on_epoch` sees every epoch; `stop` ends the run at the end of the current
+/// epoch with a checkpoint (Ctrl-C). A non-finite loss stops the run with an error and
+/// leaves the last good checkpoint in place. When the last epoch is done, a run with
+/// [`TrainConfig::keep_lowest_every`] sets the model to its kept weights (so the final
+/// checkpoint holds them; extending that run later goes on from them).
 #[allow(clippy::too_many_arguments)]
 pub fn train(
     model: &Model,
-    optimizer_state: Option<(u64, Vec<candle_core::Tensor>, Vec<candle_core::Tensor>)>,
+    resume: Option<Resume>,
     train_set: &TrainingSet,
     validation: Option<&TrainingSet>,
     config: &TrainConfig,
@@ -133,16 +174,21 @@ pub fn train(
     }
     let vars: Vec<&candle_core::Var> = model.named_vars().into_iter().map(|(_, v)| v).collect();
     let mut adam = Adam::new(&vars, config.lr)?;
-    if let Some((step, m, v)) = optimizer_state {
-        adam.step = step;
-        adam.m = m;
-        adam.v = v;
+    let mut kept_weights = None;
+    if let Some(r) = resume {
+        adam.step = r.adam_step;
+        adam.m = r.adam_m;
+        adam.v = r.adam_v;
+        kept_weights = r.kept;
+    }
+    if state.kept.is_some() != kept_weights.is_some() {
+        return Err(invalid("the run's state and its kept weights disagree (one is missing)"));
     }
     let started = std::time::Instant::now();
-    let save = |adam: &Adam, state: &TrainState| -> Result<PathBuf> {
+    let save = |adam: &Adam, state: &TrainState, kept: Option<&[candle_core::Tensor]>| -> Result<PathBuf> {
         save_checkpoint(
             out,
-            &Checkpoint { model, adam_step: adam.step, adam_m: &adam.m, adam_v: &adam.v, train: config, state },
+            &Checkpoint { model, adam_step: adam.step, adam_m: &adam.m, adam_v: &adam.v, kept, train: config, state },
         )
     };
     for epoch in state.epochs_done..config.epochs {
@@ -171,19 +217,36 @@ pub fn train(
             Some(v) if !v.is_empty() && validate => Some(mean_loss(model, v, 64, config.mask_padding, config.padding)?),
             _ => None,
         };
+        let last = epoch + 1 == config.epochs;
+        let measure = config.keep_lowest_every.is_some_and(|every| last || (epoch + 1).is_multiple_of(every.max(1)));
+        let training_set_loss =
+            if measure { Some(mean_loss(model, train_set, 64, config.mask_padding, config.padding)?) } else { None };
+        if let Some(loss) = training_set_loss {
+            if state.kept.is_none_or(|k| loss < k.loss) {
+                kept_weights = Some(snapshot(model)?);
+                state.kept = Some(Kept { epoch: epoch + 1, loss });
+            }
+        }
         let record = EpochRecord {
             epoch: epoch + 1,
             step: adam.step,
             loss: total / train_set.len() as f64,
             validation_loss,
+            training_set_loss,
             seconds: started.elapsed().as_secs_f64(),
         };
         on_epoch(&record);
         state.history.push(record);
         state.epochs_done = epoch + 1;
-        let last = state.epochs_done == config.epochs;
+        if last {
+            if let Some(weights) = &kept_weights {
+                for (var, value) in vars.iter().zip(weights) {
+                    var.set(value)?;
+                }
+            }
+        }
         if last || stop.load(Ordering::SeqCst) || state.epochs_done.is_multiple_of(config.checkpoint_every.max(1)) {
-            save(&adam, &state)?;
+            save(&adam, &state, kept_weights.as_deref())?;
         }
         if stop.load(Ordering::SeqCst) {
             break;

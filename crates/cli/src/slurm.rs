@@ -1,0 +1,440 @@
+//! `reproduce-paper --executor slurm`: the pipeline's trainings as Slurm jobs.
+//!
+//! The submitting command prepares the run folder as the local one does (the identity,
+//! the synergies), then writes one job script per model into `<out>/slurm/` (its seeds
+//! a job array; each task runs `reproduce-paper ... --only-model M --only-seed S`, which
+//! trains and evaluates that one run) and one report job that depends on them
+//! (`afterok`) and runs the same command with the local executor: every stage is then
+//! cached and it only writes the arm's trials and the report. It watches the jobs
+//! (`squeue`) until the report is written, or leaves them with `--detach`.
+//!
+//! Idempotent: a resubmission skips the runs that are done (their `stage.json`), keeps
+//! the jobs of this folder that are still queued or running (`slurm/jobs.json`), and a
+//! resubmitted training resumes from its checkpoint. Preemptible: the jobs ask for
+//! SIGUSR1 before their time limit (`--signal`); a training that receives it saves a
+//! checkpoint after its epoch and requeues itself; SIGTERM (`scancel`) saves and ends.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::process::Command;
+use std::sync::atomic::Ordering;
+use std::time::{Duration, Instant, SystemTime};
+
+use anyhow::{bail, Context, Result};
+use clap::Args;
+use indicatif::{ProgressBar, ProgressStyle};
+use serde::{Deserialize, Serialize};
+use tvsyn_demos::files::atomic;
+
+use crate::reproduce::ReproduceArgs;
+
+/// The Slurm options of `--executor slurm` (ignored by the local executor).
+#[derive(Args, Debug, Clone)]
+pub struct SlurmArgs {
+    /// sbatch --partition for every job.
+    #[arg(long, value_name = "NAME")]
+    pub partition: Option<String>,
+    /// sbatch --account for every job.
+    #[arg(long, value_name = "NAME")]
+    pub account: Option<String>,
+    /// sbatch --time of a training job (e.g. 6:00:00; docs/cluster.md has the times
+    /// measured per model). Jobs get SIGUSR1 --signal-seconds before it, save a
+    /// checkpoint and requeue themselves.
+    #[arg(long, value_name = "TIME")]
+    pub time: Option<String>,
+    /// Cores per training job (a training's threads; one is the most efficient per core).
+    #[arg(long, default_value_t = 1, value_name = "N")]
+    pub cpus_per_task: usize,
+    /// How long before the time limit the warning signal comes.
+    #[arg(long, default_value_t = 120, value_name = "SECONDS")]
+    pub signal_seconds: u64,
+    /// Another sbatch argument for every job (repeatable), e.g. --sbatch-arg=--mem=4G.
+    #[arg(long, value_name = "ARG", allow_hyphen_values = true)]
+    pub sbatch_arg: Vec<String>,
+    /// Submit and return; `reproduce-paper --out DIR` (same options) later collects
+    /// the report once the jobs are done (or resubmits what is missing with --executor slurm).
+    #[arg(long)]
+    pub detach: bool,
+}
+
+/// One training of the pipeline, as the executor sees it.
+pub struct TrainingJob {
+    pub model: &'static str,
+    pub seed: u64,
+    pub dir: PathBuf,
+    /// Its evaluation is already written.
+    pub done: bool,
+}
+
+/// A submitted job, as `slurm/jobs.json` keeps it.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+struct Submitted {
+    id: String,
+    /// The model key, or "report".
+    name: String,
+    seeds: Vec<u64>,
+    script: PathBuf,
+}
+
+/// Job states in which Slurm will still run the job (or is running it).
+fn is_active(state: &str) -> bool {
+    matches!(
+        state,
+        "PENDING"
+            | "RUNNING"
+            | "REQUEUED"
+            | "REQUEUE_HOLD"
+            | "REQUEUE_FED"
+            | "CONFIGURING"
+            | "COMPLETING"
+            | "SUSPENDED"
+            | "RESIZING"
+            | "SIGNALING"
+            | "STAGE_OUT"
+    )
+}
+
+/// `squeue`'s state of each job and array task it still knows ("123" and "123_4").
+fn job_states(ids: &[String]) -> Result<BTreeMap<String, String>> {
+    let mut states = BTreeMap::new();
+    if ids.is_empty() {
+        return Ok(states);
+    }
+    let output = Command::new("squeue")
+        .args(["--noheader", "--array", "--states=all", "--format=%i|%T", "--jobs"])
+        .arg(ids.join(","))
+        .output()
+        .context("running squeue (is Slurm installed and on PATH?)")?;
+    // squeue fails when it knows none of the ids any more (finished jobs age out).
+    for line in String::from_utf8_lossy(&output.stdout).lines() {
+        if let Some((id, state)) = line.trim().split_once('|') {
+            states.insert(id.to_string(), state.to_string());
+        }
+    }
+    Ok(states)
+}
+
+/// The state of `seed`'s task of job `id` (or of the whole job when it is no array).
+fn task_state<'a>(states: &'a BTreeMap<String, String>, id: &str, seed: Option<u64>) -> Option<&'a str> {
+    let task = seed.map(|s| format!("{id}_{s}"));
+    task.as_ref().and_then(|t| states.get(t)).or_else(|| states.get(id)).map(String::as_str)
+}
+
+fn shell_quote(s: &str) -> String {
+    format!("'{}'", s.replace('\'', r"'\''"))
+}
+
+/// The `reproduce-paper` command line of this run (profile, demos, seeds, out), quoted.
+fn pipeline_command(args: &ReproduceArgs, out: &Path, seeds: usize) -> Result<String> {
+    let exe = std::env::current_exe().context("finding the tvsyn binary")?;
+    let profile = args.profile.name();
+    Ok([
+        shell_quote(&exe.display().to_string()),
+        "reproduce-paper".to_string(),
+        format!("--profile {profile}"),
+        format!("--demos {}", shell_quote(&args.demos.display().to_string())),
+        format!("--seeds {seeds}"),
+        format!("--out {}", shell_quote(&out.display().to_string())),
+    ]
+    .join(" "))
+}
+
+/// A job script: the `#SBATCH` header, then `exec` of the command, so the job's signals
+/// reach tvsyn itself.
+fn job_script(name: &str, header: &[String], command: &str) -> Result<String> {
+    let cwd = std::env::current_dir().context("the current folder")?;
+    let mut s = format!("#!/bin/bash\n# Written by `tvsyn reproduce-paper --executor slurm`; sbatch it again to rerun.\n#SBATCH --job-name=tvsyn-{name}\n");
+    for h in header {
+        s += &format!("#SBATCH {h}\n");
+    }
+    s += &format!("set -e\ncd {}\nexec {command}\n", shell_quote(&cwd.display().to_string()));
+    Ok(s)
+}
+
+fn sbatch(script: &Path, dependency: Option<String>) -> Result<String> {
+    let mut command = Command::new("sbatch");
+    command.arg("--parsable");
+    if let Some(d) = dependency {
+        command.arg(format!("--dependency={d}"));
+    }
+    let output = command.arg(script).output().context("running sbatch (is Slurm installed and on PATH?)")?;
+    if !output.status.success() {
+        bail!("sbatch {} failed: {}", script.display(), String::from_utf8_lossy(&output.stderr).trim());
+    }
+    // --parsable prints "id" or "id;cluster".
+    let text = String::from_utf8_lossy(&output.stdout);
+    let id = text.trim().split(';').next().unwrap_or_default().to_string();
+    if id.is_empty() {
+        bail!("sbatch {} printed no job id", script.display());
+    }
+    Ok(id)
+}
+
+/// The last `n` lines of a log, or why there are none.
+fn tail(path: &Path, n: usize) -> String {
+    match std::fs::read_to_string(path) {
+        Ok(text) => {
+            let lines: Vec<&str> = text.lines().collect();
+            lines[lines.len().saturating_sub(n)..].iter().map(|l| format!("    {l}\n")).collect()
+        }
+        Err(e) => format!("    (no log: {e})\n"),
+    }
+}
+
+fn log_path(dir: &Path, name: &str, seed: Option<u64>) -> PathBuf {
+    match seed {
+        Some(s) => dir.join("logs").join(format!("{name}-seed{s}.log")),
+        None => dir.join("logs").join(format!("{name}.log")),
+    }
+}
+
+/// Cancels the jobs a folder's `slurm/jobs.json` names (before `--force` empties it, so
+/// that no old job writes into the new run).
+pub fn cancel_previous(out: &Path) -> Result<()> {
+    let Ok(bytes) = std::fs::read(out.join("slurm/jobs.json")) else { return Ok(()) };
+    let previous: Vec<Submitted> = serde_json::from_slice(&bytes).unwrap_or_default();
+    let ids: Vec<String> = previous.iter().map(|j| j.id.clone()).collect();
+    if !ids.is_empty() && Command::new("scancel").args(&ids).status().is_ok() {
+        println!("--force: cancelled this folder's earlier jobs {}", ids.join(", "));
+    }
+    Ok(())
+}
+
+/// Submits what is missing and watches the jobs until the report is written.
+pub fn run(args: &ReproduceArgs, out: &Path, trainings: &[TrainingJob]) -> Result<()> {
+    let slurm = &args.slurm;
+    let out = std::path::absolute(out).with_context(|| format!("resolving {}", out.display()))?;
+    let dir = out.join("slurm");
+    std::fs::create_dir_all(dir.join("logs")).with_context(|| format!("creating {}", dir.display()))?;
+    let jobs_file = dir.join("jobs.json");
+    let previous: Vec<Submitted> =
+        std::fs::read(&jobs_file).ok().and_then(|b| serde_json::from_slice(&b).ok()).unwrap_or_default();
+    let previous_ids: Vec<String> = previous.iter().map(|j| j.id.clone()).collect();
+    let states = job_states(&previous_ids)?;
+    let seeds = trainings.iter().map(|t| t.seed as usize + 1).max().unwrap_or(1);
+
+    // Keep the training jobs of this folder that Slurm will still run; cancel an old
+    // report job (a new one follows every job kept or submitted).
+    let mut kept: Vec<Submitted> = Vec::new();
+    for job in &previous {
+        let active: Vec<u64> = job
+            .seeds
+            .iter()
+            .copied()
+            .filter(|&s| task_state(&states, &job.id, Some(s)).is_some_and(is_active))
+            .collect();
+        if job.name == "report" {
+            if task_state(&states, &job.id, None).is_some_and(is_active) {
+                let _ = Command::new("scancel").arg(&job.id).status();
+            }
+        } else if !active.is_empty() {
+            kept.push(Submitted { seeds: active, ..job.clone() });
+        }
+    }
+    let waiting_on = |model: &str, seed: u64| kept.iter().any(|j| j.name == model && j.seeds.contains(&seed));
+    let mut to_submit: BTreeMap<&str, Vec<u64>> = BTreeMap::new();
+    for t in trainings.iter().filter(|t| !t.done && !waiting_on(t.model, t.seed)) {
+        to_submit.entry(t.model).or_default().push(t.seed);
+    }
+
+    let base = pipeline_command(args, &out, seeds)?;
+    let mut common = Vec::new();
+    if let Some(p) = &slurm.partition {
+        common.push(format!("--partition={p}"));
+    }
+    if let Some(a) = &slurm.account {
+        common.push(format!("--account={a}"));
+    }
+    common.extend(slurm.sbatch_arg.iter().cloned());
+    let mut submitted = kept.clone();
+    for (model, seeds_of_model) in &to_submit {
+        let mut header = vec![
+            format!("--array={}", seeds_of_model.iter().map(u64::to_string).collect::<Vec<_>>().join(",")),
+            format!("--cpus-per-task={}", slurm.cpus_per_task),
+            "--ntasks=1".to_string(),
+            format!("--output={}", dir.join("logs").join(format!("{model}-seed%a.log")).display()),
+            "--open-mode=append".to_string(),
+            "--requeue".to_string(),
+            format!("--signal=B:USR1@{}", slurm.signal_seconds),
+        ];
+        if let Some(t) = &slurm.time {
+            header.push(format!("--time={t}"));
+        }
+        header.extend(common.iter().cloned());
+        let command = format!("{base} --only-model {model} --only-seed \"$SLURM_ARRAY_TASK_ID\"");
+        let script = dir.join(format!("{model}.sh"));
+        atomic::write_bytes(&script, job_script(model, &header, &command)?.as_bytes())?;
+        let id = sbatch(&script, None)?;
+        println!("submitted {model} seeds {seeds_of_model:?}: job {id}");
+        submitted.push(Submitted { id, name: model.to_string(), seeds: seeds_of_model.clone(), script });
+    }
+    // Kept jobs by their tasks still to run (another of their tasks may have failed and
+    // been resubmitted above), new ones as a whole.
+    let mut after: Vec<String> = kept.iter().flat_map(|j| j.seeds.iter().map(|s| format!("{}_{s}", j.id))).collect();
+    after.extend(submitted[kept.len()..].iter().map(|j| j.id.clone()));
+    let mut header = vec![
+        "--cpus-per-task=2".to_string(),
+        "--ntasks=1".to_string(),
+        format!("--output={}", log_path(&dir, "report", None).display()),
+        "--open-mode=append".to_string(),
+    ];
+    header.extend(common);
+    let script = dir.join("report.sh");
+    atomic::write_bytes(&script, job_script("report", &header, &base)?.as_bytes())?;
+    let dependency = (!after.is_empty()).then(|| format!("afterok:{}", after.join(":")));
+    let submitted_at = SystemTime::now();
+    let report_id = sbatch(&script, dependency)?;
+    println!(
+        "submitted the report: job {report_id} (after {})",
+        if after.is_empty() { "nothing" } else { "the trainings" }
+    );
+    submitted.push(Submitted { id: report_id.clone(), name: "report".into(), seeds: Vec::new(), script });
+    let text = serde_json::to_string_pretty(&submitted)? + "\n";
+    atomic::write_bytes(&jobs_file, text.as_bytes())?;
+    println!("job scripts and logs: {}", dir.display());
+
+    if slurm.detach {
+        println!(
+            "detached; when the jobs are done, `tvsyn reproduce-paper --out {}` (same options) prints the report",
+            out.display()
+        );
+        return Ok(());
+    }
+    watch(&out, &dir, trainings, &submitted, &report_id, submitted_at)
+}
+
+/// Shows the trainings' progress until the report job has written the report; a failed
+/// job's log ends the watch with an error.
+fn watch(
+    out: &Path,
+    dir: &Path,
+    trainings: &[TrainingJob],
+    submitted: &[Submitted],
+    report_id: &str,
+    submitted_at: SystemTime,
+) -> Result<()> {
+    let bar = ProgressBar::new(trainings.len() as u64);
+    bar.set_style(ProgressStyle::with_template("trainings {pos}/{len} {bar:30} {msg} [{elapsed}]").expect("template"));
+    let ids: Vec<String> = submitted.iter().map(|j| j.id.clone()).collect();
+    let stop = crate::stop_flag();
+    let started = Instant::now();
+    loop {
+        let states = job_states(&ids)?;
+        let done = trainings.iter().filter(|t| t.done || t.dir.join("stage.json").exists()).count();
+        bar.set_position(done as u64);
+        let mut counts: BTreeMap<&str, usize> = BTreeMap::new();
+        let mut failed = Vec::new();
+        let mut running = false;
+        for job in submitted.iter().filter(|j| j.name != "report") {
+            for &seed in &job.seeds {
+                let run_done = trainings
+                    .iter()
+                    .any(|t| t.model == job.name && t.seed == seed && t.dir.join("stage.json").exists());
+                let state = task_state(&states, &job.id, Some(seed));
+                *counts.entry(state.unwrap_or("GONE")).or_default() += 1;
+                running |= state.is_some_and(is_active);
+                if let Some(s) = state.filter(|s| !run_done && !is_active(s) && *s != "COMPLETED") {
+                    let log = log_path(dir, &job.name, Some(seed));
+                    failed.push(format!(
+                        "job {}_{seed} ({} seed {seed}) ended {s}; its log {}:\n{}",
+                        job.id,
+                        job.name,
+                        log.display(),
+                        tail(&log, 10)
+                    ));
+                }
+            }
+        }
+        if !failed.is_empty() {
+            bar.finish_and_clear();
+            let _ = Command::new("scancel").arg(report_id).status();
+            bail!(
+                "{}the report job {report_id} is cancelled; the same command resubmits what is missing (trainings resume from their checkpoints)",
+                failed.concat()
+            );
+        }
+        let report_state = task_state(&states, report_id, None).map(str::to_string);
+        bar.set_message(counts.iter().map(|(s, n)| format!("{n} {}", s.to_lowercase())).collect::<Vec<_>>().join(", "));
+        let report = out.join("report.json");
+        let fresh = std::fs::metadata(&report).and_then(|m| m.modified()).is_ok_and(|t| t >= submitted_at);
+        match report_state.as_deref() {
+            Some("COMPLETED") | None if fresh => {
+                bar.finish_and_clear();
+                let report: crate::reproduce::Report = serde_json::from_slice(&std::fs::read(&report)?)
+                    .with_context(|| format!("reading {}", report.display()))?;
+                println!("{}", crate::reproduce::tables_markdown(&report));
+                println!(
+                    "all jobs done in {:.0} s; wrote {out}/report.md, {out}/report.json and {out}/figures/",
+                    started.elapsed().as_secs_f64(),
+                    out = out.display()
+                );
+                return Ok(());
+            }
+            Some(s) if !is_active(s) && !running => {
+                bar.finish_and_clear();
+                let log = log_path(dir, "report", None);
+                bail!("the report job {report_id} ended {s}; its log {}:\n{}", log.display(), tail(&log, 15));
+            }
+            None if done == trainings.len() && started.elapsed() > Duration::from_secs(60) => {
+                bail!("the report job {report_id} is unknown to Slurm and wrote no report; resubmit to try again");
+            }
+            _ => {}
+        }
+        if stop.load(Ordering::SeqCst) {
+            bar.finish_and_clear();
+            println!("stopped watching; the jobs keep running (their ids in {})", dir.join("jobs.json").display());
+            return Ok(());
+        }
+        std::thread::sleep(Duration::from_secs(2));
+    }
+}
+
+/// What a training job does once a signal stopped it after a checkpoint: on the
+/// time-limit warning (SIGUSR1) inside a Slurm job it requeues itself, so it resumes
+/// from the checkpoint; otherwise (SIGTERM from `scancel`, Ctrl-C) it ends with an error.
+pub fn after_stop(run_dir: &Path) -> Result<()> {
+    let job = std::env::var("SLURM_JOB_ID").ok();
+    if crate::stop_signal() == Some(libc::SIGUSR1) {
+        if let Some(id) = job {
+            println!("time-limit warning: checkpoint saved in {}; requeueing job {id}", run_dir.display());
+            let status = Command::new("scontrol").args(["requeue", &id]).status().context("running scontrol")?;
+            if !status.success() {
+                bail!("scontrol requeue {id} failed; resubmit to resume from the checkpoint");
+            }
+            return Ok(());
+        }
+    }
+    bail!("stopped; the checkpoint in {} is saved: the same command resumes it", run_dir.display())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn an_array_task_state_is_found_by_task_and_a_plain_job_by_its_id() {
+        let states: BTreeMap<String, String> = [("12_0", "RUNNING"), ("12_2", "CANCELLED"), ("13", "PENDING")]
+            .into_iter()
+            .map(|(a, b)| (a.to_string(), b.to_string()))
+            .collect();
+        assert_eq!(task_state(&states, "12", Some(0)), Some("RUNNING"));
+        assert_eq!(task_state(&states, "12", Some(2)), Some("CANCELLED"));
+        assert_eq!(task_state(&states, "12", Some(1)), None, "a task squeue no longer lists");
+        // A job that is no array (the report) goes by its id.
+        assert_eq!(task_state(&states, "13", None), Some("PENDING"));
+        assert!(is_active("PENDING") && is_active("REQUEUED") && is_active("COMPLETING"));
+        assert!(!is_active("COMPLETED") && !is_active("CANCELLED") && !is_active("TIMEOUT"));
+    }
+
+    #[test]
+    fn a_job_script_quotes_what_the_shell_would_split() {
+        assert_eq!(shell_quote("a b"), "'a b'");
+        assert_eq!(shell_quote("it's"), r"'it'\''s'");
+        let script = job_script("m", &["--array=0,2".to_string()], "tvsyn x").unwrap();
+        let lines: Vec<&str> = script.lines().collect();
+        assert_eq!(lines[0], "#!/bin/bash");
+        assert!(lines.contains(&"#SBATCH --job-name=tvsyn-m") && lines.contains(&"#SBATCH --array=0,2"));
+        // exec: the job's signals (--signal=B:USR1) reach tvsyn, not a shell around it.
+        assert_eq!(lines.last(), Some(&"exec tvsyn x"));
+    }
+}

@@ -1,0 +1,201 @@
+//! `cargo xtask slurm-test`: the Slurm executor against a real Slurm, a one-node cluster
+//! started on this machine (as root; Debian's slurm-wlm and munge, installed if missing).
+//!
+//! The cluster's configuration, state and logs live in `target/slurm-test/` (`SLURM_CONF`
+//! points there; nothing under /etc but munge's key, created only if the package left
+//! none). Two tests, each compared field by field with the regression profile's expected
+//! report (the local executor's): the regression profile through Slurm; and the same with
+//! one training sent its time-limit warning (SIGUSR1: it saves and requeues itself) and
+//! another cancelled mid-run (`scancel`), then resubmitted. The daemons this job
+//! started are stopped at the end, whatever happened.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+use std::time::{Duration, Instant};
+
+use anyhow::{ensure, Context, Result};
+
+use crate::{compare_with_expected, root};
+
+fn sh(command: &str) -> Result<String> {
+    let output = Command::new("bash").args(["-c", command]).output().with_context(|| format!("running {command}"))?;
+    ensure!(
+        output.status.success(),
+        "`{command}` failed ({}): {}",
+        output.status,
+        String::from_utf8_lossy(&output.stderr).trim()
+    );
+    Ok(String::from_utf8_lossy(&output.stdout).trim().to_string())
+}
+
+/// The daemons this job started, stopped on drop.
+struct Cluster {
+    dir: PathBuf,
+    started_munged: bool,
+}
+
+impl Drop for Cluster {
+    fn drop(&mut self) {
+        // The jobs first (KillWait is 30 s), then the daemons: SIGTERM, SIGKILL if one
+        // is still there after 10 s.
+        let _ = sh("scancel --user=root");
+        let started = Instant::now();
+        while sh("squeue --noheader --format=%i").is_ok_and(|s| !s.is_empty()) && started.elapsed().as_secs() < 45 {
+            std::thread::sleep(Duration::from_secs(1));
+        }
+        for daemon in ["slurmd", "slurmctld"] {
+            let Ok(pid) = std::fs::read_to_string(self.dir.join(format!("{daemon}.pid"))) else { continue };
+            let pid = pid.trim();
+            let _ = sh(&format!("kill {pid}"));
+            let started = Instant::now();
+            while sh(&format!("kill -0 {pid}")).is_ok() && started.elapsed().as_secs() < 10 {
+                std::thread::sleep(Duration::from_millis(200));
+            }
+            let _ = sh(&format!("kill -9 {pid}"));
+        }
+        if self.started_munged {
+            let _ = sh("pkill -x munged");
+        }
+        println!("slurm-test: daemons stopped");
+    }
+}
+
+fn start_cluster(dir: &Path) -> Result<Cluster> {
+    ensure!(sh("id -u")? == "0", "slurm-test starts Slurm's daemons and must run as root");
+    if sh("command -v sbatch").is_err() {
+        println!("slurm-test: installing slurm-wlm and munge");
+        sh("apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq slurm-wlm munge >/dev/null")?;
+    }
+    if std::fs::exists(dir)? {
+        std::fs::remove_dir_all(dir)?;
+    }
+    std::fs::create_dir_all(dir.join("state/ctld"))?;
+    std::fs::create_dir_all(dir.join("state/d"))?;
+    if !Path::new("/etc/munge/munge.key").exists() {
+        sh("dd if=/dev/urandom of=/etc/munge/munge.key bs=1024 count=1 status=none && chown munge:munge /etc/munge/munge.key && chmod 400 /etc/munge/munge.key")?;
+    }
+    let started_munged = sh("pgrep -x munged").is_err();
+    if started_munged {
+        sh("mkdir -p /run/munge && chown munge:munge /run/munge && runuser -u munge -- /usr/sbin/munged")?;
+    }
+    let cluster = Cluster { dir: dir.to_path_buf(), started_munged };
+    let host = sh("hostname -s")?;
+    let cpus = sh("nproc")?;
+    let d = dir.display();
+    let conf = format!(
+        "ClusterName=tvsyn-test\nSlurmctldHost={host}\nSlurmUser=root\nAuthType=auth/munge\n\
+         ProctrackType=proctrack/linuxproc\nTaskPlugin=task/none\nSelectType=select/cons_tres\n\
+         SelectTypeParameters=CR_Core\nSchedulerType=sched/backfill\nMpiDefault=none\nReturnToService=2\n\
+         StateSaveLocation={d}/state/ctld\nSlurmdSpoolDir={d}/state/d\nSlurmctldPidFile={d}/slurmctld.pid\n\
+         SlurmdPidFile={d}/slurmd.pid\nSlurmctldLogFile={d}/slurmctld.log\nSlurmdLogFile={d}/slurmd.log\n\
+         JobCompType=jobcomp/none\nAccountingStorageType=accounting_storage/none\nMinJobAge=3600\nKillWait=30\n\
+         DependencyParameters=kill_invalid_depend\n\
+         NodeName={host} CPUs={cpus} State=UNKNOWN\nPartitionName=test Nodes={host} Default=YES MaxTime=INFINITE State=UP\n"
+    );
+    std::fs::write(dir.join("slurm.conf"), conf)?;
+    std::fs::write(dir.join("cgroup.conf"), "CgroupPlugin=autodetect\nIgnoreSystemd=yes\n")?;
+    std::env::set_var("SLURM_CONF", dir.join("slurm.conf"));
+    sh("slurmctld -c")?;
+    sh("slurmd")?;
+    let started = Instant::now();
+    loop {
+        if sh("sinfo --noheader --format=%T").is_ok_and(|s| s.starts_with("idle")) {
+            break;
+        }
+        ensure!(started.elapsed() < Duration::from_secs(60), "the node did not come up; logs in {d}");
+        std::thread::sleep(Duration::from_secs(1));
+    }
+    println!("slurm-test: one-node cluster up on {host} ({cpus} CPUs), configuration in {d}");
+    Ok(cluster)
+}
+
+fn tvsyn(args: &[&str]) -> Result<()> {
+    let status = Command::new(root().join("target/debug/tvsyn")).args(args).current_dir(root()).status()?;
+    ensure!(status.success(), "tvsyn {} failed: {status}", args.join(" "));
+    Ok(())
+}
+
+/// The epochs a run's last checkpoint holds.
+fn epochs_done(run: &Path) -> usize {
+    std::fs::read(run.join("config.json"))
+        .ok()
+        .and_then(|b| serde_json::from_slice::<serde_json::Value>(&b).ok())
+        .and_then(|v| v["epochs_done"].as_u64())
+        .map_or(0, |e| e as usize)
+}
+
+/// The Slurm job id of `model` in a run folder's `slurm/jobs.json`.
+fn job_of(out: &Path, model: &str) -> Result<String> {
+    let jobs: serde_json::Value = serde_json::from_slice(&std::fs::read(out.join("slurm/jobs.json"))?)?;
+    jobs.as_array()
+        .and_then(|a| a.iter().find(|j| j["name"] == model))
+        .and_then(|j| j["id"].as_str())
+        .map(String::from)
+        .with_context(|| format!("no job of {model} in {}", out.display()))
+}
+
+/// Waits until `run` has a checkpoint of at least `epochs` and returns its epochs.
+fn wait_for_checkpoint(run: &Path, epochs: usize) -> Result<usize> {
+    let started = Instant::now();
+    while epochs_done(run) < epochs {
+        ensure!(started.elapsed() < Duration::from_secs(900), "{} never reached epoch {epochs}", run.display());
+        std::thread::sleep(Duration::from_millis(500));
+    }
+    Ok(epochs_done(run))
+}
+
+pub fn slurm_test() -> Result<()> {
+    std::env::set_current_dir(root())?;
+    let build = Command::new(env!("CARGO")).args(["build", "--locked", "-p", "tvsyn-cli"]).status()?;
+    ensure!(build.success(), "building tvsyn failed");
+    let dir = root().join("target/slurm-test");
+    let _cluster = start_cluster(&dir)?;
+    let regression = ["reproduce-paper", "--profile", "regression", "--executor", "slurm", "--force"];
+
+    // 1. The regression profile through Slurm gives the local executor's report.
+    let started = Instant::now();
+    let plain = dir.join("plain");
+    tvsyn(&[&regression[..], &["--out", &plain.display().to_string()]].concat())?;
+    compare_with_expected(&plain.join("report.json"))?;
+    let plain_seconds = started.elapsed().as_secs_f64();
+    println!("slurm-test 1 (regression profile through Slurm): report equal to the expected one, {plain_seconds:.0} s");
+
+    // 2. Cancelled, warned and resubmitted: the same report.
+    let started = Instant::now();
+    let out = dir.join("interrupted");
+    let out_arg = out.display().to_string();
+    tvsyn(&[&regression[..], &["--out", &out_arg, "--detach"]].concat())?;
+    // Job-id order on two cores: baseline-A and baseline-B run first; baseline-A's 200
+    // epochs take a third of baseline-B's, and proposed N3 K80 follows it on its core.
+    let warned_at = wait_for_checkpoint(&out.join("runs/baseline_b-seed0"), 100)?;
+    let b = job_of(&out, "baseline_b")?;
+    sh(&format!("scancel --batch --signal=USR1 {b}_0"))?;
+    println!("slurm-test 2: sent the time-limit warning to baseline_b (job {b}) at a checkpoint of epoch {warned_at}");
+    let cancelled_at = wait_for_checkpoint(&out.join("runs/proposed_N3_K80-seed0"), 100)?;
+    let n3 = job_of(&out, "proposed_N3_K80")?;
+    sh(&format!("scancel {n3}"))?;
+    println!("slurm-test 2: cancelled proposed_N3_K80 (job {n3}) at a checkpoint of epoch {cancelled_at}");
+    // Wait until the cancelled job has left, then resubmit and watch to the end.
+    let left = Instant::now();
+    while sh(&format!("squeue --noheader --array --jobs={n3}_0 --format=%T"))
+        .is_ok_and(|s| matches!(s.as_str(), "RUNNING" | "COMPLETING" | "PENDING"))
+    {
+        ensure!(left.elapsed() < Duration::from_secs(120), "job {n3} did not end after scancel");
+        std::thread::sleep(Duration::from_millis(500));
+    }
+    tvsyn(&["reproduce-paper", "--profile", "regression", "--executor", "slurm", "--out", &out_arg])?;
+    compare_with_expected(&out.join("report.json"))?;
+    let log = |model: &str| std::fs::read_to_string(out.join(format!("slurm/logs/{model}-seed0.log")));
+    let log_b = log("baseline_b")?;
+    ensure!(
+        log_b.contains("requeueing") && log_b.contains("resuming from epoch"),
+        "baseline_b's log shows no requeue and resume:\n{log_b}"
+    );
+    let log_n3 = log("proposed_N3_K80")?;
+    ensure!(log_n3.contains("resuming from epoch"), "proposed_N3_K80's log shows no resume:\n{log_n3}");
+    let seconds = started.elapsed().as_secs_f64();
+    println!(
+        "slurm-test 2 (one training cancelled, one warned and requeued, resubmitted): report equal to the expected one, {seconds:.0} s"
+    );
+    Ok(())
+}
