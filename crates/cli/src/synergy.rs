@@ -16,7 +16,8 @@ use tvsyn_synergy::{
     DEFAULT_AMPLITUDE_THRESHOLD, DEFAULT_GRADIENT_STEP, DEFAULT_STEP_FRACTION,
 };
 
-use tvsyn_eval::{table3, Table3};
+use tvsyn_demos::similarity::TopTwoRule;
+use tvsyn_eval::{score, success_rates, table3, written_words, Table3};
 
 use crate::demos::DemosArg;
 use crate::figures::{self, SweepFigure, SynergyFigure};
@@ -308,6 +309,21 @@ pub fn fit(corpus: &Corpus, source: &str, options: &ExtractOptions, show_progres
     Ok(Fit { synergies: extraction.synergies, metadata, signals, encodings, table3 })
 }
 
+/// How well the synergies can write at all: the success (the paper's rule, against the
+/// demonstrations) of the words that the extraction's own encodings write, and of the
+/// demonstrations rebuilt from the synergy input (what the displacement filter leaves of
+/// them). A policy is trained on the unfiltered positions, so neither bounds it exactly,
+/// but a policy's failures that the encodings share are the synergies' (docs/reproduce.md).
+pub fn words_text(corpus: &Corpus, signals: &Signals, encodings: &[Encoding], synergies: &Synergies) -> Result<String> {
+    let rates = |series: Vec<Vec<f64>>| -> Result<String> {
+        let r = success_rates(&score(&written_words(corpus, &series)?, corpus), TopTwoRule::AtLeastOne);
+        Ok(format!("learned {:.1} %, unlearned {:.1} %, total {:.1} %", r.learned, r.unlearned, r.total))
+    };
+    let encoded = rates(encodings.iter().map(|e| e.reconstruct(synergies)).collect())?;
+    let filtered = rates((0..signals.len()).map(|i| signals.get(i).to_vec()).collect())?;
+    Ok(format!("success of the words the encodings write: {encoded}\n  (the filtered demonstrations: {filtered})\n"))
+}
+
 /// One line per synergy: how often the fit uses it and whether it left its start.
 pub fn usage_text(usage: &[SynergyUseJson]) -> String {
     usage
@@ -367,6 +383,7 @@ pub fn run(command: SynergyCommand) -> Result<()> {
             );
             print!("{}", table3_text(&fit.table3));
             print!("{}", usage_text(&fit.metadata.usage));
+            print!("{}", words_text(&corpus, &fit.signals, &fit.encodings, &fit.synergies)?);
             synergy_files::write_synergies(&out, &fit.synergies, &fit.metadata)?;
             let all: Vec<&Demonstration> = corpus.demos().iter().collect();
             let activity = synergy_files::activity_path(&out);
@@ -385,6 +402,7 @@ pub fn run(command: SynergyCommand) -> Result<()> {
             let encodings = encode(&syn, &signals, &config, meta.absolute_threshold)
                 .with_context(|| format!("encoding {} with {}", demos.path.display(), synergies.display()))?;
             print!("{}", table3_text(&table3(&corpus, &signals, &encodings, &syn)));
+            print!("{}", words_text(&corpus, &signals, &encodings, &syn)?);
             if let Some(out) = out {
                 synergy_files::write_activity(&out, &all, &encodings, syn.n())?;
                 println!("wrote {}", out.display());

@@ -8,9 +8,10 @@
 pub mod paper;
 
 use serde::{Deserialize, Serialize};
+use tvsyn_demos::preprocess::from_nonnegative;
 use tvsyn_demos::similarity::{is_success, rank, TopTwoRule};
 use tvsyn_demos::stats::MeanSd;
-use tvsyn_demos::{Corpus, Pattern, Split};
+use tvsyn_demos::{Corpus, Demonstration, Error, Pattern, Split};
 use tvsyn_synergy::{r2, Encoding, R2Definition, Signals, Synergies};
 
 #[derive(Clone, Debug, Serialize)]
@@ -70,6 +71,43 @@ pub fn table3(corpus: &Corpus, signals: &Signals, encodings: &[Encoding], synerg
         unlearned_grand_mean: pick(Split::Unlearned, false),
         patterns,
     }
+}
+
+/// The words that displacement series write: each series (`T x 4`, the non-negative form
+/// of a demonstration's displacements, x[t] = p[t+1] - p[t], as synergies are fitted to)
+/// turned back into displacements (phi^-1) and summed from its demonstration's start.
+/// With an encoding's reconstruction (eq. 9) they are the words the synergies write with
+/// the extraction's own activities; with the synergy input itself, the demonstrations as
+/// the displacement filter leaves them.
+pub fn written_words(corpus: &Corpus, displacements: &[Vec<f64>]) -> Result<Corpus, Error> {
+    if displacements.len() != corpus.len() {
+        return Err(Error::Invalid(format!(
+            "{} displacement series for {} demonstrations",
+            displacements.len(),
+            corpus.len()
+        )));
+    }
+    let words = corpus.demos().iter().zip(displacements).map(|(demo, series)| {
+        if series.len() != 4 * demo.positions.len() {
+            return Err(Error::Invalid(format!(
+                "{} trial {}: {} values of displacement for {} positions (expected 4 per position)",
+                demo.pattern,
+                demo.trial,
+                series.len(),
+                demo.positions.len()
+            )));
+        }
+        let steps = from_nonnegative(series, 2);
+        let mut position = demo.positions[0];
+        let mut positions = vec![position];
+        // The last displacement leads past the last position.
+        for step in steps.chunks_exact(2).take(demo.positions.len() - 1) {
+            position = [position[0] + step[0], position[1] + step[1]];
+            positions.push(position);
+        }
+        Ok(Demonstration { positions, provenance: None, ..demo.clone() })
+    });
+    Corpus::new(words.collect::<Result<_, _>>()?)
 }
 
 /// One generated word against every demonstration.
@@ -186,6 +224,7 @@ pub fn confusion(outcomes: &[Outcome], patterns: &[Pattern]) -> Vec<Vec<usize>> 
 #[cfg(test)]
 mod tests {
     use super::*;
+    use tvsyn_demos::preprocess::DisplacementFilter;
     use tvsyn_demos::{Demonstration, SAMPLE_PERIOD};
 
     fn demo(pattern: &str, trial: u32, offset: f64) -> Demonstration {
@@ -262,5 +301,32 @@ mod tests {
         assert!(!outcomes[0].at_least_one && !outcomes[0].both);
         let patterns: Vec<Pattern> = ["jjj", "kkk", "jqk"].iter().map(|p| p.parse().unwrap()).collect();
         assert_eq!(confusion(&outcomes, &patterns)[1], vec![1, 0, 0]);
+    }
+
+    #[test]
+    fn written_words_sum_the_displacements_from_the_start() {
+        // One synergy of one sample, the displacement (+1, -0.5) in the non-negative form
+        // [x+, y+, x-, y-]; picked at 0 with 1 and at 2 with 2: displacements (1, -0.5),
+        // (0, 0), (2, -1), then none, from the start (0, 0).
+        let corpus = Corpus::new(vec![demo("jjj", 1, 0.25)]).unwrap();
+        let synergies = Synergies::new(1, 1, 4, vec![1.0, 0.0, 0.0, 0.5]).unwrap();
+        let events = [(0, 1.0), (2, 2.0)]
+            .map(|(onset, amplitude)| tvsyn_synergy::Event { synergy: 0, onset, amplitude })
+            .to_vec();
+        let reconstruction = Encoding { samples: 10, events }.reconstruct(&synergies);
+        let words = written_words(&corpus, &[reconstruction]).unwrap();
+        let word = &words.demos()[0];
+        let mut expected = vec![[0.0, 0.0], [1.0, -0.5], [1.0, -0.5]];
+        expected.extend([[3.0, -1.5]; 7]);
+        assert_eq!(word.positions, expected);
+        assert_eq!((word.pattern.to_string(), word.trial, word.split), ("jjj".to_string(), 1, Split::Learned));
+        // The demonstration's own displacements give it back; a series of another length is refused.
+        let demo_positions = &corpus.demos()[0].positions;
+        let own = tvsyn_demos::preprocess::synergy_input(demo_positions, SAMPLE_PERIOD, DisplacementFilter::None);
+        let back = written_words(&corpus, &[own]).unwrap();
+        for (p, q) in back.demos()[0].positions.iter().zip(demo_positions) {
+            assert!((p[0] - q[0]).abs() < 1e-12 && (p[1] - q[1]).abs() < 1e-12, "{p:?} {q:?}");
+        }
+        assert!(written_words(&corpus, &[vec![0.0; 36]]).is_err());
     }
 }
