@@ -48,8 +48,8 @@ pub enum Profile {
     Regression,
     /// The cheapest schedule found that shows the paper's qualitative result (docs/reproduce.md).
     Quick,
-    /// The quick profile for twice its epochs (1200): under 2 hours on 2 cores; more of
-    /// the learned words for N6 K10 and N3 K80 (docs/reproduce.md).
+    /// The quick profile for twice its epochs (1200): about 2 hours on 2 cores; N4 K25 and
+    /// N6 K10 write 99 % of the learned words (docs/reproduce.md).
     Long,
     /// Table 2 exactly: 100 000 epochs of batch 4 (days on a CPU).
     Paper,
