@@ -89,6 +89,7 @@ fn is_active(state: &str) -> bool {
             | "COMPLETING"
             | "SUSPENDED"
             | "RESIZING"
+            | "STOPPED"
             | "SIGNALING"
             | "STAGE_OUT"
     )
@@ -105,7 +106,15 @@ fn job_states(ids: &[String]) -> Result<BTreeMap<String, String>> {
         .arg(ids.join(","))
         .output()
         .context("running squeue (is Slurm installed and on PATH?)")?;
-    // squeue fails when it knows none of the ids any more (finished jobs age out).
+    // squeue fails when it knows none of the ids any more (finished jobs age out); any
+    // other failure (the controller not answering) must not read as "no jobs": a
+    // resubmission would then start a second writer of a running training.
+    if !output.status.success() {
+        let stderr = String::from_utf8_lossy(&output.stderr);
+        if !stderr.contains("Invalid job id") {
+            bail!("squeue failed ({}): {}", output.status, stderr.trim());
+        }
+    }
     for line in String::from_utf8_lossy(&output.stdout).lines() {
         if let Some((id, state)) = line.trim().split_once('|') {
             states.insert(id.to_string(), state.to_string());
@@ -246,6 +255,9 @@ pub fn run(args: &ReproduceArgs, out: &Path, trainings: &[TrainingJob]) -> Resul
         common.push(format!("--account={a}"));
     }
     common.extend(slurm.sbatch_arg.iter().cloned());
+    let record = |jobs: &[Submitted]| -> Result<()> {
+        Ok(atomic::write_bytes(&jobs_file, (serde_json::to_string_pretty(jobs)? + "\n").as_bytes())?)
+    };
     let mut submitted = kept.clone();
     for (model, seeds_of_model) in &to_submit {
         let mut header = vec![
@@ -267,6 +279,8 @@ pub fn run(args: &ReproduceArgs, out: &Path, trainings: &[TrainingJob]) -> Resul
         let id = sbatch(&script, None)?;
         println!("submitted {model} seeds {seeds_of_model:?}: job {id}");
         submitted.push(Submitted { id, name: model.to_string(), seeds: seeds_of_model.clone(), script });
+        // Recorded at once: if a later sbatch fails, a resubmission still knows this job.
+        record(&submitted)?;
     }
     // Kept jobs by their tasks still to run (another of their tasks may have failed and
     // been resubmitted above), new ones as a whole.
@@ -275,6 +289,9 @@ pub fn run(args: &ReproduceArgs, out: &Path, trainings: &[TrainingJob]) -> Resul
     let mut header = vec![
         "--cpus-per-task=2".to_string(),
         "--ntasks=1".to_string(),
+        // A failed training makes the dependency unsatisfiable: end the report job rather
+        // than leave it pending (a detached run has no watch to cancel it).
+        "--kill-on-invalid-dep=yes".to_string(),
         format!("--output={}", log_path(&dir, "report", None).display()),
         "--open-mode=append".to_string(),
     ];
@@ -289,8 +306,7 @@ pub fn run(args: &ReproduceArgs, out: &Path, trainings: &[TrainingJob]) -> Resul
         if after.is_empty() { "nothing" } else { "the trainings" }
     );
     submitted.push(Submitted { id: report_id.clone(), name: "report".into(), seeds: Vec::new(), script });
-    let text = serde_json::to_string_pretty(&submitted)? + "\n";
-    atomic::write_bytes(&jobs_file, text.as_bytes())?;
+    record(&submitted)?;
     println!("job scripts and logs: {}", dir.display());
 
     if slurm.detach {
@@ -318,8 +334,21 @@ fn watch(
     let ids: Vec<String> = submitted.iter().map(|j| j.id.clone()).collect();
     let stop = crate::stop_flag();
     let started = Instant::now();
+    let mut answered = Instant::now();
     loop {
-        let states = job_states(&ids)?;
+        let states = match job_states(&ids) {
+            Ok(states) => {
+                answered = Instant::now();
+                states
+            }
+            // A controller that is busy or restarting does not answer for a while: retry.
+            Err(e) if answered.elapsed() < Duration::from_secs(300) && !stop.load(Ordering::SeqCst) => {
+                bar.set_message(format!("{e:#}; retrying"));
+                std::thread::sleep(Duration::from_secs(5));
+                continue;
+            }
+            Err(e) => return Err(e.context("the watch ends; the jobs keep running")),
+        };
         let done = trainings.iter().filter(|t| t.done || t.dir.join("stage.json").exists()).count();
         bar.set_position(done as u64);
         let mut counts: BTreeMap<&str, usize> = BTreeMap::new();
@@ -382,8 +411,7 @@ fn watch(
         }
         if stop.load(Ordering::SeqCst) {
             bar.finish_and_clear();
-            println!("stopped watching; the jobs keep running (their ids in {})", dir.join("jobs.json").display());
-            return Ok(());
+            bail!("stopped watching; the jobs keep running (their ids in {})", dir.join("jobs.json").display());
         }
         std::thread::sleep(Duration::from_secs(2));
     }
