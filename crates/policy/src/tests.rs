@@ -560,22 +560,17 @@ fn a_run_stopped_and_resumed_on_a_decaying_rate_ends_as_the_uninterrupted_one() 
     // Stopped (as Ctrl-C does) after its first epoch, then resumed from the checkpoint.
     let first = train_fresh(&fresh(), &set, &config, &stopped_dir.0, true).unwrap();
     assert_eq!(first.epochs_done, 1);
-    let loaded = load_checkpoint(&stopped_dir.0, DType::F32, &Device::Cpu).unwrap();
-    let resumed = train(
-        &loaded.model,
-        Some(loaded.resume),
-        &set,
-        None,
-        &loaded.train,
-        loaded.state,
-        &stopped_dir.0,
-        &AtomicBool::new(false),
-        |_| {},
-    )
-    .unwrap();
+    let resumed = resume_to_the_end(&stopped_dir.0, &set);
     let losses = |s: &TrainState| s.history.iter().map(|r| (r.epoch, r.step, r.loss)).collect::<Vec<_>>();
     assert_eq!(losses(&straight), losses(&resumed));
     assert_eq!(checkpoint_params(&straight_dir.0), checkpoint_params(&stopped_dir.0));
+}
+
+/// Resumes the run checkpointed in `dir` with its own configuration, to its last epoch.
+fn resume_to_the_end(dir: &std::path::Path, set: &TrainingSet) -> TrainState {
+    let loaded = load_checkpoint(dir, DType::F32, &Device::Cpu).unwrap();
+    let never = AtomicBool::new(false);
+    train(&loaded.model, Some(loaded.resume), set, None, &loaded.train, loaded.state, dir, &never, |_| {}).unwrap()
 }
 
 /// The parameters of the checkpoint in `dir`.
@@ -628,19 +623,7 @@ fn a_run_keeping_its_lowest_loss_weights_ends_with_them_and_resumes_exactly() {
     .unwrap();
     assert_eq!(stopped.epochs_done, 7);
     assert!(stopped.kept.is_some());
-    let loaded = load_checkpoint(&stopped_dir.0, DType::F32, &Device::Cpu).unwrap();
-    let resumed = train(
-        &loaded.model,
-        Some(loaded.resume),
-        &set,
-        None,
-        &loaded.train,
-        loaded.state,
-        &stopped_dir.0,
-        &AtomicBool::new(false),
-        |_| {},
-    )
-    .unwrap();
+    let resumed = resume_to_the_end(&stopped_dir.0, &set);
     let losses =
         |s: &TrainState| s.history.iter().map(|r| (r.epoch, r.step, r.loss, r.training_set_loss)).collect::<Vec<_>>();
     assert_eq!(losses(&resumed), losses(&straight));
