@@ -20,7 +20,8 @@ use candle_core::{CpuStorage, CustomOp3, Layout, Shape, Tensor};
 
 use crate::contiguous;
 use crate::kernels::{
-    dispatch_with, gemm_acc, pack_columns, pack_transposed, packed_index, sigmoid, simd, tanh, Isa, Lhs, Real, Simd,
+    dispatch_with, gemm_acc, pack_columns, pack_row_groups, pack_transposed, packed_index, sigmoid, simd, tanh, Isa,
+    Lhs, Real, Simd,
 };
 use crate::team::{self, Member, Shared};
 
@@ -348,12 +349,13 @@ impl<T: Real> Simd for BackwardMember<'_, T> {
             }
         }
         // dW[k][j] = sum over steps and rows of z[k] dG[j], z = (x, h_prev), for this
-        // member's gate columns: x and h are the products' left operands as stored,
-        // transposed.
+        // member's gate columns: the left operands are x and h transposed, packed.
         let mut dw = vec![T::ZERO; (d.i + d.h) * width];
         let (dw_ih, dw_hh) = dw.split_at_mut(d.i * width);
-        gemm_acc::<T, TILE>(dw_ih, width, Lhs::Transposed(&saved.x, d.i), &own, d.i, tb, width);
-        gemm_acc::<T, TILE>(dw_hh, width, Lhs::Transposed(&saved.h, d.h), &own, d.h, tb, width);
+        let x_t = pack_row_groups(&saved.x, d.i, d.i, tb);
+        gemm_acc::<T, TILE>(dw_ih, width, Lhs::RowGroups(&x_t), &own, d.i, tb, width);
+        let h_t = pack_row_groups(&saved.h, d.h, d.h, tb);
+        gemm_acc::<T, TILE>(dw_hh, width, Lhs::RowGroups(&h_t), &own, d.h, tb, width);
         // The weights' rows, then both bias rows (b_ih and b_hh get the same gradient).
         for (k, row) in dw.chunks_exact(width).chain([&bias_sums[..], &bias_sums[..]]).enumerate() {
             for q in 0..4 {

@@ -104,10 +104,30 @@ pub fn tanh<T: Real>(x: T) -> T {
 pub enum Lhs<'a, T> {
     /// Row-major with leading dimension `ld`.
     RowMajor(&'a [T], usize),
-    /// Stored as its transpose, row-major with leading dimension `ld`: element (r, k)
-    /// at `k * ld + r`. The weight gradients take their (steps x units) inputs this way
-    /// without a transposed copy; the four rows of a block are then adjacent.
-    Transposed(&'a [T], usize),
+    /// Packed by [`pack_row_groups`]: groups of [`ROW_GROUP`] rows, each group's columns
+    /// one after the other, so a row block reads one run of memory. The weight gradients
+    /// take their (steps x units) inputs this way: read transposed in place, each step
+    /// of a row block was a new cache line 1 KiB from the last, and the product ran at a
+    /// third of the others' rate (measured, 256 x 760 x 1024: 36 against 81 GFLOP/s).
+    RowGroups(&'a [T]),
+}
+
+/// Rows per group of [`Lhs::RowGroups`]: the tallest row block of [`gemm_acc`].
+pub const ROW_GROUP: usize = 8;
+
+/// Packs the (rows x inner) matrix stored as its transpose in `src` (element (r, k) at
+/// `k * ld + r`) into row groups ([`Lhs::RowGroups`]): element (r, k) at
+/// `(r / ROW_GROUP) * ROW_GROUP * inner + k * ROW_GROUP + r % ROW_GROUP`, the last group
+/// padded with zeros.
+pub fn pack_row_groups<T: Real>(src: &[T], ld: usize, rows: usize, inner: usize) -> Vec<T> {
+    let mut out = vec![T::ZERO; rows.div_ceil(ROW_GROUP) * ROW_GROUP * inner];
+    for (g, group) in out.chunks_exact_mut(ROW_GROUP * inner).enumerate() {
+        let (r0, width) = (g * ROW_GROUP, (rows - g * ROW_GROUP).min(ROW_GROUP));
+        for (k, column) in group.chunks_exact_mut(ROW_GROUP).enumerate() {
+            column[..width].copy_from_slice(&src[k * ld + r0..k * ld + r0 + width]);
+        }
+    }
+    out
 }
 
 /// Where element (k, j) of a packed matrix of `inner` rows lies: column tiles of
@@ -195,12 +215,10 @@ pub fn gemm_acc<T: Real, const TILE: usize>(
         return;
     }
     assert!(out.len() >= (rows - 1) * ldo + cols, "gemm: out too short");
-    // Element (r, k) of a at r * ars + k * acs.
-    let (a, ars, acs) = match a {
-        Lhs::RowMajor(a, ld) => (a, ld, 1),
-        Lhs::Transposed(a, ld) => (a, 1, ld),
-    };
-    assert!(inner == 0 || a.len() > (rows - 1) * ars + (inner - 1) * acs, "gemm: a too short");
+    match a {
+        Lhs::RowMajor(a, ld) => assert!(inner == 0 || a.len() > (rows - 1) * ld + inner - 1, "gemm: a too short"),
+        Lhs::RowGroups(a) => assert!(a.len() >= rows.div_ceil(ROW_GROUP) * ROW_GROUP * inner, "gemm: a too short"),
+    }
     assert!(w.len() >= cols.div_ceil(TILE) * TILE * inner, "gemm: packed w too short");
     let mut j0 = 0;
     while j0 < cols {
@@ -209,8 +227,13 @@ pub fn gemm_acc<T: Real, const TILE: usize>(
         let mut r0 = 0;
         while r0 < rows {
             let block = if rows - r0 >= 8 && width == TILE { 8 } else { (rows - r0).min(4) };
-            let (out, a) = (&mut out[r0 * ldo + j0..], &a[r0 * ars..]);
-            let a = (a, ars, acs);
+            // A block never crosses a row group: blocks of 8 from row 0, then of 4 or fewer.
+            // Element (r0 + r, k) of a at a[r * ars + k * acs].
+            let a = match a {
+                Lhs::RowMajor(a, ld) => (&a[r0 * ld..], ld, 1),
+                Lhs::RowGroups(a) => (&a[(r0 / ROW_GROUP) * ROW_GROUP * inner + r0 % ROW_GROUP..], 1, ROW_GROUP),
+            };
+            let out = &mut out[r0 * ldo + j0..];
             match (block, width == TILE) {
                 (8, true) => tile::<T, 8, TILE>(out, ldo, a, w, ldw, inner),
                 (4, true) => tile::<T, 4, TILE>(out, ldo, a, w, ldw, inner),
@@ -508,7 +531,8 @@ mod tests {
     fn gemm_matches_the_textbook_product_for_every_block_shape() {
         // 1..=6 rows cover the 4-row block and each remainder; 137 columns two or more
         // tiles and an edge at every tile width; the leading dimensions exceed the
-        // widths (sub-matrices of larger ones); a stored row-major and transposed.
+        // widths (sub-matrices of larger ones); a stored row-major, and transposed then
+        // packed into row groups (11 rows: a padded second group).
         let (inner, cols, pad) = (7, 137, 3);
         for (rows, transposed) in [1, 2, 3, 4, 5, 6, 11].into_iter().flat_map(|r| [(r, false), (r, true)]) {
             let (lda, ldw, ldo) = (inner + pad, cols + pad, cols + 2 * pad);
@@ -520,7 +544,8 @@ mod tests {
                 .collect();
             let w: Vec<f64> = (0..inner * ldw).map(|i| (i as f64 * 0.11).cos()).collect();
             let start: Vec<f64> = (0..rows * ldo).map(|i| i as f64).collect();
-            let lhs = if transposed { Lhs::Transposed(&a_t, ld_t) } else { Lhs::RowMajor(&a, lda) };
+            let groups = pack_row_groups(&a_t, ld_t, rows, inner);
+            let lhs = if transposed { Lhs::RowGroups(&groups) } else { Lhs::RowMajor(&a, lda) };
             for isa in Isa::available() {
                 let mut out = start.clone();
                 dispatch_with(isa, Gemm { out: &mut out, ldo, a: lhs, w: &w, ldw, shape: (rows, inner, cols) });
