@@ -27,7 +27,31 @@ fn product<T: Real>(a: &[T], b: &[T], (rows, inner, cols): (usize, usize, usize)
     out
 }
 
-struct OrderedProduct;
+/// `a^T b` for `a` (R, K) and `b` (R, C), row-major: the same sums as [`product`] of `a`'s
+/// transpose (over r in increasing order, one multiply and one add each), without
+/// copying it: the loops run along a's rows, summed into the result's transpose.
+fn transposed_product<T: Real>(a: &[T], b: &[T], (a_rows, a_cols, cols): (usize, usize, usize)) -> Vec<T> {
+    let mut out_t = vec![T::ZERO; cols * a_cols];
+    for (a_row, b_row) in a.chunks_exact(a_cols).zip(b.chunks_exact(cols)).take(a_rows) {
+        for (&b_rc, out_row) in b_row.iter().zip(out_t.chunks_exact_mut(a_cols)) {
+            for (o, &a_rk) in out_row.iter_mut().zip(a_row) {
+                *o += a_rk * b_rc;
+            }
+        }
+    }
+    let mut out = vec![T::ZERO; a_cols * cols];
+    for (c, out_row) in out_t.chunks_exact(a_cols).enumerate() {
+        for (k, &v) in out_row.iter().enumerate() {
+            out[k * cols + c] = v;
+        }
+    }
+    out
+}
+
+/// `a b`, or with `transposed_lhs` `a^T b`, summed in a fixed order.
+struct OrderedProduct {
+    transposed_lhs: bool,
+}
 
 impl CustomOp2 for OrderedProduct {
     fn name(&self) -> &'static str {
@@ -41,19 +65,29 @@ impl CustomOp2 for OrderedProduct {
         s2: &CpuStorage,
         l2: &Layout,
     ) -> candle_core::Result<(CpuStorage, Shape)> {
-        let ((rows, inner), (inner2, cols)) = (l1.shape().dims2()?, l2.shape().dims2()?);
+        let ((a_rows, a_cols), (inner2, cols)) = (l1.shape().dims2()?, l2.shape().dims2()?);
+        // (rows, inner) of the left factor as it enters the product.
+        let (rows, inner) = if self.transposed_lhs { (a_cols, a_rows) } else { (a_rows, a_cols) };
         if inner != inner2 {
             return Err(candle_core::Error::Msg(format!(
                 "ordered product: ({rows}, {inner}) times ({inner2}, {cols})"
             )));
         }
+        fn run<T: Real>(transposed: bool, a: &[T], b: &[T], dims: (usize, usize, usize)) -> Vec<T> {
+            let (rows, inner, cols) = dims;
+            if transposed {
+                transposed_product(a, b, (inner, rows, cols))
+            } else {
+                product(a, b, dims)
+            }
+        }
         let dims = (rows, inner, cols);
         let out = match (s1, s2) {
             (CpuStorage::F32(a), CpuStorage::F32(b)) => {
-                CpuStorage::F32(product(contiguous(a, l1)?, contiguous(b, l2)?, dims))
+                CpuStorage::F32(run(self.transposed_lhs, contiguous(a, l1)?, contiguous(b, l2)?, dims))
             }
             (CpuStorage::F64(a), CpuStorage::F64(b)) => {
-                CpuStorage::F64(product(contiguous(a, l1)?, contiguous(b, l2)?, dims))
+                CpuStorage::F64(run(self.transposed_lhs, contiguous(a, l1)?, contiguous(b, l2)?, dims))
             }
             _ => return Err(candle_core::Error::Msg("ordered product: two f32 or two f64 tensors".into())),
         };
@@ -67,16 +101,19 @@ impl CustomOp2 for OrderedProduct {
         _res: &Tensor,
         grad: &Tensor,
     ) -> candle_core::Result<(Option<Tensor>, Option<Tensor>)> {
+        if self.transposed_lhs {
+            candle_core::bail!("ordered product: the transposed form is the backward pass's, not differentiated");
+        }
         // d a = grad b^T and d b = a^T grad, in the same fixed order.
         let da = ordered_matmul(grad, &b.t()?)?;
-        let db = ordered_matmul(&a.t()?, grad)?;
+        let db = a.contiguous()?.apply_op2(&grad.contiguous()?, OrderedProduct { transposed_lhs: true })?;
         Ok((Some(da), Some(db)))
     }
 }
 
 /// `a` (R, K) times `b` (K, C) with sums in a fixed order (see the module doc).
 pub(crate) fn ordered_matmul(a: &Tensor, b: &Tensor) -> candle_core::Result<Tensor> {
-    a.contiguous()?.apply_op2(&b.contiguous()?, OrderedProduct)
+    a.contiguous()?.apply_op2(&b.contiguous()?, OrderedProduct { transposed_lhs: false })
 }
 
 #[cfg(test)]
@@ -135,5 +172,10 @@ mod tests {
         assert_eq!(ordered_matmul(&at, b.as_tensor()).unwrap().to_vec2::<f64>().unwrap(), ours);
         assert!(ordered_matmul(b.as_tensor(), b.as_tensor()).is_err());
         assert!(ordered_matmul(&a.to_dtype(DType::F32).unwrap(), b.as_tensor()).is_err());
+        // The weight's gradient a^T grad: each entry its own sum over rows in order.
+        let (ga, gw) =
+            (ours_grads.get(b.as_tensor()).unwrap().to_vec2::<f64>().unwrap(), weights.to_vec2::<f64>().unwrap());
+        let entry = |k: usize, c: usize| (0..37).fold(0.0, |s, r| s + av[r][k] * gw[r][c]);
+        assert!(ga.iter().enumerate().all(|(k, row)| row.iter().enumerate().all(|(c, &v)| v == entry(k, c))));
     }
 }
