@@ -144,7 +144,7 @@ pub fn write_synthetic_corpus(config: &SynthConfig, dir: &Path, force: bool) -> 
     }
     let corpus = synth::generate_corpus(config)?;
     let config_json = serde_json::to_string_pretty(config)? + "\n";
-    files::atomic::write_bytes(&dir.join("synth.json"), config_json.as_bytes())?;
+    tvsyn_files::write_bytes(&dir.join("synth.json"), config_json.as_bytes())?;
     mcap_corpus::write_corpus(&corpus, &mcap)?;
     csv::write_corpus(&corpus, &dir.join("csv"))?;
     Ok(corpus)

@@ -169,7 +169,7 @@ fn write_log(path: &Path, history: &[EpochRecord]) -> Result<()> {
         text += &log_row(r);
         text.push('\n');
     }
-    tvsyn_demos::files::atomic::write_bytes(path, text.as_bytes())?;
+    tvsyn_files::write_bytes(path, text.as_bytes())?;
     Ok(())
 }
 

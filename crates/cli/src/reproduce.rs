@@ -19,7 +19,7 @@ use candle_core::{DType, Device};
 use clap::{Args, ValueEnum};
 use indicatif::{MultiProgress, ProgressBar, ProgressStyle};
 use serde::{Deserialize, Serialize};
-use tvsyn_demos::files::{atomic, mcap_corpus};
+use tvsyn_demos::files::mcap_corpus;
 use tvsyn_demos::similarity::{chance_level, TopTwoRule};
 use tvsyn_demos::{Corpus, Demonstration, Pattern, Split};
 use tvsyn_eval::paper::PaperTables;
@@ -271,7 +271,7 @@ fn read_stage<T: for<'de> Deserialize<'de>>(path: &Path, hash: &str) -> Option<S
 fn write_json(path: &Path, value: &impl Serialize) -> Result<()> {
     let mut text = serde_json::to_string_pretty(value)?;
     text.push('\n');
-    atomic::write_bytes(path, text.as_bytes()).with_context(|| format!("writing {}", path.display()))
+    tvsyn_files::write_bytes(path, text.as_bytes()).with_context(|| format!("writing {}", path.display()))
 }
 
 /// A trained run's evaluation: both readings of the rule and the confusion matrix.
@@ -710,7 +710,7 @@ pub fn run(args: ReproduceArgs) -> Result<()> {
     write_json(&out.join("report.json"), &report)?;
     write_figures(&out, &corpus, &runs)?;
     let markdown = report_markdown(&report, &runs)?;
-    atomic::write_bytes(&out.join("report.md"), markdown.as_bytes())?;
+    tvsyn_files::write_bytes(&out.join("report.md"), markdown.as_bytes())?;
     println!("{}", tables_markdown(&report));
     println!("wrote {0}/report.md, {0}/report.json and {0}/figures/", out.display());
     Ok(())
@@ -792,7 +792,7 @@ fn train_and_evaluate(
             std::fs::remove_dir_all(&run.dir).with_context(|| format!("clearing {}", run.dir.display()))?;
         }
         std::fs::create_dir_all(&run.dir)?;
-        atomic::write_bytes(&hash_file, run.hash.as_bytes())?;
+        tvsyn_files::write_bytes(&hash_file, run.hash.as_bytes())?;
         let synergies = run.synergy_file.as_ref().map(|f| read_synergies(f).map(|s| s.0)).transpose()?;
         (Model::new(run.config.clone(), synergies, run.seed, DType::F32, device)?, None, TrainState::default())
     };

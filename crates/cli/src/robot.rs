@@ -161,9 +161,9 @@ fn sensitivity(models: &[(String, PathBuf)], corpus: &Corpus, out: &Path) -> Res
             }
         }
     }
-    tvsyn_demos::files::atomic::write_bytes(&out.join("sensitivity.md"), table.as_bytes())?;
+    tvsyn_files::write_bytes(&out.join("sensitivity.md"), table.as_bytes())?;
     let json = serde_json::to_string_pretty(&cells)? + "\n";
-    tvsyn_demos::files::atomic::write_bytes(&out.join("sensitivity.json"), json.as_bytes())?;
+    tvsyn_files::write_bytes(&out.join("sensitivity.json"), json.as_bytes())?;
     figures::save(&SensitivityFigure { cells: &cells }, &out.join("sensitivity.png"))?;
     println!("{table}wrote {0}/sensitivity.md, .json and {0}/sensitivity.png", out.display());
     Ok(())
@@ -380,7 +380,7 @@ pub fn run(command: RobotCommand) -> Result<()> {
             let (result, traces, inks) = experiment(&loaded.model, &corpus, &arm.config()?, seeds, Some(&out))?;
             experiment_figures(&out, "policy", &corpus, &traces, &inks)?;
             let text = serde_json::to_string_pretty(&result)? + "\n";
-            tvsyn_demos::files::atomic::write_bytes(&out.join("robot.json"), text.as_bytes())?;
+            tvsyn_files::write_bytes(&out.join("robot.json"), text.as_bytes())?;
             println!(
                 "robot: learned {:.1} % of {}, unlearned {:.1} % of {}, total {:.1} %; {} of {} trials stopped; {:.0} x real time",
                 result.rates.learned,

@@ -24,7 +24,6 @@ use anyhow::{bail, Context, Result};
 use clap::Args;
 use indicatif::{ProgressBar, ProgressStyle};
 use serde::{Deserialize, Serialize};
-use tvsyn_demos::files::atomic;
 
 use crate::reproduce::ReproduceArgs;
 
@@ -256,7 +255,7 @@ pub fn run(args: &ReproduceArgs, out: &Path, trainings: &[TrainingJob]) -> Resul
     }
     common.extend(slurm.sbatch_arg.iter().cloned());
     let record = |jobs: &[Submitted]| -> Result<()> {
-        Ok(atomic::write_bytes(&jobs_file, (serde_json::to_string_pretty(jobs)? + "\n").as_bytes())?)
+        Ok(tvsyn_files::write_bytes(&jobs_file, (serde_json::to_string_pretty(jobs)? + "\n").as_bytes())?)
     };
     let mut submitted = kept.clone();
     for (model, seeds_of_model) in &to_submit {
@@ -275,7 +274,7 @@ pub fn run(args: &ReproduceArgs, out: &Path, trainings: &[TrainingJob]) -> Resul
         header.extend(common.iter().cloned());
         let command = format!("{base} --only-model {model} --only-seed \"$SLURM_ARRAY_TASK_ID\"");
         let script = dir.join(format!("{model}.sh"));
-        atomic::write_bytes(&script, job_script(model, &header, &command)?.as_bytes())?;
+        tvsyn_files::write_bytes(&script, job_script(model, &header, &command)?.as_bytes())?;
         let id = sbatch(&script, None)?;
         println!("submitted {model} seeds {seeds_of_model:?}: job {id}");
         submitted.push(Submitted { id, name: model.to_string(), seeds: seeds_of_model.clone(), script });
@@ -297,7 +296,7 @@ pub fn run(args: &ReproduceArgs, out: &Path, trainings: &[TrainingJob]) -> Resul
     ];
     header.extend(common);
     let script = dir.join("report.sh");
-    atomic::write_bytes(&script, job_script("report", &header, &base)?.as_bytes())?;
+    tvsyn_files::write_bytes(&script, job_script("report", &header, &base)?.as_bytes())?;
     let dependency = (!after.is_empty()).then(|| format!("afterok:{}", after.join(":")));
     let submitted_at = SystemTime::now();
     let report_id = sbatch(&script, dependency)?;

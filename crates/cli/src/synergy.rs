@@ -389,7 +389,7 @@ pub fn run(command: SynergyCommand) -> Result<()> {
             let activity = synergy_files::activity_path(&out);
             synergy_files::write_activity(&activity, &all, &fit.encodings, options.n)?;
             let table = out.with_extension("table3.json");
-            tvsyn_demos::files::atomic::write_bytes(&table, serde_json::to_string_pretty(&fit.table3)?.as_bytes())?;
+            tvsyn_files::write_bytes(&table, serde_json::to_string_pretty(&fit.table3)?.as_bytes())?;
             println!("wrote {}, {} and {}", out.display(), activity.display(), table.display());
             Ok(())
         }
@@ -521,8 +521,8 @@ fn sweep(
     }
     print!("{table}");
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
-    tvsyn_demos::files::atomic::write_bytes(&out.join("sweep.md"), table.as_bytes())?;
-    tvsyn_demos::files::atomic::write_bytes(&out.join("sweep.json"), serde_json::to_string_pretty(&cells)?.as_bytes())?;
+    tvsyn_files::write_bytes(&out.join("sweep.md"), table.as_bytes())?;
+    tvsyn_files::write_bytes(&out.join("sweep.json"), serde_json::to_string_pretty(&cells)?.as_bytes())?;
     let (png, svg) = figures::save(&SweepFigure { cells: &cells }, &out.join("sweep.png"))?;
     println!("wrote {}/sweep.md, sweep.json, {} and {}", out.display(), png.display(), svg.display());
     Ok(())
@@ -644,9 +644,9 @@ fn compare(demos: &DemosArg, seeds: u64, out: Option<&Path>) -> Result<()> {
     }
     print!("{table}");
     if let Some(out) = out {
-        tvsyn_demos::files::atomic::write_bytes(out, table.as_bytes())?;
+        tvsyn_files::write_bytes(out, table.as_bytes())?;
         let json = out.with_extension("json");
-        tvsyn_demos::files::atomic::write_bytes(&json, serde_json::to_string_pretty(&rows)?.as_bytes())?;
+        tvsyn_files::write_bytes(&json, serde_json::to_string_pretty(&rows)?.as_bytes())?;
         println!("wrote {} and {}", out.display(), json.display());
     }
     Ok(())

@@ -65,7 +65,7 @@ pub fn write_synergies(path: &Path, synergies: &Synergies, metadata: &SynergyMet
     let mut info = HashMap::new();
     info.insert("tvsyn".to_string(), serde_json::to_string(metadata)?);
     let data = safetensors::serialize([("synergies", view)], Some(info))?;
-    tvsyn_demos::files::atomic::write_bytes(path, &data)?;
+    tvsyn_files::write_bytes(path, &data)?;
     Ok(())
 }
 

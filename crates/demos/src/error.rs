@@ -18,6 +18,12 @@ pub enum Error {
     Invalid(String),
 }
 
+impl From<tvsyn_files::Error> for Error {
+    fn from(e: tvsyn_files::Error) -> Self {
+        Error::Io { path: e.path, source: e.source }
+    }
+}
+
 impl Error {
     pub(crate) fn io(path: impl Into<PathBuf>, source: std::io::Error) -> Self {
         Error::Io { path: path.into(), source }

@@ -95,14 +95,13 @@ pub fn save_checkpoint(dir: &Path, c: &Checkpoint) -> Result<PathBuf> {
     info.insert("tvsyn".to_string(), serde_json::to_string(&metadata).expect("metadata serialises"));
     let data = safetensors::serialize(views, Some(info)).map_err(|e| file_error(dir, e.to_string()))?;
     let path = dir.join(CHECKPOINT_FILE);
-    tvsyn_demos::files::atomic::write_bytes(&path, &data).map_err(|e| file_error(&path, e.to_string()))?;
+    tvsyn_files::write_bytes(&path, &data).map_err(|e| file_error(&path, e.to_string()))?;
     // The same configuration beside it, for people and other tools (the checkpoint's own
     // copy is the one loading reads).
     let config = serde_json::json!({"format": CHECKPOINT_FORMAT, "model": &metadata.model, "train": &metadata.train, "epochs_done": metadata.state.epochs_done});
     let config_path = dir.join("config.json");
     let text = serde_json::to_string_pretty(&config).expect("config serialises") + "\n";
-    tvsyn_demos::files::atomic::write_bytes(&config_path, text.as_bytes())
-        .map_err(|e| file_error(&config_path, e.to_string()))?;
+    tvsyn_files::write_bytes(&config_path, text.as_bytes()).map_err(|e| file_error(&config_path, e.to_string()))?;
     Ok(path)
 }
 

@@ -7,9 +7,9 @@ use std::fmt::Write as _;
 use std::io::Write as _;
 use std::path::{Path, PathBuf};
 
-use crate::files::atomic::write_atomically;
 use crate::preprocess::resample;
 use crate::{Corpus, Demonstration, Error, Pattern, Provenance, Split, SAMPLE_PERIOD};
+use tvsyn_files::write_atomically;
 
 pub const INDEX: &str = "index.csv";
 

@@ -4,9 +4,9 @@
 //! a writer dropped without it leaves nothing behind.
 
 use std::collections::BTreeMap;
-use std::fs::File;
-use std::io::BufWriter;
 use std::path::{Path, PathBuf};
+
+use tvsyn_files::AtomicFile;
 
 use crate::Error;
 
@@ -14,9 +14,9 @@ use crate::Error;
 const MAGIC: &[u8] = b"\x89MCAP0\r\n";
 
 pub struct JsonMcapWriter {
-    path: PathBuf,
+    /// The temporary being written, for error messages.
     tmp: PathBuf,
-    writer: Option<mcap::Writer<BufWriter<File>>>,
+    writer: Option<mcap::Writer<AtomicFile>>,
     schemas: BTreeMap<String, u16>,
     sequence: u32,
 }
@@ -27,18 +27,14 @@ fn mcap_error(path: &Path, e: mcap::McapError) -> Error {
 
 impl JsonMcapWriter {
     pub fn create(path: &Path) -> Result<Self, Error> {
-        if let Some(parent) = path.parent().filter(|p| !p.as_os_str().is_empty()) {
-            std::fs::create_dir_all(parent).map_err(|e| Error::io(parent, e))?;
-        }
-        let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
-        let tmp = path.with_file_name(format!(".{name}.tmp-{}", std::process::id()));
-        let file = File::create(&tmp).map_err(|e| Error::io(&tmp, e))?;
+        let file = AtomicFile::create(path)?;
+        let tmp = file.temporary_path().to_path_buf();
         let options = mcap::WriteOptions::new().compression(None).profile("").library("tvsyn");
-        let writer = options.create(BufWriter::new(file)).map_err(|e| mcap_error(&tmp, e))?;
-        Ok(JsonMcapWriter { path: path.into(), tmp, writer: Some(writer), schemas: BTreeMap::new(), sequence: 0 })
+        let writer = options.create(file).map_err(|e| mcap_error(&tmp, e))?;
+        Ok(JsonMcapWriter { tmp, writer: Some(writer), schemas: BTreeMap::new(), sequence: 0 })
     }
 
-    fn inner(&mut self) -> &mut mcap::Writer<BufWriter<File>> {
+    fn inner(&mut self) -> &mut mcap::Writer<AtomicFile> {
         self.writer.as_mut().expect("writer used after finish")
     }
 
@@ -82,18 +78,7 @@ impl JsonMcapWriter {
     pub fn finish(mut self) -> Result<(), Error> {
         let mut writer = self.writer.take().expect("finish called once");
         writer.finish().map_err(|e| mcap_error(&self.tmp, e))?;
-        let file = writer.into_inner().into_inner().map_err(|e| Error::io(&self.tmp, e.into_error()))?;
-        file.sync_all().map_err(|e| Error::io(&self.tmp, e))?;
-        std::fs::rename(&self.tmp, &self.path).map_err(|e| Error::io(&self.path, e))
-    }
-}
-
-impl Drop for JsonMcapWriter {
-    fn drop(&mut self) {
-        if self.writer.is_some() {
-            // Not finished: the half-written temporary must not survive.
-            let _ = std::fs::remove_file(&self.tmp);
-        }
+        Ok(writer.into_inner().finish()?)
     }
 }
 

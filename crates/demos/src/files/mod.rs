@@ -1,4 +1,4 @@
-//! The two file forms of a corpus, and atomic writing.
+//! The two file forms of a corpus (written atomically through `tvsyn_files`).
 //!
 //! - MCAP (`*.mcap`), the native form: one JSON-encoded channel per demonstration
 //!   with a JSON schema, so Foxglove plots the pen positions over time.
@@ -8,7 +8,6 @@
 //! [`load`] takes either: an `.mcap` file, a folder with `index.csv`, or a folder with
 //! a `corpus.mcap` (what `tvsyn demos generate` writes).
 
-pub mod atomic;
 pub mod csv;
 pub mod mcap_corpus;
 pub mod mcap_json;
