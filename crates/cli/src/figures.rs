@@ -3,7 +3,7 @@
 use std::path::{Path, PathBuf};
 use std::sync::Once;
 
-use anyhow::{anyhow, Context, Result};
+use anyhow::{anyhow, Result};
 use plotters::coord::Shift;
 use plotters::prelude::*;
 use tvsyn_demos::synth::WordPlan;
@@ -39,34 +39,30 @@ pub(crate) fn plot_error<E: std::fmt::Debug>(e: E) -> anyhow::Error {
     anyhow!("drawing failed: {e:?}")
 }
 
-/// Saves `figure` to `path` (PNG) and beside it with the `.svg` extension, each written
-/// to a temporary file first and renamed into place. Returns both paths.
+/// Saves `figure` to `path` (PNG) and beside it with the `.svg` extension, each appearing
+/// whole or not at all (`tvsyn_files`). Returns both paths.
 pub fn save(figure: &impl Figure, path: &Path) -> Result<(PathBuf, PathBuf)> {
     register_font();
     let png = path.with_extension("png");
     let svg = path.with_extension("svg");
-    if let Some(parent) = png.parent().filter(|p| !p.as_os_str().is_empty()) {
-        std::fs::create_dir_all(parent).with_context(|| format!("creating {}", parent.display()))?;
-    }
-    let tmp = |p: &Path, ext: &str| {
-        p.with_file_name(format!(".tmp-{}-{}", std::process::id(), p.file_stem().unwrap().to_string_lossy()))
-            .with_extension(ext)
-    };
-    let (png_tmp, svg_tmp) = (tmp(&png, "png"), tmp(&svg, "svg"));
+    let png_file = tvsyn_files::AtomicFile::create(&png)?;
     {
-        let root = BitMapBackend::new(&png_tmp, figure.size()).into_drawing_area();
+        // plotters opens its PNG by path: it writes the atomic file's temporary (the same
+        // file), which `finish` then moves into place; a failure drops and removes it.
+        let root = BitMapBackend::new(png_file.temporary_path(), figure.size()).into_drawing_area();
         root.fill(&WHITE).map_err(plot_error)?;
         figure.draw(&root)?;
         root.present().map_err(plot_error)?;
     }
+    let mut svg_text = String::new();
     {
-        let root = SVGBackend::new(&svg_tmp, figure.size()).into_drawing_area();
+        let root = SVGBackend::with_string(&mut svg_text, figure.size()).into_drawing_area();
         root.fill(&WHITE).map_err(plot_error)?;
         figure.draw(&root)?;
         root.present().map_err(plot_error)?;
     }
-    std::fs::rename(&png_tmp, &png).with_context(|| format!("writing {}", png.display()))?;
-    std::fs::rename(&svg_tmp, &svg).with_context(|| format!("writing {}", svg.display()))?;
+    png_file.finish()?;
+    tvsyn_files::write_bytes(&svg, svg_text.as_bytes())?;
     Ok((png, svg))
 }
 

@@ -3,8 +3,9 @@
 //! no file format and no other tvsyn crate, so that any layer may write safely without
 //! depending on another's formats.
 //!
-//! A file is written to a temporary file beside its target (`.NAME.tmp-PID`, on the same
-//! file system, so the rename is atomic), flushed to disk, then renamed over the target.
+//! A file is written to a temporary file beside its target (`.tmp-PID-NAME`, on the same
+//! file system, so the rename is atomic; the name keeps the target's extension, by which
+//! some writers, such as plotters' PNG backend, pick the format), flushed to disk, then renamed over the target.
 //! A failure, a panic or a kill before the rename leaves any earlier file untouched; a
 //! failure or a drop removes the temporary.
 
@@ -43,7 +44,7 @@ impl AtomicFile {
             std::fs::create_dir_all(parent).map_err(Error::at(parent))?;
         }
         let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
-        let temporary = path.with_file_name(format!(".{name}.tmp-{}", std::process::id()));
+        let temporary = path.with_file_name(format!(".tmp-{}-{name}", std::process::id()));
         let file = File::create(&temporary).map_err(Error::at(&temporary))?;
         Ok(AtomicFile { path: path.to_path_buf(), temporary, writer: Some(BufWriter::new(file)) })
     }
