@@ -3,11 +3,11 @@
 //! no file format and no other tvsyn crate, so that any layer may write safely without
 //! depending on another's formats.
 //!
-//! A file is written to a temporary file beside its target (`.tmp-PID-NAME`, on the same
-//! file system, so the rename is atomic; the name keeps the target's extension, by which
-//! some writers, such as plotters' PNG backend, pick the format), flushed to disk, then renamed over the target.
-//! A failure, a panic or a kill before the rename leaves any earlier file untouched; a
-//! failure or a drop removes the temporary.
+//! A file is written to a temporary file beside its target (`.tmp-PID-NAME`: on the same
+//! file system, so the rename is atomic, and with the target's extension, by which some
+//! writers, such as plotters' PNG backend, pick the format), flushed to disk, then renamed
+//! over the target. A failure, a panic or a kill before the rename leaves any earlier file
+//! untouched; a failure or a drop removes the temporary.
 
 use std::fs::File;
 use std::io::{BufWriter, Seek, SeekFrom, Write};

@@ -73,15 +73,15 @@ impl CustomOp2 for OrderedProduct {
                 "ordered product: ({rows}, {inner}) times ({inner2}, {cols})"
             )));
         }
+        // Both forms take a's stored shape and b's columns.
         fn run<T: Real>(transposed: bool, a: &[T], b: &[T], dims: (usize, usize, usize)) -> Vec<T> {
-            let (rows, inner, cols) = dims;
             if transposed {
-                transposed_product(a, b, (inner, rows, cols))
+                transposed_product(a, b, dims)
             } else {
                 product(a, b, dims)
             }
         }
-        let dims = (rows, inner, cols);
+        let dims = (a_rows, a_cols, cols);
         let out = match (s1, s2) {
             (CpuStorage::F32(a), CpuStorage::F32(b)) => {
                 CpuStorage::F32(run(self.transposed_lhs, contiguous(a, l1)?, contiguous(b, l2)?, dims))
