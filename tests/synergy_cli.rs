@@ -43,6 +43,42 @@ fn extract_encode_plot_round_trip() {
 }
 
 #[test]
+fn restarts_keep_the_extraction_whose_written_words_are_closest() {
+    let dir = TempDir::new("synergy-restarts");
+    let kept = dir.join("kept.safetensors");
+    let args = |seed: &str, restarts: &str, out: &str| {
+        tvsyn(&[
+            "synergy",
+            "extract",
+            "--demos",
+            &corpus(),
+            "--n",
+            "3",
+            "--k",
+            "80",
+            "--seed",
+            seed,
+            "--restarts",
+            restarts,
+            "--out",
+            out,
+        ])
+        .unwrap();
+        tvsyn_cli::synergy_files::read_synergies(Path::new(out)).unwrap()
+    };
+    let (synergies, meta) = args("2", "3", &kept);
+    assert_eq!(meta.restarts.iter().map(|r| r.seed).collect::<Vec<_>>(), [2, 3, 4]);
+    let lowest = meta.restarts.iter().min_by(|a, b| a.position_error.total_cmp(&b.position_error)).unwrap().clone();
+    assert_eq!(meta.seed, lowest.seed);
+    // The restarts are different draws, so the choice is a real one.
+    assert!(meta.restarts.iter().any(|r| r.position_error > 1.2 * lowest.position_error), "{:?}", meta.restarts);
+    // What is kept is that seed's extraction, exactly.
+    let (alone, alone_meta) = args(&lowest.seed.to_string(), "1", &dir.join("alone.safetensors"));
+    assert_eq!(alone.as_slice(), synergies.as_slice());
+    assert_eq!(alone_meta.restarts, [lowest]);
+}
+
+#[test]
 fn sweep_writes_a_table_and_a_figure() {
     let dir = TempDir::new("synergy-sweep");
     let out = dir.join("sweep");
@@ -78,6 +114,17 @@ fn bad_synergy_input_is_refused() {
     let e =
         tvsyn_error(&["synergy", "extract", "--demos", &corpus(), "--k", "400", "--out", &dir.join("x.safetensors")]);
     assert!(e.contains("K = 400 is too long"), "{e}");
+    let e = tvsyn_error(&[
+        "synergy",
+        "extract",
+        "--demos",
+        &corpus(),
+        "--restarts",
+        "0",
+        "--out",
+        &dir.join("x.safetensors"),
+    ]);
+    assert!(e.contains("--restarts must be at least 1"), "{e}");
     std::fs::write(dir.path().join("junk.safetensors"), b"not a safetensors file").unwrap();
     let e = tvsyn_error(&["synergy", "encode", "--synergies", &dir.join("junk.safetensors"), "--demos", &corpus()]);
     assert!(e.contains("junk.safetensors") && e.contains("not a tvsyn synergy file"), "{e}");

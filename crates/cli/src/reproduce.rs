@@ -348,6 +348,11 @@ pub struct Table3Json {
     pub used: usize,
     #[serde(default)]
     pub still_random: usize,
+    /// The seed of the kept extraction, and how many were run (docs/synergies.md, "Restarts").
+    #[serde(default)]
+    pub seed: u64,
+    #[serde(default)]
+    pub restarts: usize,
 }
 
 #[derive(Clone, Debug, Serialize, Deserialize)]
@@ -515,6 +520,8 @@ pub fn run(args: ReproduceArgs) -> Result<()> {
                     algorithm: fitted.metadata.algorithm.clone(),
                     used,
                     still_random,
+                    seed: fitted.metadata.seed,
+                    restarts: fitted.metadata.restarts.len(),
                 };
                 let record =
                     StageRecord { hash: hash.clone(), seconds: started.elapsed().as_secs_f64(), result: entry };
@@ -530,8 +537,8 @@ pub fn run(args: ReproduceArgs) -> Result<()> {
                 )?;
                 let r = &record.result;
                 println!(
-                    "synergies {key} ({}): R2 learned {:.3}, unlearned {:.3} ({} iterations, {:.1} s); {} of {n} synergies used, {} still random",
-                    r.algorithm, r.learned.mean, r.unlearned.mean, r.iterations, record.seconds, r.used, r.still_random
+                    "synergies {key} ({}, seed {} kept of {} restarts): R2 learned {:.3}, unlearned {:.3} ({} iterations, {:.1} s); {} of {n} synergies used, {} still random",
+                    r.algorithm, r.seed, r.restarts, r.learned.mean, r.unlearned.mean, r.iterations, record.seconds, r.used, r.still_random
                 );
                 record
             }
@@ -909,8 +916,8 @@ pub(crate) fn tables_markdown(report: &Report) -> String {
     let paper = PaperTables::get();
     let mut s = String::new();
     s += "### Table 3: R2 of the reconstruction (eq. 17), mean +- sd over patterns\n\n";
-    s += "| N, K | learned (ours) | learned (paper) | unlearned (ours) | unlearned (paper) | update | iterations | synergies used | seconds |\n";
-    s += "|---|---|---|---|---|---|---|---|---|\n";
+    s += "| N, K | learned (ours) | learned (paper) | unlearned (ours) | unlearned (paper) | update | kept seed (of restarts) | iterations | synergies used | seconds |\n";
+    s += "|---|---|---|---|---|---|---|---|---|---|\n";
     for (n, k) in SYNERGY_SETS {
         let key = synergy_key(n, k);
         let (ours, theirs) = (&report.table3[&key], paper.table3_r2.get(&key));
@@ -921,7 +928,7 @@ pub(crate) fn tables_markdown(report: &Report) -> String {
             })
         };
         s += &format!(
-            "| {n}, {k} | {:.3} +- {:.3} | {} | {:.3} +- {:.3} | {} | {} | {} | {} of {n} | {:.1} |\n",
+            "| {n}, {k} | {:.3} +- {:.3} | {} | {:.3} +- {:.3} | {} | {} | {} ({}) | {} | {} of {n} | {:.1} |\n",
             ours.learned.mean,
             ours.learned.sd,
             p(|t| (t.learned.0, t.learned.1)),
@@ -929,6 +936,8 @@ pub(crate) fn tables_markdown(report: &Report) -> String {
             ours.unlearned.sd,
             p(|t| (t.unlearned.0, t.unlearned.1)),
             ours.algorithm,
+            ours.seed,
+            ours.restarts,
             ours.iterations,
             ours.used,
             ours.seconds

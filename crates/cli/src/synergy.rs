@@ -12,16 +12,16 @@ use tvsyn_demos::preprocess::{synergy_input, DisplacementFilter};
 use tvsyn_demos::stats::MeanSd;
 use tvsyn_demos::{Corpus, Demonstration, Split};
 use tvsyn_synergy::{
-    encode, extract, r2, Encoding, ExtractionConfig, OnsetRange, R2Definition, Signals, Synergies, SynergyUpdate,
-    DEFAULT_AMPLITUDE_THRESHOLD, DEFAULT_GRADIENT_STEP, DEFAULT_STEP_FRACTION,
+    encode, extract, r2, Encoding, Extraction, ExtractionConfig, OnsetRange, R2Definition, Signals, Synergies,
+    SynergyUpdate, DEFAULT_AMPLITUDE_THRESHOLD, DEFAULT_GRADIENT_STEP, DEFAULT_STEP_FRACTION,
 };
 
 use tvsyn_demos::similarity::TopTwoRule;
-use tvsyn_eval::{score, success_rates, table3, written_words, Table3};
+use tvsyn_eval::{position_error, score, success_rates, table3, written_words, Table3};
 
 use crate::demos::DemosArg;
 use crate::figures::{self, SweepFigure, SynergyFigure};
-use crate::synergy_files::{self, SynergyMetadata, SynergyUseJson, FORMAT};
+use crate::synergy_files::{self, RestartJson, SynergyMetadata, SynergyUseJson, FORMAT};
 
 #[derive(Subcommand, Debug)]
 pub enum SynergyCommand {
@@ -147,12 +147,24 @@ pub struct ExtractOptions {
     /// Synergy length in samples (20 Hz).
     #[arg(long, default_value_t = 25)]
     pub k: usize,
-    /// Seed of the uniform initialisation.
+    /// Seed of the uniform initialisation (of the first restart).
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
+    /// Extractions from seeds SEED, SEED+1, ...: the one kept is the one whose encodings
+    /// write the learned demonstrations closest in position (the quantity the policy is
+    /// trained on; R2 on displacements does not predict it). One extraction is one draw of
+    /// a local optimum: at N = 3, K = 80 the draws' words range over 56-83 % of the
+    /// learned words (docs/synergies.md, "Restarts").
+    #[arg(long, default_value_t = DEFAULT_RESTARTS)]
+    pub restarts: u64,
     #[command(flatten)]
     pub algorithm: AlgorithmOptions,
 }
+
+/// Restarts of an extraction: measured over 8 seeds of each of the paper's (N, K), the
+/// written words' position error ranked the draws as their success did; at 0.1-0.5 s per
+/// fit on 48 demonstrations, 8 cost a few seconds.
+pub const DEFAULT_RESTARTS: u64 = 8;
 
 /// How to extract: the options shared by every command that extracts.
 #[derive(Args, Debug, Clone, Serialize)]
@@ -254,21 +266,48 @@ pub fn fit(corpus: &Corpus, source: &str, options: &ExtractOptions, show_progres
     if learned.is_empty() {
         bail!("{source} has no learned demonstrations to fit synergies on");
     }
+    if options.restarts == 0 {
+        bail!("--restarts must be at least 1");
+    }
     let filter = options.algorithm.filter.filter();
-    let config = options.config();
     let fit_signals = signals_of(&learned, filter)?;
+    let learned_corpus = Corpus::new(learned.iter().map(|d| (*d).clone()).collect())?;
     let bar = if show_progress { ProgressBar::new_spinner() } else { ProgressBar::hidden() };
     bar.set_style(
         ProgressStyle::with_template("{spinner} extracting N={prefix} [{elapsed}] {msg}").expect("valid template"),
     );
-    bar.set_prefix(format!("{} K={}", options.n, options.k));
     let started = Instant::now();
-    let extraction = extract(&fit_signals, &config, |r| {
-        let delta = r.delta_r2.map_or("-".to_string(), |d| format!("{d:+.2e}"));
-        bar.set_message(format!("iteration {}: R2 {:.4} (grand mean), dR2 {delta}", r.iteration, r.r2_grand_mean));
-        bar.tick();
-    })?;
+    let mut restarts = Vec::new();
+    let mut kept: Option<(f64, ExtractionConfig, Extraction)> = None;
+    for seed in options.seed..options.seed + options.restarts {
+        let config = ExtractionConfig { seed, ..options.config() };
+        bar.set_prefix(format!(
+            "{} K={}, seed {seed} ({} of {})",
+            options.n,
+            options.k,
+            restarts.len() + 1,
+            options.restarts
+        ));
+        let extraction = extract(&fit_signals, &config, |r| {
+            let delta = r.delta_r2.map_or("-".to_string(), |d| format!("{d:+.2e}"));
+            bar.set_message(format!("iteration {}: R2 {:.4} (grand mean), dR2 {delta}", r.iteration, r.r2_grand_mean));
+            bar.tick();
+        })?;
+        let series: Vec<Vec<f64>> = extraction.encodings.iter().map(|e| e.reconstruct(&extraction.synergies)).collect();
+        let error = position_error(&written_words(&learned_corpus, &series)?, &learned_corpus)?;
+        restarts.push(RestartJson {
+            seed,
+            iterations: extraction.history.len(),
+            r2_grand_mean: extraction.history.last().map_or(f64::NAN, |r| r.r2_grand_mean),
+            position_error: error,
+        });
+        // Ties keep the earlier seed.
+        if kept.as_ref().is_none_or(|(best, ..)| error < *best) {
+            kept = Some((error, config, extraction));
+        }
+    }
     bar.finish_and_clear();
+    let (_, config, extraction) = kept.expect("at least one restart");
     let seconds = started.elapsed().as_secs_f64();
     let all: Vec<&Demonstration> = corpus.demos().iter().collect();
     let signals = signals_of(&all, filter)?;
@@ -281,7 +320,8 @@ pub fn fit(corpus: &Corpus, source: &str, options: &ExtractOptions, show_progres
         channels: 4,
         m: 2,
         dt: corpus.dt(),
-        seed: options.seed,
+        seed: config.seed,
+        restarts,
         algorithm: algorithm_name(&config),
         onset_range: format!("{:?}", config.onset_range).to_lowercase(),
         refractory: config.refractory.unwrap_or(config.k / 2),
@@ -322,6 +362,21 @@ pub fn words_text(corpus: &Corpus, signals: &Signals, encodings: &[Encoding], sy
     let encoded = rates(encodings.iter().map(|e| e.reconstruct(synergies)).collect())?;
     let filtered = rates((0..signals.len()).map(|i| signals.get(i).to_vec()).collect())?;
     Ok(format!("success of the words the encodings write: {encoded}\n  (the filtered demonstrations: {filtered})\n"))
+}
+
+/// Which restart was kept, and every restart's figures (the position error in cm^2).
+pub fn restarts_text(m: &SynergyMetadata) -> String {
+    let each: Vec<String> = m
+        .restarts
+        .iter()
+        .map(|r| format!("seed {} {:.3} (R2 {:.3})", r.seed, 1e4 * r.position_error, r.r2_grand_mean))
+        .collect();
+    format!(
+        "kept seed {} of {} restart(s), the lowest position error of the written learned words (cm^2): {}\n",
+        m.seed,
+        m.restarts.len(),
+        each.join(", ")
+    )
 }
 
 /// One line per synergy: how often the fit uses it and whether it left its start.
@@ -381,6 +436,7 @@ pub fn run(command: SynergyCommand) -> Result<()> {
                 m.r2_grand_mean_history.last().copied().unwrap_or(f64::NAN),
                 m.r2_paper_history.last().copied().unwrap_or(f64::NAN),
             );
+            print!("{}", restarts_text(m));
             print!("{}", table3_text(&fit.table3));
             print!("{}", usage_text(&fit.metadata.usage));
             print!("{}", words_text(&corpus, &fit.signals, &fit.encodings, &fit.synergies)?);
@@ -482,7 +538,8 @@ fn sweep(
             let (mut learned, mut held_out) = (Vec::new(), Vec::new());
             for seed in 0..seeds {
                 bar.set_message(format!("N={n} K={k} seed {seed}"));
-                let fit = fit(&corpus, &source, &ExtractOptions { n, k, seed, algorithm: algorithm.clone() }, false)?;
+                let options = ExtractOptions { n, k, seed, restarts: 1, algorithm: algorithm.clone() };
+                let fit = fit(&corpus, &source, &options, false)?;
                 learned.push(pooled_r2(&corpus, &fit, Split::Learned));
                 held_out.push(pooled_r2(&corpus, &fit, Split::Unlearned));
                 bar.inc(1);
@@ -592,7 +649,7 @@ fn compare(demos: &DemosArg, seeds: u64, out: Option<&Path>) -> Result<()> {
                 seconds: vec![],
             };
             for seed in 0..seeds {
-                let mut options = default_options(n, k, seed);
+                let mut options = ExtractOptions { restarts: 1, ..default_options(n, k, seed) };
                 options.algorithm.update = update;
                 options.algorithm.refit = refit;
                 let fit = fit(&corpus, &source, &options, false)?;

@@ -26,7 +26,12 @@ pub struct SynergyMetadata {
     /// Position dimensions (channels = 2 m in the non-negative form).
     pub m: usize,
     pub dt: f64,
+    /// The seed of the kept extraction.
     pub seed: u64,
+    /// Every restart's seed, iterations, R2 and written words' position error (m^2);
+    /// the kept one has the lowest error.
+    #[serde(default)]
+    pub restarts: Vec<RestartJson>,
     /// The synergy update, "+refit" when amplitudes were refitted.
     pub algorithm: String,
     pub onset_range: String,
@@ -47,6 +52,16 @@ pub struct SynergyMetadata {
     /// How much the fit uses each synergy, on the fitted demonstrations.
     #[serde(default)]
     pub usage: Vec<SynergyUseJson>,
+}
+
+/// One extraction among the restarts.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct RestartJson {
+    pub seed: u64,
+    pub iterations: usize,
+    pub r2_grand_mean: f64,
+    /// Of the words the encodings write, against the learned demonstrations (m^2).
+    pub position_error: f64,
 }
 
 /// One synergy's use in the fit.

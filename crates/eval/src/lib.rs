@@ -142,6 +142,27 @@ pub fn score(generated: &Corpus, demos: &Corpus) -> Vec<Outcome> {
         .collect()
 }
 
+/// How far written words stray from the demonstrations they were written for: the mean
+/// over demonstrations of the mean squared position difference per coordinate (m^2), the
+/// quantity the policy's loss measures. `words[i]` is compared with `demos[i]` over their
+/// common length. Unlike R2 on the displacements, it weighs an early error by every later
+/// position it moves, as a policy's rollout does.
+pub fn position_error(words: &Corpus, demos: &Corpus) -> Result<f64, Error> {
+    if words.len() != demos.len() || demos.is_empty() {
+        return Err(Error::Invalid(format!("{} written words for {} demonstrations", words.len(), demos.len())));
+    }
+    let per_demo = words.demos().iter().zip(demos.demos()).map(|(w, d)| {
+        let steps = w.positions.len().min(d.positions.len());
+        let sum: f64 = w.positions[..steps]
+            .iter()
+            .zip(&d.positions)
+            .map(|(p, q)| (p[0] - q[0]).powi(2) + (p[1] - q[1]).powi(2))
+            .sum();
+        sum / (2 * steps) as f64
+    });
+    Ok(per_demo.sum::<f64>() / demos.len() as f64)
+}
+
 /// Success rates in percent, with the counts they are out of.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct SuccessRates {
@@ -328,5 +349,20 @@ mod tests {
             assert!((p[0] - q[0]).abs() < 1e-12 && (p[1] - q[1]).abs() < 1e-12, "{p:?} {q:?}");
         }
         assert!(written_words(&corpus, &[vec![0.0; 36]]).is_err());
+    }
+
+    #[test]
+    fn position_error_is_the_mean_squared_position_difference_per_coordinate() {
+        let demos = Corpus::new(vec![demo("jjj", 1, 0.25), demo("kkk", 2, 0.25)]).unwrap();
+        assert_eq!(position_error(&demos, &demos).unwrap(), 0.0);
+        // The first word 0.1 off in x everywhere: (0.01 + 0) / 2 per step; the second exact.
+        let mut shifted = demos.clone().into_demos();
+        for p in &mut shifted[0].positions {
+            p[0] += 0.1;
+        }
+        let words = Corpus::new(shifted).unwrap();
+        let error = position_error(&words, &demos).unwrap();
+        assert!((error - 0.005 / 2.0).abs() < 1e-12, "{error}");
+        assert!(position_error(&Corpus::new(vec![demo("jjj", 1, 0.25)]).unwrap(), &demos).is_err());
     }
 }
