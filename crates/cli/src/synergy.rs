@@ -151,20 +151,18 @@ pub struct ExtractOptions {
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
     /// Extractions from seeds SEED, SEED+1, ...: the one kept is the one whose encodings
-    /// write the learned demonstrations closest in position (the quantity the policy is
-    /// trained on; R2 on displacements does not predict it). One extraction is one draw of
-    /// a local optimum: at N = 3, K = 80 the draws' words range over 56-83 % of the
-    /// learned words (docs/synergies.md, "Restarts").
+    /// write the learned demonstrations closest in position. The default, 1, is the
+    /// paper's single extraction: 8 restarts raised N3 K80's policies at 1200 epochs but
+    /// lowered N4 K25's at 600 (docs/synergies.md, "Restarts").
     #[arg(long, default_value_t = DEFAULT_RESTARTS)]
     pub restarts: u64,
     #[command(flatten)]
     pub algorithm: AlgorithmOptions,
 }
 
-/// Restarts of an extraction: measured over 8 seeds of each of the paper's (N, K), the
-/// written words' position error ranked the draws as their success did; at 0.1-0.5 s per
-/// fit on 48 demonstrations, 8 cost a few seconds.
-pub const DEFAULT_RESTARTS: u64 = 8;
+/// One extraction, as the paper: the restarts' criterion ranks what the extraction's own
+/// encodings write, which did not rank the policies in every (N, K).
+pub const DEFAULT_RESTARTS: u64 = 1;
 
 /// How to extract: the options shared by every command that extracts.
 #[derive(Args, Debug, Clone, Serialize)]
