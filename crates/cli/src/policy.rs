@@ -16,9 +16,22 @@ use tvsyn_policy::{
     TrainState, TrainingSet, CHECKPOINT_FILE,
 };
 
+use tvsyn_eval::paper::{PaperSchedule, PaperTables};
+
 use crate::demos::DemosArg;
 use crate::figures::{self, CorpusFigure, LossFigure};
 use crate::synergy_files;
+
+/// A model's row of the paper's Table 2, from the eval crate's transcription (the one
+/// place the schedule is written).
+pub fn paper_schedule(kind: ModelKind) -> PaperSchedule {
+    let key = match kind {
+        ModelKind::Proposed => "proposed",
+        ModelKind::BaselineA => "baseline_a",
+        ModelKind::BaselineB => "baseline_b",
+    };
+    PaperTables::get().schedule(key).clone()
+}
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
 pub enum ModelArg {
@@ -215,15 +228,11 @@ pub fn run_train(args: TrainArgs) -> Result<()> {
             config.alpha = args.alpha;
         }
         let model = Model::new(config, synergies, args.seed, DType::F32, &device)?;
-        let lr = match kind {
-            ModelKind::Proposed => 5e-5,
-            ModelKind::BaselineA => 1e-4,
-            ModelKind::BaselineB => 1e-3,
-        };
+        let paper = paper_schedule(kind);
         let train_config = TrainConfig {
-            epochs: args.epochs.unwrap_or(100_000),
-            batch: args.batch.unwrap_or(4),
-            lr: args.lr.unwrap_or(lr),
+            epochs: args.epochs.unwrap_or(paper.epochs),
+            batch: args.batch.unwrap_or(paper.batch),
+            lr: args.lr.unwrap_or(paper.lr),
             seed: args.seed,
             mask_padding: args.mask_padding,
             padding: args.padding.into(),
@@ -368,4 +377,21 @@ pub fn run_generate(args: GenerateArgs) -> Result<()> {
     )?;
     println!("wrote {}/trajectories.mcap, csv/, {} and {}", args.out.display(), png.display(), svg.display());
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The policy crate's paper configuration (which cannot read the eval crate's tables)
+    /// says what Table 2 says.
+    #[test]
+    fn the_papers_model_sizes_are_table_2s() {
+        for kind in [ModelKind::Proposed, ModelKind::BaselineA, ModelKind::BaselineB] {
+            let (config, table) = (ModelConfig::paper(kind, 4, 25), paper_schedule(kind));
+            assert_eq!((config.layers, config.hidden), (table.lstm_layers, table.lstm_units), "{kind:?}");
+            assert_eq!(config.alpha, table.alpha.unwrap_or(0.0), "{kind:?}");
+        }
+        assert_eq!(paper_schedule(ModelKind::BaselineA).lr, 1e-4);
+    }
 }

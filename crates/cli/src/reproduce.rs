@@ -22,7 +22,7 @@ use serde::{Deserialize, Serialize};
 use tvsyn_demos::files::mcap_corpus;
 use tvsyn_demos::similarity::{chance_level, TopTwoRule};
 use tvsyn_demos::{Corpus, Demonstration, Pattern, Split};
-use tvsyn_eval::paper::PaperTables;
+use tvsyn_eval::paper::{PaperTables, SYNERGY_SETS};
 use tvsyn_eval::{over_seeds, OverSeeds, SuccessRates};
 use tvsyn_policy::{
     load_checkpoint, train, Kept, Model, ModelConfig, ModelKind, Padding, TrainConfig, TrainState, TrainingSet,
@@ -68,22 +68,19 @@ impl Profile {
 
     /// The training schedule of one model under this profile.
     fn schedule(self, kind: ModelKind) -> TrainConfig {
-        let paper_lr = match kind {
-            ModelKind::Proposed => 5e-5,
-            ModelKind::BaselineA => 1e-4,
-            ModelKind::BaselineB => 1e-3,
-        };
+        let paper = crate::policy::paper_schedule(kind);
+        let paper_lr = paper.lr;
         let (epochs, lr, validation_every, keep_lowest_every) = match self {
             Profile::Smoke => (3, paper_lr, 1, 1),
             Profile::Regression => (REGRESSION_EPOCHS, 1e-3, 50, KEEP_LOWEST_EVERY),
             Profile::Quick => (QUICK_EPOCHS, 1e-3, 50, KEEP_LOWEST_EVERY),
             Profile::Long => (2 * QUICK_EPOCHS, 1e-3, 50, KEEP_LOWEST_EVERY),
-            Profile::Paper => (100_000, paper_lr, 100, 100),
+            Profile::Paper => (paper.epochs, paper_lr, 100, 100),
         };
         let keep_lowest_every = Some(keep_lowest_every);
         TrainConfig {
             epochs,
-            batch: 4,
+            batch: paper.batch,
             lr,
             seed: 0,
             mask_padding: false,
@@ -139,9 +136,6 @@ const QUICK_ALPHA: f64 = 0.01;
 /// lowest-loss ones: a 48-sequence forward pass every 10 epochs of 12 steps, about 4 %
 /// more work; the loss spikes it steps around last tens of epochs.
 const KEEP_LOWEST_EVERY: usize = 10;
-
-/// The three synergy sets of the paper, in its order.
-const SYNERGY_SETS: [(usize, usize); 3] = [(4, 25), (6, 10), (3, 80)];
 
 #[derive(Args, Debug)]
 pub struct ReproduceArgs {

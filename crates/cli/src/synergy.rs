@@ -631,7 +631,7 @@ fn compare(demos: &DemosArg, seeds: u64, out: Option<&Path>) -> Result<()> {
         ProgressStyle::with_template("compare [{bar:30}] {pos}/{len} {msg} [{elapsed}<{eta}]").expect("valid template"),
     );
     let mut rows = Vec::new();
-    for (n, k) in [(4, 25), (6, 10), (3, 80)] {
+    for (n, k) in tvsyn_eval::paper::SYNERGY_SETS {
         for (update, refit) in algorithms {
             let mut row = CompareRow {
                 n,
