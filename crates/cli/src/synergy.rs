@@ -426,11 +426,12 @@ pub fn run(command: SynergyCommand) -> Result<()> {
             let fit = fit(&corpus, &source, &options, true)?;
             let m = &fit.metadata;
             println!(
-                "fitted {} learned demos in {} iterations ({}, {:.2} s): R2 {:.4} (grand mean, the implementation's), {:.4} (paper eq. 17)",
+                "fitted {} learned demos in {} iterations ({}; {:.2} s for {} restart(s)): R2 {:.4} (grand mean, the implementation's), {:.4} (paper eq. 17)",
                 m.fitted_demos,
                 m.iterations,
                 if m.converged { "converged" } else { "iteration cap reached" },
                 m.seconds,
+                m.restarts.len(),
                 m.r2_grand_mean_history.last().copied().unwrap_or(f64::NAN),
                 m.r2_paper_history.last().copied().unwrap_or(f64::NAN),
             );

@@ -45,6 +45,7 @@ pub struct SynergyMetadata {
     pub fitted_demos: usize,
     pub iterations: usize,
     pub converged: bool,
+    /// Of all the restarts together.
     pub seconds: f64,
     /// R2 of the fit after each iteration, both definitions.
     pub r2_grand_mean_history: Vec<f64>,
