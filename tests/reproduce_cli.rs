@@ -15,7 +15,19 @@ fn a_small_corpus_runs_through_and_a_rerun_reuses_every_stage() {
     let demos = dir.join("demos");
     tvsyn(&["demos", "generate", "--seed", "3", "--trials", "1", "--out", &demos]).unwrap();
     let out = dir.join("results");
-    let args = ["reproduce-paper", "--profile", "smoke", "--demos", &demos, "--seeds", "1", "--out", &out];
+    let args = [
+        "reproduce-paper",
+        "--profile",
+        "smoke",
+        "--demos",
+        &demos,
+        "--seeds",
+        "1",
+        "--synergy-restarts",
+        "2",
+        "--out",
+        &out,
+    ];
     tvsyn(&args).unwrap();
     let report_path = Path::new(&out).join("report.json");
     let report: serde_json::Value = serde_json::from_slice(&std::fs::read(&report_path).unwrap()).unwrap();
@@ -25,6 +37,8 @@ fn a_small_corpus_runs_through_and_a_rerun_reuses_every_stage() {
         let r2 = report["table3"][set]["learned"]["mean"].as_f64().unwrap();
         assert!(r2 > 0.0 && r2 <= 1.0, "{set}: R2 {r2}");
         assert!(report["table3"][set]["iterations"].as_u64().unwrap() > 0);
+        assert_eq!(report["table3"][set]["restarts"], 2, "{set}");
+        assert!(report["table3"][set]["seed"].as_u64().unwrap() < 2, "{set}");
     }
     for model in ["proposed_N4_K25", "proposed_N6_K10", "proposed_N3_K80", "baseline_a", "baseline_b"] {
         let e = &report["table4"]["autoregressive"][model];

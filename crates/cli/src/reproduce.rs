@@ -33,7 +33,7 @@ use crate::demos::DemosArg;
 use crate::figures::{self, CorpusFigure, SynergyFigure};
 use crate::policy::{generate_from_every_start, sequences};
 use crate::robot::{self, RobotConfig, RobotResult};
-use crate::synergy::{default_options, fit, used_and_random};
+use crate::synergy::{default_options, fit, used_and_random, ExtractOptions};
 use crate::synergy_files::{read_synergies, write_synergies};
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum, Serialize, Deserialize)]
@@ -148,6 +148,11 @@ pub struct ReproduceArgs {
     /// default when omitted (smoke 2, regression 1, quick 3, long 3, paper 1).
     #[arg(long)]
     pub seeds: Option<usize>,
+    /// Synergy extractions per (N, K), from seeds 0, 1, ...; the one kept writes the learned
+    /// demonstrations closest in position. 1, the paper's single extraction, by default:
+    /// 8 raised N3 K80 and lowered N4 K25 (docs/synergies.md, "Restarts").
+    #[arg(long, default_value_t = crate::synergy::DEFAULT_RESTARTS)]
+    pub synergy_restarts: u64,
     /// Output folder [default: results/<profile>].
     #[arg(long)]
     pub out: Option<PathBuf>,
@@ -487,7 +492,7 @@ pub fn run(args: ReproduceArgs) -> Result<()> {
     let mut synergy_seconds = 0.0;
     for (n, k) in SYNERGY_SETS {
         let key = synergy_key(n, k);
-        let options = default_options(n, k, 0);
+        let options = ExtractOptions { restarts: args.synergy_restarts, ..default_options(n, k, 0) };
         let hash = Hash::new().bytes(demos_hash.as_bytes()).json(&options).hex();
         let dir = out.join("synergies");
         let file = dir.join(format!("{key}.safetensors"));

@@ -132,7 +132,8 @@ fn shell_quote(s: &str) -> String {
     format!("'{}'", s.replace('\'', r"'\''"))
 }
 
-/// The `reproduce-paper` command line of this run (profile, demos, seeds, out), quoted.
+/// The `reproduce-paper` command line of this run (profile, demos, seeds, synergy
+/// restarts, out), quoted.
 fn pipeline_command(args: &ReproduceArgs, out: &Path, seeds: usize) -> Result<String> {
     let exe = std::env::current_exe().context("finding the tvsyn binary")?;
     let profile = args.profile.name();
@@ -142,6 +143,7 @@ fn pipeline_command(args: &ReproduceArgs, out: &Path, seeds: usize) -> Result<St
         format!("--profile {profile}"),
         format!("--demos {}", shell_quote(&args.demos.display().to_string())),
         format!("--seeds {seeds}"),
+        format!("--synergy-restarts {}", args.synergy_restarts),
         format!("--out {}", shell_quote(&out.display().to_string())),
     ]
     .join(" "))
