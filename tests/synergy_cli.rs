@@ -46,7 +46,7 @@ fn extract_encode_plot_round_trip() {
 fn restarts_keep_the_extraction_whose_written_words_are_closest() {
     let dir = TempDir::new("synergy-restarts");
     let kept = dir.join("kept.safetensors");
-    let args = |seed: &str, restarts: &str, out: &str| {
+    let extract_and_read = |seed: &str, restarts: &str, out: &str| {
         tvsyn(&[
             "synergy",
             "extract",
@@ -66,14 +66,14 @@ fn restarts_keep_the_extraction_whose_written_words_are_closest() {
         .unwrap();
         tvsyn_cli::synergy_files::read_synergies(Path::new(out)).unwrap()
     };
-    let (synergies, meta) = args("2", "3", &kept);
+    let (synergies, meta) = extract_and_read("2", "3", &kept);
     assert_eq!(meta.restarts.iter().map(|r| r.seed).collect::<Vec<_>>(), [2, 3, 4]);
     let lowest = meta.restarts.iter().min_by(|a, b| a.position_error.total_cmp(&b.position_error)).unwrap().clone();
     assert_eq!(meta.seed, lowest.seed);
     // The restarts are different draws, so the choice is a real one.
     assert!(meta.restarts.iter().any(|r| r.position_error > 1.2 * lowest.position_error), "{:?}", meta.restarts);
     // What is kept is that seed's extraction, exactly.
-    let (alone, alone_meta) = args(&lowest.seed.to_string(), "1", &dir.join("alone.safetensors"));
+    let (alone, alone_meta) = extract_and_read(&lowest.seed.to_string(), "1", &dir.join("alone.safetensors"));
     assert_eq!(alone.as_slice(), synergies.as_slice());
     assert_eq!(alone_meta.restarts, [lowest]);
 }

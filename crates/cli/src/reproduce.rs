@@ -69,13 +69,12 @@ impl Profile {
     /// The training schedule of one model under this profile.
     fn schedule(self, kind: ModelKind) -> TrainConfig {
         let paper = crate::policy::paper_schedule(kind);
-        let paper_lr = paper.lr;
         let (epochs, lr, validation_every, keep_lowest_every) = match self {
-            Profile::Smoke => (3, paper_lr, 1, 1),
+            Profile::Smoke => (3, paper.lr, 1, 1),
             Profile::Regression => (REGRESSION_EPOCHS, 1e-3, 50, KEEP_LOWEST_EVERY),
             Profile::Quick => (QUICK_EPOCHS, 1e-3, 50, KEEP_LOWEST_EVERY),
             Profile::Long => (2 * QUICK_EPOCHS, 1e-3, 50, KEEP_LOWEST_EVERY),
-            Profile::Paper => (paper.epochs, paper_lr, 100, 100),
+            Profile::Paper => (paper.epochs, paper.lr, 100, 100),
         };
         let keep_lowest_every = Some(keep_lowest_every);
         TrainConfig {
