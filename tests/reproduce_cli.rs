@@ -82,6 +82,24 @@ fn a_small_corpus_runs_through_and_a_rerun_reuses_every_stage() {
     let again: serde_json::Value = serde_json::from_slice(&std::fs::read(&report_path).unwrap()).unwrap();
     assert_eq!(report["table4"], again["table4"]);
     assert_eq!(report["table3"], again["table3"]);
+    assert_eq!(report["proposed_targets"], "demonstrations");
+
+    // Reachable targets retrain the proposed models only, on other targets.
+    let reachable = [&args[..args.len() - 2], &["--proposed-targets", "reachable", "--out", &out]].concat();
+    tvsyn(&reachable).unwrap();
+    let third: serde_json::Value = serde_json::from_slice(&std::fs::read(&report_path).unwrap()).unwrap();
+    assert_eq!(third["proposed_targets"], "reachable");
+    assert_eq!(before[..3], stages[..3].iter().map(|p| modified(p)).collect::<Vec<_>>()[..], "baselines are cached");
+    assert_ne!(before[3], modified(&stages[3]), "the proposed model was retrained");
+    for model in ["baseline_a", "baseline_b"] {
+        assert_eq!(report["table4"]["autoregressive"][model], third["table4"]["autoregressive"][model], "{model}");
+    }
+    for model in ["proposed_N4_K25", "proposed_N6_K10", "proposed_N3_K80"] {
+        let loss = |r: &serde_json::Value| r["table4"]["autoregressive"][model]["final_loss"].clone();
+        assert_ne!(loss(&report), loss(&third), "{model} trained on the same targets");
+    }
+    let markdown = std::fs::read_to_string(Path::new(&out).join("report.md")).unwrap();
+    assert!(markdown.contains("`--proposed-targets reachable`"), "the report says what the proposed models learned");
 
     // Another profile into the same folder is refused, then allowed with --force.
     let quick = ["reproduce-paper", "--profile", "paper", "--demos", &demos, "--out", &out];

@@ -33,8 +33,8 @@ use crate::demos::DemosArg;
 use crate::figures::{self, CorpusFigure, SynergyFigure};
 use crate::policy::{generate_from_every_start, sequences};
 use crate::robot::{self, RobotConfig, RobotResult};
-use crate::synergy::{default_options, fit, used_and_random, ExtractOptions};
-use crate::synergy_files::{read_synergies, write_synergies};
+use crate::synergy::{default_options, fit, reachable_words, used_and_random, ExtractOptions};
+use crate::synergy_files::{read_synergies, write_synergies, BestActivityJson};
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
@@ -152,6 +152,13 @@ pub struct ReproduceArgs {
     /// 8 raised N3 K80 and lowered N4 K25 (docs/synergies.md, "Restarts").
     #[arg(long, default_value_t = crate::synergy::DEFAULT_RESTARTS)]
     pub synergy_restarts: u64,
+    /// What the proposed models are trained to write: the demonstrations themselves (the
+    /// paper's), or `reachable`, the demonstrations projected onto what their synergies can
+    /// write (the words the best non-negative activity through the fixed decoder writes;
+    /// docs/synergies.md, "What the synergies can write"). Validation, evaluation and the
+    /// baselines always use the demonstrations.
+    #[arg(long, value_enum, default_value_t = ProposedTargets::Demonstrations)]
+    pub proposed_targets: ProposedTargets,
     /// Output folder [default: results/<profile>].
     #[arg(long)]
     pub out: Option<PathBuf>,
@@ -178,6 +185,25 @@ pub struct ReproduceArgs {
     /// The seed of --only-model (a job array's task id).
     #[arg(long, value_name = "SEED", requires = "only_model", hide_short_help = true)]
     pub only_seed: Option<u64>,
+}
+
+/// What the proposed models are trained to write.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum ProposedTargets {
+    /// The learned demonstrations, as the paper trains.
+    Demonstrations,
+    /// The learned demonstrations projected onto what the model's synergies can write.
+    Reachable,
+}
+
+impl ProposedTargets {
+    pub fn name(self) -> &'static str {
+        match self {
+            ProposedTargets::Demonstrations => "demonstrations",
+            ProposedTargets::Reachable => "reachable",
+        }
+    }
 }
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
@@ -323,6 +349,13 @@ pub struct Report {
     /// The success rule's chance level for this corpus (its trials per pattern), percent.
     pub chance_percent: f64,
     pub schedules: BTreeMap<String, TrainConfig>,
+    /// What the proposed models were trained to write (`--proposed-targets`).
+    #[serde(default = "demonstrations")]
+    pub proposed_targets: ProposedTargets,
+}
+
+fn demonstrations() -> ProposedTargets {
+    ProposedTargets::Demonstrations
 }
 
 #[derive(Clone, Debug, Serialize, Deserialize)]
@@ -351,6 +384,10 @@ pub struct Table3Json {
     pub seed: u64,
     #[serde(default)]
     pub restarts: usize,
+    /// What the best non-negative activity through the synergies writes, and the floor of
+    /// the proposed model's training loss (docs/synergies.md, "What the synergies can write").
+    #[serde(default)]
+    pub best_activity: Option<BestActivityJson>,
 }
 
 #[derive(Clone, Debug, Serialize, Deserialize)]
@@ -387,6 +424,8 @@ struct Run {
     config: ModelConfig,
     schedule: TrainConfig,
     synergy_file: Option<PathBuf>,
+    /// Reachable targets (proposed models only): trained on its synergies' best words.
+    reachable: bool,
 }
 
 /// Refuses a folder that holds another run (or anything else) unless `force`; with
@@ -520,6 +559,7 @@ pub fn run(args: ReproduceArgs) -> Result<()> {
                     still_random,
                     seed: fitted.metadata.seed,
                     restarts: fitted.metadata.restarts.len(),
+                    best_activity: fitted.metadata.best_activity.clone(),
                 };
                 let record =
                     StageRecord { hash: hash.clone(), seconds: started.elapsed().as_secs_f64(), result: entry };
@@ -560,8 +600,13 @@ pub fn run(args: ReproduceArgs) -> Result<()> {
         for seed in 0..seeds as u64 {
             let schedule = TrainConfig { seed, ..profile.schedule(spec.kind) };
             let upstream = spec.synergies.map(|nk| synergy_hashes[&nk].clone()).unwrap_or_default();
-            let hash =
-                Hash::new().bytes(demos_hash.as_bytes()).bytes(upstream.as_bytes()).json(&config).json(&schedule).hex();
+            let reachable = spec.synergies.is_some() && args.proposed_targets == ProposedTargets::Reachable;
+            let mut hash =
+                Hash::new().bytes(demos_hash.as_bytes()).bytes(upstream.as_bytes()).json(&config).json(&schedule);
+            if reachable {
+                hash = hash.bytes(b"reachable targets");
+            }
+            let hash = hash.hex();
             let dir = out.join("runs").join(format!("{}-seed{seed}", spec.key));
             runs.push(Run {
                 spec,
@@ -571,6 +616,7 @@ pub fn run(args: ReproduceArgs) -> Result<()> {
                 config: config.clone(),
                 schedule,
                 synergy_file: synergy_file.clone(),
+                reachable,
             });
         }
         schedules.insert(spec.key.to_string(), profile.schedule(spec.kind));
@@ -598,7 +644,9 @@ pub fn run(args: ReproduceArgs) -> Result<()> {
         println!("training {model} seed {seed}: {} epochs, {} thread(s)", run.schedule.epochs, tvsyn_policy::threads());
         let bar = ProgressBar::hidden();
         let say = |line: String| println!("{line}");
-        train_and_evaluate(run, &corpus, &train_set, validation.as_ref(), &device, stop, &bar, &say)?;
+        let reachable_set = reachable_training_set(run, &corpus)?;
+        let set = reachable_set.as_ref().unwrap_or(&train_set);
+        train_and_evaluate(run, &corpus, set, validation.as_ref(), &device, stop, &bar, &say)?;
         if !is_done(run) {
             return crate::slurm::after_stop(run.dir.as_path()); // stopped by a signal
         }
@@ -618,6 +666,15 @@ pub fn run(args: ReproduceArgs) -> Result<()> {
         return crate::slurm::run(&args, &out, &jobs);
     }
     let mut pending: Vec<&Run> = runs.iter().filter(|r| !is_done(r)).collect();
+    // One reachable training set per proposed model (its synergies), for the runs to do.
+    let mut reachable_sets: BTreeMap<&str, TrainingSet> = BTreeMap::new();
+    for run in &pending {
+        if !reachable_sets.contains_key(run.spec.key) {
+            if let Some(set) = reachable_training_set(run, &corpus)? {
+                reachable_sets.insert(run.spec.key, set);
+            }
+        }
+    }
     // Longest first (baseline-B's 3 layers cost about three of the others), so the other
     // core fills up with the short ones and neither idles at the end.
     pending.sort_by_key(|r| std::cmp::Reverse(r.config.layers * r.schedule.epochs));
@@ -643,8 +700,8 @@ pub fn run(args: ReproduceArgs) -> Result<()> {
                 );
                 bar.set_prefix(format!("{} seed {}", run.spec.key, run.seed));
                 let say = |line: String| bars.println(line).unwrap_or(());
-                let result =
-                    train_and_evaluate(run, &corpus, &train_set, validation.as_ref(), &device, stop, &bar, &say);
+                let set = reachable_sets.get(run.spec.key).unwrap_or(&train_set);
+                let result = train_and_evaluate(run, &corpus, set, validation.as_ref(), &device, stop, &bar, &say);
                 bar.finish_and_clear();
                 bars.remove(&bar);
                 match result {
@@ -711,6 +768,7 @@ pub fn run(args: ReproduceArgs) -> Result<()> {
         seconds,
         chance_percent: 100.0 * chance_level(corpus.len(), corpus.len() / 27, TopTwoRule::AtLeastOne),
         schedules,
+        proposed_targets: args.proposed_targets,
     };
     write_json(&out.join("report.json"), &report)?;
     write_figures(&out, &corpus, &runs)?;
@@ -769,6 +827,17 @@ impl Drop for ThreadShareGuard<'_> {
     fn drop(&mut self) {
         self.0.change(-1);
     }
+}
+
+/// A run's own training set where it has reachable targets: the learned demonstrations
+/// projected onto what its synergies write (their best non-negative activity's words).
+fn reachable_training_set(run: &Run, corpus: &Corpus) -> Result<Option<TrainingSet>> {
+    let Some(file) = run.synergy_file.as_ref().filter(|_| run.reachable) else { return Ok(None) };
+    let (synergies, _) = read_synergies(file)?;
+    let learned = Corpus::new(corpus.with_split(Split::Learned).cloned().collect())?;
+    let (words, _) = reachable_words(&learned, &synergies)?;
+    let words: Vec<&Demonstration> = words.demos().iter().collect();
+    Ok(Some(TrainingSet::new(&sequences(&words), run.config.position_scale, None)?))
 }
 
 /// Trains (or resumes) one run, then generates from every demonstration's start and
@@ -914,8 +983,8 @@ pub(crate) fn tables_markdown(report: &Report) -> String {
     let paper = PaperTables::get();
     let mut s = String::new();
     s += "### Table 3: R2 of the reconstruction (eq. 17), mean +- sd over patterns\n\n";
-    s += "| N, K | learned (ours) | learned (paper) | unlearned (ours) | unlearned (paper) | update | kept seed (of restarts) | iterations | synergies used | seconds |\n";
-    s += "|---|---|---|---|---|---|---|---|---|---|\n";
+    s += "| N, K | learned (ours) | learned (paper) | unlearned (ours) | unlearned (paper) | update | kept seed (of restarts) | iterations | synergies used | best activity writes: learned / unlearned %, loss floor (cm^2) | seconds |\n";
+    s += "|---|---|---|---|---|---|---|---|---|---|---|\n";
     for (n, k) in SYNERGY_SETS {
         let key = synergy_key(n, k);
         let (ours, theirs) = (&report.table3[&key], paper.table3_r2.get(&key));
@@ -926,7 +995,7 @@ pub(crate) fn tables_markdown(report: &Report) -> String {
             })
         };
         s += &format!(
-            "| {n}, {k} | {:.3} +- {:.3} | {} | {:.3} +- {:.3} | {} | {} | {} ({}) | {} | {} of {n} | {:.1} |\n",
+            "| {n}, {k} | {:.3} +- {:.3} | {} | {:.3} +- {:.3} | {} | {} | {} ({}) | {} | {} of {n} | {} | {:.1} |\n",
             ours.learned.mean,
             ours.learned.sd,
             p(|t| (t.learned.0, t.learned.1)),
@@ -938,6 +1007,9 @@ pub(crate) fn tables_markdown(report: &Report) -> String {
             ours.restarts,
             ours.iterations,
             ours.used,
+            ours.best_activity
+                .as_ref()
+                .map_or("-".to_string(), |b| format!("{:.1} / {:.1}, {:.4}", b.learned, b.unlearned, b.position_floor)),
             ours.seconds
         );
     }
@@ -996,7 +1068,14 @@ fn report_markdown(report: &Report, runs: &[Run]) -> Result<String> {
             e.rates.n_learned, e.rates.n_unlearned
         );
     }
-    s += "\n### Schedules\n\n| model | epochs | batch | lr | parameters |\n|---|---|---|---|---|\n";
+    s += &format!(
+        "\n### Schedules\n\nThe proposed models were trained on {}; the baselines on the demonstrations.\n\n| model | epochs | batch | lr | parameters |\n|---|---|---|---|---|\n",
+        match report.proposed_targets {
+            ProposedTargets::Demonstrations => "the learned demonstrations (the paper's)",
+            ProposedTargets::Reachable =>
+                "reachable targets: the learned demonstrations projected onto what each one's synergies write (`--proposed-targets reachable`)",
+        }
+    );
     for spec in MODELS {
         let c = &report.schedules[spec.key];
         s += &format!("| {} | {} | {} | {} | {} |\n", spec.key, c.epochs, c.batch, c.lr, report.parameters[spec.key]);

@@ -133,7 +133,7 @@ fn shell_quote(s: &str) -> String {
 }
 
 /// The `reproduce-paper` command line of this run (profile, demos, seeds, synergy
-/// restarts, out), quoted.
+/// restarts, the proposed models' targets, out), quoted.
 fn pipeline_command(args: &ReproduceArgs, out: &Path, seeds: usize) -> Result<String> {
     let exe = std::env::current_exe().context("finding the tvsyn binary")?;
     let profile = args.profile.name();
@@ -144,6 +144,7 @@ fn pipeline_command(args: &ReproduceArgs, out: &Path, seeds: usize) -> Result<St
         format!("--demos {}", shell_quote(&args.demos.display().to_string())),
         format!("--seeds {seeds}"),
         format!("--synergy-restarts {}", args.synergy_restarts),
+        format!("--proposed-targets {}", args.proposed_targets.name()),
         format!("--out {}", shell_quote(&out.display().to_string())),
     ]
     .join(" "))

@@ -11,17 +11,18 @@ use serde::Serialize;
 use tvsyn_demos::preprocess::{synergy_input, DisplacementFilter};
 use tvsyn_demos::stats::MeanSd;
 use tvsyn_demos::{Corpus, Demonstration, Split};
+use tvsyn_policy::{ModelConfig, ModelKind};
 use tvsyn_synergy::{
     encode, extract, r2, Encoding, Extraction, ExtractionConfig, OnsetRange, R2Definition, Signals, Synergies,
     SynergyUpdate, DEFAULT_AMPLITUDE_THRESHOLD, DEFAULT_GRADIENT_STEP, DEFAULT_STEP_FRACTION,
 };
 
 use tvsyn_demos::similarity::TopTwoRule;
-use tvsyn_eval::{position_error, score, success_rates, table3, written_words, Table3};
+use tvsyn_eval::{best_written_words, position_error, score, success_rates, table3, written_words, Table3};
 
 use crate::demos::DemosArg;
 use crate::figures::{self, SweepFigure, SynergyFigure};
-use crate::synergy_files::{self, RestartJson, SynergyMetadata, SynergyUseJson, FORMAT};
+use crate::synergy_files::{self, BestActivityJson, RestartJson, SynergyMetadata, SynergyUseJson, FORMAT};
 
 #[derive(Subcommand, Debug)]
 pub enum SynergyCommand {
@@ -37,7 +38,8 @@ pub enum SynergyCommand {
         #[arg(long)]
         out: PathBuf,
     },
-    /// Encode demonstrations with fixed synergies and print their R2 (Table 3).
+    /// Encode demonstrations with fixed synergies and print their R2 (Table 3) and the
+    /// success of the words the encodings, and the best non-negative activity, write.
     Encode {
         #[arg(long)]
         synergies: PathBuf,
@@ -46,6 +48,11 @@ pub enum SynergyCommand {
         /// Also write the activity series as MCAP.
         #[arg(long)]
         out: Option<PathBuf>,
+        /// Also write the words the best non-negative activity writes, as a corpus (CSV
+        /// folder) with the demonstrations' patterns, trials and split: the demonstrations
+        /// projected onto what the synergies can write.
+        #[arg(long)]
+        best_words: Option<PathBuf>,
     },
     /// Choose N and K from data: extract over a grid, several seeds, and report R2 on
     /// the learned demos and on the held-out (unlearned) ones; a table and a figure.
@@ -343,6 +350,7 @@ pub fn fit(corpus: &Corpus, source: &str, options: &ExtractOptions, show_progres
                 cosine_to_start: extraction.synergies.cosine(&extraction.start, i),
             })
             .collect(),
+        best_activity: Some(best_activity(corpus, &extraction.synergies)?.0),
     };
     Ok(Fit { synergies: extraction.synergies, metadata, signals, encodings, table3 })
 }
@@ -352,14 +360,64 @@ pub fn fit(corpus: &Corpus, source: &str, options: &ExtractOptions, show_progres
 /// demonstrations rebuilt from the synergy input (what the displacement filter leaves of
 /// them). A policy is trained on the unfiltered positions, so neither bounds it exactly,
 /// but a policy's failures that the encodings share are the synergies' (docs/reproduce.md).
-pub fn words_text(corpus: &Corpus, signals: &Signals, encodings: &[Encoding], synergies: &Synergies) -> Result<String> {
+pub fn words_text(
+    corpus: &Corpus,
+    signals: &Signals,
+    encodings: &[Encoding],
+    synergies: &Synergies,
+    best: &BestActivityJson,
+) -> Result<String> {
     let rates = |series: Vec<Vec<f64>>| -> Result<String> {
         let r = success_rates(&score(&written_words(corpus, &series)?, corpus), TopTwoRule::AtLeastOne);
         Ok(format!("learned {:.1} %, unlearned {:.1} %, total {:.1} %", r.learned, r.unlearned, r.total))
     };
     let encoded = rates(encodings.iter().map(|e| e.reconstruct(synergies)).collect())?;
     let filtered = rates((0..signals.len()).map(|i| signals.get(i).to_vec()).collect())?;
-    Ok(format!("success of the words the encodings write: {encoded}\n  (the filtered demonstrations: {filtered})\n"))
+    Ok(format!(
+        "success of the words the encodings write: {encoded}\n  (the filtered demonstrations: {filtered})\n  \
+         (the best non-negative activity through these synergies: learned {:.1} %, unlearned {:.1} %, total {:.1} %; \
+         floor of the training loss {:.4} cm^2)\n",
+        best.learned, best.unlearned, best.total, best.position_floor
+    ))
+}
+
+/// Steps of the convex fit behind [`best_activity`]: within about 2 % of the floor it
+/// converges to on handwriting (docs/synergies.md, "What the synergies can write").
+const BEST_ACTIVITY_ITERATIONS: usize = 4000;
+
+/// The words the best non-negative activity through `synergies` writes for each of
+/// `demos`, padded to the longest of them as training pads, and each one's mean squared
+/// position error (cm^2): `tvsyn_eval::best_written_words` in the proposed model's unit,
+/// on every core.
+pub fn reachable_words(demos: &Corpus, synergies: &Synergies) -> Result<(Corpus, Vec<f64>)> {
+    let threads = std::thread::available_parallelism().map_or(1, |n| n.get());
+    let scale = ModelConfig::paper(ModelKind::Proposed, synergies.n(), synergies.k()).position_scale;
+    Ok(best_written_words(demos, synergies, scale, BEST_ACTIVITY_ITERATIONS, threads)?)
+}
+
+/// What the best non-negative activity through `synergies` writes on `corpus`: each
+/// split fitted padded to its own longest (the learned ones as training pads them), the
+/// words scored against the whole corpus, and the floor of the training loss.
+pub fn best_activity(corpus: &Corpus, synergies: &Synergies) -> Result<(BestActivityJson, Corpus)> {
+    let mut words: Vec<Option<Demonstration>> = vec![None; corpus.len()];
+    let mut position_floor = f64::NAN;
+    for split in [Split::Learned, Split::Unlearned] {
+        let (indices, demos): (Vec<usize>, Vec<Demonstration>) =
+            corpus.demos().iter().enumerate().filter(|(_, d)| d.split == split).map(|(i, d)| (i, d.clone())).unzip();
+        if demos.is_empty() {
+            continue;
+        }
+        let (written, errors) = reachable_words(&Corpus::new(demos)?, synergies)?;
+        if split == Split::Learned {
+            position_floor = errors.iter().sum::<f64>() / errors.len() as f64;
+        }
+        for (i, w) in indices.into_iter().zip(written.into_demos()) {
+            words[i] = Some(w);
+        }
+    }
+    let written = Corpus::new(words.into_iter().map(|w| w.expect("every demonstration is in a split")).collect())?;
+    let r = success_rates(&score(&written, corpus), TopTwoRule::AtLeastOne);
+    Ok((BestActivityJson { position_floor, learned: r.learned, unlearned: r.unlearned, total: r.total }, written))
 }
 
 /// Which restart was kept, and every restart's figures (the position error in cm^2).
@@ -438,7 +496,8 @@ pub fn run(command: SynergyCommand) -> Result<()> {
             print!("{}", restarts_text(m));
             print!("{}", table3_text(&fit.table3));
             print!("{}", usage_text(&fit.metadata.usage));
-            print!("{}", words_text(&corpus, &fit.signals, &fit.encodings, &fit.synergies)?);
+            let best = fit.metadata.best_activity.as_ref().expect("fit records the best activity");
+            print!("{}", words_text(&corpus, &fit.signals, &fit.encodings, &fit.synergies, best)?);
             synergy_files::write_synergies(&out, &fit.synergies, &fit.metadata)?;
             let all: Vec<&Demonstration> = corpus.demos().iter().collect();
             let activity = synergy_files::activity_path(&out);
@@ -448,7 +507,7 @@ pub fn run(command: SynergyCommand) -> Result<()> {
             println!("wrote {}, {} and {}", out.display(), activity.display(), table.display());
             Ok(())
         }
-        SynergyCommand::Encode { synergies, demos, out } => {
+        SynergyCommand::Encode { synergies, demos, out, best_words } => {
             let (syn, meta) = synergy_files::read_synergies(&synergies)?;
             let corpus = demos.load()?;
             let all: Vec<&Demonstration> = corpus.demos().iter().collect();
@@ -457,7 +516,12 @@ pub fn run(command: SynergyCommand) -> Result<()> {
             let encodings = encode(&syn, &signals, &config, meta.absolute_threshold)
                 .with_context(|| format!("encoding {} with {}", demos.path.display(), synergies.display()))?;
             print!("{}", table3_text(&table3(&corpus, &signals, &encodings, &syn)));
-            print!("{}", words_text(&corpus, &signals, &encodings, &syn)?);
+            let (best, written) = best_activity(&corpus, &syn)?;
+            print!("{}", words_text(&corpus, &signals, &encodings, &syn, &best)?);
+            if let Some(dir) = best_words {
+                tvsyn_demos::files::csv::write_corpus(&written, &dir)?;
+                println!("wrote the best activity's words to {}", dir.display());
+            }
             if let Some(out) = out {
                 synergy_files::write_activity(&out, &all, &encodings, syn.n())?;
                 println!("wrote {}", out.display());

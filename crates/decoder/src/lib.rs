@@ -6,12 +6,16 @@
 //!
 //! Two forms with the same numbers: [`SynergyDecoder::decode`] over a whole series,
 //! and [`StreamingDecoder`] one step at a time with a ring buffer of the last K
-//! activities and no allocation per step, for control loops.
+//! activities and no allocation per step, for control loops. And the inverse question,
+//! [`SynergyDecoder::fit_activity`]: the best non-negative activity for given positions.
 //!
 //! Boundary: plain f64 arithmetic. Never candle (the robot uses this crate); the
 //! differentiable batched decoder for training lives in the policy crate and is tested
 //! against this one.
 
+mod fit;
+
+pub use fit::ActivityFit;
 use tvsyn_synergy::Synergies;
 
 /// The synergies a decoder holds, with M = channels / 2 position dimensions.

@@ -8,6 +8,7 @@
 pub mod paper;
 
 use serde::{Deserialize, Serialize};
+use tvsyn_decoder::SynergyDecoder;
 use tvsyn_demos::preprocess::from_nonnegative;
 use tvsyn_demos::similarity::{is_success, rank, TopTwoRule};
 use tvsyn_demos::stats::MeanSd;
@@ -161,6 +162,57 @@ pub fn position_error(words: &Corpus, demos: &Corpus) -> Result<f64, Error> {
         sum / (2 * steps) as f64
     });
     Ok(per_demo.sum::<f64>() / demos.len() as f64)
+}
+
+/// The best a policy can write with `synergies`: for each demonstration the activity
+/// gamma >= 0 whose decoded positions come closest to it, padded as training pads it (to
+/// the longest of `demos`, its last position repeated), positions times `scale` (the
+/// model's unit), after `iterations` steps of the convex fit, the demonstrations split
+/// over `threads`. Returns the words those activities write (each its demonstration's
+/// length, in the demonstrations' unit) and each one's mean squared position error per
+/// coordinate over the padded steps, in the model's unit squared: over the training
+/// set, their mean is the floor of the proposed model's training loss without its
+/// activity term. [`position_error`] of an extraction's encodings is one sparse activity
+/// among all; this is the least error of any.
+pub fn best_written_words(
+    demos: &Corpus,
+    synergies: &Synergies,
+    scale: f64,
+    iterations: usize,
+    threads: usize,
+) -> Result<(Corpus, Vec<f64>), Error> {
+    let decoder = SynergyDecoder::new(synergies.clone()).map_err(Error::Invalid)?;
+    if decoder.m() != 2 {
+        return Err(Error::Invalid(format!(
+            "the best written words need synergies of 2-D displacements (4 channels), not {}",
+            synergies.channels()
+        )));
+    }
+    let steps = demos.demos().iter().map(|d| d.positions.len()).max().unwrap_or(1) - 1;
+    let best = |d: &Demonstration| {
+        let last = *d.positions.last().expect("demonstrations are not empty");
+        let targets: Vec<f64> =
+            (1..=steps).flat_map(|t| d.positions.get(t).copied().unwrap_or(last)).map(|v| v * scale).collect();
+        let p0 = [d.positions[0][0] * scale, d.positions[0][1] * scale];
+        let fit = decoder.fit_activity(&targets, &p0, 0.0, iterations);
+        let decoded = decoder.decode(&fit.gamma, &p0);
+        let positions = std::iter::once(d.positions[0])
+            .chain(decoded.chunks_exact(2).map(|p| [p[0] / scale, p[1] / scale]))
+            .take(d.positions.len())
+            .collect();
+        (Demonstration { positions, provenance: None, ..d.clone() }, fit.mse)
+    };
+    let chunk = demos.len().div_ceil(threads.max(1)).max(1);
+    let fits: Vec<(Demonstration, f64)> = std::thread::scope(|s| {
+        let handles: Vec<_> = demos
+            .demos()
+            .chunks(chunk)
+            .map(|part| s.spawn(move || part.iter().map(best).collect::<Vec<_>>()))
+            .collect();
+        handles.into_iter().flat_map(|h| h.join().expect("a fitting thread panicked")).collect()
+    });
+    let (words, errors) = fits.into_iter().unzip();
+    Ok((Corpus::new(words)?, errors))
 }
 
 /// Success rates in percent, with the counts they are out of.
@@ -349,6 +401,30 @@ mod tests {
             assert!((p[0] - q[0]).abs() < 1e-12 && (p[1] - q[1]).abs() < 1e-12, "{p:?} {q:?}");
         }
         assert!(written_words(&corpus, &[vec![0.0; 36]]).is_err());
+    }
+
+    #[test]
+    fn the_best_words_reach_what_the_synergies_can_write_and_stop_at_zero_activity_where_they_cannot() {
+        // Synergies of one sample: +x and +y. jjj moves +x and +y: written exactly. kkk
+        // (6 positions, padded to 10 by its last) moves +x and -y: its y is out of reach,
+        // the pen stays at y = 0, the error is y's mean square over the 9 padded steps.
+        let synergies = Synergies::new(2, 1, 4, vec![1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0]).unwrap();
+        let mut down = demo("kkk", 2, -0.1);
+        down.positions.truncate(6);
+        let corpus = Corpus::new(vec![demo("jjj", 1, 0.25), down]).unwrap();
+        let (words, errors) = best_written_words(&corpus, &synergies, 100.0, 3000, 2).unwrap();
+        assert!(errors[0] < 1e-10, "{}", errors[0]);
+        for (w, d) in words.demos()[0].positions.iter().zip(&corpus.demos()[0].positions) {
+            assert!((w[0] - d[0]).abs() < 1e-7 && (w[1] - d[1]).abs() < 1e-7, "{w:?} vs {d:?}");
+        }
+        let second = &words.demos()[1].positions;
+        assert_eq!(second.len(), 6);
+        assert!(second
+            .iter()
+            .zip(&corpus.demos()[1].positions)
+            .all(|(w, d)| (w[0] - d[0]).abs() < 1e-7 && w[1] == 0.0));
+        let expected = (1..=9).map(|t: i32| (10.0 * t.min(5) as f64).powi(2)).sum::<f64>() / 18.0;
+        assert!((errors[1] - expected).abs() < 1e-6 * expected, "{} vs {expected}", errors[1]);
     }
 
     #[test]

@@ -1,0 +1,249 @@
+//! The best activity any policy could emit through a fixed decoder: gamma >= 0 that
+//! minimises the proposed model's training loss, mean squared position error + alpha *
+//! mean activity, with the LSTM replaced by a free activity at every step. It is the floor
+//! of that loss for given synergies (what the synergies let a policy write at best), where
+//! an extraction's own encodings are only one sparse choice of activity.
+//!
+//! The positions are linear in gamma, so the problem is convex: projected gradient with
+//! Nesterov's momentum (FISTA), restarted whenever the momentum points uphill
+//! (O'Donoghue and Candes' gradient rule), its step from a power-iteration bound of the
+//! operator's norm.
+
+use crate::SynergyDecoder;
+
+/// The minimiser found and the loss it reaches.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ActivityFit {
+    /// `T x N` row-major, every value >= 0.
+    pub gamma: Vec<f64>,
+    /// Mean over the T x M position entries of the squared error.
+    pub mse: f64,
+    /// Mean over the T x N entries of gamma.
+    pub mean_activity: f64,
+    /// mse + alpha * mean_activity.
+    pub loss: f64,
+}
+
+/// The decoder's position map without the start position, its adjoint, and the
+/// displacement kernels phi^-1(W_n[tau]) both use.
+struct PositionMap {
+    n: usize,
+    k: usize,
+    m: usize,
+    samples: usize,
+    /// `N x K x M`: the real displacement one unit of synergy n gives at lag tau.
+    kernels: Vec<f64>,
+}
+
+impl PositionMap {
+    fn new(decoder: &SynergyDecoder, samples: usize) -> Self {
+        let syn = decoder.synergies();
+        let (n, k, c, m) = (syn.n(), syn.k(), syn.channels(), decoder.m());
+        let mut kernels = Vec::with_capacity(n * k * m);
+        for i in 0..n {
+            for w in syn.get(i).chunks_exact(c) {
+                kernels.extend((0..m).map(|d| w[d] - w[m + d]));
+            }
+        }
+        PositionMap { n, k, m, samples, kernels }
+    }
+
+    /// Positions p[1..=T] - p[0] of activity `gamma` (`T x N`) into `out` (`T x M`).
+    fn apply(&self, gamma: &[f64], out: &mut [f64]) {
+        let (n, k, m, t_len) = (self.n, self.k, self.m, self.samples);
+        out.iter_mut().for_each(|v| *v = 0.0);
+        for t in 0..t_len {
+            for i in 0..n {
+                let g = gamma[t * n + i];
+                if g == 0.0 {
+                    continue;
+                }
+                let lags = k.min(t_len - t);
+                let kernel = &self.kernels[i * k * m..(i * k + lags) * m];
+                for (o, w) in out[t * m..(t + lags) * m].iter_mut().zip(kernel) {
+                    *o += g * w;
+                }
+            }
+        }
+        for t in 1..t_len {
+            for d in 0..m {
+                out[t * m + d] += out[(t - 1) * m + d];
+            }
+        }
+    }
+
+    /// The adjoint: gradient `out` (`T x N`) of <r, positions> for position weights `r`.
+    /// `r` is overwritten with its reversed running sum (the adjoint of the summation).
+    fn adjoint(&self, r: &mut [f64], out: &mut [f64]) {
+        let (n, k, m, t_len) = (self.n, self.k, self.m, self.samples);
+        for t in (0..t_len - 1).rev() {
+            for d in 0..m {
+                r[t * m + d] += r[(t + 1) * m + d];
+            }
+        }
+        for t in 0..t_len {
+            let lags = k.min(t_len - t);
+            let later = &r[t * m..(t + lags) * m];
+            for i in 0..n {
+                let kernel = &self.kernels[i * k * m..(i * k + lags) * m];
+                out[t * n + i] = kernel.iter().zip(later).map(|(w, q)| w * q).sum();
+            }
+        }
+    }
+}
+
+impl SynergyDecoder {
+    /// The activity gamma >= 0 (`T x N`) whose decoded positions from `p0` come closest
+    /// to `targets` (p[1..=T], `T x M` row-major), with `alpha` times the mean activity
+    /// added, after `iterations` steps (a few thousand reach the floor to about 1e-3
+    /// relative on handwriting; the loss never rises above gamma = 0's).
+    pub fn fit_activity(&self, targets: &[f64], p0: &[f64], alpha: f64, iterations: usize) -> ActivityFit {
+        let (n, m) = (self.synergies().n(), self.m());
+        assert_eq!(targets.len() % m, 0, "targets are not T x M");
+        assert_eq!(p0.len(), m, "start position has {} values, expected {m}", p0.len());
+        assert!(alpha >= 0.0 && alpha.is_finite(), "alpha must be finite and >= 0, got {alpha}");
+        let samples = targets.len() / m;
+        if samples == 0 {
+            return ActivityFit { gamma: Vec::new(), mse: 0.0, mean_activity: 0.0, loss: 0.0 };
+        }
+        let map = PositionMap::new(self, samples);
+        let offsets: Vec<f64> =
+            targets.chunks_exact(m).flat_map(|row| row.iter().zip(p0).map(|(y, p)| y - p)).collect();
+        let (error_scale, activity_scale) = (1.0 / (samples * m) as f64, 1.0 / (samples * n) as f64);
+        let step = 1.0 / (2.0 * error_scale * operator_norm_squared(&map));
+
+        let mut positions = vec![0.0; samples * m];
+        let mut gradient = vec![0.0; samples * n];
+        let mut x = vec![0.0; samples * n];
+        let mut y = x.clone();
+        let mut momentum = 1.0f64;
+        for _ in 0..iterations {
+            map.apply(&y, &mut positions);
+            for (p, b) in positions.iter_mut().zip(&offsets) {
+                *p = 2.0 * error_scale * (*p - b);
+            }
+            map.adjoint(&mut positions, &mut gradient);
+            let next: Vec<f64> =
+                y.iter().zip(&gradient).map(|(v, g)| (v - step * (g + alpha * activity_scale)).max(0.0)).collect();
+            let uphill: f64 = y.iter().zip(&next).zip(&x).map(|((y, nx), x)| (y - nx) * (nx - x)).sum();
+            if uphill > 0.0 {
+                momentum = 1.0;
+            }
+            let following = (1.0 + (1.0 + 4.0 * momentum * momentum).sqrt()) / 2.0;
+            let beta = (momentum - 1.0) / following;
+            for ((yv, nx), xv) in y.iter_mut().zip(&next).zip(&x) {
+                *yv = nx + beta * (nx - xv);
+            }
+            momentum = following;
+            x = next;
+        }
+        map.apply(&x, &mut positions);
+        let mse = positions.iter().zip(&offsets).map(|(p, b)| (p - b).powi(2)).sum::<f64>() * error_scale;
+        let mean_activity = x.iter().sum::<f64>() * activity_scale;
+        ActivityFit { mse, mean_activity, loss: mse + alpha * mean_activity, gamma: x }
+    }
+}
+
+/// An upper bound of the largest eigenvalue of A^T A: power iteration, with a margin for
+/// the iteration's underestimate (a step past 1/L diverges, one under it only slows).
+fn operator_norm_squared(map: &PositionMap) -> f64 {
+    let mut v = vec![1.0; map.samples * map.n];
+    let mut positions = vec![0.0; map.samples * map.m];
+    let mut estimate = 0.0;
+    for _ in 0..100 {
+        let norm = v.iter().map(|x| x * x).sum::<f64>().sqrt();
+        if norm == 0.0 {
+            return 1.0;
+        }
+        v.iter_mut().for_each(|x| *x /= norm);
+        map.apply(&v, &mut positions);
+        let mut image = vec![0.0; v.len()];
+        map.adjoint(&mut positions, &mut image);
+        estimate = v.iter().zip(&image).map(|(a, b)| a * b).sum();
+        v = image;
+    }
+    1.1 * estimate.max(f64::MIN_POSITIVE)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use tvsyn_rng::Rng;
+    use tvsyn_synergy::Synergies;
+
+    /// One synergy of one sample, moving (+1, 0) per unit of activity.
+    fn rightward() -> SynergyDecoder {
+        SynergyDecoder::new(Synergies::new(1, 1, 4, vec![1.0, 0.0, 0.0, 0.0]).unwrap()).unwrap()
+    }
+
+    #[test]
+    fn the_adjoint_is_the_transpose_of_the_position_map() {
+        let mut rng = Rng::new(3);
+        let decoder = SynergyDecoder::new(Synergies::random(3, 7, 4, 5).unwrap()).unwrap();
+        let map = PositionMap::new(&decoder, 20);
+        let g: Vec<f64> = (0..60).map(|_| rng.uniform_in(-1.0, 1.0)).collect();
+        let r: Vec<f64> = (0..40).map(|_| rng.uniform_in(-1.0, 1.0)).collect();
+        let mut ag = vec![0.0; 40];
+        map.apply(&g, &mut ag);
+        let mut atr = vec![0.0; 60];
+        map.adjoint(&mut r.clone(), &mut atr);
+        let lhs: f64 = ag.iter().zip(&r).map(|(a, b)| a * b).sum();
+        let rhs: f64 = g.iter().zip(&atr).map(|(a, b)| a * b).sum();
+        assert!((lhs - rhs).abs() < 1e-12 * lhs.abs().max(1.0), "{lhs} vs {rhs}");
+        // And the map is the decoder's, less the start.
+        let decoded = decoder.decode(&g, &[0.5, -1.0]);
+        for (t, (p, a)) in decoded.chunks_exact(2).zip(ag.chunks_exact(2)).enumerate() {
+            assert!((p[0] - 0.5 - a[0]).abs() < 1e-12 && (p[1] + 1.0 - a[1]).abs() < 1e-12, "t={t}");
+        }
+    }
+
+    #[test]
+    fn a_reachable_path_is_reached_and_an_unreachable_one_stays_at_zero_activity() {
+        // A ramp 2, 4, 6, ... in x: activity 2 at every step writes it exactly.
+        let ramp: Vec<f64> = (1..=30).flat_map(|t| [2.0 * t as f64, 0.0]).collect();
+        let fit = rightward().fit_activity(&ramp, &[0.0, 0.0], 0.0, 2000);
+        assert!(fit.mse < 1e-10, "{}", fit.mse);
+        assert!(fit.gamma.iter().all(|g| (g - 2.0).abs() < 1e-4), "{:?}", &fit.gamma[..5]);
+        // Leftward cannot be written with a rightward synergy and gamma >= 0: the best is to
+        // stay, and the error is the targets' own mean square.
+        let left: Vec<f64> = (1..=30).flat_map(|t| [-(t as f64), 0.0]).collect();
+        let fit = rightward().fit_activity(&left, &[0.0, 0.0], 0.0, 500);
+        assert!(fit.gamma.iter().all(|&g| g == 0.0));
+        let expected = left.iter().map(|v| v * v).sum::<f64>() / 60.0;
+        assert!((fit.mse - expected).abs() < 1e-12 * expected);
+    }
+
+    #[test]
+    fn the_activity_penalty_trades_error_for_activity_as_the_closed_form_says() {
+        // One step, target x = 1: loss (1 - g)^2 / 2 + alpha * g, minimum at g = 1 - alpha.
+        let fit = rightward().fit_activity(&[1.0, 0.0], &[0.0, 0.0], 0.3, 500);
+        assert!((fit.gamma[0] - 0.7).abs() < 1e-9, "{}", fit.gamma[0]);
+        assert!((fit.loss - (0.09 / 2.0 + 0.3 * 0.7)).abs() < 1e-9, "{}", fit.loss);
+    }
+
+    #[test]
+    fn the_floor_is_below_any_other_activity_and_zero_activity() {
+        let mut rng = Rng::new(9);
+        let decoder = SynergyDecoder::new(Synergies::random(3, 10, 4, 1).unwrap()).unwrap();
+        let truth: Vec<f64> =
+            (0..80 * 3).map(|_| if rng.uniform() < 0.1 { rng.uniform_in(0.0, 1.0) } else { 0.0 }).collect();
+        let targets = decoder.decode(&truth, &[0.0, 0.0]);
+        let noisy: Vec<f64> = targets.iter().map(|v| v + rng.uniform_in(-0.3, 0.3)).collect();
+        let alpha = 0.01;
+        let loss_of = |gamma: &[f64]| {
+            let p = decoder.decode(gamma, &[0.0, 0.0]);
+            let mse = p.iter().zip(&noisy).map(|(a, b)| (a - b).powi(2)).sum::<f64>() / noisy.len() as f64;
+            mse + alpha * gamma.iter().sum::<f64>() / gamma.len() as f64
+        };
+        let fit = decoder.fit_activity(&noisy, &[0.0, 0.0], alpha, 3000);
+        assert!(fit.gamma.iter().all(|&g| g >= 0.0));
+        assert!((fit.loss - loss_of(&fit.gamma)).abs() < 1e-12);
+        assert!(fit.loss <= loss_of(&truth) && fit.loss < loss_of(&vec![0.0; truth.len()]));
+        // No small non-negative move of any coordinate lowers it (first-order optimality).
+        for i in (0..fit.gamma.len()).step_by(7) {
+            let mut moved = fit.gamma.clone();
+            moved[i] += 1e-3;
+            assert!(loss_of(&moved) >= fit.loss - 1e-9, "coordinate {i}");
+        }
+    }
+}
