@@ -18,6 +18,14 @@ mod fit;
 pub use fit::ActivityFit;
 use tvsyn_synergy::Synergies;
 
+/// Why synergies cannot make a decoder.
+#[derive(Debug, thiserror::Error, PartialEq, Eq)]
+pub enum Error {
+    /// The non-negative form holds a positive and a negative part per position dimension.
+    #[error("synergies have {0} channels: the non-negative form has an even number")]
+    OddChannels(usize),
+}
+
 /// The synergies a decoder holds, with M = channels / 2 position dimensions.
 #[derive(Clone, Debug, PartialEq)]
 pub struct SynergyDecoder {
@@ -27,12 +35,9 @@ pub struct SynergyDecoder {
 
 impl SynergyDecoder {
     /// Synergies over the non-negative form of M-dimensional displacements (2M channels).
-    pub fn new(synergies: Synergies) -> Result<Self, String> {
+    pub fn new(synergies: Synergies) -> Result<Self, Error> {
         if !synergies.channels().is_multiple_of(2) {
-            return Err(format!(
-                "synergies have {} channels: the non-negative form has an even number",
-                synergies.channels()
-            ));
+            return Err(Error::OddChannels(synergies.channels()));
         }
         let m = synergies.channels() / 2;
         Ok(SynergyDecoder { synergies, m })
@@ -187,6 +192,12 @@ mod tests {
             expected[1] += row[1] - row[3];
             assert!((p[2 * t] - expected[0]).abs() < 1e-12 && (p[2 * t + 1] - expected[1]).abs() < 1e-12);
         }
+    }
+
+    #[test]
+    fn synergies_of_an_odd_channel_count_are_refused() {
+        let odd = Synergies::new(1, 2, 3, vec![1.0; 6]).unwrap();
+        assert_eq!(SynergyDecoder::new(odd).unwrap_err(), Error::OddChannels(3));
     }
 
     #[test]

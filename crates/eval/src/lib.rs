@@ -181,7 +181,7 @@ pub fn best_written_words(
     iterations: usize,
     threads: usize,
 ) -> Result<(Corpus, Vec<f64>), Error> {
-    let decoder = SynergyDecoder::new(synergies.clone()).map_err(Error::Invalid)?;
+    let decoder = SynergyDecoder::new(synergies.clone()).map_err(|e| Error::Invalid(e.to_string()))?;
     if decoder.m() != 2 {
         return Err(Error::Invalid(format!(
             "the best written words need synergies of 2-D displacements (4 channels), not {}",

@@ -41,7 +41,7 @@ impl<'a> Batch<'a> {
             .collect::<Result<_>>()?;
         let decoders = match (model.config.kind, model.synergies()) {
             (ModelKind::Proposed, Some(s)) => {
-                let decoder = SynergyDecoder::new(s.clone()).map_err(invalid)?;
+                let decoder = SynergyDecoder::new(s.clone()).map_err(|e| invalid(e.to_string()))?;
                 commands.iter().map(|p| StreamingDecoder::new(decoder.clone(), p)).collect()
             }
             _ => Vec::new(),
