@@ -63,6 +63,7 @@ fn a_small_corpus_runs_through_and_a_rerun_reuses_every_stage() {
     assert!(report["table4"]["robot"].get("baseline_a").is_none(), "baseline-A is not put on the arm, as in the paper");
     let markdown = std::fs::read_to_string(Path::new(&out).join("report.md")).unwrap();
     assert!(markdown.contains("| proposed_N4_K25 |") && markdown.contains("82.7"), "Table 4 with the paper's column");
+    assert!(markdown.contains("reachable targets"), "the report says what the proposed models learned");
     for figure in
         ["fig4-demonstrations.png", "fig8-synergies-N4_K25.svg", "fig9-baseline_b.png", "fig12-proposed_N6_K10.png"]
     {
@@ -82,13 +83,13 @@ fn a_small_corpus_runs_through_and_a_rerun_reuses_every_stage() {
     let again: serde_json::Value = serde_json::from_slice(&std::fs::read(&report_path).unwrap()).unwrap();
     assert_eq!(report["table4"], again["table4"]);
     assert_eq!(report["table3"], again["table3"]);
-    assert_eq!(report["proposed_targets"], "demonstrations");
+    assert_eq!(report["proposed_targets"], "reachable", "the smoke profile's default");
 
-    // Reachable targets retrain the proposed models only, on other targets.
-    let reachable = [&args[..args.len() - 2], &["--proposed-targets", "reachable", "--out", &out]].concat();
-    tvsyn(&reachable).unwrap();
+    // The demonstrations as targets retrain the proposed models only, on other targets.
+    let paper_targets = [&args[..args.len() - 2], &["--proposed-targets", "demonstrations", "--out", &out]].concat();
+    tvsyn(&paper_targets).unwrap();
     let third: serde_json::Value = serde_json::from_slice(&std::fs::read(&report_path).unwrap()).unwrap();
-    assert_eq!(third["proposed_targets"], "reachable");
+    assert_eq!(third["proposed_targets"], "demonstrations");
     assert_eq!(before[..3], stages[..3].iter().map(|p| modified(p)).collect::<Vec<_>>()[..], "baselines are cached");
     assert_ne!(before[3], modified(&stages[3]), "the proposed model was retrained");
     for model in ["baseline_a", "baseline_b"] {
@@ -99,7 +100,10 @@ fn a_small_corpus_runs_through_and_a_rerun_reuses_every_stage() {
         assert_ne!(loss(&report), loss(&third), "{model} trained on the same targets");
     }
     let markdown = std::fs::read_to_string(Path::new(&out).join("report.md")).unwrap();
-    assert!(markdown.contains("`--proposed-targets reachable`"), "the report says what the proposed models learned");
+    assert!(
+        markdown.contains("learned demonstrations (the paper's)"),
+        "the report says what the proposed models learned"
+    );
 
     // Another profile into the same folder is refused, then allowed with --force.
     let quick = ["reproduce-paper", "--profile", "paper", "--demos", &demos, "--out", &out];

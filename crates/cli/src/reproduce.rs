@@ -66,6 +66,16 @@ impl Profile {
         }
     }
 
+    /// What the proposed models learn to write unless `--proposed-targets` says: the
+    /// paper profile trains as the paper does, the others on what the synergies can write
+    /// (docs/synergies.md: N3 K80 writes 17-24 points more of the learned words).
+    pub fn proposed_targets(self) -> ProposedTargets {
+        match self {
+            Profile::Paper => ProposedTargets::Demonstrations,
+            _ => ProposedTargets::Reachable,
+        }
+    }
+
     /// The training schedule of one model under this profile.
     fn schedule(self, kind: ModelKind) -> TrainConfig {
         let paper = crate::policy::paper_schedule(kind);
@@ -152,13 +162,14 @@ pub struct ReproduceArgs {
     /// 8 raised N3 K80 and lowered N4 K25 (docs/synergies.md, "Restarts").
     #[arg(long, default_value_t = crate::synergy::DEFAULT_RESTARTS)]
     pub synergy_restarts: u64,
-    /// What the proposed models are trained to write: the demonstrations themselves (the
-    /// paper's), or `reachable`, the demonstrations projected onto what their synergies can
-    /// write (the words the best non-negative activity through the fixed decoder writes;
-    /// docs/synergies.md, "What the synergies can write"). Validation, evaluation and the
-    /// baselines always use the demonstrations.
-    #[arg(long, value_enum, default_value_t = ProposedTargets::Demonstrations)]
-    pub proposed_targets: ProposedTargets,
+    /// What the proposed models are trained to write: `reachable`, the learned
+    /// demonstrations projected onto what each model's synergies can write (the words the
+    /// best non-negative activity through its fixed decoder writes; docs/synergies.md, "What
+    /// the synergies can write"), or the `demonstrations` themselves, as the paper trains.
+    /// Validation, evaluation and the baselines always use the demonstrations. Default:
+    /// the paper profile's are the demonstrations, every other profile's reachable.
+    #[arg(long, value_enum)]
+    pub proposed_targets: Option<ProposedTargets>,
     /// Output folder [default: results/<profile>].
     #[arg(long)]
     pub out: Option<PathBuf>,
@@ -488,6 +499,7 @@ pub fn run(args: ReproduceArgs) -> Result<()> {
     let profile = args.profile;
     let out = args.out.clone().unwrap_or_else(|| PathBuf::from("results").join(profile.name()));
     let seeds = args.seeds.unwrap_or(profile.default_seeds());
+    let targets = args.proposed_targets.unwrap_or(profile.proposed_targets());
     if seeds == 0 || args.jobs == 0 {
         bail!("--seeds and --jobs must be at least 1");
     }
@@ -600,7 +612,7 @@ pub fn run(args: ReproduceArgs) -> Result<()> {
         for seed in 0..seeds as u64 {
             let schedule = TrainConfig { seed, ..profile.schedule(spec.kind) };
             let upstream = spec.synergies.map(|nk| synergy_hashes[&nk].clone()).unwrap_or_default();
-            let reachable = spec.synergies.is_some() && args.proposed_targets == ProposedTargets::Reachable;
+            let reachable = spec.synergies.is_some() && targets == ProposedTargets::Reachable;
             let mut hash =
                 Hash::new().bytes(demos_hash.as_bytes()).bytes(upstream.as_bytes()).json(&config).json(&schedule);
             if reachable {
@@ -768,7 +780,7 @@ pub fn run(args: ReproduceArgs) -> Result<()> {
         seconds,
         chance_percent: 100.0 * chance_level(corpus.len(), corpus.len() / 27, TopTwoRule::AtLeastOne),
         schedules,
-        proposed_targets: args.proposed_targets,
+        proposed_targets: targets,
     };
     write_json(&out.join("report.json"), &report)?;
     write_figures(&out, &corpus, &runs)?;

@@ -144,7 +144,7 @@ fn pipeline_command(args: &ReproduceArgs, out: &Path, seeds: usize) -> Result<St
         format!("--demos {}", shell_quote(&args.demos.display().to_string())),
         format!("--seeds {seeds}"),
         format!("--synergy-restarts {}", args.synergy_restarts),
-        format!("--proposed-targets {}", args.proposed_targets.name()),
+        format!("--proposed-targets {}", args.proposed_targets.unwrap_or(args.profile.proposed_targets()).name()),
         format!("--out {}", shell_quote(&out.display().to_string())),
     ]
     .join(" "))
