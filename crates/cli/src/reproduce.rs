@@ -33,7 +33,7 @@ use crate::demos::DemosArg;
 use crate::figures::{self, CorpusFigure, SynergyFigure};
 use crate::policy::{generate_from_every_start, sequences};
 use crate::robot::{self, RobotConfig, RobotResult};
-use crate::synergy::{default_options, fit, reachable_words, used_and_random, ExtractOptions};
+use crate::synergy::{best_activity, default_options, fit, reachable_words, used_and_random, ExtractOptions};
 use crate::synergy_files::{read_synergies, write_synergies, BestActivityJson};
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum, Serialize, Deserialize)]
@@ -48,8 +48,9 @@ pub enum Profile {
     Regression,
     /// The cheapest schedule found that shows the paper's qualitative result (docs/reproduce.md).
     Quick,
-    /// The quick profile for twice its epochs (1200): about 2 hours on 2 cores; N4 K25 and
-    /// N6 K10 write 99 % of the learned words (docs/reproduce.md).
+    /// The quick profile for twice its epochs (1200): about 2 hours on 2 cores; every
+    /// proposed model writes at least 90 % of the learned words in the mean of 3 seeds
+    /// (docs/synergies.md).
     Long,
     /// Table 2 exactly: 100 000 epochs of batch 4 (days on a CPU).
     Paper,
@@ -557,7 +558,8 @@ pub fn run(args: ReproduceArgs) -> Result<()> {
             }
             None => {
                 let started = Instant::now();
-                let fitted = fit(&corpus, &source, &options, true)?;
+                let mut fitted = fit(&corpus, &source, &options, true)?;
+                fitted.metadata.best_activity = Some(best_activity(&corpus, &fitted.synergies)?.0);
                 write_synergies(&file, &fitted.synergies, &fitted.metadata)?;
                 let t = &fitted.table3;
                 let (used, still_random) = used_and_random(&fitted.metadata.usage);

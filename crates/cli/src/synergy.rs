@@ -350,7 +350,7 @@ pub fn fit(corpus: &Corpus, source: &str, options: &ExtractOptions, show_progres
                 cosine_to_start: extraction.synergies.cosine(&extraction.start, i),
             })
             .collect(),
-        best_activity: Some(best_activity(corpus, &extraction.synergies)?.0),
+        best_activity: None, // costly: the callers that record it fill it in
     };
     Ok(Fit { synergies: extraction.synergies, metadata, signals, encodings, table3 })
 }
@@ -481,7 +481,8 @@ pub fn run(command: SynergyCommand) -> Result<()> {
         SynergyCommand::Extract { demos, options, out } => {
             let corpus = demos.load()?;
             let source = demos.path.display().to_string();
-            let fit = fit(&corpus, &source, &options, true)?;
+            let mut fit = fit(&corpus, &source, &options, true)?;
+            fit.metadata.best_activity = Some(best_activity(&corpus, &fit.synergies)?.0);
             let m = &fit.metadata;
             println!(
                 "fitted {} learned demos in {} iterations ({}; {:.2} s for {} restart(s)): R2 {:.4} (grand mean, the implementation's), {:.4} (paper eq. 17)",
@@ -496,7 +497,7 @@ pub fn run(command: SynergyCommand) -> Result<()> {
             print!("{}", restarts_text(m));
             print!("{}", table3_text(&fit.table3));
             print!("{}", usage_text(&fit.metadata.usage));
-            let best = fit.metadata.best_activity.as_ref().expect("fit records the best activity");
+            let best = m.best_activity.as_ref().expect("filled in above");
             print!("{}", words_text(&corpus, &fit.signals, &fit.encodings, &fit.synergies, best)?);
             synergy_files::write_synergies(&out, &fit.synergies, &fit.metadata)?;
             let all: Vec<&Demonstration> = corpus.demos().iter().collect();

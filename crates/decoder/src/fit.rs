@@ -95,8 +95,8 @@ impl PositionMap {
 impl SynergyDecoder {
     /// The activity gamma >= 0 (`T x N`) whose decoded positions from `p0` come closest
     /// to `targets` (p[1..=T], `T x M` row-major), with `alpha` times the mean activity
-    /// added, after `iterations` steps (a few thousand reach the floor to about 1e-3
-    /// relative on handwriting; the loss never rises above gamma = 0's).
+    /// added, after `iterations` steps (4000 come within about 2 % of the limit on
+    /// handwriting; the result is never worse than gamma = 0).
     pub fn fit_activity(&self, targets: &[f64], p0: &[f64], alpha: f64, iterations: usize) -> ActivityFit {
         let (n, m) = (self.synergies().n(), self.m());
         assert_eq!(targets.len() % m, 0, "targets are not T x M");
@@ -140,20 +140,35 @@ impl SynergyDecoder {
         map.apply(&x, &mut positions);
         let mse = positions.iter().zip(&offsets).map(|(p, b)| (p - b).powi(2)).sum::<f64>() * error_scale;
         let mean_activity = x.iter().sum::<f64>() * activity_scale;
-        ActivityFit { mse, mean_activity, loss: mse + alpha * mean_activity, gamma: x }
+        let loss = mse + alpha * mean_activity;
+        assert!(loss.is_finite(), "the activity fit diverged: loss {loss}");
+        // FISTA is not monotone: keep gamma = 0 where the iterate ended worse.
+        let still = offsets.iter().map(|b| b * b).sum::<f64>() * error_scale;
+        if still < loss {
+            return ActivityFit { gamma: vec![0.0; samples * n], mse: still, mean_activity: 0.0, loss: still };
+        }
+        ActivityFit { mse, mean_activity, loss, gamma: x }
     }
 }
 
 /// An upper bound of the largest eigenvalue of A^T A: power iteration, with a margin for
 /// the iteration's underestimate (a step past 1/L diverges, one under it only slows).
+/// Where the iteration finds nothing (its start in A's null space), the rigorous bound
+/// ||A||^2 <= (T sum_{n,tau} |k_n[tau]|)^2 (the summation's norm is at most T, the
+/// convolution's at most the sum of its kernels' norms).
 fn operator_norm_squared(map: &PositionMap) -> f64 {
+    let kernels: f64 = map.kernels.chunks_exact(map.m).map(|k| k.iter().map(|v| v * v).sum::<f64>().sqrt()).sum();
+    let bound = (map.samples as f64 * kernels).powi(2);
+    if bound == 0.0 {
+        return 1.0; // A = 0: any step finds gamma = 0.
+    }
     let mut v = vec![1.0; map.samples * map.n];
     let mut positions = vec![0.0; map.samples * map.m];
     let mut estimate = 0.0;
     for _ in 0..100 {
         let norm = v.iter().map(|x| x * x).sum::<f64>().sqrt();
         if norm == 0.0 {
-            return 1.0;
+            return bound;
         }
         v.iter_mut().for_each(|x| *x /= norm);
         map.apply(&v, &mut positions);
@@ -162,7 +177,11 @@ fn operator_norm_squared(map: &PositionMap) -> f64 {
         estimate = v.iter().zip(&image).map(|(a, b)| a * b).sum();
         v = image;
     }
-    1.1 * estimate.max(f64::MIN_POSITIVE)
+    if estimate > 0.0 && estimate.is_finite() {
+        1.1 * estimate
+    } else {
+        bound
+    }
 }
 
 #[cfg(test)]
@@ -211,6 +230,18 @@ mod tests {
         assert!(fit.gamma.iter().all(|&g| g == 0.0));
         let expected = left.iter().map(|v| v * v).sum::<f64>() / 60.0;
         assert!((fit.mse - expected).abs() < 1e-12 * expected);
+    }
+
+    #[test]
+    fn synergies_whose_sum_writes_nothing_still_get_a_safe_step() {
+        // +x and -x: the all-ones start of the power iteration writes nothing; the fit must
+        // still converge (here to the ramp, with the +x synergy alone) and stay finite.
+        let decoder =
+            SynergyDecoder::new(Synergies::new(2, 1, 4, vec![1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0]).unwrap())
+                .unwrap();
+        let ramp: Vec<f64> = (1..=20).flat_map(|t| [t as f64, 0.0]).collect();
+        let fit = decoder.fit_activity(&ramp, &[0.0, 0.0], 0.0, 3000);
+        assert!(fit.mse < 1e-8, "{}", fit.mse);
     }
 
     #[test]
