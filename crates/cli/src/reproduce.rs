@@ -199,11 +199,13 @@ pub struct ReproduceArgs {
     pub only_seed: Option<u64>,
 }
 
-/// What the proposed models are trained to write.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum, Serialize, Deserialize)]
+/// What the proposed models are trained to write (reports written before the choice
+/// existed were trained on the demonstrations).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, ValueEnum, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum ProposedTargets {
     /// The learned demonstrations, as the paper trains.
+    #[default]
     Demonstrations,
     /// The learned demonstrations projected onto what the model's synergies can write.
     Reachable,
@@ -362,12 +364,8 @@ pub struct Report {
     pub chance_percent: f64,
     pub schedules: BTreeMap<String, TrainConfig>,
     /// What the proposed models were trained to write (`--proposed-targets`).
-    #[serde(default = "demonstrations")]
+    #[serde(default)]
     pub proposed_targets: ProposedTargets,
-}
-
-fn demonstrations() -> ProposedTargets {
-    ProposedTargets::Demonstrations
 }
 
 #[derive(Clone, Debug, Serialize, Deserialize)]

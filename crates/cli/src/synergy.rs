@@ -482,7 +482,8 @@ pub fn run(command: SynergyCommand) -> Result<()> {
             let corpus = demos.load()?;
             let source = demos.path.display().to_string();
             let mut fit = fit(&corpus, &source, &options, true)?;
-            fit.metadata.best_activity = Some(best_activity(&corpus, &fit.synergies)?.0);
+            let (best, _) = best_activity(&corpus, &fit.synergies)?;
+            fit.metadata.best_activity = Some(best.clone());
             let m = &fit.metadata;
             println!(
                 "fitted {} learned demos in {} iterations ({}; {:.2} s for {} restart(s)): R2 {:.4} (grand mean, the implementation's), {:.4} (paper eq. 17)",
@@ -497,8 +498,7 @@ pub fn run(command: SynergyCommand) -> Result<()> {
             print!("{}", restarts_text(m));
             print!("{}", table3_text(&fit.table3));
             print!("{}", usage_text(&fit.metadata.usage));
-            let best = m.best_activity.as_ref().expect("filled in above");
-            print!("{}", words_text(&corpus, &fit.signals, &fit.encodings, &fit.synergies, best)?);
+            print!("{}", words_text(&corpus, &fit.signals, &fit.encodings, &fit.synergies, &best)?);
             synergy_files::write_synergies(&out, &fit.synergies, &fit.metadata)?;
             let all: Vec<&Demonstration> = corpus.demos().iter().collect();
             let activity = synergy_files::activity_path(&out);

@@ -116,6 +116,7 @@ impl SynergyDecoder {
         let mut gradient = vec![0.0; samples * n];
         let mut x = vec![0.0; samples * n];
         let mut y = x.clone();
+        let mut next = x.clone();
         let mut momentum = 1.0f64;
         for _ in 0..iterations {
             map.apply(&y, &mut positions);
@@ -123,8 +124,9 @@ impl SynergyDecoder {
                 *p = 2.0 * error_scale * (*p - b);
             }
             map.adjoint(&mut positions, &mut gradient);
-            let next: Vec<f64> =
-                y.iter().zip(&gradient).map(|(v, g)| (v - step * (g + alpha * activity_scale)).max(0.0)).collect();
+            for ((nx, v), g) in next.iter_mut().zip(&y).zip(&gradient) {
+                *nx = (v - step * (g + alpha * activity_scale)).max(0.0);
+            }
             let uphill: f64 = y.iter().zip(&next).zip(&x).map(|((y, nx), x)| (y - nx) * (nx - x)).sum();
             if uphill > 0.0 {
                 momentum = 1.0;
@@ -135,7 +137,7 @@ impl SynergyDecoder {
                 *yv = nx + beta * (nx - xv);
             }
             momentum = following;
-            x = next;
+            std::mem::swap(&mut x, &mut next);
         }
         map.apply(&x, &mut positions);
         let mse = positions.iter().zip(&offsets).map(|(p, b)| (p - b).powi(2)).sum::<f64>() * error_scale;
