@@ -265,13 +265,23 @@ fn tile<T: Real, const R: usize, const TILE: usize>(
     for (r, acc) in acc.iter_mut().enumerate() {
         acc.copy_from_slice(&out[r * ldo..r * ldo + TILE]);
     }
+    if inner == 0 {
+        return;
+    }
+    // Checked once here, not per multiply-add: an index check per row and step was a
+    // third of the hot loop's instructions (measured in its assembly).
+    assert!(
+        (R - 1) * ars + (inner - 1) * acs < a.len() && (inner - 1) * ldw + TILE <= w.len(),
+        "gemm tile: operands too short"
+    );
+    let (a, w) = (a.as_ptr(), w.as_ptr());
     for k in 0..inner {
         // A recurrent step's product (the batch's four rows or fewer) uses each line of
         // w once per time step, read from L2: asking for it ahead hides the wait
         // (6-10 % faster, measured); taller blocks reuse each line and gained nothing.
         #[cfg(target_arch = "x86_64")]
         if R <= 4 {
-            let ahead = w.as_ptr().wrapping_add((k + PREFETCH_K) * ldw) as *const i8;
+            let ahead = w.wrapping_add((k + PREFETCH_K) * ldw) as *const i8;
             let line = 64 / std::mem::size_of::<T>();
             for l in (0..TILE).step_by(line) {
                 // SAFETY: prefetching is a hint; it may name any address.
@@ -283,9 +293,11 @@ fn tile<T: Real, const R: usize, const TILE: usize>(
                 };
             }
         }
-        let wk: &[T; TILE] = w[k * ldw..k * ldw + TILE].try_into().expect("tile");
+        // SAFETY: k < inner and r < R: within the bounds asserted above.
+        let wk = unsafe { &*w.add(k * ldw).cast::<[T; TILE]>() };
         for (r, acc) in acc.iter_mut().enumerate() {
-            let s = a[r * ars + k * acs];
+            // SAFETY: as above.
+            let s = unsafe { *a.add(r * ars + k * acs) };
             for (acc, &wv) in acc.iter_mut().zip(wk) {
                 *acc = s.mul_add(wv, *acc);
             }
