@@ -86,9 +86,11 @@ pub struct ThreadsArg {
 }
 
 impl ThreadsArg {
-    pub fn apply(&self) {
-        if let Some(n) = self.threads {
-            tvsyn_policy::set_threads(n.get());
+    /// Runs `f` with the chosen threads for the fused LSTM (the default where none).
+    pub fn enter<R>(&self, f: impl FnOnce() -> R) -> R {
+        match self.threads {
+            Some(n) => tvsyn_policy::ThreadBudget::new(n.get()).enter(f),
+            None => f(),
         }
     }
 }
@@ -187,7 +189,10 @@ fn write_log(path: &Path, history: &[EpochRecord]) -> Result<()> {
 }
 
 pub fn run_train(args: TrainArgs) -> Result<()> {
-    args.threads.apply();
+    args.threads.enter(|| train_command(&args))
+}
+
+fn train_command(args: &TrainArgs) -> Result<()> {
     let corpus = args.demos.load()?;
     let learned: Vec<&Demonstration> = corpus.with_split(Split::Learned).collect();
     let unlearned: Vec<&Demonstration> = corpus.with_split(Split::Unlearned).collect();
@@ -345,7 +350,10 @@ pub fn generate_from_every_start(model: &Model, corpus: &Corpus) -> Result<Corpu
 }
 
 pub fn run_generate(args: GenerateArgs) -> Result<()> {
-    args.threads.apply();
+    args.threads.enter(|| generate_command(&args))
+}
+
+fn generate_command(args: &GenerateArgs) -> Result<()> {
     let loaded = load_checkpoint(&args.checkpoint, DType::F32, &Device::Cpu)?;
     let corpus = args.demos.load()?;
     let steps = corpus.max_len() - 1;

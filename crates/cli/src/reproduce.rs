@@ -25,8 +25,8 @@ use tvsyn_demos::{Corpus, Demonstration, Pattern, Split};
 use tvsyn_eval::paper::{PaperTables, SYNERGY_SETS};
 use tvsyn_eval::{over_seeds, OverSeeds, SuccessRates};
 use tvsyn_policy::{
-    load_checkpoint, train, Kept, Model, ModelConfig, ModelKind, Padding, TrainConfig, TrainState, TrainingSet,
-    CHECKPOINT_FILE,
+    load_checkpoint, train, Kept, Model, ModelConfig, ModelKind, Padding, ThreadBudget, TrainConfig, TrainState,
+    TrainingSet, CHECKPOINT_FILE,
 };
 
 use crate::demos::DemosArg;
@@ -652,13 +652,14 @@ pub fn run(args: ReproduceArgs) -> Result<()> {
         }
         // The job's own cores (Slurm's allocation, or every core).
         let cores = std::env::var("SLURM_CPUS_PER_TASK").ok().and_then(|c| c.parse().ok());
-        tvsyn_policy::set_threads(cores.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get())));
-        println!("training {model} seed {seed}: {} epochs, {} thread(s)", run.schedule.epochs, tvsyn_policy::threads());
+        let budget =
+            ThreadBudget::new(cores.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get())));
+        println!("training {model} seed {seed}: {} epochs, {} thread(s)", run.schedule.epochs, budget.get());
         let bar = ProgressBar::hidden();
         let say = |line: String| println!("{line}");
         let reachable_set = reachable_training_set(run, &corpus)?;
         let set = reachable_set.as_ref().unwrap_or(&train_set);
-        train_and_evaluate(run, &corpus, set, validation.as_ref(), &device, stop, &bar, &say)?;
+        budget.enter(|| train_and_evaluate(run, &corpus, set, validation.as_ref(), &device, stop, &bar, &say))?;
         if !is_done(run) {
             return crate::slurm::after_stop(run.dir.as_path()); // stopped by a signal
         }
@@ -704,7 +705,7 @@ pub fn run(args: ReproduceArgs) -> Result<()> {
                 if stop.load(Ordering::SeqCst) {
                     break;
                 }
-                let _share = running.join();
+                let share = running.join();
                 let bar = bars.add(ProgressBar::new(run.schedule.epochs as u64));
                 bar.set_style(
                     ProgressStyle::with_template("{prefix:>22} {bar:30} {pos}/{len} {msg} [{elapsed}<{eta}]")
@@ -713,7 +714,9 @@ pub fn run(args: ReproduceArgs) -> Result<()> {
                 bar.set_prefix(format!("{} seed {}", run.spec.key, run.seed));
                 let say = |line: String| bars.println(line).unwrap_or(());
                 let set = reachable_sets.get(run.spec.key).unwrap_or(&train_set);
-                let result = train_and_evaluate(run, &corpus, set, validation.as_ref(), &device, stop, &bar, &say);
+                let result = share
+                    .budget()
+                    .enter(|| train_and_evaluate(run, &corpus, set, validation.as_ref(), &device, stop, &bar, &say));
                 bar.finish_and_clear();
                 bars.remove(&bar);
                 match result {
@@ -803,11 +806,11 @@ fn fig8_rasters<'a>(
 }
 
 /// Divides the cores among the trainings running: each training that starts or ends
-/// sets the fused LSTM's threads to cores / trainings (the team spins while it waits,
-/// so two trainings of two threads each on two cores would cost dearly). Left alone
-/// when TVSYN_THREADS fixes the count.
+/// sets every running training's budget to cores / trainings (the team spins while it
+/// waits, so two trainings of two threads each on two cores would cost dearly). Left
+/// alone when TVSYN_THREADS fixes the count.
 struct ThreadShare {
-    running: Mutex<usize>,
+    running: Mutex<Vec<ThreadBudget>>,
     cores: usize,
     fixed: bool,
 }
@@ -815,29 +818,43 @@ struct ThreadShare {
 impl ThreadShare {
     fn new() -> Self {
         let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
-        ThreadShare { running: Mutex::new(0), cores, fixed: std::env::var_os("TVSYN_THREADS").is_some() }
+        ThreadShare { running: Mutex::new(Vec::new()), cores, fixed: std::env::var_os("TVSYN_THREADS").is_some() }
     }
 
-    /// One more training runs until the guard drops.
+    /// One more training runs, with the guard's budget, until the guard drops.
     fn join(&self) -> ThreadShareGuard<'_> {
-        self.change(1);
-        ThreadShareGuard(self)
+        let budget = ThreadBudget::new(tvsyn_policy::threads());
+        let mut running = self.running.lock().expect("not poisoned");
+        running.push(budget.clone());
+        self.rebalance(&running);
+        ThreadShareGuard { share: self, budget }
     }
 
-    fn change(&self, by: isize) {
-        let mut running = self.running.lock().expect("not poisoned");
-        *running = running.saturating_add_signed(by);
+    fn rebalance(&self, running: &[ThreadBudget]) {
         if !self.fixed {
-            tvsyn_policy::set_threads((self.cores / (*running).max(1)).max(1));
+            for budget in running {
+                budget.set(self.cores / running.len().max(1));
+            }
         }
     }
 }
 
-struct ThreadShareGuard<'a>(&'a ThreadShare);
+struct ThreadShareGuard<'a> {
+    share: &'a ThreadShare,
+    budget: ThreadBudget,
+}
+
+impl ThreadShareGuard<'_> {
+    fn budget(&self) -> &ThreadBudget {
+        &self.budget
+    }
+}
 
 impl Drop for ThreadShareGuard<'_> {
     fn drop(&mut self) {
-        self.0.change(-1);
+        let mut running = self.share.running.lock().expect("not poisoned");
+        running.retain(|b| !b.same(&self.budget));
+        self.share.rebalance(&running);
     }
 }
 

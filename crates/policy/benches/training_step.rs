@@ -22,7 +22,7 @@ use candle_nn::rnn::{LSTMConfig, RNN};
 use candle_nn::{VarBuilder, VarMap};
 use faer::linalg::matmul::matmul;
 use faer::{Accum, Mat, Par};
-use tvsyn_policy::{rollout, Adam, Batch, Model, ModelConfig, ModelKind, Padding, Sequence, TrainingSet};
+use tvsyn_policy::{rollout, Adam, Batch, Model, ModelConfig, ModelKind, Padding, Sequence, ThreadBudget, TrainingSet};
 use tvsyn_synergy::Synergies;
 
 const SAMPLES: usize = 190;
@@ -246,23 +246,23 @@ fn side_by_side(budget: Duration) {
     let models = [new_model(ModelKind::Proposed), new_model(ModelKind::Proposed)];
     let batch = batch_of(&models[0], 4);
     let all = tvsyn_policy::threads();
-    tvsyn_policy::set_threads(1);
+    let one = ThreadBudget::new(1);
     let mut adam = adam_for(&models[0]);
-    let alone = median_seconds(budget, || fused_step(&models[0], &batch, &mut adam));
+    let alone = one.enter(|| median_seconds(budget, || fused_step(&models[0], &batch, &mut adam)));
     let pair: Vec<f64> = std::thread::scope(|scope| {
         let runs: Vec<_> = models
             .iter()
             .map(|m| {
                 let batch = &batch;
+                let one = one.clone();
                 scope.spawn(move || {
                     let mut adam = adam_for(m);
-                    median_seconds(budget, || fused_step(m, batch, &mut adam))
+                    one.enter(|| median_seconds(budget, || fused_step(m, batch, &mut adam)))
                 })
             })
             .collect();
         runs.into_iter().map(|r| r.join().unwrap()).collect()
     });
-    tvsyn_policy::set_threads(all);
     println!(
         "\nthreads, proposed at batch 4: one training at {all} thread(s) above; at 1 thread alone {:.1} ms; \
          two side by side at 1 thread each {:.1} and {:.1} ms (throughput {:.1} ms per step)",

@@ -27,7 +27,7 @@ pub use data::{Batch, Padding, Sequence, TrainingSet};
 pub use generate::{rollout, Stepper};
 pub use kernels::{simd, Isa, SimdChoice};
 pub use model::{Forward, Model, ModelConfig, ModelKind};
-pub use team::{set_threads, threads};
+pub use team::{threads, ThreadBudget};
 pub use train::{train, EpochRecord, Kept, Resume, TrainConfig, TrainState};
 
 /// Errors of the policy crate; candle's are wrapped.

@@ -18,32 +18,68 @@ use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 use std::sync::{Arc, Mutex, OnceLock};
 use std::time::{Duration, Instant};
 
-/// 0: not set, use the default.
-static THREADS: AtomicUsize = AtomicUsize::new(0);
+/// A share of the cores for the fused ops run by the threads that [`enter`](Self::enter)
+/// it. A program that trains several models at once gives each training its own budget
+/// and changes them as trainings start and end (the team spins while it waits, so more
+/// threads than cores costs dearly); every op reads its thread's budget when it starts.
+/// Results do not depend on it. A budget belongs to the threads that entered it: no
+/// process-wide setting changes, so two libraries in one program cannot overrule each other.
+#[derive(Clone, Debug)]
+pub struct ThreadBudget(Arc<AtomicUsize>);
 
-/// Sets how many threads each fused LSTM op may use; 0 goes back to the default of
-/// [`threads`]. Results do not depend on it. A program that trains several models at
-/// once should divide the cores among them: the team spins while it waits, so more
-/// threads than cores costs dearly.
-pub fn set_threads(threads: usize) {
-    THREADS.store(threads, Ordering::Relaxed);
+impl ThreadBudget {
+    /// A budget of `threads` (at least one).
+    pub fn new(threads: usize) -> Self {
+        ThreadBudget(Arc::new(AtomicUsize::new(threads.max(1))))
+    }
+
+    /// Changes the budget of every thread that entered it, from the next op on.
+    pub fn set(&self, threads: usize) {
+        self.0.store(threads.max(1), Ordering::Relaxed);
+    }
+
+    pub fn get(&self) -> usize {
+        self.0.load(Ordering::Relaxed)
+    }
+
+    /// Whether `other` is this budget (a clone of it), not merely one of the same size.
+    pub fn same(&self, other: &ThreadBudget) -> bool {
+        Arc::ptr_eq(&self.0, &other.0)
+    }
+
+    /// Runs `f` with this budget for the fused ops it runs on the calling thread; the
+    /// thread's previous budget is back afterwards, also when `f` panics.
+    pub fn enter<R>(&self, f: impl FnOnce() -> R) -> R {
+        struct Restore(Option<Arc<AtomicUsize>>);
+        impl Drop for Restore {
+            fn drop(&mut self) {
+                BUDGET.with(|b| *b.borrow_mut() = self.0.take());
+            }
+        }
+        let _restore = Restore(BUDGET.with(|b| b.replace(Some(self.0.clone()))));
+        f()
+    }
 }
 
-/// The thread count of [`set_threads`], or else `TVSYN_THREADS`, or else every core
-/// this process may use.
+thread_local! {
+    /// The budget this thread entered, if any.
+    static BUDGET: RefCell<Option<Arc<AtomicUsize>>> = const { RefCell::new(None) };
+}
+
+/// The threads the fused ops of the calling thread may use: its [`ThreadBudget`], or
+/// else `TVSYN_THREADS`, or else every core this process may use.
 pub fn threads() -> usize {
     // Looked up once: available_parallelism reads the cgroup quota, and every op asks.
     static DEFAULT: OnceLock<usize> = OnceLock::new();
-    match THREADS.load(Ordering::Relaxed) {
-        0 => *DEFAULT.get_or_init(|| {
+    BUDGET.with(|b| b.borrow().as_ref().map(|n| n.load(Ordering::Relaxed))).unwrap_or_else(|| {
+        *DEFAULT.get_or_init(|| {
             std::env::var("TVSYN_THREADS")
                 .ok()
                 .and_then(|v| v.parse().ok())
                 .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()))
                 .max(1)
-        }),
-        n => n,
-    }
+        })
+    })
 }
 
 /// How many members to use for an op of `work` multiply-adds: starting a thread costs
@@ -317,6 +353,27 @@ impl<'a, T> Shared<'a, T> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_budget_holds_for_the_threads_that_enter_it_and_ends_with_them() {
+        let outside = threads();
+        let (two, three) = (ThreadBudget::new(2), ThreadBudget::new(3));
+        two.enter(|| {
+            assert_eq!(threads(), 2);
+            three.enter(|| assert_eq!(threads(), 3));
+            assert_eq!(threads(), 2, "the inner budget's end restores the outer one");
+            two.set(5);
+            assert_eq!(threads(), 5, "a change reaches the thread that entered it");
+            // Another thread does not see this thread's budget.
+            std::thread::scope(|s| s.spawn(|| assert_eq!(threads(), outside)).join().unwrap());
+        });
+        assert_eq!(threads(), outside);
+        let panicked = std::panic::catch_unwind(|| three.enter(|| panic!("in the budget")));
+        assert!(panicked.is_err());
+        assert_eq!(threads(), outside, "a panic inside still restores the budget");
+        assert_eq!(ThreadBudget::new(0).get(), 1, "at least one thread");
+        assert!(two.same(&two.clone()) && !two.same(&ThreadBudget::new(5)));
+    }
 
     #[test]
     fn shares_cover_the_range_in_order() {

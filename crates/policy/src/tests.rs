@@ -201,19 +201,17 @@ fn training_does_not_depend_on_the_thread_count() {
         keep_lowest_every: None,
     };
     let run = |threads: usize| {
-        set_threads(threads);
         let model =
             Model::new(ModelConfig { hidden: 64, ..tiny(ModelKind::BaselineB, 2) }, None, 4, DType::F32, &Device::Cpu)
                 .unwrap();
         let set = TrainingSet::new(&seqs, model.config.position_scale, None).unwrap();
         let dir = TempDir::new(&format!("threads{threads}"));
-        train_fresh(&model, &set, &config, &dir.0, false).unwrap();
+        ThreadBudget::new(threads).enter(|| train_fresh(&model, &set, &config, &dir.0, false)).unwrap();
         let values: Vec<Vec<f32>> =
             model.named_vars().iter().map(|(_, v)| v.as_tensor().flatten_all().unwrap().to_vec1().unwrap()).collect();
         values
     };
     let (one, two) = (run(1), run(2));
-    set_threads(0);
     assert!(one == two, "parameters after training at 1 and 2 threads differ");
 }
 
