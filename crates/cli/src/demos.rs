@@ -9,7 +9,7 @@ use tvsyn_demos::stats::{CorpusStats, MeanSd};
 use tvsyn_demos::synth::{self, SynthConfig};
 use tvsyn_demos::{Corpus, Pattern};
 
-use crate::figures::{self, CorpusFigure, StrokesFigure};
+use tvsyn_figures::{self as figures, CorpusFigure, StrokesFigure};
 
 #[derive(Subcommand, Debug)]
 pub enum DemosCommand {

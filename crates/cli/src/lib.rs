@@ -1,12 +1,11 @@
 //! The `tvsyn` command line: every user-facing job of the project, one subcommand
-//! each, and the figures they draw. `xtask` and the end-to-end tests drive it
+//! each (their figures are drawn by `tvsyn-figures`). `xtask` and the end-to-end tests drive it
 //! through [`run`], in process.
 //!
 //! Boundary: this crate only wires the library crates to files, flags and figures;
 //! methods live below it, and nothing below it depends on it.
 
 pub mod demos;
-pub mod figures;
 pub mod policy;
 pub mod reproduce;
 pub mod robot;

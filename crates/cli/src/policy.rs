@@ -19,8 +19,8 @@ use tvsyn_policy::{
 use tvsyn_eval::paper::{PaperSchedule, PaperTables};
 
 use crate::demos::DemosArg;
-use crate::figures::{self, CorpusFigure, LossFigure};
 use crate::synergy_files;
+use tvsyn_figures::{self as figures, CorpusFigure, EpochLosses, LossFigure};
 
 /// A model's row of the paper's Table 2, from the eval crate's transcription (the one
 /// place the schedule is written).
@@ -312,8 +312,18 @@ fn train_command(args: &TrainArgs) -> Result<()> {
             kept.epoch, kept.loss
         );
     }
-    let (png, _) =
-        figures::save(&LossFigure { history: &state.history, kept: state.kept }, &args.out.join("loss.png"))?;
+    let history: Vec<EpochLosses> = state
+        .history
+        .iter()
+        .map(|r| EpochLosses {
+            epoch: r.epoch,
+            loss: r.loss,
+            validation_loss: r.validation_loss,
+            training_set_loss: r.training_set_loss,
+        })
+        .collect();
+    let kept = state.kept.map(|k| (k.epoch, k.loss));
+    let (png, _) = figures::save(&LossFigure { history: &history, kept }, &args.out.join("loss.png"))?;
     println!("wrote {} and {}", log.display(), png.display());
     Ok(())
 }

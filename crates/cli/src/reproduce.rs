@@ -30,11 +30,11 @@ use tvsyn_policy::{
 };
 
 use crate::demos::DemosArg;
-use crate::figures::{self, CorpusFigure, SynergyFigure};
 use crate::policy::{generate_from_every_start, sequences};
 use crate::robot::{self, RobotConfig, RobotResult};
 use crate::synergy::{best_activity, default_options, fit, reachable_words, used_and_random, ExtractOptions};
 use crate::synergy_files::{read_synergies, write_synergies, BestActivityJson};
+use tvsyn_figures::{self as figures, CorpusFigure, SynergyFigure};
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]

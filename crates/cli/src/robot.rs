@@ -19,7 +19,7 @@ use tvsyn_robot::kinematics::Chain;
 use tvsyn_robot::plant::PlantParams;
 
 use crate::demos::DemosArg;
-use crate::figures::{self, ActivityFigure, CorpusFigure, SensitivityFigure};
+use tvsyn_figures::{self as figures, ActivityFigure, CorpusFigure, SensitivityFigure};
 
 /// The trained policy behind the robot crate's trait.
 struct OnArm<'a>(Stepper<'a>);

@@ -21,8 +21,8 @@ use tvsyn_demos::similarity::TopTwoRule;
 use tvsyn_eval::{best_written_words, position_error, score, success_rates, table3, written_words, Table3};
 
 use crate::demos::DemosArg;
-use crate::figures::{self, SweepFigure, SynergyFigure};
 use crate::synergy_files::{self, BestActivityJson, RestartJson, SynergyMetadata, SynergyUseJson, FORMAT};
+use tvsyn_figures::{self as figures, SweepFigure, SweepPoint, SynergyFigure};
 
 #[derive(Subcommand, Debug)]
 pub enum SynergyCommand {
@@ -644,7 +644,18 @@ fn sweep(
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
     tvsyn_files::write_bytes(&out.join("sweep.md"), table.as_bytes())?;
     tvsyn_files::write_bytes(&out.join("sweep.json"), serde_json::to_string_pretty(&cells)?.as_bytes())?;
-    let (png, svg) = figures::save(&SweepFigure { cells: &cells }, &out.join("sweep.png"))?;
+    let points: Vec<SweepPoint> = cells
+        .iter()
+        .map(|c| SweepPoint {
+            n: c.n,
+            k: c.k,
+            learned_mean: c.learned_mean,
+            learned_sd: c.learned_sd,
+            held_out_mean: c.held_out_mean,
+            held_out_sd: c.held_out_sd,
+        })
+        .collect();
+    let (png, svg) = figures::save(&SweepFigure { cells: &points }, &out.join("sweep.png"))?;
     println!("wrote {}/sweep.md, sweep.json, {} and {}", out.display(), png.display(), svg.display());
     Ok(())
 }

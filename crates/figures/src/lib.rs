@@ -1,13 +1,29 @@
-//! Figures, drawn once for any plotters backend and saved as PNG and SVG side by side.
+//! Figures, drawn once for any plotters backend and saved as PNG and SVG side by side:
+//! corpora as the paper's Fig. 4, synergies and their activities (Fig. 8), the sweep of
+//! N and K, a training's losses, the arm's friction sensitivity and a policy's output
+//! (Fig. 14). Boundary: it draws the types of `tvsyn-demos` and `tvsyn-synergy` and plain
+//! data, with plotters and an embedded font; it never depends on the policy (candle), the
+//! robot or the command line, and writes only through `tvsyn-files`.
 
 use std::path::{Path, PathBuf};
 use std::sync::Once;
 
-use anyhow::{anyhow, Result};
 use plotters::coord::Shift;
 use plotters::prelude::*;
 use tvsyn_demos::synth::WordPlan;
 use tvsyn_demos::{Corpus, Demonstration, Pattern, Split};
+
+/// Why a figure was not saved.
+#[derive(Debug, thiserror::Error)]
+pub enum Error {
+    /// plotters failed to draw (its message).
+    #[error("drawing failed: {0}")]
+    Draw(String),
+    #[error(transparent)]
+    File(#[from] tvsyn_files::Error),
+}
+
+pub type Result<T> = std::result::Result<T, Error>;
 
 /// Colours: learned patterns blue, unlearned orange, as the paper's figures.
 pub const LEARNED: RGBColor = RGBColor(31, 119, 180);
@@ -35,8 +51,8 @@ fn register_font() {
     });
 }
 
-pub(crate) fn plot_error<E: std::fmt::Debug>(e: E) -> anyhow::Error {
-    anyhow!("drawing failed: {e:?}")
+fn plot_error<E: std::fmt::Debug>(e: E) -> Error {
+    Error::Draw(format!("{e:?}"))
 }
 
 /// Saves `figure` to `path` (PNG) and beside it with the `.svg` extension, each appearing
@@ -347,7 +363,19 @@ impl Figure for SynergyFigure<'_> {
 
 /// R2 against N x K from `tvsyn synergy sweep`: learned and held out, mean +- sd over seeds.
 pub struct SweepFigure<'a> {
-    pub cells: &'a [crate::synergy::SweepCell],
+    pub cells: &'a [SweepPoint],
+}
+
+/// One (N, K) of a sweep: R2 (grand mean) of the learned and of the held-out
+/// demonstrations, mean and sd over seeds.
+#[derive(Clone, Copy, Debug)]
+pub struct SweepPoint {
+    pub n: usize,
+    pub k: usize,
+    pub learned_mean: f64,
+    pub learned_sd: f64,
+    pub held_out_mean: f64,
+    pub held_out_sd: f64,
 }
 
 impl Figure for SweepFigure<'_> {
@@ -402,9 +430,20 @@ impl Figure for SweepFigure<'_> {
 
 /// Training and validation loss against epoch, log scale.
 pub struct LossFigure<'a> {
-    pub history: &'a [tvsyn_policy::EpochRecord],
-    /// The kept lowest-loss weights, marked where the run keeps them.
-    pub kept: Option<tvsyn_policy::Kept>,
+    pub history: &'a [EpochLosses],
+    /// The epoch and whole-training-set loss of the kept lowest-loss weights, marked
+    /// where the run keeps them.
+    pub kept: Option<(usize, f64)>,
+}
+
+/// One epoch's losses: the mean over its batches, and where measured, the validation
+/// loss and the whole training set's.
+#[derive(Clone, Copy, Debug)]
+pub struct EpochLosses {
+    pub epoch: usize,
+    pub loss: f64,
+    pub validation_loss: Option<f64>,
+    pub training_set_loss: Option<f64>,
 }
 
 impl Figure for LossFigure<'_> {
@@ -443,8 +482,8 @@ impl Figure for LossFigure<'_> {
         chart.draw_series(LineSeries::new(validation, UNLEARNED.stroke_width(2))).map_err(plot_error)?;
         let measured = self.history.iter().filter_map(|r| r.training_set_loss.map(|v| (r.epoch as f64, v)));
         chart.draw_series(measured.map(|p| Circle::new(p, 2, LEARNED.filled()))).map_err(plot_error)?;
-        if let Some(k) = self.kept {
-            let ring = Circle::new((k.epoch as f64, k.loss), 7, BLACK.stroke_width(2));
+        if let Some((epoch, loss)) = self.kept {
+            let ring = Circle::new((epoch as f64, loss), 7, BLACK.stroke_width(2));
             chart.draw_series(std::iter::once(ring)).map_err(plot_error)?;
         }
         Ok(())
@@ -558,4 +597,40 @@ fn draw_legend<'a, DB: DrawingBackend + 'a>(
 ) -> Result<()> {
     chart.configure_series_labels().background_style(WHITE.mix(0.8)).border_style(BLACK).draw().map_err(plot_error)?;
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn equal_aspect_gives_both_axes_one_scale_and_pads_the_wider_range() {
+        // 2 x 1 units into 100 x 100 pixels: x keeps its 5 % padding either side, y widens.
+        let (x0, x1, y0, y1) = equal_aspect((0.0, 2.0, 0.0, 1.0), (100, 100));
+        assert!((x0 + 0.1).abs() < 1e-12 && (x1 - 2.1).abs() < 1e-12, "x: {x0}..{x1}");
+        assert!((y1 - y0 - 2.2).abs() < 1e-12 && ((y0 + y1) / 2.0 - 0.5).abs() < 1e-12, "y: {y0}..{y1}");
+        // Any shape: units per pixel equal on both axes.
+        let (a, b, c, d) = equal_aspect((-3.0, 1.0, 2.0, 9.0), (640, 200));
+        assert!(((b - a) / 640.0 - (d - c) / 200.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn a_saved_figure_is_a_png_and_an_svg() {
+        let dir = std::env::temp_dir().join(format!("tvsyn-figures-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let history: Vec<EpochLosses> = (1..=3)
+            .map(|e| EpochLosses {
+                epoch: e,
+                loss: 1.0 / e as f64,
+                validation_loss: (e == 3).then_some(0.5),
+                training_set_loss: None,
+            })
+            .collect();
+        let (png, svg) = save(&LossFigure { history: &history, kept: Some((3, 0.3)) }, &dir.join("loss.png")).unwrap();
+        assert!(std::fs::read(&png).unwrap().starts_with(b"\x89PNG"), "{}", png.display());
+        assert!(std::fs::read_to_string(&svg).unwrap().contains("<svg"), "{}", svg.display());
+        // Nothing else is left beside them (no temporary files).
+        assert_eq!(std::fs::read_dir(&dir).unwrap().count(), 2);
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
 }
