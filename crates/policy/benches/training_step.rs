@@ -19,10 +19,12 @@ use std::time::{Duration, Instant};
 
 use candle_core::{DType, Device, Tensor, Var};
 use candle_nn::rnn::{LSTMConfig, RNN};
-use candle_nn::{VarBuilder, VarMap};
+use candle_nn::{Optimizer, VarBuilder, VarMap};
 use faer::linalg::matmul::matmul;
 use faer::{Accum, Mat, Par};
-use tvsyn_policy::{rollout, Adam, Batch, Model, ModelConfig, ModelKind, Padding, Sequence, ThreadBudget, TrainingSet};
+use tvsyn_policy::{
+    rollout, Adam, AdamConfig, Batch, Model, ModelConfig, ModelKind, Padding, Sequence, ThreadBudget, TrainingSet,
+};
 use tvsyn_synergy::Synergies;
 
 const SAMPLES: usize = 190;
@@ -114,14 +116,13 @@ fn lstm_flops(config: &ModelConfig, batch: usize) -> f64 {
 
 /// One training step of the fused model: forward, loss, backward, Adam.
 fn fused_step(model: &Model, batch: &Batch, adam: &mut Adam) {
-    let vars: Vec<&Var> = model.named_vars().into_iter().map(|(_, v)| v).collect();
     let fwd = model.forward(&batch.inputs, &batch.anchors).unwrap();
-    adam.step(&vars, &model.loss(&fwd, &batch.targets, None).unwrap()).unwrap();
+    adam.backward_step(&model.loss(&fwd, &batch.targets, None).unwrap()).unwrap();
 }
 
 fn adam_for(model: &Model) -> Adam {
     let vars: Vec<&Var> = model.named_vars().into_iter().map(|(_, v)| v).collect();
-    Adam::new(&vars, 1e-4).unwrap()
+    Adam::from_slice(&vars, AdamConfig::new(1e-4)).unwrap()
 }
 
 fn new_model(kind: ModelKind) -> Model {
@@ -206,9 +207,9 @@ fn main() {
                 (f64::NAN, f64::NAN, f64::NAN)
             } else {
                 let plain_vars: Vec<&Var> = plain.vars.iter().collect();
-                let mut plain_adam = Adam::new(&plain_vars, 1e-4).unwrap();
+                let mut plain_adam = Adam::from_slice(&plain_vars, AdamConfig::new(1e-4)).unwrap();
                 let plain_step = median_seconds(budget, || {
-                    plain_adam.step(&plain_vars, &plain.loss(&model, &batch)).unwrap();
+                    plain_adam.backward_step(&plain.loss(&model, &batch)).unwrap();
                 });
                 let plain_generate = median_seconds(budget, || plain.generate(&model, batch_size, SAMPLES));
                 (plain_step, generate_seconds(&model, budget, batch_size, SAMPLES), plain_generate)

@@ -1,54 +1,82 @@
-//! Adam (Kingma and Ba) with its state in plain tensors, so that a checkpoint holds it
-//! and a resumed run continues exactly. candle's AdamW keeps its moments private.
+//! Adam (Kingma and Ba) as a `candle_nn::Optimizer`, with its state in plain tensors, so
+//! that a checkpoint holds it and a resumed run continues exactly (candle_nn's AdamW
+//! keeps its moments private).
 //!
 //! The update runs in place, one pass over each of the moments and the parameter: as
 //! candle ops it was about ten temporary tensors per variable and step.
 
+use candle_core::backprop::GradStore;
 use candle_core::{CpuStorage, InplaceOp2, InplaceOp3, Layout, Tensor, Var};
+use candle_nn::Optimizer;
 
 use crate::kernels::Real;
-use crate::{contiguous, contiguous_mut, Result};
+use crate::{contiguous, contiguous_mut};
 
-pub struct Adam {
+/// Adam's settings (PyTorch's defaults but for the rate).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct AdamConfig {
     pub lr: f64,
     pub beta1: f64,
     pub beta2: f64,
     pub eps: f64,
-    /// Steps taken so far.
-    pub step: u64,
-    /// First and second moments, one per variable, in the model's variable order.
+}
+
+impl AdamConfig {
+    /// The rate `lr` with beta1 0.9, beta2 0.999 and eps 1e-8.
+    pub fn new(lr: f64) -> Self {
+        AdamConfig { lr, beta1: 0.9, beta2: 0.999, eps: 1e-8 }
+    }
+}
+
+pub struct Adam {
+    vars: Vec<Var>,
+    pub config: AdamConfig,
+    /// Updates taken so far (Adam's t).
+    pub steps: u64,
+    /// First and second moments, one per variable, in the variables' order.
     pub m: Vec<Tensor>,
     pub v: Vec<Tensor>,
 }
 
 impl Adam {
-    pub fn new(vars: &[&Var], lr: f64) -> Result<Self> {
-        let zeros = |v: &&Var| v.as_tensor().zeros_like();
-        Ok(Adam {
-            lr,
-            beta1: 0.9,
-            beta2: 0.999,
-            eps: 1e-8,
-            step: 0,
-            m: vars.iter().map(zeros).collect::<candle_core::Result<_>>()?,
-            v: vars.iter().map(zeros).collect::<candle_core::Result<_>>()?,
-        })
+    /// The variables it updates, in the moments' order.
+    pub fn vars(&self) -> &[Var] {
+        &self.vars
+    }
+}
+
+impl Optimizer for Adam {
+    type Config = AdamConfig;
+
+    fn new(vars: Vec<Var>, config: AdamConfig) -> candle_core::Result<Self> {
+        let zeros = |v: &Var| v.as_tensor().zeros_like();
+        let m = vars.iter().map(zeros).collect::<candle_core::Result<_>>()?;
+        let v = vars.iter().map(zeros).collect::<candle_core::Result<_>>()?;
+        Ok(Adam { vars, config, steps: 0, m, v })
     }
 
-    /// One update from the gradients of `loss`. Variables without a gradient are left.
-    pub fn step(&mut self, vars: &[&Var], loss: &Tensor) -> Result<()> {
-        let grads = loss.backward()?;
-        self.step += 1;
-        let t = self.step as i32;
-        let (c1, c2) = (1.0 - self.beta1.powi(t), 1.0 - self.beta2.powi(t));
-        for (i, var) in vars.iter().enumerate() {
+    /// One update from `grads`. Variables without a gradient are left.
+    fn step(&mut self, grads: &GradStore) -> candle_core::Result<()> {
+        self.steps += 1;
+        let c = self.config;
+        let t = self.steps as i32;
+        let (c1, c2) = (1.0 - c.beta1.powi(t), 1.0 - c.beta2.powi(t));
+        for (i, var) in self.vars.iter().enumerate() {
             let Some(g) = grads.get(var.as_tensor()) else { continue };
-            self.m[i].inplace_op2(g, &Moment { decay: self.beta1, square: false })?;
-            self.v[i].inplace_op2(g, &Moment { decay: self.beta2, square: true })?;
-            let update = Update { lr: self.lr, c1, c2, eps: self.eps };
+            self.m[i].inplace_op2(g, &Moment { decay: c.beta1, square: false })?;
+            self.v[i].inplace_op2(g, &Moment { decay: c.beta2, square: true })?;
+            let update = Update { lr: c.lr, c1, c2, eps: c.eps };
             var.as_tensor().inplace_op3(&self.m[i], &self.v[i], &update)?;
         }
         Ok(())
+    }
+
+    fn learning_rate(&self) -> f64 {
+        self.config.lr
+    }
+
+    fn set_learning_rate(&mut self, lr: f64) {
+        self.config.lr = lr;
     }
 }
 
@@ -141,11 +169,11 @@ mod tests {
         let p0 = [0.5, -1.0, 2.0, 0.0];
         let weights = [[1.0, -2.0, 0.5, 0.0], [0.5, -2.0, 1.0, 3.0], [-1.0, 1.0, 0.25, 3.0]];
         let var = Var::from_tensor(&Tensor::new(&p0, &Device::Cpu).unwrap()).unwrap();
-        let mut adam = Adam::new(&[&var], 0.01).unwrap();
+        let mut adam = Adam::new(vec![var.clone()], AdamConfig::new(0.01)).unwrap();
         let (mut p, mut m, mut v) = (p0, [0.0; 4], [0.0; 4]);
         for (t, w) in weights.iter().enumerate() {
             let loss = (var.as_tensor() * Tensor::new(w, &Device::Cpu).unwrap()).unwrap().sum_all().unwrap();
-            adam.step(&[&var], &loss).unwrap();
+            adam.backward_step(&loss).unwrap();
             let t = t as i32 + 1;
             for j in 0..4 {
                 m[j] = 0.9 * m[j] + 0.1 * w[j];
@@ -158,16 +186,16 @@ mod tests {
                 assert!((g - e).abs() < 1e-15, "step {t}: {g} vs {e}");
             }
         }
-        assert_eq!(adam.step, 3);
+        assert_eq!(adam.steps, 3);
     }
 
     #[test]
     fn the_first_step_moves_each_parameter_by_lr_against_its_gradient() {
         // m_hat / sqrt(v_hat) = g / |g| after one step; no gradient, no move.
         let var = Var::from_tensor(&Tensor::new(&[1.0f32, 1.0, 1.0], &Device::Cpu).unwrap()).unwrap();
-        let mut adam = Adam::new(&[&var], 0.1).unwrap();
+        let mut adam = Adam::new(vec![var.clone()], AdamConfig::new(0.1)).unwrap();
         let w = Tensor::new(&[3.0f32, -0.5, 0.0], &Device::Cpu).unwrap();
-        adam.step(&[&var], &(var.as_tensor() * w).unwrap().sum_all().unwrap()).unwrap();
+        adam.backward_step(&(var.as_tensor() * w).unwrap().sum_all().unwrap()).unwrap();
         let got: Vec<f32> = var.as_tensor().to_vec1().unwrap();
         assert!((got[0] - 0.9).abs() < 1e-6 && (got[1] - 1.1).abs() < 1e-6 && got[2] == 1.0, "{got:?}");
         assert_eq!(adam.m[0].dtype(), DType::F32);

@@ -21,7 +21,7 @@ mod softplus;
 mod team;
 mod train;
 
-pub use adam::Adam;
+pub use adam::{Adam, AdamConfig};
 pub use checkpoint::{load_checkpoint, save_checkpoint, Checkpoint, Loaded, CHECKPOINT_FILE, CHECKPOINT_FORMAT};
 pub use data::{Batch, Padding, Sequence, TrainingSet};
 pub use generate::{rollout, Stepper};

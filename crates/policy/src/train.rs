@@ -6,9 +6,10 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use serde::{Deserialize, Serialize};
 use tvsyn_rng::Rng;
 
-use crate::adam::Adam;
+use crate::adam::{Adam, AdamConfig};
 use crate::checkpoint::{save_checkpoint, Checkpoint};
 use crate::{invalid, Error, Model, Padding, Result, TrainingSet};
+use candle_nn::Optimizer;
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct TrainConfig {
@@ -173,10 +174,10 @@ pub fn train(
         return Err(invalid("the batch size must be at least 1"));
     }
     let vars: Vec<&candle_core::Var> = model.named_vars().into_iter().map(|(_, v)| v).collect();
-    let mut adam = Adam::new(&vars, config.lr)?;
+    let mut adam = Adam::from_slice(&vars, AdamConfig::new(config.lr))?;
     let mut kept_weights = None;
     if let Some(r) = resume {
-        adam.step = r.adam_step;
+        adam.steps = r.adam_step;
         adam.m = r.adam_m;
         adam.v = r.adam_v;
         kept_weights = r.kept;
@@ -188,11 +189,11 @@ pub fn train(
     let save = |adam: &Adam, state: &TrainState, kept: Option<&[candle_core::Tensor]>| -> Result<PathBuf> {
         save_checkpoint(
             out,
-            &Checkpoint { model, adam_step: adam.step, adam_m: &adam.m, adam_v: &adam.v, kept, train: config, state },
+            &Checkpoint { model, adam_step: adam.steps, adam_m: &adam.m, adam_v: &adam.v, kept, train: config, state },
         )
     };
     for epoch in state.epochs_done..config.epochs {
-        adam.lr = config.lr_at(epoch);
+        adam.set_learning_rate(config.lr_at(epoch));
         let batches = epoch_batches(config.seed, epoch, train_set.lengths(), config.batch, config.padding);
         let mut total = 0.0;
         for chunk in &batches {
@@ -204,11 +205,11 @@ pub fn train(
                 return Err(Error::Invalid(format!(
                     "the loss became {value} at epoch {} (step {}); the last good checkpoint in {} is kept",
                     epoch + 1,
-                    adam.step + 1,
+                    adam.steps + 1,
                     out.display()
                 )));
             }
-            adam.step(&vars, &loss)?;
+            adam.backward_step(&loss)?;
             total += value * chunk.len() as f64;
         }
         let validate = epoch + 1 == config.epochs || (epoch + 1).is_multiple_of(config.validation_every.max(1));
@@ -229,7 +230,7 @@ pub fn train(
         }
         let record = EpochRecord {
             epoch: epoch + 1,
-            step: adam.step,
+            step: adam.steps,
             loss: total / train_set.len() as f64,
             validation_loss,
             training_set_loss,

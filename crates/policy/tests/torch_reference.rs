@@ -11,9 +11,10 @@ use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 
 use candle_core::{DType, Device, Tensor, Var};
+use candle_nn::Optimizer;
 use safetensors::SafeTensors;
 use serde::Deserialize;
-use tvsyn_policy::{rollout, Adam, Model, ModelConfig, ModelKind};
+use tvsyn_policy::{rollout, Adam, AdamConfig, Model, ModelConfig, ModelKind};
 use tvsyn_synergy::Synergies;
 
 #[derive(Deserialize)]
@@ -147,13 +148,13 @@ fn check_model(fx: &Fixture, kind: ModelKind, dtype: DType) -> Vec<Row> {
     // of lr: a property of f32, not of either implementation; the f64 rows show it.)
     let vars: Vec<&Var> = model.named_vars().into_iter().map(|(_, v)| v).collect();
     let initial: Vec<Tensor> = vars.iter().map(|v| v.as_tensor().copy().unwrap()).collect();
-    let mut adam = Adam::new(&vars, m.lr).unwrap();
+    let mut adam = Adam::from_slice(&vars, AdamConfig::new(m.lr)).unwrap();
     let mut surrogate = Tensor::zeros((), dtype, &Device::Cpu).unwrap();
     for (name, var) in model.named_vars() {
         let g = fx.tensor(&format!("{prefix}/grad/{name}"), dtype);
         surrogate = (surrogate + (var.as_tensor() * g).unwrap().sum_all().unwrap()).unwrap();
     }
-    adam.step(&vars, &surrogate).unwrap();
+    adam.backward_step(&surrogate).unwrap();
     for (name, var) in model.named_vars() {
         let after = values(var.as_tensor());
         rows.push(compare(label(&format!("adam {name}")), &after, &fx.get(&format!("{prefix}/adam/{name}")).1));
@@ -163,8 +164,8 @@ fn check_model(fx: &Fixture, kind: ModelKind, dtype: DType) -> Vec<Row> {
         for (var, start) in vars.iter().zip(&initial) {
             var.set(start).unwrap();
         }
-        let mut adam = Adam::new(&vars, m.lr).unwrap();
-        adam.step(&vars, &loss).unwrap();
+        let mut adam = Adam::from_slice(&vars, AdamConfig::new(m.lr)).unwrap();
+        adam.backward_step(&loss).unwrap();
         for (name, var) in model.named_vars() {
             let after = values(var.as_tensor());
             let what = label(&format!("adam from our gradient {name}"));
