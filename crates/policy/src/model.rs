@@ -160,6 +160,19 @@ impl Model {
         out
     }
 
+    /// The trainable variables by their [`named_vars`](Self::named_vars) names, as a
+    /// `candle_nn::VarMap`: the same variables, so an optimiser built from
+    /// `var_map().all_vars()` trains this model. (A checkpoint holds them under
+    /// `param.<name>`: `VarBuilder::from_buffered_safetensors(..).pp("param")` reads them.)
+    pub fn var_map(&self) -> candle_nn::VarMap {
+        let map = candle_nn::VarMap::new();
+        map.data()
+            .lock()
+            .expect("a new map is not poisoned")
+            .extend(self.named_vars().into_iter().map(|(name, var)| (name, var.clone())));
+        map
+    }
+
     pub fn parameter_count(&self) -> usize {
         self.named_vars().iter().map(|(_, v)| v.as_tensor().elem_count()).sum()
     }
@@ -242,5 +255,15 @@ impl Model {
             }
         };
         Ok((mse + (activity * self.config.alpha)?)?)
+    }
+}
+
+/// candle's `Module`: the teacher-forced positions (B, T, M) for inputs (B, T, I) in model
+/// units, anchored at each sequence's first input position, as a [`TrainingSet`](crate::TrainingSet)
+/// anchors them ([`Model::forward`] takes the anchors apart).
+impl candle_nn::Module for Model {
+    fn forward(&self, inputs: &Tensor) -> candle_core::Result<Tensor> {
+        let p0 = inputs.narrow(1, 0, 1)?.squeeze(1)?.narrow(1, 0, self.config.m)?;
+        Model::forward(self, inputs, &p0).map(|f| f.positions).map_err(candle_core::Error::wrap)
     }
 }

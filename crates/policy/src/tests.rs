@@ -628,3 +628,40 @@ fn a_run_keeping_its_lowest_loss_weights_ends_with_them_and_resumes_exactly() {
     assert_eq!(resumed.kept, straight.kept);
     assert_eq!(checkpoint_params(&straight_dir.0), checkpoint_params(&stopped_dir.0));
 }
+
+#[test]
+fn candle_users_get_a_module_a_var_map_and_the_checkpoints_weights_through_a_var_builder() {
+    use candle_nn::Module;
+    let mut rng = Rng::new(8);
+    let seqs: Vec<Sequence> = (0..3).map(|i| sequence(&mut rng, 20 + 3 * i, vec![1.0, 0.0, -1.0])).collect();
+    for kind in [ModelKind::Proposed, ModelKind::BaselineB] {
+        let model = model(kind, 2, DType::F64);
+        let set = TrainingSet::new(&seqs, model.config.position_scale, None).unwrap();
+        let batch = set.batch(&[0, 1, 2], Padding::Longest, DType::F64, &Device::Cpu).unwrap();
+        // The module's positions are the teacher-forced forward's, anchored as the set anchors.
+        let by_module =
+            Module::forward(&model, &batch.inputs).unwrap().flatten_all().unwrap().to_vec1::<f64>().unwrap();
+        let fwd = model.forward(&batch.inputs, &batch.anchors).unwrap();
+        assert_eq!(by_module, fwd.positions.flatten_all().unwrap().to_vec1::<f64>().unwrap(), "{kind:?}");
+        // The var map holds the model's own variables under their names.
+        let map = model.var_map();
+        assert_eq!(map.all_vars().len(), model.named_vars().len());
+        let head = map.data().lock().unwrap()["head.bias"].clone();
+        head.set(&head.as_tensor().ones_like().unwrap()).unwrap();
+        assert!(model.b_out.as_tensor().to_vec1::<f64>().unwrap().iter().all(|&v| v == 1.0));
+    }
+    // A checkpoint's weights, read the candle way, are the model's.
+    let dir = TempDir::new("var-builder");
+    train_run(ModelKind::Proposed, 1, &dir.0, false);
+    let loaded = load_checkpoint(&dir.0, DType::F64, &Device::Cpu).unwrap();
+    let bytes = std::fs::read(dir.0.join(CHECKPOINT_FILE)).unwrap();
+    let vb = candle_nn::VarBuilder::from_buffered_safetensors(bytes, DType::F64, &Device::Cpu).unwrap();
+    for (name, var) in loaded.model.named_vars() {
+        let read = vb.pp("param").get(var.as_tensor().shape(), &name).unwrap();
+        assert_eq!(
+            read.flatten_all().unwrap().to_vec1::<f64>().unwrap(),
+            var.as_tensor().flatten_all().unwrap().to_vec1::<f64>().unwrap(),
+            "{name}"
+        );
+    }
+}
