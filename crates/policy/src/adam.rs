@@ -105,7 +105,7 @@ impl InplaceOp2 for Moment {
         match (s1, s2) {
             (CpuStorage::F32(m), CpuStorage::F32(g)) => self.apply(contiguous_mut(m, l1)?, contiguous(g, l2)?),
             (CpuStorage::F64(m), CpuStorage::F64(g)) => self.apply(contiguous_mut(m, l1)?, contiguous(g, l2)?),
-            _ => return Err(candle_core::Error::Msg("adam: f32 or f64, both alike".into())),
+            _ => candle_core::bail!("adam: f32 or f64, both alike"),
         }
         Ok(())
     }
@@ -150,7 +150,7 @@ impl InplaceOp3 for Update {
             (CpuStorage::F64(p), CpuStorage::F64(m), CpuStorage::F64(v)) => {
                 self.apply(contiguous_mut(p, l1)?, contiguous(m, l2)?, contiguous(v, l3)?)
             }
-            _ => return Err(candle_core::Error::Msg("adam: f32 or f64, all alike".into())),
+            _ => candle_core::bail!("adam: f32 or f64, all alike"),
         }
         Ok(())
     }

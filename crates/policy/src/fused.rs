@@ -40,12 +40,10 @@ impl Dims {
         let (rows, four_h) = params.shape().dims2()?;
         let h = four_h / 4;
         if t == 0 || b == 0 {
-            return Err(candle_core::Error::Msg(format!("{what}: {t} steps of {b} rows")));
+            candle_core::bail!("{what}: {t} steps of {b} rows");
         }
         if four_h % 4 != 0 || h == 0 || rows != i + h + 2 {
-            return Err(candle_core::Error::Msg(format!(
-                "{what}: parameters {rows} x {four_h} do not pack an LSTM layer of input {i}"
-            )));
+            candle_core::bail!("{what}: parameters {rows} x {four_h} do not pack an LSTM layer of input {i}");
         }
         Ok(Dims { t, b, i, h })
     }
@@ -417,7 +415,7 @@ impl CustomOp3 for LstmSequence {
         let (t, b, i) = l1.shape().dims3()?;
         let d = Dims::new(t, b, i, l2, "lstm sequence")?;
         if l3.shape().dims() != [2, b, d.h] {
-            return Err(candle_core::Error::Msg(format!("lstm sequence: initial state {:?}", l3.shape())));
+            candle_core::bail!("lstm sequence: initial state {:?}", l3.shape());
         }
         let members = team::members_for(t * b * (i + d.h) * 4 * d.h, d.h);
         let mut saved = self.saved.lock().expect("not poisoned");
@@ -434,7 +432,7 @@ impl CustomOp3 for LstmSequence {
                 *saved = Some(SavedAny::F64(kept));
                 CpuStorage::F64(out)
             }
-            _ => return Err(candle_core::Error::Msg("lstm sequence: f32 or f64, all alike".into())),
+            _ => candle_core::bail!("lstm sequence: f32 or f64, all alike"),
         };
         Ok((out, Shape::from((t, b, d.h))))
     }
@@ -465,7 +463,7 @@ impl CustomOp3 for LstmSequence {
         let (dx, dp, di) = match guard.as_ref() {
             Some(SavedAny::F32(s)) => run!(s, f32),
             Some(SavedAny::F64(s)) => run!(s, f64),
-            None => return Err(candle_core::Error::Msg("lstm sequence: backward before forward".into())),
+            None => candle_core::bail!("lstm sequence: backward before forward"),
         };
         Ok((dx, Some(dp), Some(di)))
     }
@@ -566,7 +564,7 @@ impl CustomOp3 for LstmStep {
         let (b, i) = l1.shape().dims2()?;
         let d = Dims::new(1, b, i, l2, "lstm step")?;
         if l3.shape().dims() != [2, b, d.h] {
-            return Err(candle_core::Error::Msg(format!("lstm step: state {:?}", l3.shape())));
+            candle_core::bail!("lstm step: state {:?}", l3.shape());
         }
         let members = team::members_for(b * (i + d.h) * 4 * d.h, d.h);
         let isa = simd().isa;
@@ -584,7 +582,7 @@ impl CustomOp3 for LstmStep {
         let out = match (s1, s2, s3) {
             (CpuStorage::F32(x), CpuStorage::F32(p), CpuStorage::F32(s)) => run!(F32, x, p, s),
             (CpuStorage::F64(x), CpuStorage::F64(p), CpuStorage::F64(s)) => run!(F64, x, p, s),
-            _ => return Err(candle_core::Error::Msg("lstm step: f32 or f64, all alike".into())),
+            _ => candle_core::bail!("lstm step: f32 or f64, all alike"),
         };
         Ok((out, Shape::from((2, b, d.h))))
     }

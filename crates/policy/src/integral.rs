@@ -119,15 +119,12 @@ impl CustomOp1 for CausalIntegral {
     fn cpu_fwd(&self, storage: &CpuStorage, layout: &Layout) -> candle_core::Result<(CpuStorage, Shape)> {
         let (b, t, n) = layout.shape().dims3()?;
         if n != self.n {
-            return Err(candle_core::Error::Msg(format!(
-                "causal integral: {n} input channels, the kernel has {}",
-                self.n
-            )));
+            candle_core::bail!("causal integral: {n} input channels, the kernel has {}", self.n);
         }
         let out = match storage {
             CpuStorage::F32(x) => CpuStorage::F32(self.forward(contiguous(x, layout)?, b, t)),
             CpuStorage::F64(x) => CpuStorage::F64(self.forward(contiguous(x, layout)?, b, t)),
-            _ => return Err(candle_core::Error::Msg("causal integral: f32 or f64".into())),
+            _ => candle_core::bail!("causal integral: f32 or f64"),
         };
         Ok((out, Shape::from((b, t, self.m))))
     }

@@ -69,9 +69,7 @@ impl CustomOp2 for OrderedProduct {
         // (rows, inner) of the left factor as it enters the product.
         let (rows, inner) = if self.transposed_lhs { (a_cols, a_rows) } else { (a_rows, a_cols) };
         if inner != inner2 {
-            return Err(candle_core::Error::Msg(format!(
-                "ordered product: ({rows}, {inner}) times ({inner2}, {cols})"
-            )));
+            candle_core::bail!("ordered product: ({rows}, {inner}) times ({inner2}, {cols})");
         }
         // Both forms take a's stored shape and b's columns.
         fn run<T: Real>(transposed: bool, a: &[T], b: &[T], dims: (usize, usize, usize)) -> Vec<T> {
@@ -89,7 +87,7 @@ impl CustomOp2 for OrderedProduct {
             (CpuStorage::F64(a), CpuStorage::F64(b)) => {
                 CpuStorage::F64(run(self.transposed_lhs, contiguous(a, l1)?, contiguous(b, l2)?, dims))
             }
-            _ => return Err(candle_core::Error::Msg("ordered product: two f32 or two f64 tensors".into())),
+            _ => candle_core::bail!("ordered product: two f32 or two f64 tensors"),
         };
         Ok((out, Shape::from((rows, cols))))
     }

@@ -44,7 +44,7 @@ impl CustomOp1 for Softplus {
         let out = match storage {
             CpuStorage::F32(x) => CpuStorage::F32(forward(contiguous(x, layout)?)),
             CpuStorage::F64(x) => CpuStorage::F64(forward(contiguous(x, layout)?)),
-            _ => return Err(candle_core::Error::Msg("softplus: f32 or f64".into())),
+            _ => candle_core::bail!("softplus: f32 or f64"),
         };
         Ok((out, layout.shape().clone()))
     }
