@@ -328,7 +328,7 @@ pub fn fit(corpus: &Corpus, source: &str, options: &ExtractOptions, show_progres
         seed: config.seed,
         restarts,
         algorithm: algorithm_name(&config),
-        onset_range: format!("{:?}", config.onset_range).to_lowercase(),
+        onset_range: config.onset_range.into(),
         refractory: config.refractory.unwrap_or(config.k / 2),
         max_events: config.max_events,
         amplitude_threshold: config.amplitude_threshold,
@@ -801,7 +801,7 @@ fn config_from_metadata(synergies: &Synergies, meta: &SynergyMetadata) -> Extrac
     ExtractionConfig {
         max_events: meta.max_events,
         refractory: Some(meta.refractory),
-        onset_range: if meta.onset_range == "full" { OnsetRange::Full } else { OnsetRange::Implementation },
+        onset_range: meta.onset_range.into(),
         refit_amplitudes: meta.algorithm.ends_with("+refit"),
         ..ExtractionConfig::new(synergies.n(), synergies.k())
     }

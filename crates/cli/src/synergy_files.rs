@@ -12,11 +12,38 @@ use serde::{Deserialize, Serialize};
 use tvsyn_demos::files::mcap_json::JsonMcapWriter;
 use tvsyn_demos::preprocess::DisplacementFilter;
 use tvsyn_demos::Demonstration;
-use tvsyn_synergy::{Encoding, Synergies};
+use tvsyn_synergy::{Encoding, OnsetRange, Synergies};
 
 pub const FORMAT: &str = "tvsyn-synergies/1";
 
 /// Everything needed to use the synergies again and to know where they came from.
+/// Which onsets matching pursuit used ([`OnsetRange`]), as a synergy file names it
+/// ("implementation" or "full"; any other value is refused when the file is read).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum OnsetRangeJson {
+    Implementation,
+    Full,
+}
+
+impl From<OnsetRange> for OnsetRangeJson {
+    fn from(range: OnsetRange) -> Self {
+        match range {
+            OnsetRange::Implementation => OnsetRangeJson::Implementation,
+            OnsetRange::Full => OnsetRangeJson::Full,
+        }
+    }
+}
+
+impl From<OnsetRangeJson> for OnsetRange {
+    fn from(range: OnsetRangeJson) -> Self {
+        match range {
+            OnsetRangeJson::Implementation => OnsetRange::Implementation,
+            OnsetRangeJson::Full => OnsetRange::Full,
+        }
+    }
+}
+
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct SynergyMetadata {
     pub format: String,
@@ -34,7 +61,7 @@ pub struct SynergyMetadata {
     pub restarts: Vec<RestartJson>,
     /// The synergy update, "+refit" when amplitudes were refitted.
     pub algorithm: String,
-    pub onset_range: String,
+    pub onset_range: OnsetRangeJson,
     pub refractory: usize,
     pub max_events: usize,
     /// The relative threshold and the absolute one it became on the fitted data.
@@ -173,4 +200,20 @@ pub fn write_activity(path: &Path, demos: &[&Demonstration], encodings: &[Encodi
     }
     writer.finish()?;
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_onset_range_is_named_as_files_name_it_and_an_unknown_name_is_refused() {
+        for (range, name) in [(OnsetRange::Implementation, "\"implementation\""), (OnsetRange::Full, "\"full\"")] {
+            let json = serde_json::to_string(&OnsetRangeJson::from(range)).unwrap();
+            assert_eq!(json, name);
+            let back: OnsetRangeJson = serde_json::from_str(&json).unwrap();
+            assert_eq!(OnsetRange::from(back), range);
+        }
+        assert!(serde_json::from_str::<OnsetRangeJson>("\"everywhere\"").is_err());
+    }
 }
