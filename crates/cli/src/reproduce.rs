@@ -502,6 +502,12 @@ pub fn run(args: ReproduceArgs) -> Result<()> {
     if seeds == 0 || args.jobs == 0 {
         bail!("--seeds and --jobs must be at least 1");
     }
+    // Every training's configuration is checked before anything runs.
+    for spec in MODELS {
+        let (n, k) = spec.synergies.unwrap_or((0, 0));
+        profile.model_config(spec.kind, n, k).validate().with_context(|| format!("{} model", spec.key))?;
+        profile.schedule(spec.kind).validate().with_context(|| format!("{} schedule", spec.key))?;
+    }
     let corpus = DemosArg { path: args.demos.clone() }.load()?;
     check_corpus(&corpus, &args.demos)?;
     let source = args.demos.display().to_string();

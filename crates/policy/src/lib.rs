@@ -35,6 +35,9 @@ pub use train::{train, EpochRecord, Kept, Resume, TrainConfig, TrainState};
 pub enum Error {
     #[error("{0}")]
     Invalid(String),
+    /// A configuration's `field` cannot work (checked before any work starts).
+    #[error("{field}: {message}")]
+    Config { field: &'static str, message: String },
     #[error("candle: {0}")]
     Candle(#[from] candle_core::Error),
     #[error("{path}: {message}")]
@@ -43,6 +46,15 @@ pub enum Error {
 
 pub(crate) fn invalid(message: impl Into<String>) -> Error {
     Error::Invalid(message.into())
+}
+
+/// Refuses `field` unless `ok`.
+pub(crate) fn require(ok: bool, field: &'static str, message: &str) -> Result<()> {
+    if ok {
+        Ok(())
+    } else {
+        Err(Error::Config { field, message: message.to_string() })
+    }
 }
 
 pub type Result<T> = std::result::Result<T, Error>;

@@ -10,7 +10,7 @@ use crate::integral::CausalIntegral;
 use crate::lstm::{uniform_var, LstmLayer};
 use crate::product::ordered_matmul;
 use crate::softplus::softplus;
-use crate::{invalid, Result};
+use crate::{invalid, require, Result};
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
@@ -66,6 +66,25 @@ impl ModelConfig {
         }
     }
 
+    /// Refuses sizes and constants that cannot make a model ([`Error::Config`](crate::Error::Config)
+    /// names the field); [`Model::new`] checks it.
+    pub fn validate(&self) -> Result<()> {
+        require(self.layers >= 1, "layers", "at least one layer")?;
+        require(self.hidden >= 1, "hidden", "at least one unit")?;
+        require(self.m >= 1, "m", "at least one position dimension")?;
+        if self.kind == ModelKind::Proposed {
+            require(self.n >= 1, "n", "at least one synergy")?;
+            require(self.k >= 1, "k", "synergies of at least one sample")?;
+            require(self.alpha.is_finite() && self.alpha >= 0.0, "alpha", "a finite weight of 0 or more")?;
+            require(self.offset.is_finite(), "offset", "a finite offset")?;
+        }
+        require(
+            self.position_scale.is_finite() && self.position_scale > 0.0,
+            "position_scale",
+            "a finite scale above 0",
+        )
+    }
+
     pub fn input_size(&self) -> usize {
         self.m + self.task
     }
@@ -108,9 +127,7 @@ impl Model {
         dtype: DType,
         device: &Device,
     ) -> Result<Self> {
-        if config.layers == 0 || config.hidden == 0 {
-            return Err(invalid("a model needs at least one layer of at least one unit"));
-        }
+        config.validate()?;
         if config.kind == ModelKind::Proposed {
             let s = synergies.as_ref().ok_or_else(|| invalid("the proposed model needs synergies"))?;
             if s.channels() != 2 * config.m || s.n() != config.n || s.k() != config.k {

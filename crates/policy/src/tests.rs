@@ -665,3 +665,63 @@ fn candle_users_get_a_module_a_var_map_and_the_checkpoints_weights_through_a_var
         );
     }
 }
+
+#[test]
+fn configurations_that_cannot_work_are_refused_by_field_before_any_work() {
+    let schedule = TrainConfig {
+        epochs: 3,
+        batch: 4,
+        lr: 1e-3,
+        seed: 0,
+        mask_padding: false,
+        padding: Padding::Longest,
+        checkpoint_every: 1,
+        validation_every: 1,
+        lr_final: Some(1e-5),
+        keep_lowest_every: None,
+    };
+    schedule.validate().unwrap();
+    let field_of = |e: Error| match e {
+        Error::Config { field, .. } => field,
+        other => panic!("not a configuration error: {other}"),
+    };
+    for (bad, field) in [
+        (TrainConfig { epochs: 0, ..schedule.clone() }, "epochs"),
+        (TrainConfig { batch: 0, ..schedule.clone() }, "batch"),
+        (TrainConfig { lr: 0.0, ..schedule.clone() }, "lr"),
+        (TrainConfig { lr: f64::NAN, ..schedule.clone() }, "lr"),
+        (TrainConfig { lr_final: Some(-1.0), ..schedule.clone() }, "lr_final"),
+    ] {
+        assert_eq!(field_of(bad.validate().unwrap_err()), field);
+    }
+    for kind in [ModelKind::Proposed, ModelKind::BaselineA, ModelKind::BaselineB] {
+        ModelConfig::paper(kind, 4, 25).validate().unwrap();
+    }
+    let paper = ModelConfig::paper(ModelKind::Proposed, 4, 25);
+    for (bad, field) in [
+        (ModelConfig { hidden: 0, ..paper.clone() }, "hidden"),
+        (ModelConfig { layers: 0, ..paper.clone() }, "layers"),
+        (ModelConfig { n: 0, ..paper.clone() }, "n"),
+        (ModelConfig { alpha: -0.1, ..paper.clone() }, "alpha"),
+        (ModelConfig { position_scale: 0.0, ..paper.clone() }, "position_scale"),
+    ] {
+        assert_eq!(field_of(bad.validate().unwrap_err()), field);
+    }
+    // The model refuses them too, and training refuses a bad schedule before its first
+    // step: nothing is written.
+    let bad_model =
+        Model::new(ModelConfig { hidden: 0, ..tiny(ModelKind::BaselineA, 1) }, None, 0, DType::F32, &Device::Cpu);
+    assert_eq!(field_of(bad_model.err().unwrap()), "hidden");
+    let mut rng = Rng::new(1);
+    let set = TrainingSet::new(&[sequence(&mut rng, 10, vec![0.0, 0.0, 0.0])], 100.0, None).unwrap();
+    let out = TempDir::new("bad-schedule");
+    let e = train_fresh(
+        &model(ModelKind::BaselineA, 1, DType::F32),
+        &set,
+        &TrainConfig { batch: 0, ..schedule },
+        &out.0,
+        false,
+    );
+    assert_eq!(field_of(e.err().unwrap()), "batch");
+    assert!(!out.0.join(CHECKPOINT_FILE).exists());
+}

@@ -8,7 +8,7 @@ use tvsyn_rng::Rng;
 
 use crate::adam::{Adam, AdamConfig};
 use crate::checkpoint::{save_checkpoint, Checkpoint};
-use crate::{invalid, Error, Model, Padding, Result, TrainingSet};
+use crate::{invalid, require, Error, Model, Padding, Result, TrainingSet};
 use candle_nn::Optimizer;
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -43,6 +43,16 @@ pub struct TrainConfig {
 }
 
 impl TrainConfig {
+    /// Refuses a schedule that cannot run ([`Error::Config`] names the field); `train`
+    /// checks it before the first step, a program can before it loads anything.
+    pub fn validate(&self) -> Result<()> {
+        require(self.epochs >= 1, "epochs", "at least 1")?;
+        require(self.batch >= 1, "batch", "the batch size must be at least 1")?;
+        require(self.lr.is_finite() && self.lr > 0.0, "lr", "a finite rate above 0")?;
+        let final_ok = self.lr_final.is_none_or(|l| l.is_finite() && l >= 0.0);
+        require(final_ok, "lr_final", "a finite rate of 0 or more")
+    }
+
     /// The learning rate of `epoch` (0-based).
     pub fn lr_at(&self, epoch: usize) -> f64 {
         match self.lr_final {
@@ -170,9 +180,7 @@ pub fn train(
     if train_set.is_empty() {
         return Err(invalid("the training split is empty"));
     }
-    if config.batch == 0 {
-        return Err(invalid("the batch size must be at least 1"));
-    }
+    config.validate()?;
     let vars: Vec<&candle_core::Var> = model.named_vars().into_iter().map(|(_, v)| v).collect();
     let mut adam = Adam::from_slice(&vars, AdamConfig::new(config.lr))?;
     let mut kept_weights = None;
