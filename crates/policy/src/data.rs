@@ -6,7 +6,7 @@
 use candle_core::{DType, Device, Tensor};
 use serde::{Deserialize, Serialize};
 
-use crate::{invalid, Result};
+use crate::{Error, Result};
 
 /// How far the sequences of a batch are padded.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
@@ -57,14 +57,14 @@ impl TrainingSet {
     /// `steps`: the padded length; at least the longest sequence's T - 1.
     pub fn new(sequences: &[Sequence], position_scale: f64, steps: Option<usize>) -> Result<Self> {
         if sequences.is_empty() {
-            return Err(invalid("no sequences to train on"));
+            return Err(Error::NoSequences);
         }
         let task = sequences[0].task.len();
         if let Some(s) = sequences.iter().find(|s| s.task.len() != task) {
-            return Err(invalid(format!("task signals of {} and {} values", task, s.task.len())));
+            return Err(Error::TaskSignal { expected: task, got: s.task.len() });
         }
         if let Some(s) = sequences.iter().find(|s| s.positions.len() < 2) {
-            return Err(invalid(format!("a sequence of {} samples: at least 2 are needed", s.positions.len())));
+            return Err(Error::SequenceTooShort { samples: s.positions.len() });
         }
         let longest = sequences.iter().map(|s| s.positions.len() - 1).max().unwrap_or(0);
         let steps = steps.unwrap_or(longest).max(longest);

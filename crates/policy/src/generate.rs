@@ -6,7 +6,7 @@ use candle_core::Tensor;
 use tvsyn_decoder::{StreamingDecoder, SynergyDecoder};
 
 use crate::fused::LstmStep;
-use crate::{invalid, Model, ModelKind, Result};
+use crate::{Error, Model, ModelKind, Result};
 
 /// B policies' recurrent state, decoders and position commands (model units).
 struct Batch<'a> {
@@ -25,10 +25,10 @@ impl<'a> Batch<'a> {
     /// Resets every policy: initial LSTM state, empty activity history, command = start.
     fn new(model: &'a Model, starts: &[[f64; 2]], tasks: &[Vec<f64>]) -> Result<Self> {
         if starts.len() != tasks.len() || starts.is_empty() {
-            return Err(invalid(format!("{} start points for {} task signals", starts.len(), tasks.len())));
+            return Err(Error::StartsAndTasks { starts: starts.len(), tasks: tasks.len() });
         }
         if let Some(t) = tasks.iter().find(|t| t.len() != model.config.task) {
-            return Err(invalid(format!("a task signal of {} values, the model takes {}", t.len(), model.config.task)));
+            return Err(Error::TaskSignal { expected: model.config.task, got: t.len() });
         }
         let b = starts.len();
         let scale = model.config.position_scale;
@@ -41,7 +41,7 @@ impl<'a> Batch<'a> {
             .collect::<Result<_>>()?;
         let decoders = match (model.config.kind, model.synergies()) {
             (ModelKind::Proposed, Some(s)) => {
-                let decoder = SynergyDecoder::new(s.clone()).map_err(|e| invalid(e.to_string()))?;
+                let decoder = SynergyDecoder::new(s.clone())?;
                 commands.iter().map(|p| StreamingDecoder::new(decoder.clone(), p)).collect()
             }
             _ => Vec::new(),

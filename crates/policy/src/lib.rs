@@ -33,8 +33,26 @@ pub use train::{train, EpochRecord, Kept, Resume, TrainConfig, TrainState};
 /// Errors of the policy crate; candle's are wrapped.
 #[derive(Debug, thiserror::Error)]
 pub enum Error {
-    #[error("{0}")]
-    Invalid(String),
+    /// A training set, or a training's split, without sequences.
+    #[error("no sequences to train on (the training split is empty)")]
+    NoSequences,
+    #[error("a sequence of {samples} samples: at least 2 are needed")]
+    SequenceTooShort { samples: usize },
+    #[error("a task signal of {got} values, {expected} expected")]
+    TaskSignal { expected: usize, got: usize },
+    #[error("{starts} start points for {tasks} task signals (one each, at least one)")]
+    StartsAndTasks { starts: usize, tasks: usize },
+    #[error("the proposed model needs synergies")]
+    NoSynergies,
+    #[error("the synergies are N={n} K={k} with {channels} channels, the model expects N={expected_n} K={expected_k} with {expected_channels}")]
+    SynergyShape { n: usize, k: usize, channels: usize, expected_n: usize, expected_k: usize, expected_channels: usize },
+    #[error(transparent)]
+    Decoder(#[from] tvsyn_decoder::Error),
+    /// Training stopped: the loss stopped being finite; the last checkpoint is kept.
+    #[error("the loss became {loss} at epoch {epoch} (step {step}); the last good checkpoint in {} is kept", checkpoint_dir.display())]
+    NonFiniteLoss { loss: f64, epoch: usize, step: u64, checkpoint_dir: std::path::PathBuf },
+    #[error("the run's state and its kept weights disagree (one is missing)")]
+    KeptWeights,
     /// A configuration's `field` cannot work (checked before any work starts).
     #[error("{field}: {message}")]
     Config { field: &'static str, message: String },
@@ -42,10 +60,6 @@ pub enum Error {
     Candle(#[from] candle_core::Error),
     #[error("{path}: {message}")]
     File { path: std::path::PathBuf, message: String },
-}
-
-pub(crate) fn invalid(message: impl Into<String>) -> Error {
-    Error::Invalid(message.into())
 }
 
 /// Refuses `field` unless `ok`.

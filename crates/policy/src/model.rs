@@ -10,7 +10,7 @@ use crate::integral::CausalIntegral;
 use crate::lstm::{uniform_var, LstmLayer};
 use crate::product::ordered_matmul;
 use crate::softplus::softplus;
-use crate::{invalid, require, Result};
+use crate::{require, Error, Result};
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
@@ -129,18 +129,16 @@ impl Model {
     ) -> Result<Self> {
         config.validate()?;
         if config.kind == ModelKind::Proposed {
-            let s = synergies.as_ref().ok_or_else(|| invalid("the proposed model needs synergies"))?;
+            let s = synergies.as_ref().ok_or(Error::NoSynergies)?;
             if s.channels() != 2 * config.m || s.n() != config.n || s.k() != config.k {
-                return Err(invalid(format!(
-                    "the synergies are N={} K={} with {} channels, the model expects N={} K={} with {} (2 x {} dimensions)",
-                    s.n(),
-                    s.k(),
-                    s.channels(),
-                    config.n,
-                    config.k,
-                    2 * config.m,
-                    config.m
-                )));
+                return Err(Error::SynergyShape {
+                    n: s.n(),
+                    k: s.k(),
+                    channels: s.channels(),
+                    expected_n: config.n,
+                    expected_k: config.k,
+                    expected_channels: 2 * config.m,
+                });
             }
         }
         let mut rng = Rng::new(seed);

@@ -318,8 +318,12 @@ fn bad_input_is_refused() {
     let e =
         Model::new(tiny(ModelKind::Proposed, 1), Some(wrong), 0, DType::F32, &Device::Cpu).err().unwrap().to_string();
     assert!(e.contains("6 channels") && e.contains("expects"), "{e}");
-    assert!(Model::new(tiny(ModelKind::Proposed, 1), None, 0, DType::F32, &Device::Cpu).is_err());
-    assert!(TrainingSet::new(&[], 100.0, None).err().unwrap().to_string().contains("no sequences"));
+    assert!(matches!(
+        Model::new(tiny(ModelKind::Proposed, 1), None, 0, DType::F32, &Device::Cpu),
+        Err(Error::NoSynergies)
+    ));
+    let e = TrainingSet::new(&[], 100.0, None).err().unwrap();
+    assert!(matches!(e, Error::NoSequences) && e.to_string().contains("no sequences"), "{e}");
     let dir = TempDir::new("bad");
     std::fs::write(dir.0.join(CHECKPOINT_FILE), b"garbage").unwrap();
     let e = load_checkpoint(&dir.0, DType::F32, &Device::Cpu).err().unwrap().to_string();
@@ -343,7 +347,9 @@ fn bad_input_is_refused() {
         keep_lowest_every: None,
     };
     let out = TempDir::new("nan");
-    let e = train_fresh(&model, &set, &config, &out.0, false).err().unwrap().to_string();
+    let e = train_fresh(&model, &set, &config, &out.0, false).err().unwrap();
+    assert!(matches!(e, Error::NonFiniteLoss { epoch: 1, step: 1, .. }), "{e}");
+    let e = e.to_string();
     assert!(e.contains("NaN") && e.contains("last good checkpoint"), "{e}");
     assert!(!out.0.join(CHECKPOINT_FILE).exists());
 }

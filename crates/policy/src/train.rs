@@ -8,7 +8,7 @@ use tvsyn_rng::Rng;
 
 use crate::adam::{Adam, AdamConfig};
 use crate::checkpoint::{save_checkpoint, Checkpoint};
-use crate::{invalid, require, Error, Model, Padding, Result, TrainingSet};
+use crate::{require, Error, Model, Padding, Result, TrainingSet};
 use candle_nn::Optimizer;
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -178,7 +178,7 @@ pub fn train(
     mut on_epoch: impl FnMut(&EpochRecord),
 ) -> Result<TrainState> {
     if train_set.is_empty() {
-        return Err(invalid("the training split is empty"));
+        return Err(Error::NoSequences);
     }
     config.validate()?;
     let vars: Vec<&candle_core::Var> = model.named_vars().into_iter().map(|(_, v)| v).collect();
@@ -191,7 +191,7 @@ pub fn train(
         kept_weights = r.kept;
     }
     if state.kept.is_some() != kept_weights.is_some() {
-        return Err(invalid("the run's state and its kept weights disagree (one is missing)"));
+        return Err(Error::KeptWeights);
     }
     let started = std::time::Instant::now();
     let save = |adam: &Adam, state: &TrainState, kept: Option<&[candle_core::Tensor]>| -> Result<PathBuf> {
@@ -210,12 +210,12 @@ pub fn train(
             let loss = model.loss(&fwd, &b.targets, config.mask_padding.then_some(&b.mask))?;
             let value = loss.to_dtype(candle_core::DType::F64)?.to_scalar::<f64>()?;
             if !value.is_finite() {
-                return Err(Error::Invalid(format!(
-                    "the loss became {value} at epoch {} (step {}); the last good checkpoint in {} is kept",
-                    epoch + 1,
-                    adam.steps + 1,
-                    out.display()
-                )));
+                return Err(Error::NonFiniteLoss {
+                    loss: value,
+                    epoch: epoch + 1,
+                    step: adam.steps + 1,
+                    checkpoint_dir: out.to_path_buf(),
+                });
             }
             adam.backward_step(&loss)?;
             total += value * chunk.len() as f64;
