@@ -12,7 +12,7 @@ use tvsyn_decoder::SynergyDecoder;
 use tvsyn_demos::preprocess::from_nonnegative;
 use tvsyn_demos::similarity::{is_success, rank, TopTwoRule};
 use tvsyn_demos::stats::MeanSd;
-use tvsyn_demos::{Corpus, Demonstration, Error, Pattern, Split};
+use tvsyn_demos::{Corpus, Demonstration, Pattern, Split};
 use tvsyn_synergy::{r2, Encoding, R2Definition, Signals, Synergies};
 
 #[derive(Clone, Debug, Serialize)]
@@ -74,6 +74,27 @@ pub fn table3(corpus: &Corpus, signals: &Signals, encodings: &[Encoding], synerg
     }
 }
 
+/// Why words could not be written or compared.
+#[derive(Debug, thiserror::Error)]
+pub enum Error {
+    /// Two collections that pair one to one differ in length.
+    #[error("{got} {what} for {expected} demonstrations")]
+    Count { what: &'static str, got: usize, expected: usize },
+    /// A demonstration's displacement series is not 4 values per position.
+    #[error(
+        "{pattern} trial {trial}: {values} values of displacement for {positions} positions (expected 4 per position)"
+    )]
+    SeriesLength { pattern: Pattern, trial: u32, values: usize, positions: usize },
+    /// The best written words are of 2-D pen paths.
+    #[error("the best written words need synergies of 2-D displacements (4 channels), not {channels}")]
+    NotPenPaths { channels: usize },
+    #[error(transparent)]
+    Decoder(#[from] tvsyn_decoder::Error),
+    /// The words do not make a corpus.
+    #[error(transparent)]
+    Demos(#[from] tvsyn_demos::Error),
+}
+
 /// The words that displacement series write: each series (`T x 4`, the non-negative form
 /// of a demonstration's displacements, x[t] = p[t+1] - p[t], as synergies are fitted to)
 /// turned back into displacements (phi^-1) and summed from its demonstration's start.
@@ -82,21 +103,16 @@ pub fn table3(corpus: &Corpus, signals: &Signals, encodings: &[Encoding], synerg
 /// the displacement filter leaves them.
 pub fn written_words(corpus: &Corpus, displacements: &[Vec<f64>]) -> Result<Corpus, Error> {
     if displacements.len() != corpus.len() {
-        return Err(Error::Invalid(format!(
-            "{} displacement series for {} demonstrations",
-            displacements.len(),
-            corpus.len()
-        )));
+        return Err(Error::Count { what: "displacement series", got: displacements.len(), expected: corpus.len() });
     }
     let words = corpus.demos().iter().zip(displacements).map(|(demo, series)| {
         if series.len() != 4 * demo.positions.len() {
-            return Err(Error::Invalid(format!(
-                "{} trial {}: {} values of displacement for {} positions (expected 4 per position)",
-                demo.pattern,
-                demo.trial,
-                series.len(),
-                demo.positions.len()
-            )));
+            return Err(Error::SeriesLength {
+                pattern: demo.pattern.clone(),
+                trial: demo.trial,
+                values: series.len(),
+                positions: demo.positions.len(),
+            });
         }
         let steps = from_nonnegative(series, 2);
         let mut position = demo.positions[0];
@@ -108,7 +124,7 @@ pub fn written_words(corpus: &Corpus, displacements: &[Vec<f64>]) -> Result<Corp
         }
         Ok(Demonstration { positions, provenance: None, ..demo.clone() })
     });
-    Corpus::new(words.collect::<Result<_, _>>()?)
+    Ok(Corpus::new(words.collect::<Result<_, _>>()?)?)
 }
 
 /// One generated word against every demonstration.
@@ -150,7 +166,7 @@ pub fn score(generated: &Corpus, demos: &Corpus) -> Vec<Outcome> {
 /// position it moves, as a policy's rollout does.
 pub fn position_error(words: &Corpus, demos: &Corpus) -> Result<f64, Error> {
     if words.len() != demos.len() || demos.is_empty() {
-        return Err(Error::Invalid(format!("{} written words for {} demonstrations", words.len(), demos.len())));
+        return Err(Error::Count { what: "written words", got: words.len(), expected: demos.len() });
     }
     let per_demo = words.demos().iter().zip(demos.demos()).map(|(w, d)| {
         let steps = w.positions.len().min(d.positions.len());
@@ -181,12 +197,9 @@ pub fn best_written_words(
     iterations: usize,
     threads: usize,
 ) -> Result<(Corpus, Vec<f64>), Error> {
-    let decoder = SynergyDecoder::new(synergies.clone()).map_err(|e| Error::Invalid(e.to_string()))?;
+    let decoder = SynergyDecoder::new(synergies.clone())?;
     if decoder.m() != 2 {
-        return Err(Error::Invalid(format!(
-            "the best written words need synergies of 2-D displacements (4 channels), not {}",
-            synergies.channels()
-        )));
+        return Err(Error::NotPenPaths { channels: synergies.channels() });
     }
     let steps = demos.demos().iter().map(|d| d.positions.len()).max().unwrap_or(1) - 1;
     let best = |d: &Demonstration| {
@@ -439,6 +452,11 @@ mod tests {
         let words = Corpus::new(shifted).unwrap();
         let error = position_error(&words, &demos).unwrap();
         assert!((error - 0.005 / 2.0).abs() < 1e-12, "{error}");
-        assert!(position_error(&Corpus::new(vec![demo("jjj", 1, 0.25)]).unwrap(), &demos).is_err());
+        let e = position_error(&Corpus::new(vec![demo("jjj", 1, 0.25)]).unwrap(), &demos).unwrap_err();
+        assert!(matches!(e, Error::Count { what: "written words", got: 1, expected: 2 }), "{e}");
+        // A displacement series of the wrong length names the demonstration.
+        let series: Vec<Vec<f64>> = demos.demos().iter().map(|d| vec![0.0; 4 * d.positions.len() - 1]).collect();
+        let e = written_words(&demos, &series).unwrap_err();
+        assert!(matches!(e, Error::SeriesLength { trial: 1, .. }) && e.to_string().contains("jjj trial 1"), "{e}");
     }
 }
