@@ -435,10 +435,10 @@ fn fused_lstm_matches_the_plain_one_in_outputs_and_every_gradient() {
     }
 }
 
-#[test]
-fn the_cosine_schedule_starts_at_lr_ends_at_lr_final_and_falls_monotonically() {
-    let config = TrainConfig {
-        epochs: 11,
+/// Batch 4, lr 1e-3 falling to 1e-5 along the cosine, a checkpoint and validation every epoch.
+fn cosine_schedule() -> TrainConfig {
+    TrainConfig {
+        epochs: 3,
         batch: 4,
         lr: 1e-3,
         seed: 0,
@@ -448,7 +448,12 @@ fn the_cosine_schedule_starts_at_lr_ends_at_lr_final_and_falls_monotonically() {
         validation_every: 1,
         lr_final: Some(1e-5),
         keep_lowest_every: None,
-    };
+    }
+}
+
+#[test]
+fn the_cosine_schedule_starts_at_lr_ends_at_lr_final_and_falls_monotonically() {
+    let config = TrainConfig { epochs: 11, ..cosine_schedule() };
     assert_eq!(config.lr_at(0), 1e-3);
     assert!((config.lr_at(10) - 1e-5).abs() < 1e-15);
     assert!((config.lr_at(5) - (1e-5 + 0.5 * (1e-3 - 1e-5))).abs() < 1e-12, "half way at the middle");
@@ -674,18 +679,7 @@ fn candle_users_get_a_module_a_var_map_and_the_checkpoints_weights_through_a_var
 
 #[test]
 fn configurations_that_cannot_work_are_refused_by_field_before_any_work() {
-    let schedule = TrainConfig {
-        epochs: 3,
-        batch: 4,
-        lr: 1e-3,
-        seed: 0,
-        mask_padding: false,
-        padding: Padding::Longest,
-        checkpoint_every: 1,
-        validation_every: 1,
-        lr_final: Some(1e-5),
-        keep_lowest_every: None,
-    };
+    let schedule = cosine_schedule();
     schedule.validate().unwrap();
     let field_of = |e: Error| match e {
         Error::Config { field, .. } => field,
