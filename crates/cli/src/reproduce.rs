@@ -48,9 +48,9 @@ pub enum Profile {
     Regression,
     /// The cheapest schedule found that shows the paper's qualitative result (docs/reproduce.md).
     Quick,
-    /// The quick profile for twice its epochs (1200): about 2 hours on 2 cores; every
+    /// The quick profile for twice its epochs (1200): about 95 minutes on 2 cores; every
     /// proposed model writes at least 90 % of the learned words in the mean of 3 seeds
-    /// (docs/synergies.md).
+    /// (docs/results-long).
     Long,
     /// Table 2 exactly: 100 000 epochs of batch 4 (days on a CPU).
     Paper,
