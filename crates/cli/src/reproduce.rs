@@ -721,7 +721,7 @@ pub fn run(args: ReproduceArgs) -> Result<()> {
                 let say = |line: String| bars.println(line).unwrap_or(());
                 let set = reachable_sets.get(run.spec.key).unwrap_or(&train_set);
                 let result = share
-                    .budget()
+                    .budget
                     .enter(|| train_and_evaluate(run, &corpus, set, validation.as_ref(), &device, stop, &bar, &say));
                 bar.finish_and_clear();
                 bars.remove(&bar);
@@ -848,12 +848,6 @@ impl ThreadShare {
 struct ThreadShareGuard<'a> {
     share: &'a ThreadShare,
     budget: ThreadBudget,
-}
-
-impl ThreadShareGuard<'_> {
-    fn budget(&self) -> &ThreadBudget {
-        &self.budget
-    }
 }
 
 impl Drop for ThreadShareGuard<'_> {
