@@ -136,7 +136,7 @@ fn damaged_checkpoints_synergy_files_and_arm_configurations_give_errors_naming_t
     let synergy_file = Path::new(&synergies);
     let good = std::fs::read(synergy_file).unwrap();
     fuzz("synergy file", &good, synergy_file, synergy_file, || {
-        tvsyn_cli::synergy_files::read_synergies(synergy_file).map(|_| ()).map_err(|e| format!("{e:#}"))
+        tvsyn_experiment::synergy_file::read_synergies(synergy_file).map(|_| ()).map_err(|e| format!("{e:#}"))
     });
 
     let checkpoint = Path::new(&run).join(tvsyn_policy::CHECKPOINT_FILE);
@@ -148,7 +148,7 @@ fn damaged_checkpoints_synergy_files_and_arm_configurations_give_errors_naming_t
     });
 
     let config = dir.path().join("arm.json");
-    let good = serde_json::to_vec_pretty(&tvsyn_cli::robot::RobotConfig::default()).unwrap();
+    let good = serde_json::to_vec_pretty(&tvsyn_experiment::arm::RobotConfig::default()).unwrap();
     let args = tvsyn_cli::robot::ArmArgs { config: Some(config.clone()), policy_hz: None, no_friction: false };
     fuzz("arm configuration", &good, &config, &config, || args.config().map(|_| ()).map_err(|e| format!("{e:#}")));
 }

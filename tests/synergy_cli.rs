@@ -13,7 +13,7 @@ fn extract_encode_plot_round_trip() {
     let dir = TempDir::new("synergy-cli");
     let out = dir.join("n4k25.safetensors");
     tvsyn(&["synergy", "extract", "--demos", &corpus(), "--n", "4", "--k", "25", "--out", &out]).unwrap();
-    let (synergies, meta) = tvsyn_cli::synergy_files::read_synergies(Path::new(&out)).unwrap();
+    let (synergies, meta) = tvsyn_experiment::synergy_file::read_synergies(Path::new(&out)).unwrap();
     assert_eq!((synergies.n(), synergies.k(), synergies.channels()), (4, 25, 4));
     assert_eq!((meta.fitted_demos, meta.algorithm.as_str()), (48, "scaled-gradient"));
     assert_eq!(meta.iterations, meta.r2_grand_mean_history.len());
@@ -64,7 +64,7 @@ fn restarts_keep_the_extraction_whose_written_words_are_closest() {
             out,
         ])
         .unwrap();
-        tvsyn_cli::synergy_files::read_synergies(Path::new(out)).unwrap()
+        tvsyn_experiment::synergy_file::read_synergies(Path::new(out)).unwrap()
     };
     let (synergies, meta) = extract_and_read("2", "3", &kept);
     assert_eq!(meta.restarts.iter().map(|r| r.seed).collect::<Vec<_>>(), [2, 3, 4]);

@@ -7,12 +7,12 @@
 
 pub mod demos;
 pub mod policy;
+pub mod progress;
 pub mod reproduce;
 pub mod robot;
 pub mod serve;
 pub mod slurm;
 pub mod synergy;
-pub mod synergy_files;
 
 use std::ffi::OsString;
 use std::sync::atomic::{AtomicBool, AtomicI32, Ordering};
@@ -140,17 +140,4 @@ where
         Command::Robot(c) => robot::run(c),
         Command::Serve(a) => serve::run(a),
     }
-}
-
-/// The CPU's model name as Linux reports it ("unknown CPU" elsewhere): reports and
-/// benchmarks name the machine their figures come from.
-pub fn cpu_model() -> String {
-    std::fs::read_to_string("/proc/cpuinfo")
-        .ok()
-        .and_then(|info| {
-            info.lines().find_map(|l| {
-                l.strip_prefix("model name").and_then(|r| r.split(':').nth(1)).map(str::trim).map(String::from)
-            })
-        })
-        .unwrap_or_else(|| "unknown CPU".to_string())
 }

@@ -10,28 +10,16 @@ use clap::{Args, ValueEnum};
 use indicatif::{ProgressBar, ProgressStyle};
 use tvsyn_demos::files::{csv, mcap_corpus};
 use tvsyn_demos::similarity::TopTwoRule;
-use tvsyn_demos::{Corpus, Demonstration, Split};
+use tvsyn_demos::{Demonstration, Split};
 use tvsyn_policy::{
-    load_checkpoint, rollout, train, EpochRecord, Model, ModelConfig, ModelKind, Padding, Sequence, TrainConfig,
-    TrainState, TrainingSet, CHECKPOINT_FILE,
+    load_checkpoint, train, EpochRecord, Model, ModelConfig, ModelKind, Padding, TrainConfig, TrainState, TrainingSet,
+    CHECKPOINT_FILE,
 };
 
-use tvsyn_eval::paper::{PaperSchedule, PaperTables};
+use tvsyn_experiment::generation::{generate_from_every_start, paper_schedule, sequences};
 
 use crate::demos::DemosArg;
-use crate::synergy_files;
 use tvsyn_figures::{self as figures, CorpusFigure, EpochLosses, LossFigure};
-
-/// A model's row of the paper's Table 2, from the eval crate's transcription (the one
-/// place the schedule is written).
-pub fn paper_schedule(kind: ModelKind) -> PaperSchedule {
-    let key = match kind {
-        ModelKind::Proposed => "proposed",
-        ModelKind::BaselineA => "baseline_a",
-        ModelKind::BaselineB => "baseline_b",
-    };
-    PaperTables::get().schedule(key).clone()
-}
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
 pub enum ModelArg {
@@ -158,11 +146,6 @@ pub struct TrainArgs {
     pub threads: ThreadsArg,
 }
 
-/// The policy's view of demonstrations: positions and task signal.
-pub fn sequences(demos: &[&Demonstration]) -> Vec<Sequence> {
-    demos.iter().map(|d| Sequence { positions: d.positions.clone(), task: d.task_signal() }).collect()
-}
-
 /// One line of log.csv (without the newline).
 fn log_row(r: &EpochRecord) -> String {
     let optional = |v: Option<f64>| v.map_or(String::new(), |v| v.to_string());
@@ -221,7 +204,7 @@ fn train_command(args: &TrainArgs) -> Result<()> {
             (ModelKind::Proposed, None) => {
                 bail!("the proposed model needs --synergies FILE (from `tvsyn synergy extract`)")
             }
-            (ModelKind::Proposed, Some(path)) => Some(synergy_files::read_synergies(path)?.0),
+            (ModelKind::Proposed, Some(path)) => Some(tvsyn_experiment::synergy_file::read_synergies(path)?.0),
             (_, _) => None,
         };
         let (n, k) = synergies.as_ref().map_or((0, 0), |s| (s.n(), s.k()));
@@ -339,24 +322,6 @@ pub struct GenerateArgs {
     pub out: PathBuf,
     #[command(flatten)]
     pub threads: ThreadsArg,
-}
-
-/// The paper's autoregressive evaluation input: the model writes each demonstration's
-/// pattern from its start point for the longest demonstration's length; the words come
-/// back as a corpus with the demonstrations' patterns, trials and splits.
-pub fn generate_from_every_start(model: &Model, corpus: &Corpus) -> Result<Corpus> {
-    let steps = corpus.max_len() - 1;
-    let starts: Vec<[f64; 2]> = corpus.demos().iter().map(|d| d.positions[0]).collect();
-    let tasks: Vec<Vec<f64>> = corpus.demos().iter().map(|d| d.task_signal()).collect();
-    let trajectories = rollout(model, &starts, &tasks, steps)?;
-    Ok(Corpus::new(
-        corpus
-            .demos()
-            .iter()
-            .zip(trajectories)
-            .map(|(d, positions)| Demonstration { positions, provenance: None, ..d.clone() })
-            .collect(),
-    )?)
 }
 
 pub fn run_generate(args: GenerateArgs) -> Result<()> {

@@ -25,6 +25,8 @@ use clap::Args;
 use indicatif::{ProgressBar, ProgressStyle};
 use serde::{Deserialize, Serialize};
 
+use tvsyn_experiment::Training;
+
 use crate::reproduce::ReproduceArgs;
 
 /// The Slurm options of `--executor slurm` (ignored by the local executor).
@@ -54,15 +56,6 @@ pub struct SlurmArgs {
     /// the report once the jobs are done (or resubmits what is missing with --executor slurm).
     #[arg(long)]
     pub detach: bool,
-}
-
-/// One training of the pipeline, as the executor sees it.
-pub struct TrainingJob {
-    pub model: &'static str,
-    pub seed: u64,
-    pub dir: PathBuf,
-    /// Its evaluation is already written.
-    pub done: bool,
 }
 
 /// A submitted job, as `slurm/jobs.json` keeps it.
@@ -212,7 +205,7 @@ pub fn cancel_previous(out: &Path) -> Result<()> {
 }
 
 /// Submits what is missing and watches the jobs until the report is written.
-pub fn run(args: &ReproduceArgs, out: &Path, trainings: &[TrainingJob]) -> Result<()> {
+pub fn run(args: &ReproduceArgs, out: &Path, trainings: &[Training]) -> Result<()> {
     let slurm = &args.slurm;
     let out = std::path::absolute(out).with_context(|| format!("resolving {}", out.display()))?;
     let dir = out.join("slurm");
@@ -326,7 +319,7 @@ pub fn run(args: &ReproduceArgs, out: &Path, trainings: &[TrainingJob]) -> Resul
 fn watch(
     out: &Path,
     dir: &Path,
-    trainings: &[TrainingJob],
+    trainings: &[Training],
     submitted: &[Submitted],
     report_id: &str,
     submitted_at: SystemTime,
@@ -391,9 +384,9 @@ fn watch(
         match report_state.as_deref() {
             Some("COMPLETED") | None if fresh => {
                 bar.finish_and_clear();
-                let report: crate::reproduce::Report = serde_json::from_slice(&std::fs::read(&report)?)
+                let report: tvsyn_experiment::Report = serde_json::from_slice(&std::fs::read(&report)?)
                     .with_context(|| format!("reading {}", report.display()))?;
-                println!("{}", crate::reproduce::tables_markdown(&report));
+                println!("{}", tvsyn_experiment::tables_markdown(&report));
                 println!(
                     "all jobs done in {:.0} s; wrote {out}/report.md, {out}/report.json and {out}/figures/",
                     started.elapsed().as_secs_f64(),

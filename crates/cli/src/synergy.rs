@@ -5,23 +5,23 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use anyhow::{bail, Context, Result};
-use clap::{Args, Subcommand, ValueEnum};
+use clap::Subcommand;
 use indicatif::{ProgressBar, ProgressStyle};
 use serde::Serialize;
-use tvsyn_demos::preprocess::{synergy_input, DisplacementFilter};
+use tvsyn_demos::similarity::TopTwoRule;
 use tvsyn_demos::stats::MeanSd;
 use tvsyn_demos::{Corpus, Demonstration, Split};
-use tvsyn_policy::{ModelConfig, ModelKind};
-use tvsyn_synergy::{
-    encode, extract, r2, Encoding, Extraction, ExtractionConfig, OnsetRange, R2Definition, Signals, Synergies,
-    SynergyUpdate, DEFAULT_AMPLITUDE_THRESHOLD, DEFAULT_GRADIENT_STEP, DEFAULT_STEP_FRACTION,
+use tvsyn_eval::{score, success_rates, table3, written_words, Table3};
+use tvsyn_experiment::extraction::{
+    best_activity, config_from_metadata, fit, signals_of, used_and_random, AlgorithmOptions, ExtractOptions, Fit,
+    Update, STILL_RANDOM, USED_SHARE,
 };
-
-use tvsyn_demos::similarity::TopTwoRule;
-use tvsyn_eval::{best_written_words, position_error, score, success_rates, table3, written_words, Table3};
+use tvsyn_experiment::synergy_file::{self, BestActivityJson, SynergyMetadata, SynergyUseJson};
+use tvsyn_experiment::Quiet;
+use tvsyn_synergy::{encode, r2, Encoding, R2Definition, Signals, Synergies};
 
 use crate::demos::DemosArg;
-use crate::synergy_files::{self, BestActivityJson, RestartJson, SynergyMetadata, SynergyUseJson, FORMAT};
+use crate::progress::Bars;
 use tvsyn_figures::{self as figures, SweepFigure, SweepPoint, SynergyFigure};
 
 #[derive(Subcommand, Debug)]
@@ -100,261 +100,6 @@ pub enum SynergyCommand {
     },
 }
 
-#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum, Serialize)]
-#[serde(rename_all = "kebab-case")]
-pub enum UpdateArg {
-    /// The paper's projected gradient step.
-    Gradient,
-    /// The paper's projected gradient with a step per synergy (a fraction of the Newton
-    /// step along its own picks): no synergy stays at its random start.
-    ScaledGradient,
-    /// Multiplicative update (step-free).
-    Multiplicative,
-    /// Least-squares synergies for the current picks, projected onto W >= 0.
-    LeastSquares,
-}
-
-#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum, Serialize)]
-#[serde(rename_all = "kebab-case")]
-pub enum OnsetArg {
-    /// [0, T-K), the authors' implementation (default).
-    Implementation,
-    /// [0, T-K].
-    Full,
-}
-
-#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum, Serialize)]
-#[serde(rename_all = "kebab-case")]
-pub enum FilterArg {
-    /// First-order IIR, tau = 0.5 (the authors' implementation; default).
-    Iir,
-    /// 1.1 Hz zero-phase low-pass (the paper's text).
-    Lowpass,
-    /// No smoothing.
-    None,
-}
-
-impl FilterArg {
-    pub fn filter(self) -> DisplacementFilter {
-        match self {
-            FilterArg::Iir => DisplacementFilter::default(),
-            FilterArg::Lowpass => DisplacementFilter::LowPass { cutoff_hz: 1.1 },
-            FilterArg::None => DisplacementFilter::None,
-        }
-    }
-}
-
-/// What to extract: N, K and the seed, and how. Serialised (all but the thread count,
-/// which changes no number) as the key of the pipeline's synergy stage.
-#[derive(Args, Debug, Clone, Serialize)]
-pub struct ExtractOptions {
-    /// Number of synergies.
-    #[arg(long, default_value_t = 4)]
-    pub n: usize,
-    /// Synergy length in samples (20 Hz).
-    #[arg(long, default_value_t = 25)]
-    pub k: usize,
-    /// Seed of the uniform initialisation (of the first restart).
-    #[arg(long, default_value_t = 0)]
-    pub seed: u64,
-    /// Extractions from seeds SEED, SEED+1, ...: the one kept is the one whose encodings
-    /// write the learned demonstrations closest in position. The default, 1, is the
-    /// paper's single extraction: 8 restarts raised N3 K80's policies at 1200 epochs but
-    /// lowered N4 K25's at 600 (docs/synergies.md, "Restarts").
-    #[arg(long, default_value_t = DEFAULT_RESTARTS)]
-    pub restarts: u64,
-    #[command(flatten)]
-    pub algorithm: AlgorithmOptions,
-}
-
-/// One extraction, as the paper: the restarts' criterion ranks what the extraction's own
-/// encodings write, which did not rank the policies in every (N, K).
-pub const DEFAULT_RESTARTS: u64 = 1;
-
-/// How to extract: the options shared by every command that extracts.
-#[derive(Args, Debug, Clone, Serialize)]
-pub struct AlgorithmOptions {
-    /// The synergy update. The default, the scaled gradient, is the paper's projected
-    /// gradient with a step per synergy; `gradient` is the paper's exactly, which can leave
-    /// a synergy at its random start (docs/synergies.md).
-    #[arg(long, value_enum, default_value_t = UpdateArg::ScaledGradient)]
-    pub update: UpdateArg,
-    /// Gradient step relative to the data: eta = step / rms^2 (the default equals the
-    /// implementation's 1e-3 on this corpus in centimetres).
-    #[arg(long, default_value_t = DEFAULT_GRADIENT_STEP)]
-    pub step: f64,
-    /// The scaled gradient's step as a fraction of the Newton step of each synergy.
-    #[arg(long, default_value_t = DEFAULT_STEP_FRACTION)]
-    pub fraction: f64,
-    /// Amplitude threshold relative to the data's rms (the default equals the
-    /// implementation's 1e-3 on this corpus in centimetres).
-    #[arg(long, default_value_t = DEFAULT_AMPLITUDE_THRESHOLD)]
-    pub threshold: f64,
-    /// Re-fit amplitudes by non-negative least squares after each matching pursuit.
-    #[arg(long)]
-    pub refit: bool,
-    #[arg(long, value_enum, default_value_t = OnsetArg::Implementation)]
-    pub onsets: OnsetArg,
-    /// Onsets blocked on each side of a pick of the same synergy (default floor(K/2),
-    /// the implementation's).
-    #[arg(long)]
-    pub refractory: Option<usize>,
-    /// Displacement filter before the non-negative form.
-    #[arg(long, value_enum, default_value_t = FilterArg::Iir)]
-    pub filter: FilterArg,
-    #[arg(long, default_value_t = 2000)]
-    pub max_iterations: usize,
-    /// Worker threads (results do not depend on it).
-    #[arg(long, default_value_t = 2)]
-    #[serde(skip)]
-    pub threads: usize,
-}
-
-impl ExtractOptions {
-    pub fn config(&self) -> ExtractionConfig {
-        let a = &self.algorithm;
-        ExtractionConfig {
-            seed: self.seed,
-            amplitude_threshold: a.threshold,
-            onset_range: match a.onsets {
-                OnsetArg::Implementation => OnsetRange::Implementation,
-                OnsetArg::Full => OnsetRange::Full,
-            },
-            update: match a.update {
-                UpdateArg::Gradient => SynergyUpdate::Gradient { step: a.step },
-                UpdateArg::ScaledGradient => SynergyUpdate::ScaledGradient { fraction: a.fraction },
-                UpdateArg::Multiplicative => SynergyUpdate::Multiplicative,
-                UpdateArg::LeastSquares => SynergyUpdate::LeastSquares,
-            },
-            refit_amplitudes: a.refit,
-            refractory: a.refractory,
-            max_iterations: a.max_iterations,
-            threads: a.threads,
-            ..ExtractionConfig::new(self.n, self.k)
-        }
-    }
-}
-
-/// The non-negative synergy input of each demonstration.
-pub fn signals_of(demos: &[&Demonstration], filter: DisplacementFilter) -> Result<Signals> {
-    let data = demos.iter().map(|d| synergy_input(&d.positions, d.dt, filter)).collect();
-    Ok(Signals::new(4, data)?)
-}
-
-/// One extraction on the learned demonstrations of `corpus`, and the encoding of all of them.
-pub struct Fit {
-    pub synergies: Synergies,
-    pub metadata: SynergyMetadata,
-    pub signals: Signals,
-    pub encodings: Vec<Encoding>,
-    pub table3: Table3,
-}
-
-fn algorithm_name(config: &ExtractionConfig) -> String {
-    let update = match config.update {
-        SynergyUpdate::Gradient { .. } => "gradient",
-        SynergyUpdate::ScaledGradient { .. } => "scaled-gradient",
-        SynergyUpdate::Multiplicative => "multiplicative",
-        SynergyUpdate::LeastSquares => "least-squares",
-    };
-    if config.refit_amplitudes {
-        format!("{update}+refit")
-    } else {
-        update.to_string()
-    }
-}
-
-/// Fits on the learned demonstrations and encodes every demonstration. With
-/// `show_progress`, a progress line shows the iteration, R2 and its change.
-pub fn fit(corpus: &Corpus, source: &str, options: &ExtractOptions, show_progress: bool) -> Result<Fit> {
-    let learned: Vec<&Demonstration> = corpus.with_split(Split::Learned).collect();
-    if learned.is_empty() {
-        bail!("{source} has no learned demonstrations to fit synergies on");
-    }
-    if options.restarts == 0 {
-        bail!("--restarts must be at least 1");
-    }
-    let filter = options.algorithm.filter.filter();
-    let fit_signals = signals_of(&learned, filter)?;
-    let learned_corpus = Corpus::new(learned.iter().map(|d| (*d).clone()).collect())?;
-    let bar = if show_progress { ProgressBar::new_spinner() } else { ProgressBar::hidden() };
-    bar.set_style(
-        ProgressStyle::with_template("{spinner} extracting N={prefix} [{elapsed}] {msg}").expect("valid template"),
-    );
-    let started = Instant::now();
-    let mut restarts = Vec::new();
-    let mut kept: Option<(f64, ExtractionConfig, Extraction)> = None;
-    for seed in options.seed..options.seed + options.restarts {
-        let config = ExtractionConfig { seed, ..options.config() };
-        bar.set_prefix(format!(
-            "{} K={}, seed {seed} ({} of {})",
-            options.n,
-            options.k,
-            restarts.len() + 1,
-            options.restarts
-        ));
-        let extraction = extract(&fit_signals, &config, |r| {
-            let delta = r.delta_r2.map_or("-".to_string(), |d| format!("{d:+.2e}"));
-            bar.set_message(format!("iteration {}: R2 {:.4} (grand mean), dR2 {delta}", r.iteration, r.r2_grand_mean));
-            bar.tick();
-        })?;
-        let series: Vec<Vec<f64>> = extraction.encodings.iter().map(|e| e.reconstruct(&extraction.synergies)).collect();
-        let error = position_error(&written_words(&learned_corpus, &series)?, &learned_corpus)?;
-        restarts.push(RestartJson {
-            seed,
-            iterations: extraction.history.len(),
-            r2_grand_mean: extraction.history.last().map_or(f64::NAN, |r| r.r2_grand_mean),
-            position_error: error,
-        });
-        // Ties keep the earlier seed.
-        if kept.as_ref().is_none_or(|(best, ..)| error < *best) {
-            kept = Some((error, config, extraction));
-        }
-    }
-    bar.finish_and_clear();
-    let (_, config, extraction) = kept.expect("at least one restart");
-    let seconds = started.elapsed().as_secs_f64();
-    let all: Vec<&Demonstration> = corpus.demos().iter().collect();
-    let signals = signals_of(&all, filter)?;
-    let encodings = encode(&extraction.synergies, &signals, &config, extraction.threshold)?;
-    let table3 = table3(corpus, &signals, &encodings, &extraction.synergies);
-    let metadata = SynergyMetadata {
-        format: FORMAT.to_string(),
-        n: options.n,
-        k: options.k,
-        channels: 4,
-        m: 2,
-        dt: corpus.dt(),
-        seed: config.seed,
-        restarts,
-        algorithm: algorithm_name(&config),
-        onset_range: config.onset_range.into(),
-        refractory: config.refractory.unwrap_or(config.k / 2),
-        max_events: config.max_events,
-        amplitude_threshold: config.amplitude_threshold,
-        absolute_threshold: extraction.threshold,
-        filter,
-        demos: source.to_string(),
-        fitted_demos: learned.len(),
-        iterations: extraction.history.len(),
-        converged: extraction.converged,
-        seconds,
-        r2_grand_mean_history: extraction.history.iter().map(|r| r.r2_grand_mean).collect(),
-        r2_paper_history: extraction.history.iter().map(|r| r.r2_paper).collect(),
-        usage: tvsyn_synergy::usage(&extraction.encodings, options.n)
-            .iter()
-            .enumerate()
-            .map(|(i, u)| SynergyUseJson {
-                events: u.events,
-                share: u.share,
-                cosine_to_start: extraction.synergies.cosine(&extraction.start, i),
-            })
-            .collect(),
-        best_activity: None, // costly: the callers that record it fill it in
-    };
-    Ok(Fit { synergies: extraction.synergies, metadata, signals, encodings, table3 })
-}
-
 /// How well the synergies can write at all: the success (the paper's rule, against the
 /// demonstrations) of the words that the extraction's own encodings write, and of the
 /// demonstrations rebuilt from the synergy input (what the displacement filter leaves of
@@ -379,45 +124,6 @@ pub fn words_text(
          floor of the training loss {:.4} cm^2)\n",
         best.learned, best.unlearned, best.total, best.position_floor
     ))
-}
-
-/// Steps of the convex fit behind [`best_activity`]: within about 2 % of the floor it
-/// converges to on handwriting (docs/synergies.md, "What the synergies can write").
-const BEST_ACTIVITY_ITERATIONS: usize = 4000;
-
-/// The words the best non-negative activity through `synergies` writes for each of
-/// `demos`, padded to the longest of them as training pads, and each one's mean squared
-/// position error (cm^2): `tvsyn_eval::best_written_words` in the proposed model's unit,
-/// on every core.
-pub fn reachable_words(demos: &Corpus, synergies: &Synergies) -> Result<(Corpus, Vec<f64>)> {
-    let threads = std::thread::available_parallelism().map_or(1, |n| n.get());
-    let scale = ModelConfig::paper(ModelKind::Proposed, synergies.n(), synergies.k()).position_scale;
-    Ok(best_written_words(demos, synergies, scale, BEST_ACTIVITY_ITERATIONS, threads)?)
-}
-
-/// What the best non-negative activity through `synergies` writes on `corpus`: each
-/// split fitted padded to its own longest (the learned ones as training pads them), the
-/// words scored against the whole corpus, and the floor of the training loss.
-pub fn best_activity(corpus: &Corpus, synergies: &Synergies) -> Result<(BestActivityJson, Corpus)> {
-    let mut words: Vec<Option<Demonstration>> = vec![None; corpus.len()];
-    let mut position_floor = f64::NAN;
-    for split in [Split::Learned, Split::Unlearned] {
-        let (indices, demos): (Vec<usize>, Vec<Demonstration>) =
-            corpus.demos().iter().enumerate().filter(|(_, d)| d.split == split).map(|(i, d)| (i, d.clone())).unzip();
-        if demos.is_empty() {
-            continue;
-        }
-        let (written, errors) = reachable_words(&Corpus::new(demos)?, synergies)?;
-        if split == Split::Learned {
-            position_floor = errors.iter().sum::<f64>() / errors.len() as f64;
-        }
-        for (i, w) in indices.into_iter().zip(written.into_demos()) {
-            words[i] = Some(w);
-        }
-    }
-    let written = Corpus::new(words.into_iter().map(|w| w.expect("every demonstration is in a split")).collect())?;
-    let r = success_rates(&score(&written, corpus), TopTwoRule::AtLeastOne);
-    Ok((BestActivityJson { position_floor, learned: r.learned, unlearned: r.unlearned, total: r.total }, written))
 }
 
 /// Which restart was kept, and every restart's figures (the position error in cm^2).
@@ -481,7 +187,7 @@ pub fn run(command: SynergyCommand) -> Result<()> {
         SynergyCommand::Extract { demos, options, out } => {
             let corpus = demos.load()?;
             let source = demos.path.display().to_string();
-            let mut fit = fit(&corpus, &source, &options, true)?;
+            let mut fit = fit(&corpus, &source, &options, &Bars::new())?;
             let (best, _) = best_activity(&corpus, &fit.synergies)?;
             fit.metadata.best_activity = Some(best.clone());
             let m = &fit.metadata;
@@ -499,17 +205,17 @@ pub fn run(command: SynergyCommand) -> Result<()> {
             print!("{}", table3_text(&fit.table3));
             print!("{}", usage_text(&fit.metadata.usage));
             print!("{}", words_text(&corpus, &fit.signals, &fit.encodings, &fit.synergies, &best)?);
-            synergy_files::write_synergies(&out, &fit.synergies, &fit.metadata)?;
+            synergy_file::write_synergies(&out, &fit.synergies, &fit.metadata)?;
             let all: Vec<&Demonstration> = corpus.demos().iter().collect();
-            let activity = synergy_files::activity_path(&out);
-            synergy_files::write_activity(&activity, &all, &fit.encodings, options.n)?;
+            let activity = synergy_file::activity_path(&out);
+            synergy_file::write_activity(&activity, &all, &fit.encodings, options.n)?;
             let table = out.with_extension("table3.json");
             tvsyn_files::write_bytes(&table, serde_json::to_string_pretty(&fit.table3)?.as_bytes())?;
             println!("wrote {}, {} and {}", out.display(), activity.display(), table.display());
             Ok(())
         }
         SynergyCommand::Encode { synergies, demos, out, best_words } => {
-            let (syn, meta) = synergy_files::read_synergies(&synergies)?;
+            let (syn, meta) = synergy_file::read_synergies(&synergies)?;
             let corpus = demos.load()?;
             let all: Vec<&Demonstration> = corpus.demos().iter().collect();
             let signals = signals_of(&all, meta.filter)?;
@@ -524,7 +230,7 @@ pub fn run(command: SynergyCommand) -> Result<()> {
                 println!("wrote the best activity's words to {}", dir.display());
             }
             if let Some(out) = out {
-                synergy_files::write_activity(&out, &all, &encodings, syn.n())?;
+                synergy_file::write_activity(&out, &all, &encodings, syn.n())?;
                 println!("wrote {}", out.display());
             }
             Ok(())
@@ -532,7 +238,7 @@ pub fn run(command: SynergyCommand) -> Result<()> {
         SynergyCommand::Sweep { demos, n, k, seeds, algorithm, out } => sweep(&demos, &n, &k, seeds, &algorithm, &out),
         SynergyCommand::Compare { demos, seeds, out } => compare(&demos, seeds, out.as_deref()),
         SynergyCommand::Plot { synergies, demos, patterns, out } => {
-            let (syn, meta) = synergy_files::read_synergies(&synergies)?;
+            let (syn, meta) = synergy_file::read_synergies(&synergies)?;
             let corpus = demos.load()?;
             let all: Vec<&Demonstration> = corpus.demos().iter().collect();
             let signals = signals_of(&all, meta.filter)?;
@@ -603,7 +309,7 @@ fn sweep(
             for seed in 0..seeds {
                 bar.set_message(format!("N={n} K={k} seed {seed}"));
                 let options = ExtractOptions { n, k, seed, restarts: 1, algorithm: algorithm.clone() };
-                let fit = fit(&corpus, &source, &options, false)?;
+                let fit = fit(&corpus, &source, &options, &Quiet)?;
                 learned.push(pooled_r2(&corpus, &fit, Split::Learned));
                 held_out.push(pooled_r2(&corpus, &fit, Split::Unlearned));
                 bar.inc(1);
@@ -660,21 +366,6 @@ fn sweep(
     Ok(())
 }
 
-/// A synergy counts as used when it carries at least this share of the reconstruction
-/// energy, and as still random when its cosine to its initialisation is above
-/// `STILL_RANDOM`: the paper's gradient left dead synergies at 0.1-1.4 % and 0.98-0.99,
-/// every used one was below 0.8 (docs/synergies.md).
-pub const USED_SHARE: f64 = 0.01;
-pub const STILL_RANDOM: f64 = 0.95;
-
-/// How many of a fit's synergies are used and how many still random.
-pub fn used_and_random(usage: &[SynergyUseJson]) -> (usize, usize) {
-    (
-        usage.iter().filter(|u| u.share >= USED_SHARE).count(),
-        usage.iter().filter(|u| u.cosine_to_start > STILL_RANDOM).count(),
-    )
-}
-
 /// One algorithm at one (N, K) over seeds.
 #[derive(Clone, Debug, Serialize)]
 struct CompareRow {
@@ -695,13 +386,13 @@ fn compare(demos: &DemosArg, seeds: u64, out: Option<&Path>) -> Result<()> {
     let corpus = demos.load()?;
     let source = demos.path.display().to_string();
     let algorithms = [
-        (UpdateArg::Gradient, false),
-        (UpdateArg::ScaledGradient, false),
-        (UpdateArg::Gradient, true),
-        (UpdateArg::Multiplicative, false),
-        (UpdateArg::Multiplicative, true),
-        (UpdateArg::LeastSquares, false),
-        (UpdateArg::LeastSquares, true),
+        (Update::Gradient, false),
+        (Update::ScaledGradient, false),
+        (Update::Gradient, true),
+        (Update::Multiplicative, false),
+        (Update::Multiplicative, true),
+        (Update::LeastSquares, false),
+        (Update::LeastSquares, true),
     ];
     let bar = ProgressBar::new(3 * algorithms.len() as u64 * seeds);
     bar.set_style(
@@ -724,10 +415,10 @@ fn compare(demos: &DemosArg, seeds: u64, out: Option<&Path>) -> Result<()> {
                 seconds: vec![],
             };
             for seed in 0..seeds {
-                let mut options = ExtractOptions { restarts: 1, ..default_options(n, k, seed) };
+                let mut options = ExtractOptions { restarts: 1, ..ExtractOptions::new(n, k, seed) };
                 options.algorithm.update = update;
                 options.algorithm.refit = refit;
-                let fit = fit(&corpus, &source, &options, false)?;
+                let fit = fit(&corpus, &source, &options, &Quiet)?;
                 let m = &fit.metadata;
                 bar.set_message(format!("N={n} K={k} {} seed {seed}", m.algorithm));
                 row.algorithm = m.algorithm.clone();
@@ -782,27 +473,4 @@ fn compare(demos: &DemosArg, seeds: u64, out: Option<&Path>) -> Result<()> {
         println!("wrote {} and {}", out.display(), json.display());
     }
     Ok(())
-}
-
-/// The command line's defaults for a given (N, K) and seed, taken from the flags'
-/// own defaults so that there is one source of them.
-pub fn default_options(n: usize, k: usize, seed: u64) -> ExtractOptions {
-    #[derive(clap::Parser)]
-    struct Defaults {
-        #[command(flatten)]
-        options: ExtractOptions,
-    }
-    let (n, k, seed) = (n.to_string(), k.to_string(), seed.to_string());
-    <Defaults as clap::Parser>::parse_from(["defaults", "--n", &n, "--k", &k, "--seed", &seed]).options
-}
-
-/// The encoding options a synergy file was made with.
-fn config_from_metadata(synergies: &Synergies, meta: &SynergyMetadata) -> ExtractionConfig {
-    ExtractionConfig {
-        max_events: meta.max_events,
-        refractory: Some(meta.refractory),
-        onset_range: meta.onset_range.into(),
-        refit_amplitudes: meta.algorithm.ends_with("+refit"),
-        ..ExtractionConfig::new(synergies.n(), synergies.k())
-    }
 }

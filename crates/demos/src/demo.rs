@@ -64,19 +64,21 @@ impl Demonstration {
     /// Checks the invariants every consumer relies on.
     pub fn validate(&self) -> Result<(), Error> {
         if !(self.dt.is_finite() && self.dt > 0.0) {
-            return Err(Error::Invalid(format!("{}: sample period {} is not positive", self.label(), self.dt)));
+            return Err(self.invalid(format!("sample period {} is not positive", self.dt)));
         }
         if self.len() < MIN_SAMPLES {
-            return Err(Error::Invalid(format!(
-                "{}: {} samples, fewer than the {MIN_SAMPLES} a demonstration needs",
-                self.label(),
-                self.len()
-            )));
+            return Err(
+                self.invalid(format!("{} samples, fewer than the {MIN_SAMPLES} a demonstration needs", self.len()))
+            );
         }
         if let Some(i) = self.positions.iter().position(|p| !(p[0].is_finite() && p[1].is_finite())) {
-            return Err(Error::Invalid(format!("{}: sample {i} is not finite", self.label())));
+            return Err(self.invalid(format!("sample {i} is not finite")));
         }
         Ok(())
+    }
+
+    fn invalid(&self, problem: String) -> Error {
+        Error::Demonstration { demo: self.label(), problem }
     }
 }
 
@@ -91,25 +93,21 @@ impl Corpus {
     /// share one sample period. Keeps the given order.
     pub fn new(demos: Vec<Demonstration>) -> Result<Self, Error> {
         if demos.is_empty() {
-            return Err(Error::Invalid("the corpus has no demonstrations".into()));
+            return Err(Error::EmptyCorpus);
         }
         let mut seen = HashSet::new();
         for d in &demos {
             d.validate()?;
             if !seen.insert((d.pattern.clone(), d.trial)) {
-                return Err(Error::Invalid(format!(
-                    "duplicate demonstration {} (pattern and trial must be unique)",
-                    d.label()
-                )));
+                return Err(Error::Duplicate { demo: d.label() });
             }
             if (d.dt - demos[0].dt).abs() > 1e-12 {
-                return Err(Error::Invalid(format!(
-                    "{} has sample period {} s but {} has {} s",
-                    d.label(),
-                    d.dt,
-                    demos[0].label(),
-                    demos[0].dt
-                )));
+                return Err(Error::MixedSamplePeriods {
+                    demo: d.label(),
+                    dt: d.dt,
+                    first: demos[0].label(),
+                    first_dt: demos[0].dt,
+                });
             }
         }
         Ok(Corpus { demos })

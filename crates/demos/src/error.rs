@@ -14,8 +14,27 @@ pub enum Error {
     Parse { path: PathBuf, line: usize, message: String },
     #[error("{path}: {message}")]
     File { path: PathBuf, message: String },
+    /// A demonstration that breaks an invariant every consumer relies on.
+    #[error("{demo}: {problem}")]
+    Demonstration { demo: String, problem: String },
+    #[error("the corpus has no demonstrations")]
+    EmptyCorpus,
+    #[error("duplicate demonstration {demo} (pattern and trial must be unique)")]
+    Duplicate { demo: String },
+    #[error("{demo} has sample period {dt} s but {first} has {first_dt} s")]
+    MixedSamplePeriods { demo: String, dt: f64, first: String, first_dt: f64 },
+    #[error("a pattern needs at least one letter")]
+    EmptyPattern,
+    #[error("unknown letter {letter:?} in pattern {pattern:?} (expected only j, q, k)")]
+    UnknownLetter { letter: char, pattern: String },
+    #[error("unknown split {0:?} (expected learned or unlearned)")]
+    UnknownSplit(String),
+    /// Samples that cannot be resampled or a raw capture that cannot be read as positions.
     #[error("{0}")]
-    Invalid(String),
+    Samples(String),
+    /// One of the errors above, in a file.
+    #[error("{}: {source}", path.display())]
+    InFile { path: PathBuf, source: Box<Error> },
 }
 
 impl From<tvsyn_files::Error> for Error {
@@ -36,8 +55,8 @@ impl Error {
     /// Attach a file to an error that did not know where it came from.
     pub(crate) fn in_file(self, path: &std::path::Path) -> Self {
         match self {
-            Error::Invalid(message) => Error::file(path, message),
-            other => other,
+            Error::Io { .. } | Error::Parse { .. } | Error::File { .. } | Error::InFile { .. } => self,
+            data => Error::InFile { path: path.to_path_buf(), source: Box::new(data) },
         }
     }
 }

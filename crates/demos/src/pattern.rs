@@ -52,7 +52,7 @@ pub struct Pattern(Vec<Letter>);
 impl Pattern {
     pub fn new(letters: Vec<Letter>) -> Result<Self, Error> {
         if letters.is_empty() {
-            return Err(Error::Invalid("a pattern needs at least one letter".into()));
+            return Err(Error::EmptyPattern);
         }
         Ok(Pattern(letters))
     }
@@ -110,11 +110,7 @@ impl FromStr for Pattern {
         for c in s.trim().chars().filter(|&c| c != '-') {
             match Letter::from_char(c) {
                 Some(l) => letters.push(l),
-                None => {
-                    return Err(Error::Invalid(format!(
-                        "unknown letter {c:?} in pattern {s:?} (expected only j, q, k)"
-                    )))
-                }
+                None => return Err(Error::UnknownLetter { letter: c, pattern: s.to_string() }),
             }
         }
         Pattern::new(letters)
@@ -158,7 +154,7 @@ impl FromStr for Split {
         match s.trim() {
             "learned" => Ok(Split::Learned),
             "unlearned" => Ok(Split::Unlearned),
-            other => Err(Error::Invalid(format!("unknown split {other:?} (expected learned or unlearned)"))),
+            other => Err(Error::UnknownSplit(other.to_string())),
         }
     }
 }

@@ -23,7 +23,7 @@ impl RawCapture {
     pub fn to_positions(&self, dt: f64) -> Result<(Vec<[f64; 2]>, Provenance), Error> {
         let n = self.times.len();
         if self.pen.len() != n || self.paper.len() != n {
-            return Err(Error::Invalid(format!(
+            return Err(Error::Samples(format!(
                 "raw capture has {n} times but {} pen and {} paper frames",
                 self.pen.len(),
                 self.paper.len()
@@ -31,7 +31,7 @@ impl RawCapture {
         }
         let paper: Vec<[f64; 2]> = self.paper.iter().flatten().copied().collect();
         if paper.is_empty() {
-            return Err(Error::Invalid("the paper marker is missing in every frame".into()));
+            return Err(Error::Samples("the paper marker is missing in every frame".into()));
         }
         let origin = [
             paper.iter().map(|p| p[0]).sum::<f64>() / paper.len() as f64,
@@ -58,17 +58,17 @@ impl RawCapture {
 /// between their neighbours. A sample that falls on a grid point is copied exactly.
 pub fn resample(times: &[f64], values: &[[f64; 2]], dt: f64) -> Result<Vec<[f64; 2]>, Error> {
     if times.len() != values.len() {
-        return Err(Error::Invalid(format!("{} times but {} positions", times.len(), values.len())));
+        return Err(Error::Samples(format!("{} times but {} positions", times.len(), values.len())));
     }
     if !(dt.is_finite() && dt > 0.0) {
-        return Err(Error::Invalid(format!("sample period {dt} is not positive")));
+        return Err(Error::Samples(format!("sample period {dt} is not positive")));
     }
     if times.is_empty() {
         return Ok(Vec::new());
     }
     for (i, w) in times.windows(2).enumerate() {
         if w[1].partial_cmp(&w[0]) != Some(std::cmp::Ordering::Greater) {
-            return Err(Error::Invalid(format!(
+            return Err(Error::Samples(format!(
                 "time is not increasing at sample {} ({} after {})",
                 i + 1,
                 w[1],

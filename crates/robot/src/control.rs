@@ -187,7 +187,7 @@ pub fn run_trial(
     let mut plant = Plant::new(chain.clone(), plant_params.clone(), q0, seed);
     let ticks_per_step = (1.0 / (loop_params.policy_hz * TICK)).round() as usize;
     if ticks_per_step == 0 {
-        return Err(Error::Invalid(format!(
+        return Err(Error::Loop(format!(
             "a policy rate of {} Hz is above the 1 kHz control rate",
             loop_params.policy_hz
         )));

@@ -118,18 +118,21 @@ impl Chain {
     }
 
     pub fn from_urdf_file(path: &Path) -> Result<Chain> {
-        let text = std::fs::read_to_string(path).map_err(|e| Error::Invalid(format!("{}: {e}", path.display())))?;
-        Chain::from_urdf_str(&text).map_err(|e| Error::Invalid(format!("{}: {e}", path.display())))
+        let text = std::fs::read_to_string(path).map_err(|source| Error::Io { path: path.to_path_buf(), source })?;
+        Chain::from_urdf_str(&text).map_err(|e| match e {
+            Error::Urdf { message, .. } => Error::Urdf { in_file: Some(path.to_path_buf()), message },
+            other => other,
+        })
     }
 
     /// Follows the joints from the root link to the leaf: revolute joints become
     /// [`Joint`]s, fixed ones fold into the next origin (or the tool).
     pub fn from_urdf_str(text: &str) -> Result<Chain> {
-        let robot = urdf_rs::read_from_string(text).map_err(|e| Error::Invalid(format!("URDF: {e}")))?;
+        let robot = urdf_rs::read_from_string(text).map_err(|e| urdf(e.to_string()))?;
         let children: std::collections::HashSet<&str> = robot.joints.iter().map(|j| j.child.link.as_str()).collect();
         let roots: Vec<&str> = robot.links.iter().map(|l| l.name.as_str()).filter(|l| !children.contains(l)).collect();
         let [root] = roots[..] else {
-            return Err(Error::Invalid(format!("URDF: a chain has one root link, this one has {roots:?}")));
+            return Err(urdf(format!("a chain has one root link, this one has {roots:?}")));
         };
         let mass = |link: &str| robot.links.iter().find(|l| l.name == link).map_or(0.0, |l| l.inertial.mass.value);
         let (mut joints, mut masses, mut pending, mut link) =
@@ -139,14 +142,14 @@ impl Chain {
             let j = match next[..] {
                 [] => break,
                 [j] => j,
-                _ => return Err(Error::Invalid(format!("URDF: link {link} branches; a serial chain is expected"))),
+                _ => return Err(urdf(format!("link {link} branches; a serial chain is expected"))),
             };
             let o = &j.origin;
             let origin = pending.then(&Pose { rotation: rpy(o.rpy[0], o.rpy[1], o.rpy[2]), translation: o.xyz.0 });
             match j.joint_type {
                 urdf_rs::JointType::Revolute | urdf_rs::JointType::Continuous => {
                     if (j.axis.xyz[0].abs() + j.axis.xyz[1].abs()) > 1e-9 || j.axis.xyz[2] <= 0.0 {
-                        return Err(Error::Invalid(format!("URDF: joint {} must turn about its local +z", j.name)));
+                        return Err(urdf(format!("joint {} must turn about its local +z", j.name)));
                     }
                     let (lower, upper) = if j.joint_type == urdf_rs::JointType::Continuous {
                         (f64::NEG_INFINITY, f64::INFINITY)
@@ -165,12 +168,12 @@ impl Chain {
                     pending = Pose::IDENTITY;
                 }
                 urdf_rs::JointType::Fixed => pending = origin,
-                _ => return Err(Error::Invalid(format!("URDF: joint {} is neither revolute nor fixed", j.name))),
+                _ => return Err(urdf(format!("joint {} is neither revolute nor fixed", j.name))),
             }
             link = j.child.link.clone();
         }
         if joints.len() != DOF {
-            return Err(Error::Invalid(format!("URDF: {} revolute joints, the controller needs {DOF}", joints.len())));
+            return Err(urdf(format!("{} revolute joints, the controller needs {DOF}", joints.len())));
         }
         Ok(Chain { joints, tool: pending, masses })
     }
@@ -243,8 +246,13 @@ impl Chain {
                 q[i] += step[i].clamp(-0.2, 0.2);
             }
         }
-        Err(Error::Invalid(format!("inverse kinematics did not reach {target:?} from {seed:?}")))
+        Err(Error::Unreachable { target: *target, seed: *seed })
     }
+}
+
+/// A URDF that cannot be this crate's chain (the file is named by the caller that read it).
+fn urdf(message: String) -> Error {
+    Error::Urdf { in_file: None, message }
 }
 
 /// x minimising |J x - b|^2 + lambda^2 |x|^2: (J^T J + lambda^2 I) x = J^T b. Exact

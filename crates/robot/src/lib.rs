@@ -11,10 +11,28 @@ pub mod control;
 pub mod kinematics;
 pub mod plant;
 
+/// Why an arm could not be built or a trial could not run.
 #[derive(Debug, thiserror::Error)]
 pub enum Error {
+    #[error("{}: {source}", path.display())]
+    Io {
+        path: std::path::PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+    /// A URDF that is not one, or not a serial chain the controller can drive (`in_file`:
+    /// where it came from, when it was a file).
+    #[error("{}URDF: {message}", in_file.as_ref().map_or(String::new(), |p| format!("{}: ", p.display())))]
+    Urdf { in_file: Option<std::path::PathBuf>, message: String },
+    /// Inverse kinematics found no joint angles for a task pose from its start.
+    #[error("inverse kinematics did not reach {target:?} from {seed:?}")]
+    Unreachable { target: [f64; kinematics::DOF], seed: [f64; kinematics::DOF] },
+    /// The loop's parameters cannot work.
     #[error("{0}")]
-    Invalid(String),
+    Loop(String),
+    /// The policy failed to answer a step.
+    #[error("the policy: {0}")]
+    Policy(Box<dyn std::error::Error + Send + Sync>),
 }
 
 pub type Result<T> = std::result::Result<T, Error>;

@@ -4,7 +4,7 @@
 use std::time::Instant;
 
 use crate::matching_pursuit::{MatchingPursuit, Workspace};
-use crate::{invalid, refit, update, Encoding, Error, Event, Signals, Synergies};
+use crate::{refit, update, Encoding, Error, Event, Signals, Synergies};
 
 /// Which onsets matching pursuit may use in a signal of T samples.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -114,14 +114,14 @@ impl ExtractionConfig {
 
     fn validate(&self, signals: &Signals) -> Result<(), Error> {
         if self.n == 0 {
-            return Err(invalid("N (the number of synergies) must be at least 1"));
+            return Err(Error::Config("N (the number of synergies) must be at least 1".into()));
         }
         if self.k == 0 {
-            return Err(invalid("K (the synergy length) must be at least 1"));
+            return Err(Error::Config("K (the synergy length) must be at least 1".into()));
         }
         for m in 0..signals.len() {
             if self.onset_range.count(signals.samples(m), self.k) == 0 {
-                return Err(invalid(format!(
+                return Err(Error::Config(format!(
                     "K = {} is too long for signal {m} of {} samples: no onset fits",
                     self.k,
                     signals.samples(m)
@@ -129,7 +129,7 @@ impl ExtractionConfig {
             }
         }
         if self.threads == 0 {
-            return Err(invalid("threads must be at least 1"));
+            return Err(Error::Config("threads must be at least 1".into()));
         }
         Ok(())
     }
@@ -262,7 +262,7 @@ pub fn extract(
     let started = Instant::now();
     let scale = signals.rms();
     if scale == 0.0 {
-        return Err(invalid("every signal is all zeros: nothing to extract"));
+        return Err(Error::AllZero);
     }
     let threshold = config.amplitude_threshold * scale;
     let start = Synergies::random(config.n, config.k, signals.channels(), config.seed)?;
@@ -328,11 +328,7 @@ pub fn encode(
     threshold: f64,
 ) -> Result<Vec<Encoding>, Error> {
     if synergies.channels() != signals.channels() {
-        return Err(invalid(format!(
-            "the synergies have {} channels but the signals have {}",
-            synergies.channels(),
-            signals.channels()
-        )));
+        return Err(Error::Channels { synergies: synergies.channels(), signals: signals.channels() });
     }
     let config = ExtractionConfig { n: synergies.n(), k: synergies.k(), ..config.clone() };
     config.validate(signals)?;

@@ -25,12 +25,20 @@ use tvsyn_rng::Rng;
 /// Everything that can be wrong with the input of an extraction.
 #[derive(Debug, thiserror::Error, PartialEq)]
 pub enum Error {
+    /// Signals that are not a non-empty set of finite, non-negative `T x C` arrays.
     #[error("{0}")]
-    Invalid(String),
-}
-
-fn invalid(message: impl Into<String>) -> Error {
-    Error::Invalid(message.into())
+    Signals(String),
+    /// Synergies of a zero size, the wrong number of values, or negative values.
+    #[error("{0}")]
+    Synergies(String),
+    /// An extraction's configuration that cannot work on these signals.
+    #[error("{0}")]
+    Config(String),
+    /// Synergies and signals of different channel counts.
+    #[error("the synergies have {synergies} channels but the signals have {signals}")]
+    Channels { synergies: usize, signals: usize },
+    #[error("every signal is all zeros: nothing to extract")]
+    AllZero,
 }
 
 /// Non-negative signals with a common channel count, checked once.
@@ -45,20 +53,20 @@ impl Signals {
     /// non-negative, every signal non-empty, and there must be at least one.
     pub fn new(channels: usize, data: Vec<Vec<f64>>) -> Result<Self, Error> {
         if channels == 0 {
-            return Err(invalid("signals need at least one channel"));
+            return Err(Error::Signals("signals need at least one channel".into()));
         }
         if data.is_empty() {
-            return Err(invalid("no signals: the corpus is empty"));
+            return Err(Error::Signals("no signals: the corpus is empty".into()));
         }
         for (m, s) in data.iter().enumerate() {
             if s.is_empty() || !s.len().is_multiple_of(channels) {
-                return Err(invalid(format!(
+                return Err(Error::Signals(format!(
                     "signal {m} has {} values, not a whole number of {channels}-channel samples",
                     s.len()
                 )));
             }
             if let Some(i) = s.iter().position(|v| !v.is_finite()) {
-                return Err(invalid(format!(
+                return Err(Error::Signals(format!(
                     "signal {m} sample {} channel {} is {} (values must be finite)",
                     i / channels,
                     i % channels,
@@ -66,7 +74,7 @@ impl Signals {
                 )));
             }
             if let Some(i) = s.iter().position(|&v| v < 0.0) {
-                return Err(invalid(format!(
+                return Err(Error::Signals(format!(
                     "signal {m} sample {} channel {} is {} (values must be non-negative: use the non-negative form)",
                     i / channels,
                     i % channels,
@@ -123,15 +131,15 @@ pub struct Synergies {
 impl Synergies {
     pub fn new(n: usize, k: usize, channels: usize, data: Vec<f64>) -> Result<Self, Error> {
         if n == 0 || k == 0 || channels == 0 {
-            return Err(invalid(format!(
+            return Err(Error::Synergies(format!(
                 "synergies need N, K and channels above zero (got N={n}, K={k}, C={channels})"
             )));
         }
         if data.len() != n * k * channels {
-            return Err(invalid(format!("{} values for {n} x {k} x {channels} synergies", data.len())));
+            return Err(Error::Synergies(format!("{} values for {n} x {k} x {channels} synergies", data.len())));
         }
         if data.iter().any(|v| !v.is_finite() || *v < 0.0) {
-            return Err(invalid("synergy values must be finite and non-negative"));
+            return Err(Error::Synergies("synergy values must be finite and non-negative".into()));
         }
         Ok(Synergies { n, k, channels, data })
     }

@@ -5,7 +5,6 @@
 use std::collections::{BTreeMap, HashMap};
 use std::path::{Path, PathBuf};
 
-use anyhow::{bail, Context, Result};
 use safetensors::tensor::TensorView;
 use safetensors::{Dtype, SafeTensors};
 use serde::{Deserialize, Serialize};
@@ -13,6 +12,8 @@ use tvsyn_demos::files::mcap_json::JsonMcapWriter;
 use tvsyn_demos::preprocess::DisplacementFilter;
 use tvsyn_demos::Demonstration;
 use tvsyn_synergy::{Encoding, OnsetRange, Synergies};
+
+use crate::{Error, Result};
 
 pub const FORMAT: &str = "tvsyn-synergies/1";
 
@@ -120,41 +121,47 @@ pub struct SynergyUseJson {
     pub cosine_to_start: f64,
 }
 
+/// Writes `synergies` and their `metadata` to `path` (atomically).
 pub fn write_synergies(path: &Path, synergies: &Synergies, metadata: &SynergyMetadata) -> Result<()> {
     let bytes: Vec<u8> = synergies.as_slice().iter().flat_map(|v| v.to_le_bytes()).collect();
-    let view = TensorView::new(Dtype::F64, vec![synergies.n(), synergies.k(), synergies.channels()], &bytes)?;
+    let failed = |e: safetensors::SafeTensorError| Error::synergy_file(path, e);
+    let view = TensorView::new(Dtype::F64, vec![synergies.n(), synergies.k(), synergies.channels()], &bytes)
+        .map_err(failed)?;
     let mut info = HashMap::new();
-    info.insert("tvsyn".to_string(), serde_json::to_string(metadata)?);
-    let data = safetensors::serialize([("synergies", view)], Some(info))?;
+    info.insert("tvsyn".to_string(), serde_json::to_string(metadata).expect("metadata serialises"));
+    let data = safetensors::serialize([("synergies", view)], Some(info)).map_err(failed)?;
     tvsyn_files::write_bytes(path, &data)?;
     Ok(())
 }
 
+/// Reads a synergy file: refuses one of another format, or whose tensor and metadata disagree.
 pub fn read_synergies(path: &Path) -> Result<(Synergies, SynergyMetadata)> {
-    let bytes = std::fs::read(path).with_context(|| format!("reading {}", path.display()))?;
-    let context = || format!("{}: not a tvsyn synergy file", path.display());
-    let (_, header) = SafeTensors::read_metadata(&bytes).with_context(context)?;
-    let json = header.metadata().as_ref().and_then(|m| m.get("tvsyn")).with_context(context)?;
-    let metadata: SynergyMetadata = serde_json::from_str(json).with_context(context)?;
+    let bytes = std::fs::read(path).map_err(Error::io(path))?;
+    let not_ours = |e: &dyn std::fmt::Display| Error::synergy_file(path, format!("not a tvsyn synergy file ({e})"));
+    let (_, header) = SafeTensors::read_metadata(&bytes).map_err(|e| not_ours(&e))?;
+    let json = header.metadata().as_ref().and_then(|m| m.get("tvsyn")).ok_or_else(|| not_ours(&"no tvsyn metadata"))?;
+    let metadata: SynergyMetadata = serde_json::from_str(json).map_err(|e| not_ours(&e))?;
     if metadata.format != FORMAT {
-        bail!("{}: format {:?}, expected {FORMAT}", path.display(), metadata.format);
+        return Err(Error::synergy_file(path, format!("format {:?}, expected {FORMAT}", metadata.format)));
     }
-    let tensors = SafeTensors::deserialize(&bytes).with_context(context)?;
-    let view = tensors.tensor("synergies").with_context(context)?;
+    let tensors = SafeTensors::deserialize(&bytes).map_err(|e| not_ours(&e))?;
+    let view = tensors.tensor("synergies").map_err(|e| not_ours(&e))?;
     if view.dtype() != Dtype::F64 || view.shape() != [metadata.n, metadata.k, metadata.channels] {
-        bail!(
-            "{}: tensor is {:?} {:?}, metadata says f64 [{}, {}, {}]",
-            path.display(),
-            view.dtype(),
-            view.shape(),
-            metadata.n,
-            metadata.k,
-            metadata.channels
-        );
+        return Err(Error::synergy_file(
+            path,
+            format!(
+                "tensor is {:?} {:?}, metadata says f64 [{}, {}, {}]",
+                view.dtype(),
+                view.shape(),
+                metadata.n,
+                metadata.k,
+                metadata.channels
+            ),
+        ));
     }
     let values: Vec<f64> =
         view.data().chunks_exact(8).map(|b| f64::from_le_bytes(b.try_into().expect("8 bytes"))).collect();
-    let synergies = Synergies::new(metadata.n, metadata.k, metadata.channels, values).with_context(context)?;
+    let synergies = Synergies::new(metadata.n, metadata.k, metadata.channels, values).map_err(|e| not_ours(&e))?;
     Ok((synergies, metadata))
 }
 

@@ -1,0 +1,375 @@
+//! Synergies from demonstrations as the pipeline and `tvsyn synergy` make them: the
+//! options of an extraction, the fit on the learned demonstrations (with restarts), the
+//! encoding of every demonstration, and what the synergies can write at all.
+
+use std::time::Instant;
+
+use serde::Serialize;
+use tvsyn_demos::preprocess::{synergy_input, DisplacementFilter};
+use tvsyn_demos::similarity::TopTwoRule;
+use tvsyn_demos::{Corpus, Demonstration, Split};
+use tvsyn_eval::{best_written_words, position_error, score, success_rates, table3, written_words, Table3};
+use tvsyn_policy::{ModelConfig, ModelKind};
+use tvsyn_synergy::{
+    encode, extract, Encoding, Extraction, ExtractionConfig, OnsetRange, Signals, Synergies, SynergyUpdate,
+    DEFAULT_AMPLITUDE_THRESHOLD, DEFAULT_GRADIENT_STEP, DEFAULT_STEP_FRACTION,
+};
+
+use crate::synergy_file::{BestActivityJson, RestartJson, SynergyMetadata, SynergyUseJson, FORMAT};
+use crate::{Error, Progress, Result};
+
+/// The synergy update.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+#[cfg_attr(feature = "clap", derive(clap::ValueEnum))]
+#[serde(rename_all = "kebab-case")]
+pub enum Update {
+    /// The paper's projected gradient step.
+    Gradient,
+    /// The paper's projected gradient with a step per synergy (a fraction of the Newton
+    /// step along its own picks): no synergy stays at its random start.
+    ScaledGradient,
+    /// Multiplicative update (step-free).
+    Multiplicative,
+    /// Least-squares synergies for the current picks, projected onto W >= 0.
+    LeastSquares,
+}
+
+/// Which onsets matching pursuit may pick.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+#[cfg_attr(feature = "clap", derive(clap::ValueEnum))]
+#[serde(rename_all = "kebab-case")]
+pub enum Onsets {
+    /// [0, T-K), the authors' implementation (default).
+    Implementation,
+    /// [0, T-K].
+    Full,
+}
+
+/// The displacement filter before the non-negative form.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+#[cfg_attr(feature = "clap", derive(clap::ValueEnum))]
+#[serde(rename_all = "kebab-case")]
+pub enum Filter {
+    /// First-order IIR, tau = 0.5 (the authors' implementation; default).
+    Iir,
+    /// 1.1 Hz zero-phase low-pass (the paper's text).
+    Lowpass,
+    /// No smoothing.
+    None,
+}
+
+impl Filter {
+    pub fn filter(self) -> DisplacementFilter {
+        match self {
+            Filter::Iir => DisplacementFilter::default(),
+            Filter::Lowpass => DisplacementFilter::LowPass { cutoff_hz: 1.1 },
+            Filter::None => DisplacementFilter::None,
+        }
+    }
+}
+
+/// What to extract: N, K and the seed, and how. Serialised (all but the thread count,
+/// which changes no number) as the key of the pipeline's synergy stage.
+#[derive(Debug, Clone, Serialize)]
+#[cfg_attr(feature = "clap", derive(clap::Args))]
+pub struct ExtractOptions {
+    /// Number of synergies.
+    #[cfg_attr(feature = "clap", arg(long, default_value_t = 4))]
+    pub n: usize,
+    /// Synergy length in samples (20 Hz).
+    #[cfg_attr(feature = "clap", arg(long, default_value_t = 25))]
+    pub k: usize,
+    /// Seed of the uniform initialisation (of the first restart).
+    #[cfg_attr(feature = "clap", arg(long, default_value_t = 0))]
+    pub seed: u64,
+    /// Extractions from seeds SEED, SEED+1, ...: the one kept is the one whose encodings
+    /// write the learned demonstrations closest in position. The default, 1, is the
+    /// paper's single extraction: 8 restarts raised N3 K80's policies at 1200 epochs but
+    /// lowered N4 K25's at 600 (docs/synergies.md, "Restarts").
+    #[cfg_attr(feature = "clap", arg(long, default_value_t = DEFAULT_RESTARTS))]
+    pub restarts: u64,
+    #[cfg_attr(feature = "clap", command(flatten))]
+    pub algorithm: AlgorithmOptions,
+}
+
+/// One extraction, as the paper: the restarts' criterion ranks what the extraction's own
+/// encodings write, which did not rank the policies in every (N, K).
+pub const DEFAULT_RESTARTS: u64 = 1;
+
+/// How to extract: the options shared by every command that extracts.
+#[derive(Debug, Clone, Serialize)]
+#[cfg_attr(feature = "clap", derive(clap::Args))]
+pub struct AlgorithmOptions {
+    /// The synergy update. The default, the scaled gradient, is the paper's projected
+    /// gradient with a step per synergy; `gradient` is the paper's exactly, which can leave
+    /// a synergy at its random start (docs/synergies.md).
+    #[cfg_attr(feature = "clap", arg(long, value_enum, default_value_t = Update::ScaledGradient))]
+    pub update: Update,
+    /// Gradient step relative to the data: eta = step / rms^2 (the default equals the
+    /// implementation's 1e-3 on this corpus in centimetres).
+    #[cfg_attr(feature = "clap", arg(long, default_value_t = DEFAULT_GRADIENT_STEP))]
+    pub step: f64,
+    /// The scaled gradient's step as a fraction of the Newton step of each synergy.
+    #[cfg_attr(feature = "clap", arg(long, default_value_t = DEFAULT_STEP_FRACTION))]
+    pub fraction: f64,
+    /// Amplitude threshold relative to the data's rms (the default equals the
+    /// implementation's 1e-3 on this corpus in centimetres).
+    #[cfg_attr(feature = "clap", arg(long, default_value_t = DEFAULT_AMPLITUDE_THRESHOLD))]
+    pub threshold: f64,
+    /// Re-fit amplitudes by non-negative least squares after each matching pursuit.
+    #[cfg_attr(feature = "clap", arg(long))]
+    pub refit: bool,
+    #[cfg_attr(feature = "clap", arg(long, value_enum, default_value_t = Onsets::Implementation))]
+    pub onsets: Onsets,
+    /// Onsets blocked on each side of a pick of the same synergy (default floor(K/2),
+    /// the implementation's).
+    #[cfg_attr(feature = "clap", arg(long))]
+    pub refractory: Option<usize>,
+    /// Displacement filter before the non-negative form.
+    #[cfg_attr(feature = "clap", arg(long, value_enum, default_value_t = Filter::Iir))]
+    pub filter: Filter,
+    #[cfg_attr(feature = "clap", arg(long, default_value_t = DEFAULT_MAX_ITERATIONS))]
+    pub max_iterations: usize,
+    /// Worker threads (results do not depend on it).
+    #[cfg_attr(feature = "clap", arg(long, default_value_t = DEFAULT_EXTRACTION_THREADS))]
+    #[serde(skip)]
+    pub threads: usize,
+}
+
+const DEFAULT_MAX_ITERATIONS: usize = 2000;
+const DEFAULT_EXTRACTION_THREADS: usize = 2;
+
+impl Default for AlgorithmOptions {
+    fn default() -> Self {
+        AlgorithmOptions {
+            update: Update::ScaledGradient,
+            step: DEFAULT_GRADIENT_STEP,
+            fraction: DEFAULT_STEP_FRACTION,
+            threshold: DEFAULT_AMPLITUDE_THRESHOLD,
+            refit: false,
+            onsets: Onsets::Implementation,
+            refractory: None,
+            filter: Filter::Iir,
+            max_iterations: DEFAULT_MAX_ITERATIONS,
+            threads: DEFAULT_EXTRACTION_THREADS,
+        }
+    }
+}
+
+impl ExtractOptions {
+    /// The defaults for N synergies of K samples from `seed`: one extraction of the
+    /// default algorithm (the command line's defaults are these).
+    pub fn new(n: usize, k: usize, seed: u64) -> Self {
+        ExtractOptions { n, k, seed, restarts: DEFAULT_RESTARTS, algorithm: AlgorithmOptions::default() }
+    }
+
+    pub fn config(&self) -> ExtractionConfig {
+        let a = &self.algorithm;
+        ExtractionConfig {
+            seed: self.seed,
+            amplitude_threshold: a.threshold,
+            onset_range: match a.onsets {
+                Onsets::Implementation => OnsetRange::Implementation,
+                Onsets::Full => OnsetRange::Full,
+            },
+            update: match a.update {
+                Update::Gradient => SynergyUpdate::Gradient { step: a.step },
+                Update::ScaledGradient => SynergyUpdate::ScaledGradient { fraction: a.fraction },
+                Update::Multiplicative => SynergyUpdate::Multiplicative,
+                Update::LeastSquares => SynergyUpdate::LeastSquares,
+            },
+            refit_amplitudes: a.refit,
+            refractory: a.refractory,
+            max_iterations: a.max_iterations,
+            threads: a.threads,
+            ..ExtractionConfig::new(self.n, self.k)
+        }
+    }
+}
+
+/// The non-negative synergy input of each demonstration.
+pub fn signals_of(demos: &[&Demonstration], filter: DisplacementFilter) -> Result<Signals> {
+    let data = demos.iter().map(|d| synergy_input(&d.positions, d.dt, filter)).collect();
+    Ok(Signals::new(4, data)?)
+}
+
+/// One extraction on the learned demonstrations of `corpus`, and the encoding of all of them.
+pub struct Fit {
+    pub synergies: Synergies,
+    pub metadata: SynergyMetadata,
+    pub signals: Signals,
+    pub encodings: Vec<Encoding>,
+    pub table3: Table3,
+}
+
+fn algorithm_name(config: &ExtractionConfig) -> String {
+    let update = match config.update {
+        SynergyUpdate::Gradient { .. } => "gradient",
+        SynergyUpdate::ScaledGradient { .. } => "scaled-gradient",
+        SynergyUpdate::Multiplicative => "multiplicative",
+        SynergyUpdate::LeastSquares => "least-squares",
+    };
+    if config.refit_amplitudes {
+        format!("{update}+refit")
+    } else {
+        update.to_string()
+    }
+}
+
+/// Fits on the learned demonstrations and encodes every demonstration; `source` names
+/// the corpus in the metadata. `progress` gets a task per restart with its iteration, R2
+/// and R2's change.
+pub fn fit(corpus: &Corpus, source: &str, options: &ExtractOptions, progress: &dyn Progress) -> Result<Fit> {
+    let learned: Vec<&Demonstration> = corpus.with_split(Split::Learned).collect();
+    if learned.is_empty() {
+        return Err(Error::NoLearnedDemos { demos: source.to_string() });
+    }
+    if options.restarts == 0 {
+        return Err(Error::Zero { what: "--restarts" });
+    }
+    let filter = options.algorithm.filter.filter();
+    let fit_signals = signals_of(&learned, filter)?;
+    let learned_corpus = Corpus::new(learned.iter().map(|d| (*d).clone()).collect())?;
+    let started = Instant::now();
+    let mut restarts = Vec::new();
+    let mut kept: Option<(f64, ExtractionConfig, Extraction)> = None;
+    for seed in options.seed..options.seed + options.restarts {
+        let config = ExtractionConfig { seed, ..options.config() };
+        let task = progress.task(
+            &format!(
+                "extracting N={} K={}, seed {seed} ({} of {})",
+                options.n,
+                options.k,
+                restarts.len() + 1,
+                options.restarts
+            ),
+            None,
+        );
+        let extraction = extract(&fit_signals, &config, |r| {
+            let delta = r.delta_r2.map_or("-".to_string(), |d| format!("{d:+.2e}"));
+            task.set(
+                r.iteration as u64,
+                &format!("iteration {}: R2 {:.4} (grand mean), dR2 {delta}", r.iteration, r.r2_grand_mean),
+            );
+        })?;
+        drop(task);
+        let series: Vec<Vec<f64>> = extraction.encodings.iter().map(|e| e.reconstruct(&extraction.synergies)).collect();
+        let error = position_error(&written_words(&learned_corpus, &series)?, &learned_corpus)?;
+        restarts.push(RestartJson {
+            seed,
+            iterations: extraction.history.len(),
+            r2_grand_mean: extraction.history.last().map_or(f64::NAN, |r| r.r2_grand_mean),
+            position_error: error,
+        });
+        // Ties keep the earlier seed.
+        if kept.as_ref().is_none_or(|(best, ..)| error < *best) {
+            kept = Some((error, config, extraction));
+        }
+    }
+    let (_, config, extraction) = kept.expect("at least one restart");
+    let seconds = started.elapsed().as_secs_f64();
+    let all: Vec<&Demonstration> = corpus.demos().iter().collect();
+    let signals = signals_of(&all, filter)?;
+    let encodings = encode(&extraction.synergies, &signals, &config, extraction.threshold)?;
+    let table3 = table3(corpus, &signals, &encodings, &extraction.synergies);
+    let metadata = SynergyMetadata {
+        format: FORMAT.to_string(),
+        n: options.n,
+        k: options.k,
+        channels: 4,
+        m: 2,
+        dt: corpus.dt(),
+        seed: config.seed,
+        restarts,
+        algorithm: algorithm_name(&config),
+        onset_range: config.onset_range.into(),
+        refractory: config.refractory.unwrap_or(config.k / 2),
+        max_events: config.max_events,
+        amplitude_threshold: config.amplitude_threshold,
+        absolute_threshold: extraction.threshold,
+        filter,
+        demos: source.to_string(),
+        fitted_demos: learned.len(),
+        iterations: extraction.history.len(),
+        converged: extraction.converged,
+        seconds,
+        r2_grand_mean_history: extraction.history.iter().map(|r| r.r2_grand_mean).collect(),
+        r2_paper_history: extraction.history.iter().map(|r| r.r2_paper).collect(),
+        usage: tvsyn_synergy::usage(&extraction.encodings, options.n)
+            .iter()
+            .enumerate()
+            .map(|(i, u)| SynergyUseJson {
+                events: u.events,
+                share: u.share,
+                cosine_to_start: extraction.synergies.cosine(&extraction.start, i),
+            })
+            .collect(),
+        best_activity: None, // costly: the callers that record it fill it in
+    };
+    Ok(Fit { synergies: extraction.synergies, metadata, signals, encodings, table3 })
+}
+
+/// The encoding options a synergy file was made with.
+pub fn config_from_metadata(synergies: &Synergies, meta: &SynergyMetadata) -> ExtractionConfig {
+    ExtractionConfig {
+        max_events: meta.max_events,
+        refractory: Some(meta.refractory),
+        onset_range: meta.onset_range.into(),
+        refit_amplitudes: meta.algorithm.ends_with("+refit"),
+        ..ExtractionConfig::new(synergies.n(), synergies.k())
+    }
+}
+
+/// Steps of the convex fit behind [`best_activity`]: within about 2 % of the floor it
+/// converges to on handwriting (docs/synergies.md, "What the synergies can write").
+const BEST_ACTIVITY_ITERATIONS: usize = 4000;
+
+/// The words the best non-negative activity through `synergies` writes for each of
+/// `demos`, padded to the longest of them as training pads, and each one's mean squared
+/// position error (cm^2): `tvsyn_eval::best_written_words` in the proposed model's unit,
+/// on every core.
+pub fn reachable_words(demos: &Corpus, synergies: &Synergies) -> Result<(Corpus, Vec<f64>)> {
+    let threads = std::thread::available_parallelism().map_or(1, |n| n.get());
+    let scale = ModelConfig::paper(ModelKind::Proposed, synergies.n(), synergies.k()).position_scale;
+    Ok(best_written_words(demos, synergies, scale, BEST_ACTIVITY_ITERATIONS, threads)?)
+}
+
+/// What the best non-negative activity through `synergies` writes on `corpus`: each
+/// split fitted padded to its own longest (the learned ones as training pads them), the
+/// words scored against the whole corpus, and the floor of the training loss.
+pub fn best_activity(corpus: &Corpus, synergies: &Synergies) -> Result<(BestActivityJson, Corpus)> {
+    let mut words: Vec<Option<Demonstration>> = vec![None; corpus.len()];
+    let mut position_floor = f64::NAN;
+    for split in [Split::Learned, Split::Unlearned] {
+        let (indices, demos): (Vec<usize>, Vec<Demonstration>) =
+            corpus.demos().iter().enumerate().filter(|(_, d)| d.split == split).map(|(i, d)| (i, d.clone())).unzip();
+        if demos.is_empty() {
+            continue;
+        }
+        let (written, errors) = reachable_words(&Corpus::new(demos)?, synergies)?;
+        if split == Split::Learned {
+            position_floor = errors.iter().sum::<f64>() / errors.len() as f64;
+        }
+        for (i, w) in indices.into_iter().zip(written.into_demos()) {
+            words[i] = Some(w);
+        }
+    }
+    let written = Corpus::new(words.into_iter().map(|w| w.expect("every demonstration is in a split")).collect())?;
+    let r = success_rates(&score(&written, corpus), TopTwoRule::AtLeastOne);
+    Ok((BestActivityJson { position_floor, learned: r.learned, unlearned: r.unlearned, total: r.total }, written))
+}
+
+/// A synergy counts as used when it carries at least this share of the reconstruction
+/// energy, and as still random when its cosine to its initialisation is above
+/// `STILL_RANDOM`: the paper's gradient left dead synergies at 0.1-1.4 % and 0.98-0.99,
+/// every used one was below 0.8 (docs/synergies.md).
+pub const USED_SHARE: f64 = 0.01;
+pub const STILL_RANDOM: f64 = 0.95;
+
+/// How many of a fit's synergies are used and how many still random.
+pub fn used_and_random(usage: &[SynergyUseJson]) -> (usize, usize) {
+    (
+        usage.iter().filter(|u| u.share >= USED_SHARE).count(),
+        usage.iter().filter(|u| u.cosine_to_start > STILL_RANDOM).count(),
+    )
+}

@@ -1,0 +1,42 @@
+//! The policies' side of the experiment: Table 2's schedules, the demonstrations as
+//! training sequences, and the autoregressive evaluation's words.
+
+use tvsyn_demos::{Corpus, Demonstration};
+use tvsyn_eval::paper::{PaperSchedule, PaperTables};
+use tvsyn_policy::{rollout, Model, ModelKind, Sequence};
+
+use crate::Result;
+
+/// A model's row of the paper's Table 2, from the eval crate's transcription (the one
+/// place the schedule is written).
+pub fn paper_schedule(kind: ModelKind) -> PaperSchedule {
+    let key = match kind {
+        ModelKind::Proposed => "proposed",
+        ModelKind::BaselineA => "baseline_a",
+        ModelKind::BaselineB => "baseline_b",
+    };
+    PaperTables::get().schedule(key).clone()
+}
+
+/// The policy's view of demonstrations: positions and task signal.
+pub fn sequences(demos: &[&Demonstration]) -> Vec<Sequence> {
+    demos.iter().map(|d| Sequence { positions: d.positions.clone(), task: d.task_signal() }).collect()
+}
+
+/// The paper's autoregressive evaluation input: the model writes each demonstration's
+/// pattern from its start point for the longest demonstration's length; the words come
+/// back as a corpus with the demonstrations' patterns, trials and splits.
+pub fn generate_from_every_start(model: &Model, corpus: &Corpus) -> Result<Corpus> {
+    let steps = corpus.max_len() - 1;
+    let starts: Vec<[f64; 2]> = corpus.demos().iter().map(|d| d.positions[0]).collect();
+    let tasks: Vec<Vec<f64>> = corpus.demos().iter().map(|d| d.task_signal()).collect();
+    let trajectories = rollout(model, &starts, &tasks, steps)?;
+    Ok(Corpus::new(
+        corpus
+            .demos()
+            .iter()
+            .zip(trajectories)
+            .map(|(d, positions)| Demonstration { positions, provenance: None, ..d.clone() })
+            .collect(),
+    )?)
+}

@@ -1,0 +1,320 @@
+//! `report.json` and `report.md`: Tables 3 and 4 beside the paper's, the schedules,
+//! the time, the confusions and a reading that states an ordering only where every seed
+//! shows it.
+
+use std::collections::BTreeMap;
+
+use serde::{Deserialize, Serialize};
+use tvsyn_demos::Pattern;
+use tvsyn_eval::paper::{PaperSuccess, PaperTables, SYNERGY_SETS};
+use tvsyn_eval::{OverSeeds, SuccessRates};
+use tvsyn_policy::{ModelKind, TrainConfig};
+
+use crate::pipeline::{synergy_key, ModelSpec, ProposedTargets, MODELS};
+use crate::synergy_file::BestActivityJson;
+
+/// One row of `table4.autoregressive` in report.json: the rates over seeds (learned,
+/// unlearned, total, counts, seeds, sds), the paper's stricter reading beside them.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct Table4Entry {
+    #[serde(flatten)]
+    pub rates: OverSeeds,
+    /// The same under the paper's stricter reading (both of the two nearest).
+    pub both_rule: OverSeeds,
+    /// Final training loss of each seed (cm^2; a regression check).
+    pub final_loss: Vec<f64>,
+    /// Each seed's evaluated weights, where the schedule keeps the lowest-loss ones: the
+    /// epoch they end and their loss on the whole training set (cm^2).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub kept_epoch: Vec<usize>,
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub kept_loss: Vec<f64>,
+}
+
+/// `report.json`.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct Report {
+    pub profile: String,
+    /// The CPU the run was made on (its model name as Linux reports it).
+    #[serde(default)]
+    pub cpu: String,
+    pub demos: DemosJson,
+    pub table3: BTreeMap<String, Table3Json>,
+    pub table4: Table4Json,
+    pub parameters: BTreeMap<String, usize>,
+    /// Compute seconds of each stage as it ran (cached stages keep their first time), and
+    /// the wall time of this invocation.
+    pub seconds: BTreeMap<String, f64>,
+    /// The success rule's chance level for this corpus (its trials per pattern), percent.
+    pub chance_percent: f64,
+    pub schedules: BTreeMap<String, TrainConfig>,
+    /// What the proposed models were trained to write (`--proposed-targets`).
+    #[serde(default)]
+    pub proposed_targets: ProposedTargets,
+}
+
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct DemosJson {
+    pub source: String,
+    pub count: usize,
+}
+
+/// One row of `table3`: R2 (eq. 17) over learned and unlearned patterns.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct Table3Json {
+    pub learned: MeanSdJson,
+    pub unlearned: MeanSdJson,
+    pub iterations: usize,
+    pub seconds: f64,
+    /// The synergy update, and how many synergies the fit uses (at least 1 % of the
+    /// reconstruction energy) and leaves at their random start.
+    #[serde(default)]
+    pub algorithm: String,
+    #[serde(default)]
+    pub used: usize,
+    #[serde(default)]
+    pub still_random: usize,
+    /// The seed of the kept extraction, and how many were run (docs/synergies.md, "Restarts").
+    #[serde(default)]
+    pub seed: u64,
+    #[serde(default)]
+    pub restarts: usize,
+    /// What the best non-negative activity through the synergies writes, and the floor of
+    /// the proposed model's training loss (docs/synergies.md, "What the synergies can write").
+    #[serde(default)]
+    pub best_activity: Option<BestActivityJson>,
+}
+
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct MeanSdJson {
+    pub mean: f64,
+    pub sd: f64,
+}
+
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct Table4Json {
+    pub autoregressive: BTreeMap<String, Table4Entry>,
+    /// The simulated arm (proposed x 3 and baseline-B, as the paper): one trial per pattern.
+    pub robot: BTreeMap<String, RobotEntry>,
+}
+
+/// One row of `table4.robot`.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct RobotEntry {
+    #[serde(flatten)]
+    pub rates: OverSeeds,
+    /// Trials the safety monitor stopped, over all seeds, and why ("seed S: ...").
+    pub stopped: usize,
+    #[serde(default)]
+    pub stops: Vec<String>,
+    pub real_time_factor: f64,
+}
+
+fn fmt_paper(v: Option<f64>) -> String {
+    v.map_or("-".to_string(), |v| format!("{v:.1}"))
+}
+
+/// A rate over seeds: "mean +- sd (seed 0, seed 1, ...)", or the one value.
+fn over_seeds_text(e: &OverSeeds, rate: fn(&SuccessRates) -> f64, mean: f64, sd: f64) -> String {
+    if e.seeds <= 1 {
+        return format!("{mean:.1}");
+    }
+    let each: Vec<String> = e.per_seed.iter().map(|r| format!("{:.1}", rate(r))).collect();
+    format!("{mean:.1} +- {sd:.1} ({})", each.join(", "))
+}
+
+/// Learned, unlearned and total, each ours then the paper's: six cells of a table row.
+fn rates_beside_paper(e: &OverSeeds, theirs: Option<&PaperSuccess>) -> String {
+    [
+        over_seeds_text(e, |r| r.learned, e.learned, e.sd_learned),
+        fmt_paper(theirs.map(|t| t.learned)),
+        over_seeds_text(e, |r| r.unlearned, e.unlearned, e.sd_unlearned),
+        fmt_paper(theirs.map(|t| t.unlearned)),
+        over_seeds_text(e, |r| r.total, e.total, e.sd_total),
+        fmt_paper(theirs.map(|t| t.total)),
+    ]
+    .join(" | ")
+}
+
+/// Tables 3 and 4, ours beside the paper's.
+pub fn tables_markdown(report: &Report) -> String {
+    let paper = PaperTables::get();
+    let mut s = String::new();
+    s += "### Table 3: R2 of the reconstruction (eq. 17), mean +- sd over patterns\n\n";
+    s += "| N, K | learned (ours) | learned (paper) | unlearned (ours) | unlearned (paper) | update | kept seed (of restarts) | iterations | synergies used | best activity writes: learned / unlearned %, loss floor (cm^2) | seconds |\n";
+    s += "|---|---|---|---|---|---|---|---|---|---|---|\n";
+    for (n, k) in SYNERGY_SETS {
+        let key = synergy_key(n, k);
+        let (ours, theirs) = (&report.table3[&key], paper.table3_r2.get(&key));
+        let p = |f: fn(&tvsyn_eval::paper::PaperR2) -> (f64, f64)| {
+            theirs.map_or("-".to_string(), |t| {
+                let (m, sd) = f(t);
+                format!("{m:.3} +- {sd:.3}")
+            })
+        };
+        s += &format!(
+            "| {n}, {k} | {:.3} +- {:.3} | {} | {:.3} +- {:.3} | {} | {} | {} ({}) | {} | {} of {n} | {} | {:.1} |\n",
+            ours.learned.mean,
+            ours.learned.sd,
+            p(|t| (t.learned.0, t.learned.1)),
+            ours.unlearned.mean,
+            ours.unlearned.sd,
+            p(|t| (t.unlearned.0, t.unlearned.1)),
+            ours.algorithm,
+            ours.seed,
+            ours.restarts,
+            ours.iterations,
+            ours.used,
+            ours.best_activity
+                .as_ref()
+                .map_or("-".to_string(), |b| format!("{:.1} / {:.1}, {:.4}", b.learned, b.unlearned, b.position_floor)),
+            ours.seconds
+        );
+    }
+    let seeds = report.table4.autoregressive.values().map(|e| e.rates.seeds).max().unwrap_or(1);
+    let per_seed =
+        if seeds > 1 { format!(": mean +- sd over {seeds} seeds (each seed's value)") } else { String::new() };
+    s += &format!("\n### Table 4 (autoregressive): success %{per_seed}; at least one of the two nearest demonstrations has the commanded pattern\n\n");
+    s += "| model | learned (ours) | learned (paper) | unlearned (ours) | unlearned (paper) | total (ours) | total (paper) | both-rule total |\n";
+    s += "|---|---|---|---|---|---|---|---|\n";
+    for spec in MODELS {
+        let (e, both) =
+            (&report.table4.autoregressive[spec.key].rates, &report.table4.autoregressive[spec.key].both_rule);
+        let theirs = paper.table4_success_percent.autoregressive.get(spec.key);
+        s += &format!(
+            "| {} | {} | {} |\n",
+            spec.key,
+            rates_beside_paper(e, theirs),
+            over_seeds_text(both, |r| r.total, both.total, both.sd_total),
+        );
+    }
+    s += &format!("\n### Table 4 (robot, simulated arm): success %{per_seed}; one trial per pattern and seed\n\n");
+    s += "| model | learned (ours) | learned (paper) | unlearned (ours) | unlearned (paper) | total (ours) | total (paper) | stopped |\n";
+    s += "|---|---|---|---|---|---|---|---|\n";
+    for (key, entry) in &report.table4.robot {
+        let (e, stopped) = (&entry.rates, entry.stopped);
+        let theirs = paper.table4_success_percent.robot.get(key);
+        s += &format!(
+            "| {key} | {} | {} of {} |\n",
+            rates_beside_paper(e, theirs),
+            stopped,
+            (e.n_learned + e.n_unlearned) * e.seeds,
+        );
+    }
+    s
+}
+
+/// `report.md`: the tables, schedules and times, the seed-0 confusions (`confusions`:
+/// each model's counts[commanded][nearest]) and the reading.
+pub(crate) fn report_markdown(report: &Report, confusions: &[(&str, &[Vec<usize>])]) -> String {
+    let mut s = format!(
+        "# tvsyn reproduce-paper: profile {}\n\n{} demonstrations from `{}`; chance level of the success rule {:.1} %. Made on: {}.\n\n",
+        report.profile, report.demos.count, report.demos.source, report.chance_percent, report.cpu
+    );
+    s += &tables_markdown(report);
+    if let Some(e) = report.table4.autoregressive.values().next() {
+        s += &format!(
+            "\nAutoregressive: {} learned and {} unlearned trajectories per seed (one from each demonstration's start); the arm: one trial per pattern. With several seeds, ours is the mean +- sd (sample) over seeds, each seed's value in brackets.\n",
+            e.rates.n_learned, e.rates.n_unlearned
+        );
+    }
+    s += &format!(
+        "\n### Schedules\n\nThe proposed models were trained on {}; the baselines on the demonstrations.\n\n| model | epochs | batch | lr | parameters |\n|---|---|---|---|---|\n",
+        match report.proposed_targets {
+            ProposedTargets::Demonstrations => "the learned demonstrations (the paper's)",
+            ProposedTargets::Reachable =>
+                "reachable targets: the learned demonstrations projected onto what each one's synergies write (`--proposed-targets reachable`)",
+        }
+    );
+    for spec in MODELS {
+        let c = &report.schedules[spec.key];
+        s += &format!("| {} | {} | {} | {} | {} |\n", spec.key, c.epochs, c.batch, c.lr, report.parameters[spec.key]);
+    }
+    s += "\n### Time (compute seconds per stage)\n\n";
+    for (stage, secs) in &report.seconds {
+        s += &format!("- {stage}: {secs:.0} s\n");
+    }
+    s += "\n### Confusion (seed 0): commanded pattern -> best-matching pattern, misses only\n\n";
+    let patterns = Pattern::all_three_letter();
+    for (model, confusion) in confusions {
+        let misses: Vec<String> = confusion
+            .iter()
+            .enumerate()
+            .flat_map(|(c, row)| {
+                let patterns = &patterns;
+                row.iter()
+                    .enumerate()
+                    .filter(move |(n, &count)| *n != c && count > 0)
+                    .map(move |(n, count)| format!("{}->{} x{count}", patterns[c], patterns[n]))
+            })
+            .collect();
+        s += &format!("- {model}: {}\n", if misses.is_empty() { "none".to_string() } else { misses.join(", ") });
+    }
+    s += "\nFigures: `figures/fig4-demonstrations.png`, `figures/fig8-synergies-*.png`, `figures/fig9-*.png` (autoregressive), `figures/fig11-*.png` and `figures/fig12-*.png` (the arm's traces and ink), PNG and SVG.\n";
+    s += "\n### Reading\n\n";
+    s += &reading(report);
+    s
+}
+
+/// In how many seeds `holds(seed)` is true, as "every seed", "k of n seeds" or "no seed".
+fn in_seeds(seeds: usize, holds: impl Fn(usize) -> bool) -> (bool, String) {
+    let k = (0..seeds).filter(|&i| holds(i)).count();
+    let text = match k {
+        k if k == seeds && seeds == 1 => "the one seed".to_string(),
+        k if k == seeds => "every seed".to_string(),
+        0 => "no seed".to_string(),
+        k => format!("{k} of {seeds} seeds"),
+    };
+    (k == seeds, text)
+}
+
+/// A short reading of how ours compares with the paper, from the numbers themselves: an
+/// ordering is stated only when every seed shows it.
+fn reading(report: &Report) -> String {
+    let t4 = &report.table4.autoregressive;
+    let rates = |key: &str| &t4[key].rates;
+    let proposed: Vec<&ModelSpec> = MODELS.iter().filter(|m| m.kind == ModelKind::Proposed).collect();
+    let seeds = MODELS.iter().map(|m| rates(m.key).per_seed.len()).min().unwrap_or(0);
+    let total = |key: &str, seed: usize| rates(key).per_seed[seed].total;
+    let mut s = String::new();
+    let min_learned = proposed.iter().map(|m| rates(m.key).learned).fold(f64::INFINITY, f64::min);
+    s += &format!(
+        "- Learned patterns (the paper: 100 % for every proposed model): the lowest proposed model's mean here is {min_learned:.1} %.\n"
+    );
+    for m in &proposed {
+        let (_, text) = in_seeds(seeds, |i| total(m.key, i) > total("baseline_a", i).max(total("baseline_b", i)));
+        s += &format!("- {} writes more words in total than both baselines in {text}.\n", m.key);
+    }
+    let (_, a_worst) = in_seeds(seeds, |i| {
+        MODELS.iter().filter(|m| m.key != "baseline_a").all(|m| total(m.key, i) > total("baseline_a", i))
+    });
+    s += &format!("- Baseline-A is the worst model in {a_worst}.\n");
+    let robot = &report.table4.robot;
+    if let Some(b) = robot.get("baseline_b") {
+        let (_, drops) =
+            in_seeds(seeds.min(b.rates.per_seed.len()), |i| b.rates.per_seed[i].total < total("baseline_b", i));
+        s += &format!(
+            "- Baseline-B on the simulated arm: {:.1} % against {:.1} % autoregressive (the paper: 65.4 -> 11.1 %); lower on the arm in {drops}.\n",
+            b.rates.total,
+            rates("baseline_b").total
+        );
+    }
+    for m in &proposed {
+        if let Some(r) = robot.get(m.key) {
+            s += &format!(
+                "- {} on the arm: {:.1} % total against {:.1} % autoregressive.\n",
+                m.key,
+                r.rates.total,
+                rates(m.key).total
+            );
+        }
+    }
+    if seeds < 3 {
+        s += "- Fewer than 3 seeds: one seed of a short schedule moves by 20-40 points with the seed or the rounding of a sum; these numbers carry no claim.\n";
+    }
+    if report.profile != "paper" {
+        s += "- This profile trains for far fewer epochs than Table 2's 100 000 (see the schedules above and docs/reproduce.md): its numbers say how far a short schedule gets, not what the method reaches.\n";
+    }
+    s += "- Table 3: our synergies come from the synthetic corpus (the paper's recordings were never published); docs/synergies.md compares the updates.\n";
+    s
+}
