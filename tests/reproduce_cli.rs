@@ -4,6 +4,7 @@
 use std::path::Path;
 
 use tvsyn_e2e::{tvsyn, tvsyn_error, TempDir};
+use tvsyn_experiment::{ProposedTargets, Report, MODELS};
 
 fn modified(path: &Path) -> std::time::SystemTime {
     std::fs::metadata(path).unwrap().modified().unwrap()
@@ -30,37 +31,34 @@ fn a_small_corpus_runs_through_and_a_rerun_reuses_every_stage() {
     ];
     tvsyn(&args).unwrap();
     let report_path = Path::new(&out).join("report.json");
-    let report: serde_json::Value = serde_json::from_slice(&std::fs::read(&report_path).unwrap()).unwrap();
-    assert_eq!(report["profile"], "smoke");
-    assert_eq!(report["demos"]["count"], 27);
+    let read_report = || -> Report { serde_json::from_slice(&std::fs::read(&report_path).unwrap()).unwrap() };
+    let report = read_report();
+    assert_eq!(report.profile, "smoke");
+    assert_eq!(report.demos.count, 27);
     for set in ["N4_K25", "N6_K10", "N3_K80"] {
-        let r2 = report["table3"][set]["learned"]["mean"].as_f64().unwrap();
-        assert!(r2 > 0.0 && r2 <= 1.0, "{set}: R2 {r2}");
-        assert!(report["table3"][set]["iterations"].as_u64().unwrap() > 0);
-        assert_eq!(report["table3"][set]["restarts"], 2, "{set}");
-        assert!(report["table3"][set]["seed"].as_u64().unwrap() < 2, "{set}");
+        let t = &report.table3[set];
+        assert!(t.learned.mean > 0.0 && t.learned.mean <= 1.0, "{set}: R2 {}", t.learned.mean);
+        assert!(t.iterations > 0);
+        assert_eq!(t.restarts, 2, "{set}");
+        assert!(t.seed < 2, "{set}");
     }
-    for model in ["proposed_N4_K25", "proposed_N6_K10", "proposed_N3_K80", "baseline_a", "baseline_b"] {
-        let e = &report["table4"]["autoregressive"][model];
-        assert_eq!(
-            (e["n_learned"].as_u64(), e["n_unlearned"].as_u64(), e["seeds"].as_u64()),
-            (Some(16), Some(11), Some(1))
-        );
-        let (learned, unlearned, total) =
-            (e["learned"].as_f64().unwrap(), e["unlearned"].as_f64().unwrap(), e["total"].as_f64().unwrap());
+    for spec in MODELS {
+        let model = spec.key;
+        let e = &report.table4.autoregressive[model].rates;
+        assert_eq!((e.n_learned, e.n_unlearned, e.seeds), (16, 11, 1), "{model}");
         assert!(
-            ((16.0 * learned + 11.0 * unlearned) / 27.0 - total).abs() < 1e-9,
+            ((16.0 * e.learned + 11.0 * e.unlearned) / 27.0 - e.total).abs() < 1e-9,
             "{model}: total is the weighted mean"
         );
-        assert!(report["parameters"][model].as_u64().unwrap() > 100_000);
+        assert!(report.parameters[model] > 100_000);
     }
-    assert_eq!(report["parameters"]["baseline_b"], 1_322_498);
+    assert_eq!(report.parameters["baseline_b"], 1_322_498);
     for model in ["proposed_N4_K25", "proposed_N6_K10", "proposed_N3_K80", "baseline_b"] {
-        let e = &report["table4"]["robot"][model];
-        assert_eq!((e["n_learned"].as_u64(), e["n_unlearned"].as_u64()), (Some(16), Some(11)), "{model} on the arm");
-        assert!(e["stopped"].as_u64().unwrap() <= 27);
+        let e = &report.table4.robot[model];
+        assert_eq!((e.rates.n_learned, e.rates.n_unlearned), (16, 11), "{model} on the arm");
+        assert!(e.stopped <= 27);
     }
-    assert!(report["table4"]["robot"].get("baseline_a").is_none(), "baseline-A is not put on the arm, as in the paper");
+    assert!(!report.table4.robot.contains_key("baseline_a"), "baseline-A is not put on the arm, as in the paper");
     let markdown = std::fs::read_to_string(Path::new(&out).join("report.md")).unwrap();
     assert!(markdown.contains("| proposed_N4_K25 |") && markdown.contains("82.7"), "Table 4 with the paper's column");
     assert!(markdown.contains("reachable targets"), "the report says what the proposed models learned");
@@ -80,23 +78,24 @@ fn a_small_corpus_runs_through_and_a_rerun_reuses_every_stage() {
     tvsyn(&args).unwrap();
     let after: Vec<_> = stages.iter().map(|p| modified(p)).collect();
     assert_eq!(before, after, "the rerun recomputed a finished stage");
-    let again: serde_json::Value = serde_json::from_slice(&std::fs::read(&report_path).unwrap()).unwrap();
-    assert_eq!(report["table4"], again["table4"]);
-    assert_eq!(report["table3"], again["table3"]);
-    assert_eq!(report["proposed_targets"], "reachable", "the smoke profile's default");
+    let again = read_report();
+    let tables = |r: &Report| serde_json::to_value((&r.table3, &r.table4)).unwrap();
+    assert_eq!(tables(&report), tables(&again));
+    assert_eq!(report.proposed_targets, ProposedTargets::Reachable, "the smoke profile's default");
 
     // The demonstrations as targets retrain the proposed models only, on other targets.
     let paper_targets = [&args[..args.len() - 2], &["--proposed-targets", "demonstrations", "--out", &out]].concat();
     tvsyn(&paper_targets).unwrap();
-    let third: serde_json::Value = serde_json::from_slice(&std::fs::read(&report_path).unwrap()).unwrap();
-    assert_eq!(third["proposed_targets"], "demonstrations");
+    let third = read_report();
+    assert_eq!(third.proposed_targets, ProposedTargets::Demonstrations);
     assert_eq!(before[..3], stages[..3].iter().map(|p| modified(p)).collect::<Vec<_>>()[..], "baselines are cached");
     assert_ne!(before[3], modified(&stages[3]), "the proposed model was retrained");
     for model in ["baseline_a", "baseline_b"] {
-        assert_eq!(report["table4"]["autoregressive"][model], third["table4"]["autoregressive"][model], "{model}");
+        let entry = |r: &Report| serde_json::to_value(&r.table4.autoregressive[model]).unwrap();
+        assert_eq!(entry(&report), entry(&third), "{model}");
     }
     for model in ["proposed_N4_K25", "proposed_N6_K10", "proposed_N3_K80"] {
-        let loss = |r: &serde_json::Value| r["table4"]["autoregressive"][model]["final_loss"].clone();
+        let loss = |r: &Report| r.table4.autoregressive[model].final_loss.clone();
         assert_ne!(loss(&report), loss(&third), "{model} trained on the same targets");
     }
     let markdown = std::fs::read_to_string(Path::new(&out).join("report.md")).unwrap();
