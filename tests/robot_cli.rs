@@ -15,7 +15,7 @@ fn a_tiny_policy_writes_on_the_arm_and_bad_input_is_refused() {
 
     let log = dir.join("jqk.mcap");
     tvsyn(&["robot", "run", "--checkpoint", &run, "--pattern", "jqk", "--demos", &demos, "--out", &log]).unwrap();
-    let messages = tvsyn_demos::files::mcap_json::read_json_messages(Path::new(&log)).unwrap();
+    let messages = tvsyn_files::mcap_json::read_json_messages(Path::new(&log)).unwrap();
     let ticks: Vec<_> = messages.iter().filter(|m| m.topic == "/robot/tick").collect();
     assert!(!ticks.is_empty(), "the trial is logged");
     for field in

@@ -32,8 +32,7 @@ fn extract_encode_plot_round_trip() {
     let learned = table["learned_paper"]["mean"].as_f64().unwrap();
     assert!((0.6..1.0).contains(&learned), "learned R2 {learned}");
     // The activity file has one channel per demonstration.
-    let messages =
-        tvsyn_demos::files::mcap_json::read_json_messages(Path::new(&dir.join("n4k25.activity.mcap"))).unwrap();
+    let messages = tvsyn_files::mcap_json::read_json_messages(Path::new(&dir.join("n4k25.activity.mcap"))).unwrap();
     let topics: std::collections::BTreeSet<&str> = messages.iter().map(|m| m.topic.as_str()).collect();
     assert_eq!(topics.len(), 81);
 

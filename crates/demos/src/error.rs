@@ -39,7 +39,10 @@ pub enum Error {
 
 impl From<tvsyn_files::Error> for Error {
     fn from(e: tvsyn_files::Error) -> Self {
-        Error::Io { path: e.path, source: e.source }
+        match e {
+            tvsyn_files::Error::Io { path, source } => Error::Io { path, source },
+            tvsyn_files::Error::Format { path, message } => Error::File { path, message },
+        }
     }
 }
 

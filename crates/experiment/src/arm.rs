@@ -7,11 +7,11 @@ use std::path::Path;
 use std::time::Instant;
 
 use serde::{Deserialize, Serialize};
-use tvsyn_demos::files::mcap_json::JsonMcapWriter;
 use tvsyn_demos::similarity::TopTwoRule;
 use tvsyn_demos::{Corpus, Demonstration, Pattern, MIN_SAMPLES};
 use tvsyn_eval::SuccessRates;
 use tvsyn_figures::{self as figures, CorpusFigure};
+use tvsyn_files::mcap_json::JsonMcapWriter;
 use tvsyn_policy::{Model, Stepper};
 use tvsyn_robot::control::{run_trial, LoopParams, Policy, Stop, Trial};
 use tvsyn_robot::kinematics::Chain;

@@ -1,16 +1,15 @@
-//! Synergy files: safetensors with one `synergies` tensor (f64, N x K x C) and the
-//! extraction's metadata as JSON under the `tvsyn` key; and activity series as MCAP
+//! Synergy files: one `synergies` tensor (f64, N x K x C) and the extraction's metadata
+//! as JSON, in `tvsyn_files::tensors`' container; and activity series as JSON-MCAP
 //! beside them, one channel per demonstration.
 
-use std::collections::{BTreeMap, HashMap};
+use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
-use safetensors::tensor::TensorView;
-use safetensors::{Dtype, SafeTensors};
 use serde::{Deserialize, Serialize};
-use tvsyn_demos::files::mcap_json::JsonMcapWriter;
 use tvsyn_demos::preprocess::DisplacementFilter;
 use tvsyn_demos::Demonstration;
+use tvsyn_files::mcap_json::JsonMcapWriter;
+use tvsyn_files::tensors::{write_tensors, Named, TensorFile};
 use tvsyn_synergy::{Encoding, OnsetRange, Synergies};
 
 use crate::{Error, Result};
@@ -123,44 +122,33 @@ pub struct SynergyUseJson {
 
 /// Writes `synergies` and their `metadata` to `path` (atomically).
 pub fn write_synergies(path: &Path, synergies: &Synergies, metadata: &SynergyMetadata) -> Result<()> {
-    let bytes: Vec<u8> = synergies.as_slice().iter().flat_map(|v| v.to_le_bytes()).collect();
-    let failed = |e: safetensors::SafeTensorError| Error::synergy_file(path, e);
-    let view = TensorView::new(Dtype::F64, vec![synergies.n(), synergies.k(), synergies.channels()], &bytes)
-        .map_err(failed)?;
-    let mut info = HashMap::new();
-    info.insert("tvsyn".to_string(), serde_json::to_string(metadata).expect("metadata serialises"));
-    let data = safetensors::serialize([("synergies", view)], Some(info)).map_err(failed)?;
-    tvsyn_files::write_bytes(path, &data)?;
-    Ok(())
+    let tensor = Named {
+        name: "synergies".to_string(),
+        shape: vec![synergies.n(), synergies.k(), synergies.channels()],
+        values: synergies.as_slice(),
+    };
+    let json = serde_json::to_string(metadata).expect("metadata serialises");
+    Ok(write_tensors(path, &[tensor], json)?)
 }
 
 /// Reads a synergy file: refuses one of another format, or whose tensor and metadata disagree.
 pub fn read_synergies(path: &Path) -> Result<(Synergies, SynergyMetadata)> {
-    let bytes = std::fs::read(path).map_err(Error::io(path))?;
     let not_ours = |e: &dyn std::fmt::Display| Error::synergy_file(path, format!("not a tvsyn synergy file ({e})"));
-    let (_, header) = SafeTensors::read_metadata(&bytes).map_err(|e| not_ours(&e))?;
-    let json = header.metadata().as_ref().and_then(|m| m.get("tvsyn")).ok_or_else(|| not_ours(&"no tvsyn metadata"))?;
-    let metadata: SynergyMetadata = serde_json::from_str(json).map_err(|e| not_ours(&e))?;
+    let file = TensorFile::read(path).map_err(|e| match e {
+        tvsyn_files::Error::Format { message, .. } => not_ours(&message),
+        io => Error::File(io),
+    })?;
+    let metadata: SynergyMetadata = serde_json::from_str(file.metadata()).map_err(|e| not_ours(&e))?;
     if metadata.format != FORMAT {
         return Err(Error::synergy_file(path, format!("format {:?}, expected {FORMAT}", metadata.format)));
     }
-    let tensors = SafeTensors::deserialize(&bytes).map_err(|e| not_ours(&e))?;
-    let view = tensors.tensor("synergies").map_err(|e| not_ours(&e))?;
-    if view.dtype() != Dtype::F64 || view.shape() != [metadata.n, metadata.k, metadata.channels] {
+    let (shape, values) = file.tensor("synergies").map_err(|e| not_ours(&e))?;
+    if shape != [metadata.n, metadata.k, metadata.channels] {
         return Err(Error::synergy_file(
             path,
-            format!(
-                "tensor is {:?} {:?}, metadata says f64 [{}, {}, {}]",
-                view.dtype(),
-                view.shape(),
-                metadata.n,
-                metadata.k,
-                metadata.channels
-            ),
+            format!("tensor is {shape:?}, metadata says [{}, {}, {}]", metadata.n, metadata.k, metadata.channels),
         ));
     }
-    let values: Vec<f64> =
-        view.data().chunks_exact(8).map(|b| f64::from_le_bytes(b.try_into().expect("8 bytes"))).collect();
     let synergies = Synergies::new(metadata.n, metadata.k, metadata.channels, values).map_err(|e| not_ours(&e))?;
     Ok((synergies, metadata))
 }

@@ -1,7 +1,10 @@
-//! Files that appear whole or not at all, for every crate that writes one (corpora,
-//! synergy files, checkpoints, reports). Boundary: the standard library's file system,
-//! no file format and no other tvsyn crate, so that any layer may write safely without
-//! depending on another's formats.
+//! How tvsyn's files are written and read, for every crate that has one (corpora,
+//! synergy files, checkpoints, logs, reports): atomically ([`AtomicFile`], [`write_bytes`]),
+//! and in the two containers every format of the project is built on: JSON channels in
+//! MCAP ([`mcap_json`]: corpora, activities, trajectories, robot logs) and f64 tensors with
+//! JSON metadata in safetensors ([`tensors`]: synergy files, checkpoints). Boundary: no
+//! tvsyn type and no other tvsyn crate: a format (what its JSON and tensors mean) lives
+//! with the type it stores, so any layer can read and write without depending on another.
 //!
 //! A file is written to a temporary file beside its target (`.tmp-PID-NAME`: on the same
 //! file system, so the rename is atomic, and with the target's extension, by which some
@@ -9,169 +12,42 @@
 //! over the target. A failure, a panic or a kill before the rename leaves any earlier file
 //! untouched; a failure or a drop removes the temporary.
 
-use std::fs::File;
-use std::io::{BufWriter, Seek, SeekFrom, Write};
+mod atomic;
+pub mod mcap_json;
+pub mod tensors;
+
 use std::path::{Path, PathBuf};
 
-/// An I/O failure and the file it happened to.
+pub use atomic::{write_atomically, write_bytes, AtomicFile};
+
+/// Why a file could not be written or read.
 #[derive(Debug, thiserror::Error)]
-#[error("{path}: {source}")]
-pub struct Error {
-    pub path: PathBuf,
-    #[source]
-    pub source: std::io::Error,
+pub enum Error {
+    /// An I/O failure and the file it happened to.
+    #[error("{}: {source}", path.display())]
+    Io {
+        path: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+    /// A file that is not of its container, is damaged, or does not hold what it should.
+    #[error("{}: {message}", path.display())]
+    Format { path: PathBuf, message: String },
 }
 
 impl Error {
-    fn at(path: &Path) -> impl FnOnce(std::io::Error) -> Error + '_ {
-        move |source| Error { path: path.to_path_buf(), source }
+    pub(crate) fn at(path: &Path) -> impl FnOnce(std::io::Error) -> Error + '_ {
+        move |source| Error::Io { path: path.to_path_buf(), source }
     }
-}
 
-/// A file being written atomically: bytes go to the temporary; [`AtomicFile::finish`]
-/// moves it into place, and dropping it unfinished removes it. It is `Write + Seek`, so
-/// a writer that needs both (an MCAP writer) can own it.
-pub struct AtomicFile {
-    path: PathBuf,
-    temporary: PathBuf,
-    writer: Option<BufWriter<File>>,
-}
+    pub fn format(path: &Path, message: impl Into<String>) -> Error {
+        Error::Format { path: path.to_path_buf(), message: message.into() }
+    }
 
-impl AtomicFile {
-    /// Starts writing `path`, creating its parent folders.
-    pub fn create(path: &Path) -> Result<AtomicFile, Error> {
-        if let Some(parent) = path.parent().filter(|p| !p.as_os_str().is_empty()) {
-            std::fs::create_dir_all(parent).map_err(Error::at(parent))?;
+    /// The file the error is about.
+    pub fn path(&self) -> &Path {
+        match self {
+            Error::Io { path, .. } | Error::Format { path, .. } => path,
         }
-        let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
-        let temporary = path.with_file_name(format!(".tmp-{}-{name}", std::process::id()));
-        let file = File::create(&temporary).map_err(Error::at(&temporary))?;
-        Ok(AtomicFile { path: path.to_path_buf(), temporary, writer: Some(BufWriter::new(file)) })
-    }
-
-    /// Where the bytes go until [`AtomicFile::finish`] (for error messages).
-    pub fn temporary_path(&self) -> &Path {
-        &self.temporary
-    }
-
-    fn writer(&mut self) -> &mut BufWriter<File> {
-        self.writer.as_mut().expect("an AtomicFile is used only until it is finished")
-    }
-
-    /// Flushes the bytes to disk and renames the temporary over the target; on any
-    /// failure the temporary is removed.
-    pub fn finish(mut self) -> Result<(), Error> {
-        let writer = self.writer.take().expect("finish is called once");
-        let moved = (|| {
-            let file = writer.into_inner().map_err(|e| Error::at(&self.temporary)(e.into_error()))?;
-            file.sync_all().map_err(Error::at(&self.temporary))?;
-            drop(file);
-            std::fs::rename(&self.temporary, &self.path).map_err(Error::at(&self.path))
-        })();
-        if moved.is_err() {
-            let _ = std::fs::remove_file(&self.temporary);
-        }
-        moved
-    }
-}
-
-impl Write for AtomicFile {
-    fn write(&mut self, bytes: &[u8]) -> std::io::Result<usize> {
-        self.writer().write(bytes)
-    }
-
-    fn flush(&mut self) -> std::io::Result<()> {
-        self.writer().flush()
-    }
-}
-
-impl Seek for AtomicFile {
-    fn seek(&mut self, to: SeekFrom) -> std::io::Result<u64> {
-        self.writer().seek(to)
-    }
-}
-
-impl Drop for AtomicFile {
-    fn drop(&mut self) {
-        if self.writer.take().is_some() {
-            // Not finished: the half-written temporary must not survive.
-            let _ = std::fs::remove_file(&self.temporary);
-        }
-    }
-}
-
-/// Writes `path` atomically through `fill`, whose error type takes this crate's.
-pub fn write_atomically<E: From<Error>>(
-    path: &Path,
-    fill: impl FnOnce(&mut AtomicFile) -> Result<(), E>,
-) -> Result<(), E> {
-    let mut file = AtomicFile::create(path)?;
-    fill(&mut file)?;
-    Ok(file.finish()?)
-}
-
-/// Writes `bytes` to `path` atomically.
-pub fn write_bytes(path: &Path, bytes: &[u8]) -> Result<(), Error> {
-    write_atomically(path, |file: &mut AtomicFile| file.write_all(bytes).map_err(Error::at(path)))
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    fn folder(name: &str) -> PathBuf {
-        let dir = std::env::temp_dir().join(format!("tvsyn-files-{name}-{}", std::process::id()));
-        let _ = std::fs::remove_dir_all(&dir);
-        dir
-    }
-
-    #[test]
-    fn a_failed_fill_leaves_the_old_file_and_no_temporary() {
-        let dir = folder("failed");
-        let path = dir.join("a.txt");
-        write_bytes(&path, b"old").unwrap();
-        let err = write_atomically(&path, |file: &mut AtomicFile| {
-            file.write_all(b"half").unwrap();
-            Err(Error { path: path.clone(), source: std::io::Error::other("stopped") })
-        });
-        assert!(err.is_err());
-        assert_eq!(std::fs::read(&path).unwrap(), b"old");
-        assert_eq!(std::fs::read_dir(&dir).unwrap().count(), 1, "no temporary left");
-        std::fs::remove_dir_all(&dir).unwrap();
-    }
-
-    #[test]
-    fn a_dropped_file_leaves_nothing_and_a_finished_one_replaces_the_old() {
-        let dir = folder("dropped");
-        let path = dir.join("nested/b.bin");
-        let mut file = AtomicFile::create(&path).unwrap();
-        file.write_all(b"abcdef").unwrap();
-        assert!(file.temporary_path().exists() && !path.exists(), "only the temporary while writing");
-        drop(file);
-        assert_eq!(std::fs::read_dir(path.parent().unwrap()).unwrap().count(), 0);
-        write_bytes(&path, b"old").unwrap();
-        let mut file = AtomicFile::create(&path).unwrap();
-        file.write_all(b"abcdef").unwrap();
-        // Seeking back overwrites in place, as an MCAP writer does with its header.
-        file.seek(SeekFrom::Start(1)).unwrap();
-        file.write_all(b"X").unwrap();
-        assert_eq!(std::fs::read(&path).unwrap(), b"old", "the old file until finished");
-        file.finish().unwrap();
-        assert_eq!(std::fs::read(&path).unwrap(), b"aXcdef");
-        assert_eq!(std::fs::read_dir(path.parent().unwrap()).unwrap().count(), 1);
-        std::fs::remove_dir_all(&dir).unwrap();
-    }
-
-    #[test]
-    fn an_unwritable_target_names_the_path() {
-        let dir = folder("unwritable");
-        std::fs::create_dir_all(&dir).unwrap();
-        // The target is a folder: the rename fails, and the temporary is removed.
-        let target = dir.join("is-a-folder");
-        std::fs::create_dir_all(target.join("inside")).unwrap();
-        let err = write_bytes(&target, b"x").unwrap_err();
-        assert_eq!(err.path, target);
-        assert_eq!(std::fs::read_dir(&dir).unwrap().count(), 1);
-        std::fs::remove_dir_all(&dir).unwrap();
     }
 }

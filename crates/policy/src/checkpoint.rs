@@ -1,16 +1,14 @@
 //! Checkpoints: one folder with `checkpoint.safetensors` (every parameter, the Adam
 //! moments, the kept lowest-loss weights when the run keeps them, and the proposed
-//! model's synergies, as f64) whose metadata holds the
-//! model and training configuration and the training history as JSON. Written
+//! model's synergies, as f64) whose JSON document holds the model and training
+//! configuration and the training history (`tvsyn_files::tensors`' container). Written
 //! atomically: an interrupted save leaves the previous checkpoint.
 
-use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 
 use candle_core::{DType, Device, Tensor};
-use safetensors::tensor::TensorView;
-use safetensors::{Dtype, SafeTensors};
 use serde::{Deserialize, Serialize};
+use tvsyn_files::tensors::{write_tensors, Named, TensorFile};
 use tvsyn_synergy::Synergies;
 
 use crate::{Error, Model, ModelConfig, Result, Resume, TrainConfig, TrainState};
@@ -47,9 +45,8 @@ pub struct Loaded {
     pub resume: Resume,
 }
 
-fn f64_bytes(t: &Tensor) -> Result<(Vec<usize>, Vec<u8>)> {
-    let values: Vec<f64> = t.to_dtype(DType::F64)?.flatten_all()?.to_vec1()?;
-    Ok((t.dims().to_vec(), values.iter().flat_map(|v| v.to_le_bytes()).collect()))
+fn f64_values(t: &Tensor) -> Result<(Vec<usize>, Vec<f64>)> {
+    Ok((t.dims().to_vec(), t.to_dtype(DType::F64)?.flatten_all()?.to_vec1()?))
 }
 
 fn file_error(path: &Path, message: impl Into<String>) -> Error {
@@ -58,32 +55,24 @@ fn file_error(path: &Path, message: impl Into<String>) -> Error {
 
 /// Saves into `dir` (created if needed); returns the file written.
 pub fn save_checkpoint(dir: &Path, c: &Checkpoint) -> Result<PathBuf> {
-    let mut named: Vec<(String, Vec<usize>, Vec<u8>)> = Vec::new();
+    let mut named: Vec<(String, Vec<usize>, Vec<f64>)> = Vec::new();
     for (i, (name, var)) in c.model.named_vars().into_iter().enumerate() {
-        let (shape, bytes) = f64_bytes(var.as_tensor())?;
-        named.push((format!("param.{name}"), shape, bytes));
-        let (shape, bytes) = f64_bytes(&c.adam_m[i])?;
-        named.push((format!("adam_m.{name}"), shape, bytes));
-        let (shape, bytes) = f64_bytes(&c.adam_v[i])?;
-        named.push((format!("adam_v.{name}"), shape, bytes));
+        let (shape, values) = f64_values(var.as_tensor())?;
+        named.push((format!("param.{name}"), shape, values));
+        let (shape, values) = f64_values(&c.adam_m[i])?;
+        named.push((format!("adam_m.{name}"), shape, values));
+        let (shape, values) = f64_values(&c.adam_v[i])?;
+        named.push((format!("adam_v.{name}"), shape, values));
         if let Some(kept) = c.kept {
-            let (shape, bytes) = f64_bytes(&kept[i])?;
-            named.push((format!("kept.{name}"), shape, bytes));
+            let (shape, values) = f64_values(&kept[i])?;
+            named.push((format!("kept.{name}"), shape, values));
         }
     }
     if let Some(s) = c.model.synergies() {
-        let bytes = s.as_slice().iter().flat_map(|v| v.to_le_bytes()).collect();
-        named.push(("synergies".to_string(), vec![s.n(), s.k(), s.channels()], bytes));
+        named.push(("synergies".to_string(), vec![s.n(), s.k(), s.channels()], s.as_slice().to_vec()));
     }
-    let views = named
-        .iter()
-        .map(|(name, shape, bytes)| {
-            Ok((
-                name.clone(),
-                TensorView::new(Dtype::F64, shape.clone(), bytes).map_err(|e| file_error(dir, e.to_string()))?,
-            ))
-        })
-        .collect::<Result<Vec<_>>>()?;
+    let tensors: Vec<Named> =
+        named.iter().map(|(name, shape, values)| Named { name: name.clone(), shape: shape.clone(), values }).collect();
     let metadata = Metadata {
         format: CHECKPOINT_FORMAT.to_string(),
         model: c.model.config.clone(),
@@ -91,11 +80,9 @@ pub fn save_checkpoint(dir: &Path, c: &Checkpoint) -> Result<PathBuf> {
         state: c.state.clone(),
         adam_step: c.adam_step,
     };
-    let mut info = HashMap::new();
-    info.insert("tvsyn".to_string(), serde_json::to_string(&metadata).expect("metadata serialises"));
-    let data = safetensors::serialize(views, Some(info)).map_err(|e| file_error(dir, e.to_string()))?;
     let path = dir.join(CHECKPOINT_FILE);
-    tvsyn_files::write_bytes(&path, &data).map_err(|e| file_error(&path, e.to_string()))?;
+    let json = serde_json::to_string(&metadata).expect("metadata serialises");
+    write_tensors(&path, &tensors, json).map_err(|e| file_error(&path, e.to_string()))?;
     // The same configuration beside it, for people and other tools (the checkpoint's own
     // copy is the one loading reads).
     let config = serde_json::json!({"format": CHECKPOINT_FORMAT, "model": &metadata.model, "train": &metadata.train, "epochs_done": metadata.state.epochs_done});
@@ -108,33 +95,32 @@ pub fn save_checkpoint(dir: &Path, c: &Checkpoint) -> Result<PathBuf> {
 /// Loads a checkpoint folder (or its file) onto `device` in `dtype`.
 pub fn load_checkpoint(path: &Path, dtype: DType, device: &Device) -> Result<Loaded> {
     let file = if path.is_dir() { path.join(CHECKPOINT_FILE) } else { path.to_path_buf() };
-    let bytes = std::fs::read(&file).map_err(|e| file_error(&file, e.to_string()))?;
     let not_ours = |why: String| file_error(&file, format!("not a tvsyn checkpoint, or damaged: {why}"));
-    let (_, header) = SafeTensors::read_metadata(&bytes).map_err(|e| not_ours(e.to_string()))?;
-    let json =
-        header.metadata().as_ref().and_then(|m| m.get("tvsyn")).ok_or_else(|| not_ours("no tvsyn metadata".into()))?;
-    let meta: Metadata = serde_json::from_str(json).map_err(|e| not_ours(e.to_string()))?;
+    let tensors = TensorFile::read(&file).map_err(|e| match e {
+        tvsyn_files::Error::Format { message, .. } => not_ours(message),
+        io => file_error(&file, io.to_string()),
+    })?;
+    let meta: Metadata = serde_json::from_str(tensors.metadata()).map_err(|e| not_ours(e.to_string()))?;
     if meta.format != CHECKPOINT_FORMAT {
         return Err(file_error(
             &file,
             format!("checkpoint format {:?}, this version reads {CHECKPOINT_FORMAT}", meta.format),
         ));
     }
-    let tensors = SafeTensors::deserialize(&bytes).map_err(|e| not_ours(e.to_string()))?;
     let read = |name: &str| -> Result<(Vec<usize>, Vec<f64>)> {
-        let view = tensors.tensor(name).map_err(|e| not_ours(format!("{name}: {e}")))?;
-        if view.dtype() != Dtype::F64 {
-            return Err(not_ours(format!("{name} is {:?}", view.dtype())));
-        }
-        let values = view.data().chunks_exact(8).map(|b| f64::from_le_bytes(b.try_into().expect("8 bytes"))).collect();
-        Ok((view.shape().to_vec(), values))
+        tensors.tensor(name).map_err(|e| match e {
+            tvsyn_files::Error::Format { message, .. } => not_ours(message),
+            io => file_error(&file, io.to_string()),
+        })
     };
-    let synergies = match tensors.tensor("synergies") {
-        Ok(_) => {
-            let (shape, values) = read("synergies")?;
-            Some(Synergies::new(shape[0], shape[1], shape[2], values).map_err(|e| not_ours(e.to_string()))?)
-        }
-        Err(_) => None,
+    let synergies = if tensors.contains("synergies") {
+        let (shape, values) = read("synergies")?;
+        let [n, k, channels] = shape[..] else {
+            return Err(not_ours(format!("synergies have shape {shape:?}, not N x K x C")));
+        };
+        Some(Synergies::new(n, k, channels, values).map_err(|e| not_ours(e.to_string()))?)
+    } else {
+        None
     };
     let model = Model::new(meta.model.clone(), synergies, 0, dtype, device)?;
     let (mut m, mut v, mut kept) = (Vec::new(), Vec::new(), Vec::new());

@@ -8,8 +8,8 @@ use std::path::Path;
 
 use serde::{Deserialize, Serialize};
 
-use crate::files::mcap_json::{read_json_messages, JsonMcapWriter};
 use crate::{Corpus, Demonstration, Error, Provenance};
+use tvsyn_files::mcap_json::{read_json_messages, JsonMcapWriter};
 
 /// The file name a corpus gets inside a folder written by `tvsyn demos generate`.
 pub const CORPUS_FILE: &str = "corpus.mcap";
@@ -57,7 +57,7 @@ pub fn write_corpus(corpus: &Corpus, path: &Path) -> Result<(), Error> {
             writer.write(channel, t, &PenSample { t, x: p[0], y: p[1] })?;
         }
     }
-    writer.finish()
+    Ok(writer.finish()?)
 }
 
 pub fn read_corpus(path: &Path) -> Result<Corpus, Error> {

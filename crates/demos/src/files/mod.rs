@@ -10,7 +10,6 @@
 
 pub mod csv;
 pub mod mcap_corpus;
-pub mod mcap_json;
 
 use std::path::Path;
 

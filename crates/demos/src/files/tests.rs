@@ -176,7 +176,7 @@ fn unfinished_mcap_writer_leaves_nothing() {
     let dir = TempDir::new("mcap-unfinished");
     let path = dir.path().join("x.mcap");
     {
-        let mut w = mcap_json::JsonMcapWriter::create(&path).unwrap();
+        let mut w = tvsyn_files::mcap_json::JsonMcapWriter::create(&path).unwrap();
         let c = w.add_channel("/a", "s", &serde_json::json!({}), &Default::default()).unwrap();
         w.write(c, 0.0, &serde_json::json!({"v": 1})).unwrap();
     }
@@ -185,7 +185,7 @@ fn unfinished_mcap_writer_leaves_nothing() {
 
 /// A valid MCAP file with one channel of `samples` pen messages and this `metadata`.
 fn mcap_with(path: &Path, metadata: &[(&str, &str)], samples: usize) {
-    let mut w = mcap_json::JsonMcapWriter::create(path).unwrap();
+    let mut w = tvsyn_files::mcap_json::JsonMcapWriter::create(path).unwrap();
     let meta = metadata.iter().map(|(k, v)| (k.to_string(), v.to_string())).collect();
     let c = w.add_channel("/demos/jqk/1/pen", "tvsyn.PenSample", &serde_json::json!({}), &meta).unwrap();
     for k in 0..samples {
@@ -231,7 +231,7 @@ fn a_valid_mcap_file_that_is_not_a_corpus_is_refused() {
     assert!(e.contains("wrong.mcap") && e.contains("pattern"), "{e}");
 
     let empty = dir.path().join("empty.mcap");
-    mcap_json::JsonMcapWriter::create(&empty).unwrap().finish().unwrap();
+    tvsyn_files::mcap_json::JsonMcapWriter::create(&empty).unwrap().finish().unwrap();
     let e = error_of(load(&empty));
     assert!(e.contains("empty.mcap"), "{e}");
 }

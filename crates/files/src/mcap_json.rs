@@ -1,14 +1,12 @@
 //! A small layer over the `mcap` crate for JSON-encoded channels with JSON schemas,
-//! the form Foxglove plots directly. Used for corpora here and for trajectories and
-//! robot logs above. Files are written atomically and must be [`JsonMcapWriter::finish`]ed:
+//! the form Foxglove plots directly: corpora, synergy activities, trajectories and
+//! robot logs. Files are written atomically and must be [`JsonMcapWriter::finish`]ed:
 //! a writer dropped without it leaves nothing behind.
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
-use tvsyn_files::AtomicFile;
-
-use crate::Error;
+use crate::{AtomicFile, Error};
 
 /// The MCAP magic, which a finished file also ends with.
 const MAGIC: &[u8] = b"\x89MCAP0\r\n";
@@ -22,7 +20,7 @@ pub struct JsonMcapWriter {
 }
 
 fn mcap_error(path: &Path, e: mcap::McapError) -> Error {
-    Error::file(path, format!("MCAP: {e}"))
+    Error::format(path, format!("MCAP: {e}"))
 }
 
 impl JsonMcapWriter {
@@ -62,7 +60,7 @@ impl JsonMcapWriter {
     /// Writes one message stamped `time_s` seconds after the recording's zero.
     pub fn write<T: serde::Serialize>(&mut self, channel: u16, time_s: f64, message: &T) -> Result<(), Error> {
         let tmp = self.tmp.clone();
-        let data = serde_json::to_vec(message).map_err(|e| Error::file(&tmp, e.to_string()))?;
+        let data = serde_json::to_vec(message).map_err(|e| Error::format(&tmp, e.to_string()))?;
         let log_time = (time_s.max(0.0) * 1e9).round() as u64;
         self.sequence += 1;
         let header = mcap::records::MessageHeader {
@@ -78,7 +76,7 @@ impl JsonMcapWriter {
     pub fn finish(mut self) -> Result<(), Error> {
         let mut writer = self.writer.take().expect("finish called once");
         writer.finish().map_err(|e| mcap_error(&self.tmp, e))?;
-        Ok(writer.into_inner().finish()?)
+        writer.into_inner().finish()
     }
 }
 
@@ -93,25 +91,25 @@ pub struct JsonMessage {
 /// Reads every message of an MCAP file whose channels are JSON-encoded. A file that
 /// is not MCAP, was cut short, or is damaged is an error that says which.
 pub fn read_json_messages(path: &Path) -> Result<Vec<JsonMessage>, Error> {
-    let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
+    let bytes = std::fs::read(path).map_err(Error::at(path))?;
     if !bytes.starts_with(MAGIC) {
-        return Err(Error::file(path, "not an MCAP file (it does not start with the MCAP magic)"));
+        return Err(Error::format(path, "not an MCAP file (it does not start with the MCAP magic)"));
     }
     if bytes.len() < 2 * MAGIC.len() || !bytes.ends_with(MAGIC) {
-        return Err(Error::file(path, "truncated or unfinished MCAP file (no footer magic at the end)"));
+        return Err(Error::format(path, "truncated or unfinished MCAP file (no footer magic at the end)"));
     }
     // Chunk CRCs are checked so that a damaged byte cannot pass as a changed number.
     let options = mcap::read::Options::ValidateChunkCrcs.into();
     let stream = mcap::MessageStream::new_with_options(&bytes, options)
-        .map_err(|e| Error::file(path, format!("corrupt MCAP file: {e}")))?;
+        .map_err(|e| Error::format(path, format!("corrupt MCAP file: {e}")))?;
     // The CRC of a chunk is checked after its messages are yielded: read everything
     // first, then decode, so that damage is reported as damage rather than bad JSON.
     let messages =
-        stream.collect::<Result<Vec<_>, _>>().map_err(|e| Error::file(path, format!("corrupt MCAP file: {e}")))?;
+        stream.collect::<Result<Vec<_>, _>>().map_err(|e| Error::format(path, format!("corrupt MCAP file: {e}")))?;
     let mut out = Vec::with_capacity(messages.len());
     for message in messages {
         if message.channel.message_encoding != "json" {
-            return Err(Error::file(
+            return Err(Error::format(
                 path,
                 format!(
                     "channel {} has encoding {:?}, expected json",
@@ -120,7 +118,7 @@ pub fn read_json_messages(path: &Path) -> Result<Vec<JsonMessage>, Error> {
             ));
         }
         let body = serde_json::from_slice(&message.data).map_err(|e| {
-            Error::file(path, format!("message {} on {}: invalid JSON: {e}", message.sequence, message.channel.topic))
+            Error::format(path, format!("message {} on {}: invalid JSON: {e}", message.sequence, message.channel.topic))
         })?;
         out.push(JsonMessage {
             topic: message.channel.topic.clone(),
