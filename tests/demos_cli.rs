@@ -55,7 +55,7 @@ fn bad_demos_paths_say_what_is_wrong() {
     let e = tvsyn_error(&["demos", "stats", "--demos", &dir.join("")]);
     assert!(e.contains("a.csv:3") && e.contains("finite"), "{e}");
     let e = tvsyn_error(&["demos", "strokes", "--pattern", "jzk", "--out", &dir.join("x.png")]);
-    assert!(e.contains("'z'"), "{e}");
+    assert!(e.contains("\"z\"") && e.contains("j, q, k"), "{e}");
 }
 
 #[test]

@@ -113,3 +113,54 @@ fn bad_policy_input_is_refused() {
     let e = tvsyn_error(&["train", "--model", "baseline-b", "--demos", &corpus(), "--out", &a, "--resume"]);
     assert!(e.contains("BaselineA") && e.contains("not BaselineB"), "{e}");
 }
+
+/// A corpus in a vocabulary of its own (three movements, patterns of two and three of them):
+/// the committed words renamed, j -> up, q -> loop, k -> down, the words starting with k cut
+/// to their last two letters' names. `tvsyn train` takes its one-hot task signal (3 symbols
+/// x 3 positions) and `tvsyn generate` writes every pattern of it.
+#[test]
+fn a_corpus_of_its_own_vocabulary_trains_and_generates() {
+    use tvsyn_demos::{Corpus, Vocabulary};
+    let dir = TempDir::new("policy-vocabulary");
+    let paper = tvsyn_demos::files::load(&root().join("datasets/jqk-synthetic")).unwrap();
+    let name = |c: char| match c {
+        'j' => "up",
+        'q' => "loop",
+        _ => "down",
+    };
+    let demos = paper
+        .demos()
+        .iter()
+        .map(|d| {
+            let word = d.pattern.to_string();
+            let kept = word.strip_prefix('k').unwrap_or(&word);
+            let pattern = kept.chars().map(name).collect::<Vec<_>>().join("-");
+            tvsyn_demos::Demonstration { pattern: pattern.parse().unwrap(), ..d.clone() }
+        })
+        // Cutting k's words makes some (pattern, trial) pairs twice: keep the first.
+        .fold(Vec::<tvsyn_demos::Demonstration>::new(), |mut kept, d| {
+            if !kept.iter().any(|k| k.pattern == d.pattern && k.trial == d.trial) {
+                kept.push(d);
+            }
+            kept
+        });
+    let vocabulary: Vocabulary = serde_json::from_str(r#"{"symbols": ["up", "loop", "down"]}"#).unwrap();
+    let movements = Corpus::with_vocabulary(demos, vocabulary).unwrap();
+    assert_eq!(movements.task_width(), 9);
+    let folder = dir.join("movements");
+    tvsyn_demos::files::csv::write_corpus(&movements, std::path::Path::new(&folder)).unwrap();
+    let run = dir.join("run");
+    let train = ["train", "--model", "baseline-a", "--demos", &folder, "--epochs", "2", "--hidden", "8", "--out", &run];
+    tvsyn(&train).unwrap();
+    let config: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(format!("{run}/config.json")).unwrap()).unwrap();
+    assert_eq!(config["model"]["task"], 9, "the model takes the corpus's one-hot task signal");
+    let generated = dir.join("generated");
+    tvsyn(&["generate", "--checkpoint", &run, "--demos", &folder, "--out", &generated]).unwrap();
+    let words = tvsyn_demos::files::load(&std::path::Path::new(&generated).join("trajectories.mcap")).unwrap();
+    assert_eq!(words.len(), movements.len());
+    assert_eq!(words.vocabulary(), movements.vocabulary(), "the words keep their corpus's vocabulary");
+    // The paper's corpus and this policy do not fit: refused, not misread.
+    let err = tvsyn_error(&["generate", "--checkpoint", &run, "--demos", &corpus(), "--out", &generated]);
+    assert!(err.contains("task signal"), "{err}");
+}

@@ -190,6 +190,15 @@ fn train_command(args: &TrainArgs) -> Result<()> {
         if loaded.model.config.kind != args.model.kind() {
             bail!("{} holds a {:?} model, not {:?}", checkpoint.display(), loaded.model.config.kind, args.model.kind());
         }
+        if loaded.model.config.task != corpus.task_width() {
+            bail!(
+                "{} takes task signals of {} values, {} has {}",
+                checkpoint.display(),
+                loaded.model.config.task,
+                args.demos.path.display(),
+                corpus.task_width()
+            );
+        }
         let mut config = loaded.train;
         if let Some(e) = args.epochs {
             config.epochs = e;
@@ -209,6 +218,8 @@ fn train_command(args: &TrainArgs) -> Result<()> {
         };
         let (n, k) = synergies.as_ref().map_or((0, 0), |s| (s.n(), s.k()));
         let mut config = ModelConfig::paper(kind, n, k);
+        // The task signal's width is the corpus's (3 for the paper's words).
+        config.task = corpus.task_width();
         config.layers = args.layers.unwrap_or(config.layers);
         config.hidden = args.hidden.unwrap_or(config.hidden);
         if kind == ModelKind::Proposed {
@@ -231,11 +242,11 @@ fn train_command(args: &TrainArgs) -> Result<()> {
         };
         (model, None, TrainState::default(), train_config)
     };
-    let train_set = TrainingSet::new(&sequences(&learned), model.config.position_scale, None)?;
+    let train_set = TrainingSet::new(&sequences(&corpus, &learned), model.config.position_scale, None)?;
     let validation = if unlearned.is_empty() {
         None
     } else {
-        Some(TrainingSet::new(&sequences(&unlearned), model.config.position_scale, None)?)
+        Some(TrainingSet::new(&sequences(&corpus, &unlearned), model.config.position_scale, None)?)
     };
     println!(
         "{:?} model, {} x {} LSTM, {} parameters; {} training sequences of {} steps, {} validation; {} epochs of batch {} at lr {}",

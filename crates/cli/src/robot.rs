@@ -145,24 +145,19 @@ pub fn run(command: RobotCommand) -> Result<()> {
         RobotCommand::Run { pattern, seed, on_arm: OnArmArgs { checkpoint, demos, arm, out } } => {
             let loaded = load_checkpoint(&checkpoint, DType::F32, &Device::Cpu)?;
             let corpus = demos.load()?;
-            let pattern: Pattern = pattern.parse().with_context(|| format!("--pattern {pattern}"))?;
+            let pattern: Pattern = pattern
+                .parse()
+                .and_then(|p| corpus.vocabulary().check(&p).map(|()| p))
+                .with_context(|| format!("--pattern {pattern}"))?;
             let Some(demo) = corpus.demos().iter().find(|d| d.pattern == pattern) else {
                 bail!("{} has no demonstration of {pattern} to start from", demos.path.display());
             };
             let started = Instant::now();
-            let t = trial(
-                &loaded.model,
-                &arm.config()?,
-                &pattern,
-                demo.positions[0],
-                corpus.max_len() - 1,
-                seed,
-                Some(&out),
-            )?;
+            let t = trial(&loaded.model, &arm.config()?, &corpus, demo, corpus.max_len() - 1, seed, Some(&out))?;
             let wall = started.elapsed().as_secs_f64();
             let simulated = t.records.last().map_or(0.0, |r| r.time);
             let traced =
-                Corpus::new(vec![Demonstration { positions: t.trace.clone(), provenance: None, ..demo.clone() }])?;
+                corpus.derived(vec![Demonstration { positions: t.trace.clone(), provenance: None, ..demo.clone() }])?;
             let outcome = &tvsyn_eval::score(&traced, &corpus)[0];
             let series: Vec<(f64, Vec<f64>)> = t.records.iter().map(|r| (r.time, r.policy_output.clone())).collect();
             let what = if loaded.model.config.kind == tvsyn_policy::ModelKind::Proposed {

@@ -20,7 +20,7 @@ use anyhow::{Context, Result};
 use candle_core::{DType, Device};
 use clap::Args;
 use serde::{Deserialize, Serialize};
-use tvsyn_demos::Pattern;
+use tvsyn_demos::{Pattern, Vocabulary};
 use tvsyn_policy::{load_checkpoint, Model, Stepper};
 
 #[derive(Args, Debug)]
@@ -30,6 +30,9 @@ pub struct ServeArgs {
     /// Address to listen on.
     #[arg(long, default_value = "127.0.0.1:7878")]
     pub listen: String,
+    /// The patterns' vocabulary (a corpus's `vocabulary.json`) when it is not the paper's j, q, k.
+    #[arg(long, value_name = "FILE")]
+    pub vocabulary: Option<PathBuf>,
     /// Policy steps per word (the longest demonstration of the corpus: 262 samples).
     #[arg(long, default_value_t = 262)]
     pub steps: usize,
@@ -141,6 +144,7 @@ impl LineReader {
 /// the client stops, or a request does not arrive whole within `timeout`.
 pub fn session(
     model: &Model,
+    vocabulary: &Vocabulary,
     stream: TcpStream,
     steps: usize,
     policy_hz: f64,
@@ -175,15 +179,22 @@ pub fn session(
             }
         },
     };
-    let pattern: Pattern = match pattern.parse() {
-        Ok(p) => p,
+    let positions = vocabulary.positions(model.config.task);
+    let parsed = pattern.parse::<Pattern>().and_then(|p| vocabulary.check(&p).map(|()| p));
+    let pattern = match parsed {
+        Ok(p) if p.len() <= positions => p,
+        Ok(p) => {
+            let message = format!("error: pattern {p} has {} symbols, the policy takes at most {positions}", p.len());
+            stop(&mut writer, message.clone(), start);
+            return Ok(SessionEnd::Error(message));
+        }
         Err(e) => {
             let message = format!("error: pattern {pattern}: {e}");
             stop(&mut writer, message.clone(), start);
             return Ok(SessionEnd::Error(message));
         }
     };
-    let mut stepper = Stepper::new(model, start, pattern.task_signal())?;
+    let mut stepper = Stepper::new(model, start, vocabulary.task_signal(&pattern, positions))?;
     if send(&mut writer, &Reply::Ready { ready: true, policy_hz, steps }).is_err() {
         return Ok(SessionEnd::ClientStopped { steps: 0 });
     }
@@ -226,6 +237,10 @@ pub fn session(
 
 pub fn run(args: ServeArgs) -> Result<()> {
     let loaded = load_checkpoint(&args.checkpoint, DType::F32, &Device::Cpu)?;
+    let vocabulary = match &args.vocabulary {
+        Some(path) => tvsyn_demos::files::csv::read_vocabulary(path)?,
+        None => Vocabulary::paper(),
+    };
     let listener = TcpListener::bind(&args.listen).with_context(|| format!("listening on {}", args.listen))?;
     println!(
         "serving {} on {} ({} steps a word, timeout {} s)",
@@ -245,7 +260,8 @@ pub fn run(args: ServeArgs) -> Result<()> {
             }
         };
         let peer = stream.peer_addr().map_or("?".to_string(), |a| a.to_string());
-        match session(&loaded.model, stream, args.steps, args.policy_hz, Duration::from_secs_f64(args.timeout)) {
+        let timeout = Duration::from_secs_f64(args.timeout);
+        match session(&loaded.model, &vocabulary, stream, args.steps, args.policy_hz, timeout) {
             Ok(end) => println!("{peer}: {end:?}"),
             Err(e) => eprintln!("{peer}: session failed: {e:#}"),
         }
@@ -276,7 +292,7 @@ mod tests {
         let handle = std::thread::spawn(move || {
             let model = model();
             let (stream, _) = listener.accept().unwrap();
-            session(&model, stream, steps, 20.0, Duration::from_secs_f64(timeout)).unwrap()
+            session(&model, &Vocabulary::paper(), stream, steps, 20.0, Duration::from_secs_f64(timeout)).unwrap()
         });
         (address, handle)
     }
@@ -298,7 +314,7 @@ mod tests {
         // The robot reports the commanded position as measured: the rollout's feedback.
         let local = model();
         let mut reference =
-            Stepper::new(&local, [0.01, -0.02], "jqk".parse::<Pattern>().unwrap().task_signal()).unwrap();
+            Stepper::new(&local, [0.01, -0.02], Vocabulary::paper().task_signal(&"jqk".parse().unwrap(), 3)).unwrap();
         let mut measured = [0.01, -0.02];
         for _ in 0..5 {
             let reply =

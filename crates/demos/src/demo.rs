@@ -4,7 +4,7 @@ use std::collections::HashSet;
 
 use serde::{Deserialize, Serialize};
 
-use crate::{Error, Pattern, Split};
+use crate::{Error, Pattern, Split, TaskEncoding, Vocabulary};
 
 /// The paper's sample period: 20 Hz.
 pub const SAMPLE_PERIOD: f64 = 0.05;
@@ -52,10 +52,6 @@ impl Demonstration {
         self.len().saturating_sub(1) as f64 * self.dt
     }
 
-    pub fn task_signal(&self) -> Vec<f64> {
-        self.pattern.task_signal()
-    }
-
     /// A short name for messages and file names: `jqk#2`.
     pub fn label(&self) -> String {
         format!("{}#{}", self.pattern, self.trial)
@@ -82,16 +78,28 @@ impl Demonstration {
     }
 }
 
-/// Demonstrations with their split. Built through [`Corpus::new`], which checks them.
+/// Demonstrations with their split, and the vocabulary their patterns are written in.
+/// Built through [`Corpus::new`] (the paper's vocabulary) or [`Corpus::with_vocabulary`],
+/// which check them.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Corpus {
     demos: Vec<Demonstration>,
+    vocabulary: Vocabulary,
+    /// Symbols in the longest pattern: the task signal has a slot for each.
+    positions: usize,
 }
 
 impl Corpus {
-    /// Checks every demonstration, that (pattern, trial) pairs are unique and that all
-    /// share one sample period. Keeps the given order.
+    /// A corpus in the paper's vocabulary (j, q, k): see [`Corpus::with_vocabulary`].
     pub fn new(demos: Vec<Demonstration>) -> Result<Self, Error> {
+        Corpus::with_vocabulary(demos, Vocabulary::paper())
+    }
+
+    /// Checks every demonstration, that (pattern, trial) pairs are unique, that all
+    /// share one sample period, and that every pattern is written in `vocabulary` (of one
+    /// length, under the scalar task code). Keeps the given order.
+    pub fn with_vocabulary(demos: Vec<Demonstration>, vocabulary: Vocabulary) -> Result<Self, Error> {
+        vocabulary.validate()?;
         if demos.is_empty() {
             return Err(Error::EmptyCorpus);
         }
@@ -109,8 +117,41 @@ impl Corpus {
                     first_dt: demos[0].dt,
                 });
             }
+            vocabulary.check(&d.pattern)?;
         }
-        Ok(Corpus { demos })
+        let positions = demos.iter().map(|d| d.pattern.len()).max().unwrap_or(0);
+        if vocabulary.encoding == TaskEncoding::Scalar {
+            if let Some(d) = demos.iter().find(|d| d.pattern.len() != positions) {
+                return Err(Error::Vocabulary {
+                    problem: format!(
+                        "the scalar task code needs patterns of one length, but {} has {} symbols and the longest {positions} (declare the one-hot code)",
+                        d.pattern,
+                        d.pattern.len()
+                    ),
+                });
+            }
+        }
+        Ok(Corpus { demos, vocabulary, positions })
+    }
+
+    /// Other demonstrations of the same task (words a policy wrote, a split): the same
+    /// vocabulary.
+    pub fn derived(&self, demos: Vec<Demonstration>) -> Result<Self, Error> {
+        Corpus::with_vocabulary(demos, self.vocabulary.clone())
+    }
+
+    pub fn vocabulary(&self) -> &Vocabulary {
+        &self.vocabulary
+    }
+
+    /// The policy's task signal for `pattern` (a pattern of this corpus's vocabulary).
+    pub fn task_signal(&self, pattern: &Pattern) -> Vec<f64> {
+        self.vocabulary.task_signal(pattern, self.positions)
+    }
+
+    /// The task signal's length.
+    pub fn task_width(&self) -> usize {
+        self.vocabulary.task_width(self.positions)
     }
 
     pub fn demos(&self) -> &[Demonstration] {

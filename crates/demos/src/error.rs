@@ -25,8 +25,15 @@ pub enum Error {
     MixedSamplePeriods { demo: String, dt: f64, first: String, first_dt: f64 },
     #[error("a pattern needs at least one letter")]
     EmptyPattern,
-    #[error("unknown letter {letter:?} in pattern {pattern:?} (expected only j, q, k)")]
-    UnknownLetter { letter: char, pattern: String },
+    /// A symbol name that is not lower-case letters, digits and underscores.
+    #[error("symbol {symbol:?} in pattern {pattern:?} is not a lower-case name of letters, digits and underscores")]
+    BadSymbol { symbol: String, pattern: String },
+    /// A pattern written in symbols its corpus's vocabulary does not have.
+    #[error("unknown symbol {symbol:?} in pattern {pattern:?} (the vocabulary is {vocabulary})")]
+    UnknownSymbol { symbol: String, pattern: String, vocabulary: String },
+    /// A vocabulary that cannot work (or a task code its patterns do not fit).
+    #[error("vocabulary: {problem}")]
+    Vocabulary { problem: String },
     #[error("unknown split {0:?} (expected learned or unlearned)")]
     UnknownSplit(String),
     /// Samples that cannot be resampled or a raw capture that cannot be read as positions.

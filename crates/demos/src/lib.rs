@@ -1,4 +1,5 @@
-//! Demonstrations for tvsyn: the data model (a word, its trial, its pen positions),
+//! Demonstrations for tvsyn: the data model (a pattern of a corpus's vocabulary, its
+//! trial, its pen positions; the task signal),
 //! the paper's preprocessing, the project's two file forms (MCAP and a CSV folder),
 //! a generator of human-like synthetic cursive words, and the paper's success rule.
 //!
@@ -14,7 +15,9 @@ pub mod preprocess;
 pub mod similarity;
 pub mod stats;
 pub mod synth;
+mod vocabulary;
 
 pub use demo::{Corpus, Demonstration, Provenance, MIN_SAMPLES, SAMPLE_PERIOD};
 pub use error::Error;
 pub use pattern::{Letter, Pattern, Split, UNLEARNED};
+pub use vocabulary::{TaskEncoding, Vocabulary};

@@ -1,4 +1,5 @@
-//! Letters, patterns (words) and the learned/unlearned split of the paper's Table 1.
+//! Patterns (a sequence of symbols: the paper's words of the letters j, q, k), the
+//! paper's letters, and the learned/unlearned split of its Table 1.
 
 use std::fmt;
 use std::str::FromStr;
@@ -7,7 +8,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::Error;
 
-/// One of the three cursive letters of the task.
+/// One of the three cursive letters of the paper's task (the synthetic handwriting writes them).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
 pub enum Letter {
     J,
@@ -17,15 +18,6 @@ pub enum Letter {
 
 impl Letter {
     pub const ALL: [Letter; 3] = [Letter::J, Letter::Q, Letter::K];
-
-    /// The task-signal value of this letter: j = -1, q = 0, k = +1.
-    pub fn task_value(self) -> f64 {
-        match self {
-            Letter::J => -1.0,
-            Letter::Q => 0.0,
-            Letter::K => 1.0,
-        }
-    }
 
     pub fn as_char(self) -> char {
         match self {
@@ -45,25 +37,45 @@ impl Letter {
     }
 }
 
-/// A word written in one stroke, e.g. `jqk`. Written with or without dashes (`j-q-k`).
+/// A sequence of symbols written as one movement, e.g. the word `jqk`. Written as its
+/// symbols' names joined by dashes (`up-loop-down`), or, when every symbol is one
+/// character, with or without them (`jqk` = `j-q-k`). Symbols are lower-case names of
+/// letters, digits and underscores; which ones a corpus may use is its [`crate::Vocabulary`].
 #[derive(Clone, Debug, PartialEq, Eq, PartialOrd, Ord, Hash)]
-pub struct Pattern(Vec<Letter>);
+pub struct Pattern(Vec<String>);
+
+/// Whether `s` can name a symbol.
+pub(crate) fn is_symbol(s: &str) -> bool {
+    !s.is_empty() && s.chars().all(|c| c.is_ascii_lowercase() || c.is_ascii_digit() || c == '_')
+}
 
 impl Pattern {
-    pub fn new(letters: Vec<Letter>) -> Result<Self, Error> {
-        if letters.is_empty() {
+    /// A pattern of the given symbols (each checked to be a symbol name).
+    pub fn new(symbols: Vec<String>) -> Result<Self, Error> {
+        if symbols.is_empty() {
             return Err(Error::EmptyPattern);
         }
-        Ok(Pattern(letters))
+        if let Some(bad) = symbols.iter().find(|s| !is_symbol(s)) {
+            return Err(Error::BadSymbol { symbol: bad.clone(), pattern: symbols.join("-") });
+        }
+        Ok(Pattern(symbols))
     }
 
-    pub fn letters(&self) -> &[Letter] {
+    pub fn symbols(&self) -> &[String] {
         &self.0
     }
 
-    /// The task signal z: one value per letter (j = -1, q = 0, k = +1).
-    pub fn task_signal(&self) -> Vec<f64> {
-        self.0.iter().map(|l| l.task_value()).collect()
+    pub fn len(&self) -> usize {
+        self.0.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.0.is_empty()
+    }
+
+    /// The paper's letters of this pattern, when it is written in them.
+    pub fn letters(&self) -> Option<Vec<Letter>> {
+        self.0.iter().map(|s| s.chars().next().filter(|_| s.len() == 1).and_then(Letter::from_char)).collect()
     }
 
     /// All 27 three-letter words over {j, q, k}, in the order j < q < k.
@@ -72,7 +84,7 @@ impl Pattern {
         for a in Letter::ALL {
             for b in Letter::ALL {
                 for c in Letter::ALL {
-                    out.push(Pattern(vec![a, b, c]));
+                    out.push(Pattern([a, b, c].iter().map(|l| l.as_char().to_string()).collect()));
                 }
             }
         }
@@ -96,24 +108,21 @@ pub const UNLEARNED: [&str; 11] = ["jjq", "jqk", "jkj", "qjj", "qqj", "qkq", "qk
 
 impl fmt::Display for Pattern {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        for l in &self.0 {
-            write!(f, "{}", l.as_char())?;
-        }
-        Ok(())
+        let separator = if self.0.iter().all(|s| s.len() == 1) { "" } else { "-" };
+        f.write_str(&self.0.join(separator))
     }
 }
 
 impl FromStr for Pattern {
     type Err = Error;
     fn from_str(s: &str) -> Result<Self, Error> {
-        let mut letters = Vec::new();
-        for c in s.trim().chars().filter(|&c| c != '-') {
-            match Letter::from_char(c) {
-                Some(l) => letters.push(l),
-                None => return Err(Error::UnknownLetter { letter: c, pattern: s.to_string() }),
-            }
-        }
-        Pattern::new(letters)
+        let text = s.trim().to_ascii_lowercase();
+        let symbols: Vec<String> = if text.contains('-') {
+            text.split('-').map(|p| p.trim().to_string()).collect()
+        } else {
+            text.chars().map(String::from).collect()
+        };
+        Pattern::new(symbols)
     }
 }
 
@@ -174,17 +183,22 @@ mod tests {
     }
 
     #[test]
-    fn task_signal_follows_letters() {
-        let p: Pattern = "jqk".parse().unwrap();
-        assert_eq!(p.task_signal(), vec![-1.0, 0.0, 1.0]);
-        let p: Pattern = "qkq".parse().unwrap();
-        assert_eq!(p.task_signal(), vec![0.0, 1.0, 0.0]);
+    fn patterns_are_written_with_or_without_dashes_and_read_back() {
+        let p: Pattern = "J-q-K".parse().unwrap();
+        assert_eq!(p.to_string(), "jqk");
+        assert_eq!(p.letters(), Some(vec![Letter::J, Letter::Q, Letter::K]));
+        let q: Pattern = "up-loop_2-down".parse().unwrap();
+        assert_eq!((q.len(), q.to_string()), (3, "up-loop_2-down".to_string()));
+        assert_eq!(q.letters(), None, "not the paper's letters");
+        assert_eq!(q.to_string().parse::<Pattern>().unwrap(), q);
     }
 
     #[test]
-    fn unknown_letter_and_empty_are_errors() {
-        let e = "jxk".parse::<Pattern>().unwrap_err().to_string();
-        assert!(e.contains("'x'"), "{e}");
+    fn a_bad_symbol_and_an_empty_pattern_are_errors() {
+        let e = "up--down".parse::<Pattern>().unwrap_err().to_string();
+        assert!(e.contains("\"\""), "{e}");
+        let e = "a b".parse::<Pattern>().unwrap_err().to_string();
+        assert!(e.contains("\" \""), "{e}");
         assert!("".parse::<Pattern>().is_err());
     }
 }

@@ -54,21 +54,23 @@ pub struct RobotResult {
     pub real_time_factor: f64,
 }
 
-/// One trial of `pattern` (from `start`), logged to `log` when given.
+/// One trial of `demo`'s pattern from its start (the task signal of `corpus`), logged to
+/// `log` when given.
 pub fn trial(
     model: &Model,
     config: &RobotConfig,
-    pattern: &Pattern,
-    start: [f64; 2],
+    corpus: &Corpus,
+    demo: &Demonstration,
     steps: usize,
     seed: u64,
     log: Option<&Path>,
 ) -> Result<Trial> {
     let chain = Chain::arm5();
-    let mut policy = OnArm(Stepper::new(model, start, pattern.task_signal())?);
+    let start = demo.positions[0];
+    let mut policy = OnArm(Stepper::new(model, start, corpus.task_signal(&demo.pattern))?);
     let trial = run_trial(&chain, &config.plant, &config.control, &mut policy, start, steps, seed)?;
     if let Some(path) = log {
-        write_log(path, &trial, pattern)?;
+        write_log(path, &trial, &demo.pattern)?;
     }
     Ok(trial)
 }
@@ -113,8 +115,7 @@ pub fn experiment(
             if let Some(parent) = log.as_ref().and_then(|l| l.parent()) {
                 std::fs::create_dir_all(parent).map_err(Error::io(parent))?;
             }
-            let t =
-                trial(model, config, &demo.pattern, demo.positions[0], steps, seed * 1000 + i as u64, log.as_deref())?;
+            let t = trial(model, config, corpus, demo, steps, seed * 1000 + i as u64, log.as_deref())?;
             simulated += t.records.last().map_or(0.0, |r| r.time);
             if let Some(stop) = &t.stop {
                 // The arm's noise seed, where the experiment runs several.
@@ -139,8 +140,8 @@ pub fn experiment(
         }
     }
     let wall = started.elapsed().as_secs_f64();
-    let traces = Corpus::new(traces)?;
-    let inks = Corpus::new(inks.into_iter().filter(|d| d.positions.len() >= MIN_SAMPLES).collect())?;
+    let traces = corpus.derived(traces)?;
+    let inks = corpus.derived(inks.into_iter().filter(|d| d.positions.len() >= MIN_SAMPLES).collect())?;
     let rates = tvsyn_eval::success_rates(&robot_outcomes(&traces, corpus, &stopped), TopTwoRule::AtLeastOne);
     let result =
         RobotResult { rates, seeds, stopped: stops.len(), stops, real_time_factor: simulated / wall.max(1e-9) };

@@ -22,6 +22,9 @@ pub enum Error {
         demos.display(), missing.len(), missing.join(", ")
     )]
     MissingPatterns { demos: PathBuf, missing: Vec<String> },
+    /// The paper's experiment runs on the paper's words.
+    #[error("{} is written in the symbols {symbols}: the paper's experiment needs its letters j, q, k", demos.display())]
+    NotPaperVocabulary { demos: PathBuf, symbols: String },
     /// Nothing to fit synergies on.
     #[error("{demos} has no learned demonstrations to fit synergies on")]
     NoLearnedDemos { demos: String },

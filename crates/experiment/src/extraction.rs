@@ -229,7 +229,7 @@ pub fn fit(corpus: &Corpus, source: &str, options: &ExtractOptions, progress: &d
     }
     let filter = options.algorithm.filter.filter();
     let fit_signals = signals_of(&learned, filter)?;
-    let learned_corpus = Corpus::new(learned.iter().map(|d| (*d).clone()).collect())?;
+    let learned_corpus = corpus.derived(learned.iter().map(|d| (*d).clone()).collect())?;
     let started = Instant::now();
     let mut restarts = Vec::new();
     let mut kept: Option<(f64, ExtractionConfig, Extraction)> = None;
@@ -346,7 +346,7 @@ pub fn best_activity(corpus: &Corpus, synergies: &Synergies) -> Result<(BestActi
         if demos.is_empty() {
             continue;
         }
-        let (written, errors) = reachable_words(&Corpus::new(demos)?, synergies)?;
+        let (written, errors) = reachable_words(&corpus.derived(demos)?, synergies)?;
         if split == Split::Learned {
             position_floor = errors.iter().sum::<f64>() / errors.len() as f64;
         }
@@ -354,7 +354,7 @@ pub fn best_activity(corpus: &Corpus, synergies: &Synergies) -> Result<(BestActi
             words[i] = Some(w);
         }
     }
-    let written = Corpus::new(words.into_iter().map(|w| w.expect("every demonstration is in a split")).collect())?;
+    let written = corpus.derived(words.into_iter().map(|w| w.expect("every demonstration is in a split")).collect())?;
     let r = success_rates(&score(&written, corpus), TopTwoRule::AtLeastOne);
     Ok((BestActivityJson { position_floor, learned: r.learned, unlearned: r.unlearned, total: r.total }, written))
 }

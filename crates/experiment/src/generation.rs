@@ -18,9 +18,9 @@ pub fn paper_schedule(kind: ModelKind) -> PaperSchedule {
     PaperTables::get().schedule(key).clone()
 }
 
-/// The policy's view of demonstrations: positions and task signal.
-pub fn sequences(demos: &[&Demonstration]) -> Vec<Sequence> {
-    demos.iter().map(|d| Sequence { positions: d.positions.clone(), task: d.task_signal() }).collect()
+/// The policy's view of demonstrations of `corpus`: positions and task signal.
+pub fn sequences(corpus: &Corpus, demos: &[&Demonstration]) -> Vec<Sequence> {
+    demos.iter().map(|d| Sequence { positions: d.positions.clone(), task: corpus.task_signal(&d.pattern) }).collect()
 }
 
 /// The paper's autoregressive evaluation input: the model writes each demonstration's
@@ -29,9 +29,9 @@ pub fn sequences(demos: &[&Demonstration]) -> Vec<Sequence> {
 pub fn generate_from_every_start(model: &Model, corpus: &Corpus) -> Result<Corpus> {
     let steps = corpus.max_len() - 1;
     let starts: Vec<[f64; 2]> = corpus.demos().iter().map(|d| d.positions[0]).collect();
-    let tasks: Vec<Vec<f64>> = corpus.demos().iter().map(|d| d.task_signal()).collect();
+    let tasks: Vec<Vec<f64>> = corpus.demos().iter().map(|d| corpus.task_signal(&d.pattern)).collect();
     let trajectories = rollout(model, &starts, &tasks, steps)?;
-    Ok(Corpus::new(
+    Ok(corpus.derived(
         corpus
             .demos()
             .iter()

@@ -248,10 +248,16 @@ impl Experiment {
         }
     }
 
-    /// Loads and checks the demonstrations: every pattern of Table 1 must be present
-    /// for the success rule to mean what it means.
+    /// Loads and checks the demonstrations: the paper's vocabulary, and every pattern of
+    /// Table 1 present for the success rule to mean what it means.
     pub fn load_corpus(&self) -> Result<Corpus> {
         let corpus = tvsyn_demos::files::load(&self.demos)?;
+        if !corpus.vocabulary().is_paper() {
+            return Err(Error::NotPaperVocabulary {
+                demos: self.demos.clone(),
+                symbols: corpus.vocabulary().symbols.join(", "),
+            });
+        }
         let missing: Vec<String> = Pattern::all_three_letter()
             .into_iter()
             .filter(|p| !corpus.demos().iter().any(|d| d.pattern == *p))
@@ -565,9 +571,12 @@ impl Prepared {
         }
         let learned: Vec<&Demonstration> = corpus.with_split(Split::Learned).collect();
         let unlearned: Vec<&Demonstration> = corpus.with_split(Split::Unlearned).collect();
-        let train_set = TrainingSet::new(&sequences(&learned), 100.0, None)?;
-        let validation =
-            if unlearned.is_empty() { None } else { Some(TrainingSet::new(&sequences(&unlearned), 100.0, None)?) };
+        let train_set = TrainingSet::new(&sequences(&corpus, &learned), 100.0, None)?;
+        let validation = if unlearned.is_empty() {
+            None
+        } else {
+            Some(TrainingSet::new(&sequences(&corpus, &unlearned), 100.0, None)?)
+        };
         Ok(Prepared {
             out,
             profile,
@@ -1014,10 +1023,10 @@ impl Drop for ThreadShareGuard<'_> {
 fn reachable_training_set(run: &Run, corpus: &Corpus) -> Result<Option<TrainingSet>> {
     let Some(file) = run.synergy_file.as_ref().filter(|_| run.reachable) else { return Ok(None) };
     let (synergies, _) = read_synergies(file)?;
-    let learned = Corpus::new(corpus.with_split(Split::Learned).cloned().collect())?;
+    let learned = corpus.derived(corpus.with_split(Split::Learned).cloned().collect())?;
     let (words, _) = reachable_words(&learned, &synergies)?;
-    let words: Vec<&Demonstration> = words.demos().iter().collect();
-    Ok(Some(TrainingSet::new(&sequences(&words), run.config.position_scale, None)?))
+    let demos: Vec<&Demonstration> = words.demos().iter().collect();
+    Ok(Some(TrainingSet::new(&sequences(&words, &demos), run.config.position_scale, None)?))
 }
 
 /// The CPU's model name as Linux reports it ("unknown CPU" elsewhere): reports name the

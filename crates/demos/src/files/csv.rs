@@ -1,6 +1,8 @@
 //! The CSV folder form: `index.csv` with columns `file,pattern,trial` and optional
-//! `split` (learned|unlearned; Table 1 when absent), and one file per demonstration
-//! with header `t,x,y` (seconds, metres, any sample rate, any column order). Loading
+//! `split` (learned|unlearned; Table 1 when absent), one file per demonstration with
+//! header `t,x,y` (seconds, metres, any sample rate, any column order), and, for patterns
+//! in another vocabulary than the paper's j, q, k, `vocabulary.json` beside the index
+//! (`{"symbols": [...], "encoding": "one-hot" | "scalar"}`, one-hot when absent). Loading
 //! resamples to 20 Hz. Blank lines and lines starting with `#` are skipped.
 
 use std::fmt::Write as _;
@@ -8,10 +10,23 @@ use std::io::Write as _;
 use std::path::{Path, PathBuf};
 
 use crate::preprocess::resample;
-use crate::{Corpus, Demonstration, Error, Pattern, Provenance, Split, SAMPLE_PERIOD};
+use crate::{Corpus, Demonstration, Error, Pattern, Provenance, Split, Vocabulary, SAMPLE_PERIOD};
 use tvsyn_files::write_atomically;
 
 pub const INDEX: &str = "index.csv";
+pub const VOCABULARY: &str = "vocabulary.json";
+
+/// Reads a vocabulary file (`vocabulary.json`: `{"symbols": [...], "encoding": ...}`).
+pub fn read_vocabulary(path: &Path) -> Result<Vocabulary, Error> {
+    let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
+    let vocabulary: Vocabulary = serde_json::from_str(&text).map_err(|e| Error::Parse {
+        path: path.to_path_buf(),
+        line: e.line(),
+        message: format!("{e} (expected {{\"symbols\": [\"name\", ...], \"encoding\": \"one-hot\" or \"scalar\"}})"),
+    })?;
+    vocabulary.validate().map_err(|e| e.in_file(path))?;
+    Ok(vocabulary)
+}
 
 /// Data rows of a CSV file: (line number, fields), after checking the header has
 /// `required` columns (and maybe `optional` ones). Returns the column positions.
@@ -105,12 +120,16 @@ pub fn read_trajectory(path: &Path) -> Result<(Vec<[f64; 2]>, Option<f64>), Erro
 /// Reads a CSV folder.
 pub fn read_corpus(dir: &Path) -> Result<Corpus, Error> {
     let index = dir.join(INDEX);
+    // The folder's vocabulary file, or the paper's letters.
+    let vocabulary_file = dir.join(VOCABULARY);
+    let vocabulary = if vocabulary_file.exists() { read_vocabulary(&vocabulary_file)? } else { Vocabulary::paper() };
     let table = read_table(&index, &["file", "pattern", "trial"], &["split"])?;
     let mut demos = Vec::with_capacity(table.rows.len());
     for (line, fields) in &table.rows {
         let at = |message: String| Error::Parse { path: index.clone(), line: *line, message };
         let file = &fields[table.columns[0].unwrap()];
         let pattern: Pattern = fields[table.columns[1].unwrap()].parse().map_err(|e: Error| at(e.to_string()))?;
+        vocabulary.check(&pattern).map_err(|e| at(e.to_string()))?;
         let trial_text = &fields[table.columns[2].unwrap()];
         let trial: u32 =
             trial_text.parse().map_err(|_| at(format!("trial is {trial_text:?}, expected a whole number")))?;
@@ -132,7 +151,7 @@ pub fn read_corpus(dir: &Path) -> Result<Corpus, Error> {
             provenance: Some(Provenance { source: path.display().to_string(), capture_hz, ..Provenance::default() }),
         });
     }
-    Corpus::new(demos).map_err(|e| e.in_file(&index))
+    Corpus::with_vocabulary(demos, vocabulary).map_err(|e| e.in_file(&index))
 }
 
 /// The file name a demonstration gets in a CSV folder: `jqk_2.csv`.
@@ -155,6 +174,10 @@ pub fn write_corpus(corpus: &Corpus, dir: &Path) -> Result<(), Error> {
         let path = dir.join(&name);
         write_atomically(&path, |w| w.write_all(text.as_bytes()).map_err(|e| Error::io(&path, e)))?;
         let _ = writeln!(index, "{},{},{},{}", name.display(), d.pattern, d.trial, d.split);
+    }
+    if !corpus.vocabulary().is_paper() {
+        let text = serde_json::to_string_pretty(corpus.vocabulary()).expect("a vocabulary serialises") + "\n";
+        tvsyn_files::write_bytes(&dir.join(VOCABULARY), text.as_bytes())?;
     }
     let path = dir.join(INDEX);
     write_atomically(&path, |w| w.write_all(index.as_bytes()).map_err(|e| Error::io(&path, e)))

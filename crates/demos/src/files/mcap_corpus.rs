@@ -2,19 +2,22 @@
 //! carrying `{"t", "x", "y"}` messages (seconds, metres) stamped with their time; the
 //! channel metadata holds the pattern, trial, split, sample period, sample count and
 //! provenance (as JSON). Positions are stored exactly (shortest round-trip decimals).
+//! A corpus in another vocabulary than the paper's has a `/vocabulary` channel first,
+//! with one message: the vocabulary.
 
 use std::collections::BTreeMap;
 use std::path::Path;
 
 use serde::{Deserialize, Serialize};
 
-use crate::{Corpus, Demonstration, Error, Provenance};
+use crate::{Corpus, Demonstration, Error, Provenance, Vocabulary};
 use tvsyn_files::mcap_json::{read_json_messages, JsonMcapWriter};
 
 /// The file name a corpus gets inside a folder written by `tvsyn demos generate`.
 pub const CORPUS_FILE: &str = "corpus.mcap";
 const SCHEMA_NAME: &str = "tvsyn.PenSample";
 const FORMAT: &str = "tvsyn-corpus/1";
+const VOCABULARY_TOPIC: &str = "/vocabulary";
 
 #[derive(Serialize, Deserialize)]
 struct PenSample {
@@ -39,6 +42,12 @@ fn schema() -> serde_json::Value {
 
 pub fn write_corpus(corpus: &Corpus, path: &Path) -> Result<(), Error> {
     let mut writer = JsonMcapWriter::create(path)?;
+    if !corpus.vocabulary().is_paper() {
+        let schema = serde_json::json!({"title": "tvsyn.Vocabulary", "type": "object"});
+        let metadata = BTreeMap::from([("format".to_string(), FORMAT.to_string())]);
+        let channel = writer.add_channel(VOCABULARY_TOPIC, "tvsyn.Vocabulary", &schema, &metadata)?;
+        writer.write(channel, 0.0, corpus.vocabulary())?;
+    }
     for d in corpus.demos() {
         let mut metadata = BTreeMap::new();
         metadata.insert("format".into(), FORMAT.into());
@@ -66,7 +75,13 @@ pub fn read_corpus(path: &Path) -> Result<Corpus, Error> {
     let mut order: Vec<String> = Vec::new();
     type ChannelSamples = (BTreeMap<String, String>, Vec<[f64; 2]>);
     let mut by_topic: BTreeMap<String, ChannelSamples> = BTreeMap::new();
+    let mut vocabulary = Vocabulary::paper();
     for m in messages {
+        if m.topic == VOCABULARY_TOPIC {
+            vocabulary = serde_json::from_value(m.body)
+                .map_err(|e| Error::file(path, format!("{VOCABULARY_TOPIC}: not a vocabulary: {e}")))?;
+            continue;
+        }
         if !by_topic.contains_key(&m.topic) {
             order.push(m.topic.clone());
         }
@@ -105,5 +120,5 @@ pub fn read_corpus(path: &Path) -> Result<Corpus, Error> {
             provenance,
         });
     }
-    Corpus::new(demos).map_err(|e| e.in_file(path))
+    Corpus::with_vocabulary(demos, vocabulary).map_err(|e| e.in_file(path))
 }

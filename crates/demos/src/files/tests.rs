@@ -43,6 +43,66 @@ fn error_of(result: Result<Corpus, Error>) -> String {
     result.expect_err("expected an error").to_string()
 }
 
+/// Two demonstrations in a vocabulary of the user's, patterns of two and three symbols.
+fn own_vocabulary_corpus() -> Corpus {
+    let demo = |pattern: &str, trial: u32, split: Split| {
+        let mut d = small_corpus().demos()[0].clone();
+        (d.pattern, d.trial, d.split) = (pattern.parse().unwrap(), trial, split);
+        d
+    };
+    let vocabulary = crate::Vocabulary {
+        symbols: ["up", "down", "loop"].map(String::from).to_vec(),
+        encoding: crate::TaskEncoding::OneHot,
+    };
+    let demos = vec![demo("up-loop", 1, Split::Learned), demo("down-up-loop", 1, Split::Unlearned)];
+    Corpus::with_vocabulary(demos, vocabulary).unwrap()
+}
+
+#[test]
+fn a_corpus_of_its_own_vocabulary_reads_back_in_both_forms() {
+    let dir = TempDir::new("vocabulary-rt");
+    let corpus = own_vocabulary_corpus();
+    assert_eq!(corpus.task_width(), 9, "one-hot: 3 symbols x 3 positions");
+    let path = dir.path().join("c.mcap");
+    mcap_corpus::write_corpus(&corpus, &path).unwrap();
+    assert_eq!(load(&path).unwrap(), corpus);
+    let folder = dir.path().join("csv");
+    csv::write_corpus(&corpus, &folder).unwrap();
+    let back = load(&folder).unwrap();
+    assert_eq!(back.vocabulary(), corpus.vocabulary());
+    assert_eq!(back.task_signal(&"down-up-loop".parse().unwrap()), vec![0., 1., 0., 1., 0., 0., 0., 0., 1.]);
+    // The paper's corpus writes no vocabulary: its files are what they were.
+    csv::write_corpus(&small_corpus(), &dir.path().join("paper")).unwrap();
+    assert!(!dir.path().join("paper").join(csv::VOCABULARY).exists());
+}
+
+#[test]
+fn a_bad_vocabulary_file_and_a_pattern_outside_it_are_refused_with_file_and_line() {
+    let files = [("a.csv", GOOD)];
+    let (dir, _) = csv_case("vocabulary-bad", "file,pattern,trial\na.csv,up-down,1\n", &files);
+    std::fs::write(
+        dir.path().join(csv::VOCABULARY),
+        "{\n  \"symbols\": [\"up\", \"down\"],\n  \"encoding\": \"two-hot\"\n}\n",
+    )
+    .unwrap();
+    let e = error_of(load(dir.path()));
+    assert!(e.contains("vocabulary.json:3") && e.contains("two-hot"), "{e}");
+    std::fs::write(dir.path().join(csv::VOCABULARY), r#"{"symbols": ["up", "up"]}"#).unwrap();
+    let e = error_of(load(dir.path()));
+    assert!(e.contains("vocabulary.json") && e.contains("twice"), "{e}");
+    std::fs::write(dir.path().join(csv::VOCABULARY), r#"{"symbols": ["up", "left"]}"#).unwrap();
+    let e = error_of(load(dir.path()));
+    assert!(e.contains("index.csv:2") && e.contains("\"down\"") && e.contains("up, left"), "{e}");
+    // The scalar code cannot mark a missing position: patterns of two lengths are refused.
+    let err = Corpus::with_vocabulary(
+        own_vocabulary_corpus().into_demos(),
+        crate::Vocabulary { encoding: crate::TaskEncoding::Scalar, ..own_vocabulary_corpus().vocabulary().clone() },
+    )
+    .unwrap_err()
+    .to_string();
+    assert!(err.contains("one length"), "{err}");
+}
+
 #[test]
 fn mcap_round_trip_is_exact() {
     let dir = TempDir::new("mcap-rt");
@@ -129,11 +189,11 @@ fn time_must_increase() {
 }
 
 #[test]
-fn too_short_unknown_letter_and_duplicates_are_rejected() {
+fn too_short_unknown_symbol_and_duplicates_are_rejected() {
     let (_d, e) = csv_case("short", "file,pattern,trial\na.csv,jqk,1\n", &[("a.csv", "t,x,y\n0,0,0\n0.05,0,0\n")]);
     assert!(e.contains("a.csv") && e.contains("fewer than"), "{e}");
     let (_d, e) = csv_case("letter", "file,pattern,trial\na.csv,jxk,1\n", &[("a.csv", GOOD)]);
-    assert!(e.contains("index.csv:2") && e.contains("'x'"), "{e}");
+    assert!(e.contains("index.csv:2") && e.contains("\"x\"") && e.contains("the vocabulary is j, q, k"), "{e}");
     let (_d, e) =
         csv_case("dup", "file,pattern,trial\na.csv,jqk,1\nb.csv,jqk,1\n", &[("a.csv", GOOD), ("b.csv", GOOD)]);
     assert!(e.contains("index.csv") && e.contains("duplicate demonstration jqk#1"), "{e}");

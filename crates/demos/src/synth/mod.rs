@@ -17,7 +17,7 @@ use tvsyn_rng::Rng;
 pub use lognormal::Stroke;
 
 use crate::preprocess::RawCapture;
-use crate::{Corpus, Demonstration, Error, Letter, Pattern, Provenance, SAMPLE_PERIOD};
+use crate::{Corpus, Demonstration, Error, Letter, Pattern, Provenance, Vocabulary, SAMPLE_PERIOD};
 
 /// Everything that shapes the synthetic corpus. The defaults make the canonical corpus.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -129,10 +129,13 @@ impl WordPlan {
 }
 
 /// The word's via-points in metres, starting at the origin, and where each letter starts.
+/// Panics unless the pattern is written in the paper's letters ([`generate_demo`] checks).
 pub fn word_path(pattern: &Pattern, config: &SynthConfig) -> (Vec<[f64; 2]>, Vec<usize>) {
     let mut path: Vec<[f64; 2]> = Vec::new();
     let mut letter_starts = Vec::new();
-    for &letter in pattern.letters() {
+    let letters =
+        pattern.letters().expect("the synthetic handwriting writes the paper's letters (generate_demo checks)");
+    for letter in letters {
         let mut glyph = glyphs::letter_path(letter);
         if letter == Letter::Q && !path.is_empty() {
             // After another letter, the joining stroke rises to the top right of q's
@@ -274,7 +277,9 @@ pub fn capture(plan: &WordPlan, config: &SynthConfig, rng: &mut Rng) -> RawCaptu
 
 /// One synthetic demonstration, with the trial's plan for figures and checks.
 pub fn generate_demo(pattern: &Pattern, trial: u32, config: &SynthConfig) -> Result<(Demonstration, WordPlan), Error> {
-    let key = pattern.letters().iter().fold(0u64, |k, l| k * 4 + 1 + *l as u64);
+    Vocabulary::paper().check(pattern)?;
+    let letters = pattern.letters().expect("a pattern of the paper's vocabulary");
+    let key = letters.iter().fold(0u64, |k, l| k * 4 + 1 + *l as u64);
     let session_speed = 1.0 + Rng::new(config.seed).fork(key * 1000).normal_clipped(config.session_speed_sd, 2.0);
     let mut rng = Rng::new(config.seed).fork(key * 1000 + trial as u64);
     let plan = perturb(&plan_word(pattern, config), session_speed, config, &mut rng);
