@@ -1,6 +1,6 @@
 //! `tvsyn train` and `tvsyn generate` end to end, at a tiny size, on the committed corpus.
 
-use tvsyn_e2e::{root, tvsyn, tvsyn_error, TempDir};
+use tvsyn_e2e::{movements_corpus, root, tvsyn, tvsyn_error, TempDir};
 
 fn corpus() -> String {
     root().join("datasets/jqk-synthetic").display().to_string()
@@ -114,38 +114,12 @@ fn bad_policy_input_is_refused() {
     assert!(e.contains("BaselineA") && e.contains("not BaselineB"), "{e}");
 }
 
-/// A corpus in a vocabulary of its own (three movements, patterns of two and three of them):
-/// the committed words renamed, j -> up, q -> loop, k -> down, the words starting with k cut
-/// to their last two letters' names. `tvsyn train` takes its one-hot task signal (3 symbols
-/// x 3 positions) and `tvsyn generate` writes every pattern of it.
+/// `tvsyn train` takes the one-hot task signal of a corpus in a vocabulary of its own
+/// (3 symbols x 3 positions) and `tvsyn generate` writes every pattern of it.
 #[test]
 fn a_corpus_of_its_own_vocabulary_trains_and_generates() {
-    use tvsyn_demos::{Corpus, Vocabulary};
     let dir = TempDir::new("policy-vocabulary");
-    let paper = tvsyn_demos::files::load(&root().join("datasets/jqk-synthetic")).unwrap();
-    let name = |c: char| match c {
-        'j' => "up",
-        'q' => "loop",
-        _ => "down",
-    };
-    let demos = paper
-        .demos()
-        .iter()
-        .map(|d| {
-            let word = d.pattern.to_string();
-            let kept = word.strip_prefix('k').unwrap_or(&word);
-            let pattern = kept.chars().map(name).collect::<Vec<_>>().join("-");
-            tvsyn_demos::Demonstration { pattern: pattern.parse().unwrap(), ..d.clone() }
-        })
-        // Cutting k's words makes some (pattern, trial) pairs twice: keep the first.
-        .fold(Vec::<tvsyn_demos::Demonstration>::new(), |mut kept, d| {
-            if !kept.iter().any(|k| k.pattern == d.pattern && k.trial == d.trial) {
-                kept.push(d);
-            }
-            kept
-        });
-    let vocabulary: Vocabulary = serde_json::from_str(r#"{"symbols": ["up", "loop", "down"]}"#).unwrap();
-    let movements = Corpus::with_vocabulary(demos, vocabulary).unwrap();
+    let movements = movements_corpus();
     assert_eq!(movements.task_width(), 9);
     let folder = dir.join("movements");
     tvsyn_demos::files::csv::write_corpus(&movements, std::path::Path::new(&folder)).unwrap();

@@ -147,3 +147,33 @@ fn bad_input_is_refused_before_any_work() {
     assert!(err.contains("files that are not a tvsyn run") && err.contains("--force"), "{err}");
     assert!(Path::new(&out).join("notes.txt").exists(), "nothing deleted without --force");
 }
+
+/// `tvsyn experiment`: the pipeline on a corpus of its own vocabulary (three movements,
+/// patterns of two and three), the smoke schedule; the report has its patterns and split,
+/// and none of the paper's numbers. `reproduce-paper` refuses the same corpus.
+#[test]
+fn the_general_experiment_runs_on_a_corpus_of_its_own_vocabulary() {
+    let dir = TempDir::new("experiment-general");
+    // One trial of each pattern, as the smoke test of the paper's corpus: a quick run.
+    let all = tvsyn_e2e::movements_corpus();
+    let movements = all.derived(all.demos().iter().filter(|d| d.trial == 1).cloned().collect()).unwrap();
+    let demos = dir.join("movements");
+    tvsyn_demos::files::csv::write_corpus(&movements, Path::new(&demos)).unwrap();
+    let out = dir.join("results");
+    tvsyn(&["experiment", "--profile", "smoke", "--seeds", "1", "--demos", &demos, "--out", &out]).unwrap();
+    let report: Report = serde_json::from_slice(&std::fs::read(Path::new(&out).join("report.json")).unwrap()).unwrap();
+    assert!(!report.paper_task);
+    let learned = movements.with_split(tvsyn_demos::Split::Learned).count();
+    for spec in MODELS {
+        let e = &report.table4.autoregressive[spec.key].rates;
+        assert_eq!((e.n_learned, e.n_unlearned), (learned, movements.len() - learned), "{}", spec.key);
+    }
+    let patterns = movements.pattern_set().len();
+    let arm = &report.table4.robot["baseline_b"].rates;
+    assert_eq!(arm.n_learned + arm.n_unlearned, patterns, "one trial per pattern on the arm");
+    let markdown = std::fs::read_to_string(Path::new(&out).join("report.md")).unwrap();
+    assert!(markdown.starts_with("# tvsyn experiment: profile smoke"), "{markdown}");
+    assert!(!markdown.contains("82.7") && !markdown.contains("the paper: 65.4"), "no paper numbers: {markdown}");
+    let err = tvsyn_error(&["reproduce-paper", "--profile", "smoke", "--demos", &demos, "--out", &dir.join("paper")]);
+    assert!(err.contains("up, loop, down") && err.contains("j, q, k"), "{err}");
+}

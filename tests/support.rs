@@ -45,3 +45,28 @@ pub fn tvsyn_error(args: &[&str]) -> String {
         Err(e) => format!("{e:#}"),
     }
 }
+
+/// A corpus in a vocabulary of its own (three movements, patterns of two and three of
+/// them): the committed words renamed, j -> up, q -> loop, k -> down, the words starting
+/// with k cut to their last two letters (the first of a (pattern, trial) pair kept), the
+/// splits the committed ones.
+pub fn movements_corpus() -> tvsyn_demos::Corpus {
+    let paper = tvsyn_demos::files::load(&root().join("datasets/jqk-synthetic")).expect("the committed corpus");
+    let name = |c: char| match c {
+        'j' => "up",
+        'q' => "loop",
+        _ => "down",
+    };
+    let mut demos: Vec<tvsyn_demos::Demonstration> = Vec::new();
+    for d in paper.demos() {
+        let word = d.pattern.to_string();
+        let kept = word.strip_prefix('k').unwrap_or(&word);
+        let pattern: tvsyn_demos::Pattern =
+            kept.chars().map(name).collect::<Vec<_>>().join("-").parse().expect("a pattern");
+        if !demos.iter().any(|k| k.pattern == pattern && k.trial == d.trial) {
+            demos.push(tvsyn_demos::Demonstration { pattern, ..d.clone() });
+        }
+    }
+    let vocabulary = serde_json::from_str(r#"{"symbols": ["up", "loop", "down"]}"#).expect("a vocabulary");
+    tvsyn_demos::Corpus::with_vocabulary(demos, vocabulary).expect("a corpus")
+}

@@ -46,6 +46,10 @@ pub enum Command {
     /// The paper's experiment end to end: synergies, the five models, autoregressive
     /// evaluation, report.md / report.json and figures; cached and resumable.
     ReproducePaper(reproduce::ReproduceArgs),
+    /// The same pipeline on a corpus of one's own (2-D pen paths in any vocabulary, the
+    /// patterns and split it has): synergies, the five models, autoregressive and robot
+    /// evaluation, a report without the paper's columns; results/experiment-<profile>.
+    Experiment(reproduce::ReproduceArgs),
     /// The simulated 5-DoF arm writing with a trained policy: one trial, or the paper's
     /// experiment (one trial per pattern), logged to MCAP and scored.
     #[command(subcommand)]
@@ -137,6 +141,7 @@ where
         Command::Train(a) => policy::run_train(a),
         Command::Generate(a) => policy::run_generate(a),
         Command::ReproducePaper(a) => reproduce::run(a),
+        Command::Experiment(a) => reproduce::run(reproduce::ReproduceArgs { general: true, ..a }),
         Command::Robot(c) => robot::run(c),
         Command::Serve(a) => serve::run(a),
     }

@@ -62,6 +62,9 @@ pub struct ReproduceArgs {
     /// The seed of --only-model (a job array's task id).
     #[arg(long, value_name = "SEED", requires = "only_model", hide_short_help = true)]
     pub only_seed: Option<u64>,
+    /// The general experiment (`tvsyn experiment`), not the paper's task.
+    #[arg(skip)]
+    pub general: bool,
 }
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
@@ -80,6 +83,7 @@ impl ReproduceArgs {
             proposed_targets: self.proposed_targets,
             out: self.out.clone(),
             force: self.force,
+            paper_task: !self.general,
         }
     }
 

@@ -132,7 +132,7 @@ fn pipeline_command(args: &ReproduceArgs, out: &Path, seeds: usize) -> Result<St
     let profile = args.profile.name();
     Ok([
         shell_quote(&exe.display().to_string()),
-        "reproduce-paper".to_string(),
+        if args.general { "experiment" } else { "reproduce-paper" }.to_string(),
         format!("--profile {profile}"),
         format!("--demos {}", shell_quote(&args.demos.display().to_string())),
         format!("--seeds {seeds}"),

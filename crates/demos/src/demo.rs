@@ -189,6 +189,18 @@ impl Corpus {
         out
     }
 
+    /// Distinct patterns in the vocabulary's order: by their symbols' places in it, a
+    /// shorter pattern before the longer ones it begins (for the paper's corpus, the 27
+    /// words jjj, jjq, jjk, jqj, ... of [`Pattern::all_three_letter`]).
+    pub fn pattern_set(&self) -> Vec<Pattern> {
+        let place = |p: &Pattern| -> Vec<usize> {
+            p.symbols().iter().map(|s| self.vocabulary.symbols.iter().position(|v| v == s).expect("checked")).collect()
+        };
+        let mut patterns = self.patterns();
+        patterns.sort_by_key(place);
+        patterns
+    }
+
     /// Length in samples of the longest demonstration.
     pub fn max_len(&self) -> usize {
         self.demos.iter().map(|d| d.len()).max().unwrap_or(0)

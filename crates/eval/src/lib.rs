@@ -124,7 +124,7 @@ pub fn written_words(corpus: &Corpus, displacements: &[Vec<f64>]) -> Result<Corp
         }
         Ok(Demonstration { positions, provenance: None, ..demo.clone() })
     });
-    Ok(Corpus::new(words.collect::<Result<_, _>>()?)?)
+    Ok(corpus.derived(words.collect::<Result<_, _>>()?)?)
 }
 
 /// One generated word against every demonstration.
@@ -225,7 +225,7 @@ pub fn best_written_words(
         handles.into_iter().flat_map(|h| h.join().expect("a fitting thread panicked")).collect()
     });
     let (words, errors) = fits.into_iter().unzip();
-    Ok((Corpus::new(words)?, errors))
+    Ok((demos.derived(words)?, errors))
 }
 
 /// Success rates in percent, with the counts they are out of.

@@ -102,10 +102,7 @@ pub fn experiment(
 ) -> Result<(RobotResult, Corpus, Corpus)> {
     let steps = corpus.max_len() - 1;
     let firsts: Vec<&Demonstration> =
-        Pattern::all_three_letter().iter().filter_map(|p| corpus.demos().iter().find(|d| &d.pattern == p)).collect();
-    if firsts.len() != 27 {
-        return Err(Error::RobotPatterns { found: firsts.len() });
-    }
+        corpus.pattern_set().iter().filter_map(|p| corpus.demos().iter().find(|d| &d.pattern == p)).collect();
     let started = Instant::now();
     let (mut traces, mut inks, mut stops, mut stopped) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
     let mut simulated = 0.0;

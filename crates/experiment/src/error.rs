@@ -46,9 +46,6 @@ pub enum Error {
     /// Cancelled through the [`crate::Cancel`] token; checkpoints are saved.
     #[error("stopped; checkpoints are saved: run the same command again to resume")]
     Stopped,
-    /// The robot experiment needs the first demonstration of every pattern.
-    #[error("the robot experiment needs a demonstration of every one of the 27 patterns, found {found}")]
-    RobotPatterns { found: usize },
     /// A synergy file that is not one, or not of this format.
     #[error("{}: {message}", path.display())]
     SynergyFile { path: PathBuf, message: String },

@@ -179,6 +179,11 @@ pub struct Experiment {
     pub out: Option<PathBuf>,
     /// Delete a folder that holds another run's results instead of refusing it.
     pub force: bool,
+    /// The paper's task (reproduce-paper): the paper's vocabulary and all 27 words are
+    /// required, and the report sets the paper's numbers beside ours. When false (the
+    /// general experiment), any corpus of 2-D pen paths runs: its own vocabulary, the
+    /// patterns it has, its split.
+    pub paper_task: bool,
 }
 
 impl Experiment {
@@ -192,11 +197,18 @@ impl Experiment {
             proposed_targets: None,
             out: None,
             force: false,
+            paper_task: true,
         }
     }
 
+    /// The run folder: `results/<profile>` (the general experiment's `results/experiment-<profile>`).
     pub fn out(&self) -> PathBuf {
-        self.out.clone().unwrap_or_else(|| PathBuf::from("results").join(self.profile.name()))
+        let name = if self.paper_task {
+            self.profile.name().to_string()
+        } else {
+            format!("experiment-{}", self.profile.name())
+        };
+        self.out.clone().unwrap_or_else(|| PathBuf::from("results").join(name))
     }
 
     pub fn seeds(&self) -> usize {
@@ -248,10 +260,13 @@ impl Experiment {
         }
     }
 
-    /// Loads and checks the demonstrations: the paper's vocabulary, and every pattern of
-    /// Table 1 present for the success rule to mean what it means.
+    /// Loads and checks the demonstrations. The paper's task needs the paper's vocabulary
+    /// and every pattern of Table 1 present, for the success rule to mean what it means.
     pub fn load_corpus(&self) -> Result<Corpus> {
         let corpus = tvsyn_demos::files::load(&self.demos)?;
+        if !self.paper_task {
+            return Ok(corpus);
+        }
         if !corpus.vocabulary().is_paper() {
             return Err(Error::NotPaperVocabulary {
                 demos: self.demos.clone(),
@@ -487,6 +502,7 @@ pub struct Prepared {
     profile: Profile,
     seeds: usize,
     targets: ProposedTargets,
+    paper_task: bool,
     corpus: Corpus,
     source: String,
     table3: BTreeMap<String, Table3Json>,
@@ -509,7 +525,8 @@ impl Prepared {
         let source = experiment.demos.display().to_string();
         let demos_hash = corpus_hash(&corpus);
         progress.message(&format!(
-            "reproduce-paper, profile {}: {} demonstrations from {source}, {seeds} seed(s), results in {}",
+            "{}, profile {}: {} demonstrations from {source}, {seeds} seed(s), results in {}",
+            if experiment.paper_task { "reproduce-paper" } else { "experiment" },
             profile.name(),
             corpus.len(),
             out.display()
@@ -542,7 +559,8 @@ impl Prepared {
         let mut schedules = BTreeMap::new();
         for spec in MODELS {
             let (n, k) = spec.synergies.unwrap_or((0, 0));
-            let config = profile.model_config(spec.kind, n, k);
+            // The task signal's width is the corpus's (the paper's words: 3).
+            let config = ModelConfig { task: corpus.task_width(), ..profile.model_config(spec.kind, n, k) };
             let synergy_file =
                 spec.synergies.map(|(n, k)| out.join("synergies").join(format!("{}.safetensors", synergy_key(n, k))));
             for seed in 0..seeds as u64 {
@@ -582,6 +600,7 @@ impl Prepared {
             profile,
             seeds,
             targets,
+            paper_task: experiment.paper_task,
             corpus,
             source,
             table3,
@@ -770,7 +789,7 @@ impl Prepared {
         let generated = generate_from_every_start(&model, corpus)?;
         mcap_corpus::write_corpus(&generated, &run.dir.join("generated.mcap"))?;
         let outcomes = tvsyn_eval::score(&generated, corpus);
-        let patterns = Pattern::all_three_letter();
+        let patterns = corpus.pattern_set();
         let last = state.history.last();
         let evaluation = Evaluation {
             at_least_one: tvsyn_eval::success_rates(&outcomes, TopTwoRule::AtLeastOne),
@@ -840,14 +859,16 @@ impl Prepared {
             table4: Table4Json { autoregressive, robot },
             parameters,
             seconds,
-            chance_percent: 100.0 * chance_level(corpus.len(), corpus.len() / 27, TopTwoRule::AtLeastOne),
+            chance_percent: 100.0
+                * chance_level(corpus.len(), corpus.len() / corpus.pattern_set().len(), TopTwoRule::AtLeastOne),
             schedules: self.schedules.clone(),
             proposed_targets: self.targets,
+            paper_task: self.paper_task,
         };
         write_json(&self.out.join("report.json"), &report)?;
         self.write_figures()?;
         let confusions: Vec<(&str, &[Vec<usize>])> = confusions.iter().map(|(k, c)| (*k, c.as_slice())).collect();
-        let markdown = report_markdown(&report, &confusions);
+        let markdown = report_markdown(&report, &corpus.pattern_set(), &confusions);
         tvsyn_files::write_bytes(&self.out.join("report.md"), markdown.as_bytes())?;
         Ok(report)
     }
@@ -952,10 +973,19 @@ fn synergy_stage(
     };
     let record = StageRecord { hash, seconds: started.elapsed().as_secs_f64(), result: entry };
     write_json(&dir.join(format!("{key}.stage.json")), &record)?;
-    // Fig. 8's activity panels: every trial of jjj, jqj and jqk.
-    let rasters = ["jjj", "jqj", "jqk"]
+    // Fig. 8's activity panels: every trial of jjj, jqj and jqk (of the first three
+    // patterns where the corpus has none of them).
+    let mut shown: Vec<Pattern> = ["jjj", "jqj", "jqk"]
         .iter()
-        .map(|p| corpus.demos().iter().zip(&fitted.encodings).filter(|(d, _)| d.pattern.to_string() == *p).collect())
+        .map(|p| p.parse().expect("a pattern"))
+        .filter(|p| corpus.demos().iter().any(|d| &d.pattern == p))
+        .collect();
+    if shown.is_empty() {
+        shown = corpus.pattern_set().into_iter().take(3).collect();
+    }
+    let rasters = shown
+        .iter()
+        .map(|p| corpus.demos().iter().zip(&fitted.encodings).filter(|(d, _)| &d.pattern == p).collect())
         .collect();
     figures::save(
         &SynergyFigure {

@@ -51,6 +51,18 @@ pub struct Report {
     /// What the proposed models were trained to write (`--proposed-targets`).
     #[serde(default)]
     pub proposed_targets: ProposedTargets,
+    /// Whether the corpus is the paper's task (its numbers beside ours); false for the
+    /// general experiment on a corpus of one's own (absent from the paper's reports).
+    #[serde(default = "paper_task", skip_serializing_if = "is_paper_task")]
+    pub paper_task: bool,
+}
+
+fn paper_task() -> bool {
+    true
+}
+
+fn is_paper_task(paper_task: &bool) -> bool {
+    *paper_task
 }
 
 #[derive(Clone, Debug, Serialize, Deserialize)]
@@ -138,14 +150,15 @@ fn rates_beside_paper(e: &OverSeeds, theirs: Option<&PaperSuccess>) -> String {
 
 /// Tables 3 and 4, ours beside the paper's.
 pub fn tables_markdown(report: &Report) -> String {
-    let paper = PaperTables::get();
+    // The paper's numbers beside ours only where the task is the paper's.
+    let paper = report.paper_task.then(PaperTables::get);
     let mut s = String::new();
     s += "### Table 3: R2 of the reconstruction (eq. 17), mean +- sd over patterns\n\n";
     s += "| N, K | learned (ours) | learned (paper) | unlearned (ours) | unlearned (paper) | update | kept seed (of restarts) | iterations | synergies used | best activity writes: learned / unlearned %, loss floor (cm^2) | seconds |\n";
     s += "|---|---|---|---|---|---|---|---|---|---|---|\n";
     for (n, k) in SYNERGY_SETS {
         let key = synergy_key(n, k);
-        let (ours, theirs) = (&report.table3[&key], paper.table3_r2.get(&key));
+        let (ours, theirs) = (&report.table3[&key], paper.as_ref().and_then(|p| p.table3_r2.get(&key)));
         let p = |f: fn(&tvsyn_eval::paper::PaperR2) -> (f64, f64)| {
             theirs.map_or("-".to_string(), |t| {
                 let (m, sd) = f(t);
@@ -180,7 +193,7 @@ pub fn tables_markdown(report: &Report) -> String {
     for spec in MODELS {
         let (e, both) =
             (&report.table4.autoregressive[spec.key].rates, &report.table4.autoregressive[spec.key].both_rule);
-        let theirs = paper.table4_success_percent.autoregressive.get(spec.key);
+        let theirs = paper.as_ref().and_then(|p| p.table4_success_percent.autoregressive.get(spec.key));
         s += &format!(
             "| {} | {} | {} |\n",
             spec.key,
@@ -193,7 +206,7 @@ pub fn tables_markdown(report: &Report) -> String {
     s += "|---|---|---|---|---|---|---|---|\n";
     for (key, entry) in &report.table4.robot {
         let (e, stopped) = (&entry.rates, entry.stopped);
-        let theirs = paper.table4_success_percent.robot.get(key);
+        let theirs = paper.as_ref().and_then(|p| p.table4_success_percent.robot.get(key));
         s += &format!(
             "| {key} | {} | {} of {} |\n",
             rates_beside_paper(e, theirs),
@@ -205,11 +218,16 @@ pub fn tables_markdown(report: &Report) -> String {
 }
 
 /// `report.md`: the tables, schedules and times, the seed-0 confusions (`confusions`:
-/// each model's counts[commanded][nearest]) and the reading.
-pub(crate) fn report_markdown(report: &Report, confusions: &[(&str, &[Vec<usize>])]) -> String {
+/// each model's counts[commanded][nearest], in the order of `patterns`) and the reading.
+pub(crate) fn report_markdown(report: &Report, patterns: &[Pattern], confusions: &[(&str, &[Vec<usize>])]) -> String {
     let mut s = format!(
-        "# tvsyn reproduce-paper: profile {}\n\n{} demonstrations from `{}`; chance level of the success rule {:.1} %. Made on: {}.\n\n",
-        report.profile, report.demos.count, report.demos.source, report.chance_percent, report.cpu
+        "# tvsyn {}: profile {}\n\n{} demonstrations from `{}`; chance level of the success rule {:.1} %. Made on: {}.\n\n",
+        if report.paper_task { "reproduce-paper" } else { "experiment" },
+        report.profile,
+        report.demos.count,
+        report.demos.source,
+        report.chance_percent,
+        report.cpu
     );
     s += &tables_markdown(report);
     if let Some(e) = report.table4.autoregressive.values().next() {
@@ -235,13 +253,11 @@ pub(crate) fn report_markdown(report: &Report, confusions: &[(&str, &[Vec<usize>
         s += &format!("- {stage}: {secs:.0} s\n");
     }
     s += "\n### Confusion (seed 0): commanded pattern -> best-matching pattern, misses only\n\n";
-    let patterns = Pattern::all_three_letter();
     for (model, confusion) in confusions {
         let misses: Vec<String> = confusion
             .iter()
             .enumerate()
             .flat_map(|(c, row)| {
-                let patterns = &patterns;
                 row.iter()
                     .enumerate()
                     .filter(move |(n, &count)| *n != c && count > 0)
@@ -278,8 +294,10 @@ fn reading(report: &Report) -> String {
     let total = |key: &str, seed: usize| rates(key).per_seed[seed].total;
     let mut s = String::new();
     let min_learned = proposed.iter().map(|m| rates(m.key).learned).fold(f64::INFINITY, f64::min);
+    let paper = |text: &str| if report.paper_task { format!(" ({text})") } else { String::new() };
     s += &format!(
-        "- Learned patterns (the paper: 100 % for every proposed model): the lowest proposed model's mean here is {min_learned:.1} %.\n"
+        "- Learned patterns{}: the lowest proposed model's mean here is {min_learned:.1} %.\n",
+        paper("the paper: 100 % for every proposed model")
     );
     for m in &proposed {
         let (_, text) = in_seeds(seeds, |i| total(m.key, i) > total("baseline_a", i).max(total("baseline_b", i)));
@@ -294,9 +312,10 @@ fn reading(report: &Report) -> String {
         let (_, drops) =
             in_seeds(seeds.min(b.rates.per_seed.len()), |i| b.rates.per_seed[i].total < total("baseline_b", i));
         s += &format!(
-            "- Baseline-B on the simulated arm: {:.1} % against {:.1} % autoregressive (the paper: 65.4 -> 11.1 %); lower on the arm in {drops}.\n",
+            "- Baseline-B on the simulated arm: {:.1} % against {:.1} % autoregressive{}; lower on the arm in {drops}.\n",
             b.rates.total,
-            rates("baseline_b").total
+            rates("baseline_b").total,
+            paper("the paper: 65.4 -> 11.1 %")
         );
     }
     for m in &proposed {
@@ -315,6 +334,8 @@ fn reading(report: &Report) -> String {
     if report.profile != "paper" {
         s += "- This profile trains for far fewer epochs than Table 2's 100 000 (see the schedules above and docs/reproduce.md): its numbers say how far a short schedule gets, not what the method reaches.\n";
     }
-    s += "- Table 3: our synergies come from the synthetic corpus (the paper's recordings were never published); docs/synergies.md compares the updates.\n";
+    if report.paper_task {
+        s += "- Table 3: our synergies come from the synthetic corpus (the paper's recordings were never published); docs/synergies.md compares the updates.\n";
+    }
     s
 }

@@ -295,3 +295,14 @@ fn a_valid_mcap_file_that_is_not_a_corpus_is_refused() {
     let e = error_of(load(&empty));
     assert!(e.contains("empty.mcap"), "{e}");
 }
+
+#[test]
+fn the_pattern_set_is_in_the_vocabularys_order_whatever_the_corpus_order() {
+    let corpus =
+        crate::synth::generate_corpus(&SynthConfig { trials_per_pattern: 1, ..SynthConfig::default() }).unwrap();
+    let reversed = corpus.derived(corpus.demos().iter().rev().cloned().collect()).unwrap();
+    assert_eq!(reversed.pattern_set(), Pattern::all_three_letter());
+    let own = own_vocabulary_corpus();
+    let names: Vec<String> = own.pattern_set().iter().map(|p| p.to_string()).collect();
+    assert_eq!(names, ["up-loop", "down-up-loop"], "up before down, as the vocabulary lists them");
+}
