@@ -5,7 +5,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::Pattern;
+use crate::{Corpus, Pattern};
 
 /// Mean over samples and both coordinates of the squared difference between `g`,
 /// shifted so that it starts where `d` starts, and `d`, over the shorter length.
@@ -67,6 +67,19 @@ pub fn chance_level(total: usize, correct: usize, rule: TopTwoRule) -> f64 {
     }
 }
 
+/// The chance level of the rule for words written from every demonstration of `corpus`
+/// and ranked against all of them: the mean over the words of [`chance_level`] with
+/// their own pattern's trial count (patterns may have different counts).
+pub fn corpus_chance_level(corpus: &Corpus, rule: TopTwoRule) -> f64 {
+    let trials = |p: &Pattern| corpus.demos().iter().filter(|d| &d.pattern == p).count();
+    let counts: Vec<usize> = corpus.demos().iter().map(|d| trials(&d.pattern)).collect();
+    if counts.iter().all(|&c| c == counts[0]) {
+        // One count: the rule's chance itself, without the rounding of a mean.
+        return chance_level(corpus.len(), counts[0], rule);
+    }
+    counts.iter().map(|&c| chance_level(corpus.len(), c, rule)).sum::<f64>() / corpus.len() as f64
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -105,5 +118,23 @@ mod tests {
         // 81 demos, 3 of the commanded pattern: 1 - (78/81)(77/80) = 7.3 %.
         let p = chance_level(81, 3, TopTwoRule::AtLeastOne);
         assert!((p - 0.0731).abs() < 5e-4, "{p}");
+    }
+
+    #[test]
+    fn the_corpus_chance_level_weighs_each_word_by_its_patterns_trials() {
+        let demo = |pattern: &str, trial: u32| crate::Demonstration {
+            pattern: pattern.parse().unwrap(),
+            trial,
+            split: crate::Split::Learned,
+            dt: 0.05,
+            positions: vec![[0.0, 0.0]; crate::MIN_SAMPLES],
+            provenance: None,
+        };
+        // jjj 3 trials: its words always find one in the top two of 4 (1 - 1/4 * 0/3 = 1);
+        // kkk 1 trial: 1 - (3/4)(2/3) = 1/2. The mean over the 4 words: 7/8.
+        let uneven = Corpus::new(vec![demo("jjj", 1), demo("jjj", 2), demo("jjj", 3), demo("kkk", 1)]).unwrap();
+        assert!((corpus_chance_level(&uneven, TopTwoRule::AtLeastOne) - 0.875).abs() < 1e-15);
+        let even = Corpus::new(vec![demo("jjj", 1), demo("jjj", 2), demo("kkk", 1), demo("kkk", 2)]).unwrap();
+        assert_eq!(corpus_chance_level(&even, TopTwoRule::Both), chance_level(4, 2, TopTwoRule::Both));
     }
 }

@@ -11,7 +11,7 @@ use std::time::Instant;
 use candle_core::{DType, Device};
 use serde::{Deserialize, Serialize};
 use tvsyn_demos::files::mcap_corpus;
-use tvsyn_demos::similarity::{chance_level, TopTwoRule};
+use tvsyn_demos::similarity::{corpus_chance_level, TopTwoRule};
 use tvsyn_demos::{Corpus, Demonstration, Pattern, Split};
 use tvsyn_eval::paper::SYNERGY_SETS;
 use tvsyn_eval::{over_seeds, SuccessRates};
@@ -859,8 +859,7 @@ impl Prepared {
             table4: Table4Json { autoregressive, robot },
             parameters,
             seconds,
-            chance_percent: 100.0
-                * chance_level(corpus.len(), corpus.len() / corpus.pattern_set().len(), TopTwoRule::AtLeastOne),
+            chance_percent: 100.0 * corpus_chance_level(corpus, TopTwoRule::AtLeastOne),
             schedules: self.schedules.clone(),
             proposed_targets: self.targets,
             paper_task: self.paper_task,
