@@ -112,7 +112,11 @@ fn bad_synergy_input_is_refused() {
     assert!(e.contains("N (the number of synergies)"), "{e}");
     let e =
         tvsyn_error(&["synergy", "extract", "--demos", &corpus(), "--k", "400", "--out", &dir.join("x.safetensors")]);
-    assert!(e.contains("K = 400 is too long"), "{e}");
+    // Named by the demonstration (the shortest learned word) and the corpus.
+    assert!(
+        e.contains("fewer than a synergy of K = 400 needs") && e.contains("#") && e.contains("jqk-synthetic"),
+        "{e}"
+    );
     let e = tvsyn_error(&[
         "synergy",
         "extract",

@@ -25,6 +25,9 @@ pub enum Error {
     /// The paper's experiment runs on the paper's words.
     #[error("{} is written in the symbols {symbols}: the paper's experiment needs its letters j, q, k", demos.display())]
     NotPaperVocabulary { demos: PathBuf, symbols: String },
+    /// A demonstration too short for synergies of K samples.
+    #[error("{demos}: {demo} gives {samples} samples of displacement, fewer than a synergy of K = {k} needs (choose a smaller K)")]
+    DemoTooShort { demos: String, demo: String, samples: usize, k: usize },
     /// Nothing to fit synergies on.
     #[error("{demos} has no learned demonstrations to fit synergies on")]
     NoLearnedDemos { demos: String },

@@ -245,13 +245,20 @@ pub fn fit(corpus: &Corpus, source: &str, options: &ExtractOptions, progress: &d
             ),
             None,
         );
+        let too_short = |e: tvsyn_synergy::Error| match e {
+            tvsyn_synergy::Error::TooShort { signal, samples, k } => {
+                Error::DemoTooShort { demos: source.to_string(), demo: learned[signal].label(), samples, k }
+            }
+            other => Error::Synergy(other),
+        };
         let extraction = extract(&fit_signals, &config, |r| {
             let delta = r.delta_r2.map_or("-".to_string(), |d| format!("{d:+.2e}"));
             task.set(
                 r.iteration as u64,
                 &format!("iteration {}: R2 {:.4} (grand mean), dR2 {delta}", r.iteration, r.r2_grand_mean),
             );
-        })?;
+        })
+        .map_err(too_short)?;
         drop(task);
         let series: Vec<Vec<f64>> = extraction.encodings.iter().map(|e| e.reconstruct(&extraction.synergies)).collect();
         let error = position_error(&written_words(&learned_corpus, &series)?, &learned_corpus)?;

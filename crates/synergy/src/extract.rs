@@ -121,11 +121,7 @@ impl ExtractionConfig {
         }
         for m in 0..signals.len() {
             if self.onset_range.count(signals.samples(m), self.k) == 0 {
-                return Err(Error::Config(format!(
-                    "K = {} is too long for signal {m} of {} samples: no onset fits",
-                    self.k,
-                    signals.samples(m)
-                )));
+                return Err(Error::TooShort { signal: m, samples: signals.samples(m), k: self.k });
             }
         }
         if self.threads == 0 {

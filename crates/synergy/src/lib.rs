@@ -34,6 +34,9 @@ pub enum Error {
     /// An extraction's configuration that cannot work on these signals.
     #[error("{0}")]
     Config(String),
+    /// A signal shorter than the synergies: no onset of a synergy fits in it.
+    #[error("K = {k} is too long for signal {signal} of {samples} samples: no onset fits")]
+    TooShort { signal: usize, samples: usize, k: usize },
     /// Synergies and signals of different channel counts.
     #[error("the synergies have {synergies} channels but the signals have {signals}")]
     Channels { synergies: usize, signals: usize },
