@@ -108,11 +108,12 @@ pub fn run(command: DemosCommand) -> Result<()> {
             Ok(())
         }
         DemosCommand::Stats { demos, json } => {
-            let stats = CorpusStats::of(&demos.load()?);
+            let corpus = demos.load()?;
+            let stats = CorpusStats::of(&corpus);
             if json {
                 println!("{}", serde_json::to_string_pretty(&stats)?);
             } else {
-                print!("{}", stats_table(&stats));
+                print!("{}", stats_table(&stats, corpus.vocabulary().is_paper()));
             }
             Ok(())
         }
@@ -160,16 +161,18 @@ fn row(name: &str, m: &MeanSd, scale: f64, unit: &str) -> String {
     )
 }
 
-/// The human-readable form of [`CorpusStats`].
-pub fn stats_table(s: &CorpusStats) -> String {
+/// The human-readable form of [`CorpusStats`], with the paper's figures beside ours for a
+/// corpus of the paper's words.
+pub fn stats_table(s: &CorpusStats, paper_words: bool) -> String {
+    let paper = |figure: &str| if paper_words { format!(" (paper: {figure})") } else { String::new() };
     let mut t = format!(
         "{} demonstrations of {} patterns ({} learned, {} unlearned), {} Hz\n\n",
         s.demos, s.patterns, s.learned, s.unlearned, s.sample_hz
     );
     t += &format!("{:<24} {:>9} {:>9} {:>9} {:>9}\n", "", "mean", "sd", "min", "max");
-    t += &row("duration", &s.duration_s, 1.0, "s   (paper: 9.57 +- 1.69)");
+    t += &row("duration", &s.duration_s, 1.0, &format!("s  {}", paper("9.57 +- 1.69")));
     t += &row("samples", &s.samples, 1.0, "");
-    t += &row("word width", &s.width_m, 100.0, "cm  (paper: 10-15)");
+    t += &row("word width", &s.width_m, 100.0, &format!("cm {}", paper("10-15")));
     t += &row("word height", &s.height_m, 100.0, "cm  (ascender to descender)");
     t += &row("peak pen speed", &s.peak_speed_m_s, 1000.0, "mm/s");
     t += &format!(
