@@ -127,6 +127,16 @@ fn bad_input_is_refused_before_any_work() {
     assert!(err.contains("lacks demonstrations of 2 of the 27 patterns") && err.contains("kkk"), "{err}");
     assert!(!Path::new(&out).exists(), "nothing written for refused input");
 
+    // A split with no learned demonstration: refused before any work.
+    let rows: Vec<String> = text
+        .lines()
+        .map(|l| if l.starts_with("file,") { l.to_string() } else { l.replace(",learned", ",unlearned") })
+        .collect();
+    std::fs::write(&index, rows.join("\n") + "\n").unwrap();
+    let err = tvsyn_error(&["experiment", "--profile", "smoke", "--demos", &csv, "--out", &out]);
+    assert!(err.contains("no learned demonstrations"), "{err}");
+    assert!(!Path::new(&out).exists(), "nothing written for refused input");
+
     // A corrupt corpus file.
     let corrupt = dir.join("corrupt.mcap");
     let mut bytes = std::fs::read(Path::new(&partial).join("corpus.mcap")).unwrap();

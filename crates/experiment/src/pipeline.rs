@@ -260,10 +260,14 @@ impl Experiment {
         }
     }
 
-    /// Loads and checks the demonstrations. The paper's task needs the paper's vocabulary
-    /// and every pattern of Table 1 present, for the success rule to mean what it means.
+    /// Loads and checks the demonstrations: some must be learned (the synergies and the
+    /// policies are fitted on them). The paper's task needs the paper's vocabulary and
+    /// every pattern of Table 1 present, for the success rule to mean what it means.
     pub fn load_corpus(&self) -> Result<Corpus> {
         let corpus = tvsyn_demos::files::load(&self.demos)?;
+        if corpus.with_split(Split::Learned).next().is_none() {
+            return Err(Error::NoLearnedDemos { demos: self.demos.display().to_string() });
+        }
         if !self.paper_task {
             return Ok(corpus);
         }
