@@ -7,7 +7,7 @@ use std::time::Instant;
 
 use anyhow::Result;
 use clap::{Args, ValueEnum};
-use tvsyn_experiment::{tables_markdown, Cancel, Experiment, FolderState, Profile, ProposedTargets, Threads};
+use tvsyn_experiment::{tables_markdown, Cancel, Experiment, FolderState, Profile, ProposedTargets, Threads, Trained};
 use tvsyn_policy::ThreadBudget;
 
 use crate::progress::Bars;
@@ -102,21 +102,18 @@ pub fn run(args: ReproduceArgs) -> Result<()> {
     if let Some((model, seed)) = args.only_model.as_deref().zip(args.only_seed) {
         // A job of a prepared folder: never claim it (other jobs are using it).
         let prepared = experiment.open_prepared(&progress)?;
-        let training = prepared.trainings().into_iter().find(|t| t.model == model && t.seed == seed);
-        if training.as_ref().is_some_and(|t| t.done) {
-            println!("{model} seed {seed}: already done");
-            return Ok(());
-        }
         // The job's own cores (Slurm's allocation, or every core).
         let cores = std::env::var("SLURM_CPUS_PER_TASK").ok().and_then(|c| c.parse().ok());
         let budget =
             ThreadBudget::new(cores.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get())));
         let started = Instant::now();
-        if !prepared.train_one(model, seed, &budget, &progress, cancel)? {
-            let dir = training.map_or_else(|| out.clone(), |t| t.dir);
-            return crate::slurm::after_stop(&dir); // stopped by a signal
+        match prepared.train_one(model, seed, &budget, &progress, cancel)? {
+            Trained::AlreadyDone => println!("{model} seed {seed}: already done"),
+            Trained::Now => {
+                println!("{model} seed {seed}: trained and evaluated in {:.0} s", started.elapsed().as_secs_f64())
+            }
+            Trained::Stopped { dir } => return crate::slurm::after_stop(&dir), // stopped by a signal
         }
-        println!("{model} seed {seed}: trained and evaluated in {:.0} s", started.elapsed().as_secs_f64());
         return Ok(());
     }
     if args.executor == Executor::Slurm && args.force {

@@ -22,7 +22,7 @@ pub mod synergy_file;
 pub use error::{Error, Result};
 pub use pipeline::{
     cpu_model, run, Experiment, FolderState, ModelSpec, Prepared, Profile, ProposedTargets, RunIdentity, Threads,
-    Training, MODELS,
+    Trained, Training, MODELS,
 };
 pub use progress::{Cancel, Progress, Quiet, Task};
 pub use report::{tables_markdown, DemosJson, MeanSdJson, Report, RobotEntry, Table3Json, Table4Entry, Table4Json};

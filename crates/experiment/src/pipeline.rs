@@ -248,12 +248,16 @@ impl Experiment {
 
     /// What the run folder holds now, for this experiment on `corpus`.
     pub fn folder_state(&self, corpus: &Corpus) -> FolderState {
+        self.folder_holds(&self.identity(&corpus_hash(corpus)))
+    }
+
+    fn folder_holds(&self, identity: &RunIdentity) -> FolderState {
         let out = self.out();
         let existing = read_identity(&out);
         let non_empty = std::fs::read_dir(&out).map(|mut d| d.next().is_some()).unwrap_or(false);
         if !non_empty {
             FolderState::Empty
-        } else if existing.as_ref() == Some(&self.identity(&corpus_hash(corpus))) {
+        } else if existing.as_ref() == Some(identity) {
             FolderState::ThisRun
         } else {
             FolderState::Other(existing)
@@ -293,8 +297,10 @@ impl Experiment {
     pub fn prepare(&self, progress: &dyn Progress) -> Result<Prepared> {
         self.validate()?;
         let corpus = self.load_corpus()?;
+        let demos_hash = corpus_hash(&corpus);
+        let identity = self.identity(&demos_hash);
         let out = self.out();
-        match self.folder_state(&corpus) {
+        match self.folder_holds(&identity) {
             FolderState::Empty | FolderState::ThisRun => {}
             FolderState::Other(existing) => {
                 let holds = match &existing {
@@ -314,8 +320,8 @@ impl Experiment {
             }
         }
         std::fs::create_dir_all(&out).map_err(Error::io(&out))?;
-        write_json(&out.join("run.json"), &self.identity(&corpus_hash(&corpus)))?;
-        Prepared::new(self, corpus, progress, true)
+        write_json(&out.join("run.json"), &identity)?;
+        Prepared::new(self, corpus, demos_hash, progress, true)
     }
 
     /// The folder another invocation prepared (a training job of a cluster): refused
@@ -323,10 +329,11 @@ impl Experiment {
     pub fn open_prepared(&self, progress: &dyn Progress) -> Result<Prepared> {
         self.validate()?;
         let corpus = self.load_corpus()?;
-        if read_identity(&self.out()).as_ref() != Some(&self.identity(&corpus_hash(&corpus))) {
+        let demos_hash = corpus_hash(&corpus);
+        if read_identity(&self.out()).as_ref() != Some(&self.identity(&demos_hash)) {
             return Err(Error::NotPrepared { folder: self.out() });
         }
-        Prepared::new(self, corpus, progress, false)
+        Prepared::new(self, corpus, demos_hash, progress, false)
     }
 }
 
@@ -499,6 +506,17 @@ pub struct Training {
     pub done: bool,
 }
 
+/// How [`Prepared::train_one`] ended.
+#[derive(Clone, Debug, PartialEq)]
+pub enum Trained {
+    /// Its evaluation was there already: nothing ran.
+    AlreadyDone,
+    /// Trained (or resumed) and evaluated now.
+    Now,
+    /// Cancelled; its checkpoint in `dir` is saved.
+    Stopped { dir: PathBuf },
+}
+
 /// An experiment whose folder is claimed and whose synergies exist: the trainings to run
 /// and the report to make.
 pub struct Prepared {
@@ -520,14 +538,19 @@ pub struct Prepared {
 
 impl Prepared {
     /// The synergy stage (computed where `compute`, else it must be cached), then the runs.
-    fn new(experiment: &Experiment, corpus: Corpus, progress: &dyn Progress, compute: bool) -> Result<Self> {
+    fn new(
+        experiment: &Experiment,
+        corpus: Corpus,
+        demos_hash: String,
+        progress: &dyn Progress,
+        compute: bool,
+    ) -> Result<Self> {
         let started = Instant::now();
         let profile = experiment.profile;
         let out = experiment.out();
         let seeds = experiment.seeds();
         let targets = experiment.targets();
         let source = experiment.demos.display().to_string();
-        let demos_hash = corpus_hash(&corpus);
         progress.message(&format!(
             "{}, profile {}: {} demonstrations from {source}, {seeds} seed(s), results in {}",
             if experiment.paper_task { "reproduce-paper" } else { "experiment" },
@@ -617,14 +640,6 @@ impl Prepared {
         })
     }
 
-    pub fn out(&self) -> &Path {
-        &self.out
-    }
-
-    pub fn corpus(&self) -> &Corpus {
-        &self.corpus
-    }
-
     /// Every training of the experiment (model by model, seeds in order).
     pub fn trainings(&self) -> Vec<Training> {
         self.runs
@@ -640,8 +655,7 @@ impl Prepared {
     }
 
     /// Trains and evaluates one model with one seed on the calling thread with
-    /// `budget`'s threads (what one job of a cluster runs). Returns whether it is done:
-    /// `false` when cancelled (its checkpoint is saved).
+    /// `budget`'s threads (what one job of a cluster runs).
     pub fn train_one(
         &self,
         model: &str,
@@ -649,15 +663,14 @@ impl Prepared {
         budget: &ThreadBudget,
         progress: &dyn Progress,
         cancel: Cancel,
-    ) -> Result<bool> {
+    ) -> Result<Trained> {
         let run = self
             .runs
             .iter()
             .find(|r| r.spec.key == model && r.seed == seed)
             .ok_or_else(|| Error::UnknownTraining { model: model.to_string(), seed, seeds: self.seeds })?;
         if run.done() {
-            progress.message(&format!("{model} seed {seed}: already done"));
-            return Ok(true);
+            return Ok(Trained::AlreadyDone);
         }
         progress.message(&format!(
             "training {model} seed {seed}: {} epochs, {} thread(s)",
@@ -668,7 +681,7 @@ impl Prepared {
         let set = reachable_set.as_ref().unwrap_or(&self.train_set);
         let task = progress.task(&format!("{} seed {}", run.spec.key, run.seed), Some(run.schedule.epochs as u64));
         budget.enter(|| self.train_and_evaluate(run, set, cancel, &*task, progress))?;
-        Ok(run.done())
+        Ok(if run.done() { Trained::Now } else { Trained::Stopped { dir: run.dir.clone() } })
     }
 
     /// Trains and evaluates every training not done yet, `threads.jobs` at a time,

@@ -134,15 +134,16 @@ pub fn write_synergies(path: &Path, synergies: &Synergies, metadata: &SynergyMet
 /// Reads a synergy file: refuses one of another format, or whose tensor and metadata disagree.
 pub fn read_synergies(path: &Path) -> Result<(Synergies, SynergyMetadata)> {
     let not_ours = |e: &dyn std::fmt::Display| Error::synergy_file(path, format!("not a tvsyn synergy file ({e})"));
-    let file = TensorFile::read(path).map_err(|e| match e {
+    let container = |e: tvsyn_files::Error| match e {
         tvsyn_files::Error::Format { message, .. } => not_ours(&message),
         io => Error::File(io),
-    })?;
+    };
+    let file = TensorFile::read(path).map_err(container)?;
     let metadata: SynergyMetadata = serde_json::from_str(file.metadata()).map_err(|e| not_ours(&e))?;
     if metadata.format != FORMAT {
         return Err(Error::synergy_file(path, format!("format {:?}, expected {FORMAT}", metadata.format)));
     }
-    let (shape, values) = file.tensor("synergies").map_err(|e| not_ours(&e))?;
+    let (shape, values) = file.tensor("synergies").map_err(container)?;
     if shape != [metadata.n, metadata.k, metadata.channels] {
         return Err(Error::synergy_file(
             path,

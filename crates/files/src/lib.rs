@@ -40,14 +40,7 @@ impl Error {
         move |source| Error::Io { path: path.to_path_buf(), source }
     }
 
-    pub fn format(path: &Path, message: impl Into<String>) -> Error {
+    pub(crate) fn format(path: &Path, message: impl Into<String>) -> Error {
         Error::Format { path: path.to_path_buf(), message: message.into() }
-    }
-
-    /// The file the error is about.
-    pub fn path(&self) -> &Path {
-        match self {
-            Error::Io { path, .. } | Error::Format { path, .. } => path,
-        }
     }
 }

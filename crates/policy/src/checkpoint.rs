@@ -96,10 +96,11 @@ pub fn save_checkpoint(dir: &Path, c: &Checkpoint) -> Result<PathBuf> {
 pub fn load_checkpoint(path: &Path, dtype: DType, device: &Device) -> Result<Loaded> {
     let file = if path.is_dir() { path.join(CHECKPOINT_FILE) } else { path.to_path_buf() };
     let not_ours = |why: String| file_error(&file, format!("not a tvsyn checkpoint, or damaged: {why}"));
-    let tensors = TensorFile::read(&file).map_err(|e| match e {
+    let container = |e: tvsyn_files::Error| match e {
         tvsyn_files::Error::Format { message, .. } => not_ours(message),
         io => file_error(&file, io.to_string()),
-    })?;
+    };
+    let tensors = TensorFile::read(&file).map_err(container)?;
     let meta: Metadata = serde_json::from_str(tensors.metadata()).map_err(|e| not_ours(e.to_string()))?;
     if meta.format != CHECKPOINT_FORMAT {
         return Err(file_error(
@@ -107,12 +108,7 @@ pub fn load_checkpoint(path: &Path, dtype: DType, device: &Device) -> Result<Loa
             format!("checkpoint format {:?}, this version reads {CHECKPOINT_FORMAT}", meta.format),
         ));
     }
-    let read = |name: &str| -> Result<(Vec<usize>, Vec<f64>)> {
-        tensors.tensor(name).map_err(|e| match e {
-            tvsyn_files::Error::Format { message, .. } => not_ours(message),
-            io => file_error(&file, io.to_string()),
-        })
-    };
+    let read = |name: &str| tensors.tensor(name).map_err(container);
     let synergies = if tensors.contains("synergies") {
         let (shape, values) = read("synergies")?;
         let [n, k, channels] = shape[..] else {
