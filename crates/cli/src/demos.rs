@@ -172,9 +172,18 @@ pub fn stats_table(s: &CorpusStats, paper_words: bool) -> String {
     t += &format!("{:<24} {:>9} {:>9} {:>9} {:>9}\n", "", "mean", "sd", "min", "max");
     t += &row("duration", &s.duration_s, 1.0, &format!("s  {}", paper("9.57 +- 1.69")));
     t += &row("samples", &s.samples, 1.0, "");
-    t += &row("word width", &s.width_m, 100.0, &format!("cm {}", paper("10-15")));
-    t += &row("word height", &s.height_m, 100.0, "cm  (ascender to descender)");
-    t += &row("peak pen speed", &s.peak_speed_m_s, 1000.0, "mm/s");
+    let channels: Vec<&str> = s.extents.iter().map(|e| e.channel.as_str()).collect();
+    if channels == tvsyn_demos::PLANAR {
+        t += &row("word width", &s.extents[0].extent, 100.0, &format!("cm {}", paper("10-15")));
+        t += &row("word height", &s.extents[1].extent, 100.0, "cm  (ascender to descender)");
+        t += &row("peak pen speed", &s.peak_speed_m_s, 1000.0, "mm/s");
+    } else {
+        // Channels of unknown units: the values as they are.
+        for e in &s.extents {
+            t += &row(&format!("extent of {}", e.channel), &e.extent, 1.0, "");
+        }
+        t += &row("peak speed", &s.peak_speed_m_s, 1.0, "per s");
+    }
     t += &format!(
         "\ntrial-to-trial rms distance {:.1} mm within a pattern, {:.1} mm between patterns\n",
         s.rms_same_pattern_m * 1000.0,

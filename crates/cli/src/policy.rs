@@ -190,6 +190,16 @@ fn train_command(args: &TrainArgs) -> Result<()> {
         if loaded.model.config.kind != args.model.kind() {
             bail!("{} holds a {:?} model, not {:?}", checkpoint.display(), loaded.model.config.kind, args.model.kind());
         }
+        if loaded.model.config.m != corpus.dims() {
+            bail!(
+                "{} writes positions of {} channels, {} has {} ({})",
+                checkpoint.display(),
+                loaded.model.config.m,
+                args.demos.path.display(),
+                corpus.dims(),
+                corpus.channels().join(",")
+            );
+        }
         if loaded.model.config.task != corpus.task_width() {
             bail!(
                 "{} takes task signals of {} values, {} has {}",
@@ -220,6 +230,7 @@ fn train_command(args: &TrainArgs) -> Result<()> {
         let mut config = ModelConfig::paper(kind, n, k);
         // The task signal's width is the corpus's (3 for the paper's words).
         config.task = corpus.task_width();
+        config.m = corpus.dims();
         config.layers = args.layers.unwrap_or(config.layers);
         config.hidden = args.hidden.unwrap_or(config.hidden);
         if kind == ModelKind::Proposed {

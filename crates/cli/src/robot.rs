@@ -7,7 +7,7 @@ use std::time::Instant;
 use anyhow::{bail, Context, Result};
 use candle_core::{DType, Device};
 use clap::{Args, Subcommand};
-use tvsyn_demos::{Corpus, Demonstration, Pattern};
+use tvsyn_demos::{Corpus, Demonstration, Pattern, Positions};
 use tvsyn_experiment::arm::{describe, experiment, experiment_figures, trial, RobotConfig};
 use tvsyn_policy::load_checkpoint;
 
@@ -156,8 +156,11 @@ pub fn run(command: RobotCommand) -> Result<()> {
             let t = trial(&loaded.model, &arm.config()?, &corpus, demo, corpus.max_len() - 1, seed, Some(&out))?;
             let wall = started.elapsed().as_secs_f64();
             let simulated = t.records.last().map_or(0.0, |r| r.time);
-            let traced =
-                corpus.derived(vec![Demonstration { positions: t.trace.clone(), provenance: None, ..demo.clone() }])?;
+            let traced = corpus.derived(vec![Demonstration {
+                positions: Positions::planar(t.trace.clone()),
+                provenance: None,
+                ..demo.clone()
+            }])?;
             let outcome = &tvsyn_eval::score(&traced, &corpus)[0];
             let series: Vec<(f64, Vec<f64>)> = t.records.iter().map(|r| (r.time, r.policy_output.clone())).collect();
             let what = if loaded.model.config.kind == tvsyn_policy::ModelKind::Proposed {

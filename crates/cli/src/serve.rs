@@ -50,8 +50,8 @@ pub struct ServeArgs {
 #[derive(Debug, Deserialize)]
 #[serde(untagged)]
 enum Request {
-    Start { start: [f64; 2], pattern: String },
-    Measured { measured: [f64; 2] },
+    Start { start: Vec<f64>, pattern: String },
+    Measured { measured: Vec<f64> },
     Stop { stop: bool },
 }
 
@@ -59,8 +59,8 @@ enum Request {
 #[serde(untagged)]
 enum Reply {
     Ready { ready: bool, policy_hz: f64, steps: usize },
-    Command { command: [f64; 2], output: Vec<f64> },
-    Stop { stop: String, command: [f64; 2] },
+    Command { command: Vec<f64>, output: Vec<f64> },
+    Stop { stop: String, command: Vec<f64> },
 }
 
 /// How a session ended.
@@ -154,27 +154,33 @@ pub fn session(
     let mut writer = stream.try_clone()?;
     let mut reader = LineReader { stream, pending: Vec::new(), timeout };
     // A reply to a client that is gone cannot be delivered; the session's end says so.
-    let stop = |writer: &mut TcpStream, stop: String, command: [f64; 2]| {
-        let _ = send(writer, &Reply::Stop { stop, command });
+    let stop = |writer: &mut TcpStream, stop: String, command: &[f64]| {
+        let _ = send(writer, &Reply::Stop { stop, command: command.to_vec() });
     };
+    // Positions have the model's M channels (x, y for a pen).
+    let m = model.config.m;
+    let origin = vec![0.0; m];
+    let fits = |p: &[f64]| p.len() == m && p.iter().all(|v| v.is_finite());
     // Handshake.
     let (start, pattern) = match reader.next_line()? {
         Line::Closed => return Ok(SessionEnd::ClientStopped { steps: 0 }),
         Line::TimedOut => {
-            stop(&mut writer, "timeout".to_string(), [0.0, 0.0]);
+            stop(&mut writer, "timeout".to_string(), &origin);
             return Ok(SessionEnd::Timeout { steps: 0 });
         }
         Line::Invalid(what) => {
             let message = format!("error: {what}");
-            stop(&mut writer, message.clone(), [0.0, 0.0]);
+            stop(&mut writer, message.clone(), &origin);
             return Ok(SessionEnd::Error(message));
         }
         Line::Text(line) => match serde_json::from_str::<Request>(&line) {
-            Ok(Request::Start { start, pattern }) => (start, pattern),
+            Ok(Request::Start { start, pattern }) if fits(&start) => (start, pattern),
             _ => {
-                let message =
-                    format!("error: expected {{\"start\": [x, y], \"pattern\": \"jqk\"}}, got {}", line.trim());
-                stop(&mut writer, message.clone(), [0.0, 0.0]);
+                let message = format!(
+                    "error: expected {{\"start\": [x, y], \"pattern\": \"jqk\"}} (a start of {m} finite values), got {}",
+                    line.trim()
+                );
+                stop(&mut writer, message.clone(), &origin);
                 return Ok(SessionEnd::Error(message));
             }
         },
@@ -185,16 +191,16 @@ pub fn session(
         Ok(p) if p.len() <= positions => p,
         Ok(p) => {
             let message = format!("error: pattern {p} has {} symbols, the policy takes at most {positions}", p.len());
-            stop(&mut writer, message.clone(), start);
+            stop(&mut writer, message.clone(), &start);
             return Ok(SessionEnd::Error(message));
         }
         Err(e) => {
             let message = format!("error: pattern {pattern}: {e}");
-            stop(&mut writer, message.clone(), start);
+            stop(&mut writer, message.clone(), &start);
             return Ok(SessionEnd::Error(message));
         }
     };
-    let mut stepper = Stepper::new(model, start, vocabulary.task_signal(&pattern, positions))?;
+    let mut stepper = Stepper::new(model, &start, vocabulary.task_signal(&pattern, positions))?;
     if send(&mut writer, &Reply::Ready { ready: true, policy_hz, steps }).is_err() {
         return Ok(SessionEnd::ClientStopped { steps: 0 });
     }
@@ -203,35 +209,36 @@ pub fn session(
         match reader.next_line()? {
             Line::Closed => return Ok(SessionEnd::ClientStopped { steps: step }),
             Line::TimedOut => {
-                stop(&mut writer, "timeout".to_string(), last);
+                stop(&mut writer, "timeout".to_string(), &last);
                 return Ok(SessionEnd::Timeout { steps: step });
             }
             Line::Invalid(what) => {
                 let message = format!("error: {what}");
-                stop(&mut writer, message.clone(), last);
+                stop(&mut writer, message.clone(), &last);
                 return Ok(SessionEnd::Error(message));
             }
             Line::Text(line) => match serde_json::from_str::<Request>(&line) {
-                Ok(Request::Measured { measured }) if measured.iter().all(|v| v.is_finite()) => {
-                    last = stepper.step(measured)?;
-                    let reply = Reply::Command { command: last, output: stepper.output().to_vec() };
+                Ok(Request::Measured { measured }) if fits(&measured) => {
+                    last = stepper.step(&measured)?;
+                    let reply = Reply::Command { command: last.clone(), output: stepper.output().to_vec() };
                     if send(&mut writer, &reply).is_err() {
                         return Ok(SessionEnd::ClientStopped { steps: step });
                     }
                 }
                 Ok(Request::Stop { stop: true }) => {
-                    stop(&mut writer, "client".to_string(), last);
+                    stop(&mut writer, "client".to_string(), &last);
                     return Ok(SessionEnd::ClientStopped { steps: step });
                 }
                 _ => {
-                    let message = format!("error: expected {{\"measured\": [x, y]}} (finite), got {}", line.trim());
-                    stop(&mut writer, message.clone(), last);
+                    let message =
+                        format!("error: expected {{\"measured\": [x, y]}} ({m} finite values), got {}", line.trim());
+                    stop(&mut writer, message.clone(), &last);
                     return Ok(SessionEnd::Error(message));
                 }
             },
         }
     }
-    stop(&mut writer, "done".to_string(), last);
+    stop(&mut writer, "done".to_string(), &last);
     Ok(SessionEnd::Done { steps })
 }
 
@@ -314,13 +321,13 @@ mod tests {
         // The robot reports the commanded position as measured: the rollout's feedback.
         let local = model();
         let mut reference =
-            Stepper::new(&local, [0.01, -0.02], Vocabulary::paper().task_signal(&"jqk".parse().unwrap(), 3)).unwrap();
+            Stepper::new(&local, &[0.01, -0.02], Vocabulary::paper().task_signal(&"jqk".parse().unwrap(), 3)).unwrap();
         let mut measured = [0.01, -0.02];
         for _ in 0..5 {
             let reply =
                 exchange(&mut reader, &mut writer, &format!(r#"{{"measured": [{}, {}]}}"#, measured[0], measured[1]));
             let command = [reply["command"][0].as_f64().unwrap(), reply["command"][1].as_f64().unwrap()];
-            let expected = reference.step(measured).unwrap();
+            let expected = reference.step(&measured).unwrap();
             assert!((command[0] - expected[0]).abs() < 1e-12 && (command[1] - expected[1]).abs() < 1e-12);
             measured = command;
         }

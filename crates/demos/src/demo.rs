@@ -4,7 +4,7 @@ use std::collections::HashSet;
 
 use serde::{Deserialize, Serialize};
 
-use crate::{Error, Pattern, Split, TaskEncoding, Vocabulary};
+use crate::{Error, Pattern, Positions, Split, TaskEncoding, Vocabulary};
 
 /// The paper's sample period: 20 Hz.
 pub const SAMPLE_PERIOD: f64 = 0.05;
@@ -25,7 +25,8 @@ pub struct Provenance {
     pub dropped_frames: Option<usize>,
 }
 
-/// One trial of one pattern: pen positions on the paper, sampled every `dt` seconds.
+/// One trial of one pattern: positions (pen on the paper, or any D channels), sampled
+/// every `dt` seconds.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Demonstration {
     pub pattern: Pattern,
@@ -33,8 +34,9 @@ pub struct Demonstration {
     pub split: Split,
     /// Sample period in seconds.
     pub dt: f64,
-    /// Pen-tip positions (x, y) in metres, relative to the paper.
-    pub positions: Vec<[f64; 2]>,
+    /// Positions, one row per sample: for the paper's task the pen tip (x, y) in metres,
+    /// relative to the paper.
+    pub positions: Positions,
     pub provenance: Option<Provenance>,
 }
 
@@ -67,7 +69,7 @@ impl Demonstration {
                 self.invalid(format!("{} samples, fewer than the {MIN_SAMPLES} a demonstration needs", self.len()))
             );
         }
-        if let Some(i) = self.positions.iter().position(|p| !(p[0].is_finite() && p[1].is_finite())) {
+        if let Some(i) = self.positions.iter().position(|p| !p.iter().all(|v| v.is_finite())) {
             return Err(self.invalid(format!("sample {i} is not finite")));
         }
         Ok(())
@@ -96,7 +98,7 @@ impl Corpus {
     }
 
     /// Checks every demonstration, that (pattern, trial) pairs are unique, that all
-    /// share one sample period, and that every pattern is written in `vocabulary` (of one
+    /// share one sample period and one set of position channels, and that every pattern is written in `vocabulary` (of one
     /// length, under the scalar task code). Keeps the given order.
     pub fn with_vocabulary(demos: Vec<Demonstration>, vocabulary: Vocabulary) -> Result<Self, Error> {
         vocabulary.validate()?;
@@ -115,6 +117,14 @@ impl Corpus {
                     dt: d.dt,
                     first: demos[0].label(),
                     first_dt: demos[0].dt,
+                });
+            }
+            if d.positions.channels() != demos[0].positions.channels() {
+                return Err(Error::MixedChannels {
+                    demo: d.label(),
+                    channels: d.positions.channels().join(","),
+                    first: demos[0].label(),
+                    first_channels: demos[0].positions.channels().join(","),
                 });
             }
             vocabulary.check(&d.pattern)?;
@@ -199,6 +209,22 @@ impl Corpus {
         let mut patterns = self.patterns();
         patterns.sort_by_key(place);
         patterns
+    }
+
+    /// The position channels every demonstration has.
+    pub fn channels(&self) -> &[String] {
+        self.demos[0].positions.channels()
+    }
+
+    /// D, the number of position channels.
+    pub fn dims(&self) -> usize {
+        self.demos[0].positions.dims()
+    }
+
+    /// Whether the positions are a pen's (x, y) on paper: the figures and the simulated
+    /// arm work on those only.
+    pub fn is_planar(&self) -> bool {
+        self.demos[0].positions.is_planar()
     }
 
     /// Length in samples of the longest demonstration.

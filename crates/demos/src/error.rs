@@ -34,6 +34,12 @@ pub enum Error {
     /// A vocabulary that cannot work (or a task code its patterns do not fit).
     #[error("vocabulary: {problem}")]
     Vocabulary { problem: String },
+    /// Position channels that cannot be a path (no names, a repeated one).
+    #[error("{problem}")]
+    Channels { problem: String },
+    /// Demonstrations of one corpus with different position channels.
+    #[error("{demo} has channels {channels} but {first} has {first_channels}: a corpus has one set")]
+    MixedChannels { demo: String, channels: String, first: String, first_channels: String },
     #[error("unknown split {0:?} (expected learned or unlearned)")]
     UnknownSplit(String),
     /// Samples that cannot be resampled or a raw capture that cannot be read as positions.

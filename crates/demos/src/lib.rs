@@ -1,5 +1,5 @@
 //! Demonstrations for tvsyn: the data model (a pattern of a corpus's vocabulary, its
-//! trial, its pen positions; the task signal),
+//! trial, its positions in D channels; the task signal),
 //! the paper's preprocessing, the project's two file forms (MCAP and a CSV folder),
 //! a generator of human-like synthetic cursive words, and the paper's success rule.
 //!
@@ -11,6 +11,7 @@ mod demo;
 mod error;
 pub mod files;
 mod pattern;
+mod positions;
 pub mod preprocess;
 pub mod similarity;
 pub mod stats;
@@ -20,4 +21,5 @@ mod vocabulary;
 pub use demo::{Corpus, Demonstration, Provenance, MIN_SAMPLES, SAMPLE_PERIOD};
 pub use error::Error;
 pub use pattern::{Letter, Pattern, Split, UNLEARNED};
+pub use positions::{check_channels, Positions, PLANAR};
 pub use vocabulary::{TaskEncoding, Vocabulary};

@@ -2,13 +2,14 @@
 //! displacements -> filtered displacements -> non-negative form.
 //!
 //! Positions are never filtered; only the displacements that synergy extraction sees.
+//! Everything after the raw capture works on D channels, rows of D values per sample.
 
 use serde::{Deserialize, Serialize};
 
-use crate::{Error, Provenance};
+use crate::{Error, Positions, Provenance};
 
-/// A raw motion capture: per frame, a time and the pen and paper markers' positions,
-/// `None` where the camera lost that marker.
+/// A raw motion capture of handwriting: per frame, a time and the pen and paper markers'
+/// positions in the paper's plane, `None` where the camera lost that marker.
 #[derive(Clone, Debug, PartialEq)]
 pub struct RawCapture {
     pub times: Vec<f64>,
@@ -20,7 +21,7 @@ impl RawCapture {
     /// Drops frames without a pen marker, expresses the pen relative to the paper
     /// marker's mean position, and resamples linearly onto a grid of period `dt`
     /// starting at the first kept frame.
-    pub fn to_positions(&self, dt: f64) -> Result<(Vec<[f64; 2]>, Provenance), Error> {
+    pub fn to_positions(&self, dt: f64) -> Result<(Positions, Provenance), Error> {
         let n = self.times.len();
         if self.pen.len() != n || self.paper.len() != n {
             return Err(Error::Samples(format!(
@@ -41,11 +42,11 @@ impl RawCapture {
         for (t, p) in self.times.iter().zip(&self.pen) {
             if let Some(p) = p {
                 times.push(*t);
-                pen.push([p[0] - origin[0], p[1] - origin[1]]);
+                pen.extend([p[0] - origin[0], p[1] - origin[1]]);
             }
         }
         let dropped = n - times.len();
-        let positions = resample(&times, &pen, dt)?;
+        let positions = Positions::planar([]).with_values(resample(&times, &pen, 2, dt)?);
         let capture_hz = if n > 1 { Some((n - 1) as f64 / (self.times[n - 1] - self.times[0])) } else { None };
         let provenance =
             Provenance { source: "raw capture".into(), capture_hz, raw_frames: Some(n), dropped_frames: Some(dropped) };
@@ -53,12 +54,13 @@ impl RawCapture {
     }
 }
 
-/// Linear resampling of (time, position) samples onto `t[0] + k dt` for every k with
-/// `t[0] + k dt <= t[last]`. Gaps (dropped frames) are bridged by the straight line
-/// between their neighbours. A sample that falls on a grid point is copied exactly.
-pub fn resample(times: &[f64], values: &[[f64; 2]], dt: f64) -> Result<Vec<[f64; 2]>, Error> {
-    if times.len() != values.len() {
-        return Err(Error::Samples(format!("{} times but {} positions", times.len(), values.len())));
+/// Linear resampling of (time, position) samples, `values` rows of `dims`, onto
+/// `t[0] + k dt` for every k with `t[0] + k dt <= t[last]`. Gaps (dropped frames) are
+/// bridged by the straight line between their neighbours. A sample that falls on a grid
+/// point is copied exactly.
+pub fn resample(times: &[f64], values: &[f64], dims: usize, dt: f64) -> Result<Vec<f64>, Error> {
+    if dims == 0 || times.len() * dims != values.len() {
+        return Err(Error::Samples(format!("{} times but {} values of {dims} channels", times.len(), values.len())));
     }
     if !(dt.is_finite() && dt > 0.0) {
         return Err(Error::Samples(format!("sample period {dt} is not positive")));
@@ -79,7 +81,8 @@ pub fn resample(times: &[f64], values: &[[f64; 2]], dt: f64) -> Result<Vec<[f64;
     let (t0, t_end) = (times[0], times[times.len() - 1]);
     // Round so that a grid point equal to the last time (up to rounding) is kept.
     let count = ((t_end - t0) / dt + 1e-9).floor() as usize + 1;
-    let mut out = Vec::with_capacity(count);
+    let row = |i: usize| &values[i * dims..(i + 1) * dims];
+    let mut out = Vec::with_capacity(count * dims);
     let mut i = 0;
     for k in 0..count {
         let t = t0 + k as f64 * dt;
@@ -87,21 +90,22 @@ pub fn resample(times: &[f64], values: &[[f64; 2]], dt: f64) -> Result<Vec<[f64;
             i += 1;
         }
         if i + 1 == times.len() || times[i] == t {
-            out.push(values[i]);
+            out.extend_from_slice(row(i));
             continue;
         }
         let w = (t - times[i]) / (times[i + 1] - times[i]);
-        let (a, b) = (values[i], values[i + 1]);
-        out.push([a[0] + w * (b[0] - a[0]), a[1] + w * (b[1] - a[1])]);
+        out.extend(row(i).iter().zip(row(i + 1)).map(|(a, b)| a + w * (b - a)));
     }
     Ok(out)
 }
 
-/// x[t] = p[t+1] - p[t], with a zero appended so that x has the length of p.
-pub fn displacement(positions: &[[f64; 2]]) -> Vec<[f64; 2]> {
-    let mut x: Vec<[f64; 2]> = positions.windows(2).map(|w| [w[1][0] - w[0][0], w[1][1] - w[0][1]]).collect();
+/// x[t] = p[t+1] - p[t], with a zero row appended so that x has the length of p;
+/// T x D row-major.
+pub fn displacement(positions: &Positions) -> Vec<f64> {
+    let mut x: Vec<f64> =
+        positions.iter().zip(positions.iter().skip(1)).flat_map(|(a, b)| b.iter().zip(a).map(|(b, a)| b - a)).collect();
     if !positions.is_empty() {
-        x.push([0.0, 0.0]);
+        x.extend(std::iter::repeat_n(0.0, positions.dims()));
     }
     x
 }
@@ -130,11 +134,12 @@ impl Default for DisplacementFilter {
 }
 
 impl DisplacementFilter {
-    /// Filters each channel of `x` (sampled every `dt` seconds) independently.
-    pub fn apply(&self, x: &[[f64; 2]], dt: f64) -> Vec<[f64; 2]> {
+    /// Filters each channel of `x` (rows of `dims`, sampled every `dt` seconds)
+    /// independently.
+    pub fn apply(&self, x: &[f64], dims: usize, dt: f64) -> Vec<f64> {
         let mut out = x.to_vec();
-        for c in 0..2 {
-            let mut channel: Vec<f64> = x.iter().map(|v| v[c]).collect();
+        for c in 0..dims {
+            let mut channel: Vec<f64> = x.iter().skip(c).step_by(dims).copied().collect();
             match *self {
                 DisplacementFilter::None => {}
                 DisplacementFilter::Iir { tau } => first_order_iir(&mut channel, tau),
@@ -146,8 +151,8 @@ impl DisplacementFilter {
                     channel.reverse();
                 }
             }
-            for (o, v) in out.iter_mut().zip(channel) {
-                o[c] = v;
+            for (o, v) in out.iter_mut().skip(c).step_by(dims).zip(channel) {
+                *o = v;
             }
         }
         out
@@ -216,11 +221,10 @@ pub fn from_nonnegative(y: &[f64], m: usize) -> Vec<f64> {
 }
 
 /// The signal synergy extraction works on: filtered displacements in non-negative
-/// form, T x 4 row-major (x+, y+, x-, y-).
-pub fn synergy_input(positions: &[[f64; 2]], dt: f64, filter: DisplacementFilter) -> Vec<f64> {
-    let x = filter.apply(&displacement(positions), dt);
-    let flat: Vec<f64> = x.iter().flat_map(|v| *v).collect();
-    nonnegative(&flat, 2)
+/// form, T x 2D row-major (for a pen: x+, y+, x-, y-).
+pub fn synergy_input(positions: &Positions, dt: f64, filter: DisplacementFilter) -> Vec<f64> {
+    let dims = positions.dims();
+    nonnegative(&filter.apply(&displacement(positions), dims, dt), dims)
 }
 
 #[cfg(test)]
@@ -231,10 +235,10 @@ mod tests {
     fn linear_ramp_resamples_exactly() {
         // 30 Hz samples of p = (2t, -t): every 20 Hz grid point lies on the line.
         let times: Vec<f64> = (0..31).map(|i| i as f64 / 30.0).collect();
-        let values: Vec<[f64; 2]> = times.iter().map(|&t| [2.0 * t, -t]).collect();
-        let out = resample(&times, &values, 0.05).unwrap();
-        assert_eq!(out.len(), 21);
-        for (k, p) in out.iter().enumerate() {
+        let values: Vec<f64> = times.iter().flat_map(|&t| [2.0 * t, -t]).collect();
+        let out = resample(&times, &values, 2, 0.05).unwrap();
+        assert_eq!(out.len(), 21 * 2);
+        for (k, p) in out.chunks_exact(2).enumerate() {
             let t = k as f64 * 0.05;
             assert!((p[0] - 2.0 * t).abs() < 1e-12 && (p[1] + t).abs() < 1e-12, "k={k} {p:?}");
         }
@@ -243,8 +247,8 @@ mod tests {
     #[test]
     fn samples_on_the_grid_are_copied_bit_exactly() {
         let times: Vec<f64> = (0..10).map(|i| i as f64 * 0.05).collect();
-        let values: Vec<[f64; 2]> = (0..10).map(|i| [(i as f64).sin(), (i as f64 * 0.3).cos()]).collect();
-        assert_eq!(resample(&times, &values, 0.05).unwrap(), values);
+        let values: Vec<f64> = (0..10).flat_map(|i| [(i as f64).sin(), (i as f64 * 0.3).cos(), i as f64]).collect();
+        assert_eq!(resample(&times, &values, 3, 0.05).unwrap(), values);
     }
 
     #[test]
@@ -272,29 +276,29 @@ mod tests {
             paper: vec![Some([0.5, 0.0]), None, Some([0.7, 0.2])],
         };
         let (p, _) = raw.to_positions(0.05).unwrap();
-        for q in p {
+        for q in p.iter() {
             assert!((q[0] - 0.4).abs() < 1e-12 && (q[1] - 0.9).abs() < 1e-12);
         }
     }
 
     #[test]
     fn non_increasing_time_is_an_error() {
-        let e = resample(&[0.0, 0.1, 0.1], &[[0.0; 2]; 3], 0.05).unwrap_err().to_string();
+        let e = resample(&[0.0, 0.1, 0.1], &[0.0; 6], 2, 0.05).unwrap_err().to_string();
         assert!(e.contains("sample 2"), "{e}");
     }
 
     #[test]
     fn displacement_appends_zero() {
-        let x = displacement(&[[0.0, 0.0], [1.0, 2.0], [1.5, 2.0]]);
-        assert_eq!(x, vec![[1.0, 2.0], [0.5, 0.0], [0.0, 0.0]]);
+        let x = displacement(&Positions::planar([[0.0, 0.0], [1.0, 2.0], [1.5, 2.0]]));
+        assert_eq!(x, vec![1.0, 2.0, 0.5, 0.0, 0.0, 0.0]);
     }
 
     #[test]
     fn iir_step_response_is_analytic() {
         let s = 5;
-        let x: Vec<[f64; 2]> = (0..30).map(|t| if t >= s { [1.0, -2.0] } else { [0.0, 0.0] }).collect();
-        let v = DisplacementFilter::Iir { tau: 0.5 }.apply(&x, 0.05);
-        for (t, v) in v.iter().enumerate() {
+        let x: Vec<f64> = (0..30).flat_map(|t| if t >= s { [1.0, -2.0] } else { [0.0, 0.0] }).collect();
+        let v = DisplacementFilter::Iir { tau: 0.5 }.apply(&x, 2, 0.05);
+        for (t, v) in v.chunks_exact(2).enumerate() {
             let expected = if t >= s { 1.0 - 0.5f64.powi((t - s + 1) as i32) } else { 0.0 };
             assert!((v[0] - expected).abs() < 1e-15, "t={t}");
             assert!((v[1] + 2.0 * expected).abs() < 1e-15);
@@ -303,31 +307,31 @@ mod tests {
 
     #[test]
     fn iir_starts_from_the_first_sample_not_the_last() {
-        let mut x = vec![[0.0, 0.0]; 10];
-        x[9] = [100.0, 0.0];
-        let v = DisplacementFilter::Iir { tau: 0.5 }.apply(&x, 0.05);
-        assert_eq!(v[0], [0.0, 0.0]);
+        let mut x = vec![0.0; 20];
+        x[18] = 100.0;
+        let v = DisplacementFilter::Iir { tau: 0.5 }.apply(&x, 2, 0.05);
+        assert_eq!(v[..2], [0.0, 0.0]);
     }
 
     #[test]
     fn low_pass_passes_dc_and_halves_the_cutoff_frequency() {
         let dt = 0.05;
         let filter = DisplacementFilter::LowPass { cutoff_hz: 1.1 };
-        let constant = vec![[0.3, -0.2]; 50];
-        for v in filter.apply(&constant, dt) {
+        let constant: Vec<f64> = [0.3, -0.2].repeat(50);
+        for v in filter.apply(&constant, 2, dt).chunks_exact(2) {
             assert!((v[0] - 0.3).abs() < 1e-12 && (v[1] + 0.2).abs() < 1e-12);
         }
         // A long sine at the cut-off: forward-backward gives |H|^2 = 1/2 in the middle.
         let n = 2000;
         let w = std::f64::consts::TAU * 1.1;
-        let x: Vec<[f64; 2]> = (0..n).map(|t| [(w * t as f64 * dt).sin(), 0.0]).collect();
-        let y = filter.apply(&x, dt);
+        let x: Vec<f64> = (0..n).map(|t| (w * t as f64 * dt).sin()).collect();
+        let y = filter.apply(&x, 1, dt);
         let mid = &y[500..1500];
-        let amp = mid.iter().map(|v| v[0].abs()).fold(0.0, f64::max);
+        let amp = mid.iter().map(|v| v.abs()).fold(0.0, f64::max);
         assert!((amp - 0.5).abs() < 0.01, "amplitude at cut-off {amp}");
         // Zero phase: the output peaks where the input does.
-        let peak_in = (500..1500).max_by(|&a, &b| x[a][0].total_cmp(&x[b][0])).unwrap();
-        assert!(y[peak_in][0] > 0.49);
+        let peak_in = (500..1500).max_by(|&a, &b| x[a].total_cmp(&x[b])).unwrap();
+        assert!(y[peak_in] > 0.49);
     }
 
     #[test]

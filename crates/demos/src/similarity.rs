@@ -5,23 +5,26 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::{Corpus, Pattern};
+use crate::{Corpus, Pattern, Positions};
 
-/// Mean over samples and both coordinates of the squared difference between `g`,
-/// shifted so that it starts where `d` starts, and `d`, over the shorter length.
-pub fn aligned_mse(g: &[[f64; 2]], d: &[[f64; 2]]) -> f64 {
+/// Mean over samples and channels (both coordinates of a pen) of the squared
+/// difference between `g`, shifted so that it starts where `d` starts, and `d`, over
+/// the shorter length.
+pub fn aligned_mse(g: &Positions, d: &Positions) -> f64 {
+    assert_eq!(g.dims(), d.dims(), "aligned_mse: paths of different channels");
     let n = g.len().min(d.len());
     if n == 0 {
         return f64::INFINITY;
     }
-    let shift = [d[0][0] - g[0][0], d[0][1] - g[0][1]];
+    let shift: Vec<f64> = d[0].iter().zip(&g[0]).map(|(d0, g0)| d0 - g0).collect();
     let mut sum = 0.0;
-    for (a, b) in g[..n].iter().zip(&d[..n]) {
-        let ex = a[0] + shift[0] - b[0];
-        let ey = a[1] + shift[1] - b[1];
-        sum += ex * ex + ey * ey;
+    for (a, b) in g.iter().zip(d.iter()).take(n) {
+        // A sample's squared distance first, then the sum over samples (the order of the
+        // additions is part of the result's bits).
+        let row: f64 = a.iter().zip(b).zip(&shift).map(|((a, b), s)| (a + s - b) * (a + s - b)).sum();
+        sum += row;
     }
-    sum / (2 * n) as f64
+    sum / (g.dims() * n) as f64
 }
 
 /// The two readings of "more than half of the top-two similarity demonstrations are correct".
@@ -36,7 +39,7 @@ pub enum TopTwoRule {
 }
 
 /// Indices of `references` sorted by increasing [`aligned_mse`] from `g`, skipping `exclude`.
-pub fn rank(g: &[[f64; 2]], references: &[&[[f64; 2]]], exclude: Option<usize>) -> Vec<(usize, f64)> {
+pub fn rank(g: &Positions, references: &[&Positions], exclude: Option<usize>) -> Vec<(usize, f64)> {
     let mut scores: Vec<(usize, f64)> = references
         .iter()
         .enumerate()
@@ -86,11 +89,22 @@ mod tests {
 
     #[test]
     fn mse_aligns_starts_and_truncates() {
-        let g = [[10.0, 10.0], [11.0, 10.0], [12.0, 10.0], [99.0, 99.0]];
-        let d = [[0.0, 0.0], [1.0, 0.0], [2.0, 1.0]];
+        let g = Positions::planar([[10.0, 10.0], [11.0, 10.0], [12.0, 10.0], [99.0, 99.0]]);
+        let d = Positions::planar([[0.0, 0.0], [1.0, 0.0], [2.0, 1.0]]);
         // After shifting g by (-10, -10): differences 0, 0, (0, -1) over 3 samples.
         assert!((aligned_mse(&g, &d) - 1.0 / 6.0).abs() < 1e-15);
         assert_eq!(aligned_mse(&g, &g), 0.0);
+    }
+
+    #[test]
+    fn mse_is_the_mean_over_every_channel() {
+        let three = |rows: &[[f64; 3]]| {
+            Positions::new(vec!["x".into(), "y".into(), "z".into()], rows.iter().flatten().copied().collect()).unwrap()
+        };
+        // Starts aligned; the second sample differs by (1, 2, 2): 9 over 2 samples x 3 channels.
+        let g = three(&[[1.0, 1.0, 1.0], [2.0, 3.0, 3.0]]);
+        let d = three(&[[0.0, 0.0, 0.0], [0.0, 0.0, 0.0]]);
+        assert_eq!(aligned_mse(&g, &d), 9.0 / 6.0);
     }
 
     #[test]
@@ -105,10 +119,10 @@ mod tests {
 
     #[test]
     fn ranking_excludes_and_sorts() {
-        let d0 = [[0.0, 0.0], [1.0, 0.0]];
-        let d1 = [[0.0, 0.0], [3.0, 0.0]];
-        let d2 = [[0.0, 0.0], [1.1, 0.0]];
-        let refs: Vec<&[[f64; 2]]> = vec![&d0, &d1, &d2];
+        let d0 = Positions::planar([[0.0, 0.0], [1.0, 0.0]]);
+        let d1 = Positions::planar([[0.0, 0.0], [3.0, 0.0]]);
+        let d2 = Positions::planar([[0.0, 0.0], [1.1, 0.0]]);
+        let refs: Vec<&Positions> = vec![&d0, &d1, &d2];
         let r = rank(&d0, &refs, Some(0));
         assert_eq!(r.iter().map(|x| x.0).collect::<Vec<_>>(), vec![2, 1]);
     }
@@ -127,7 +141,7 @@ mod tests {
             trial,
             split: crate::Split::Learned,
             dt: 0.05,
-            positions: vec![[0.0, 0.0]; crate::MIN_SAMPLES],
+            positions: Positions::planar(vec![[0.0, 0.0]; crate::MIN_SAMPLES]),
             provenance: None,
         };
         // jjj 3 trials: its words always find one in the top two of 4 (1 - 1/4 * 0/3 = 1);

@@ -4,7 +4,7 @@
 use serde::{Deserialize, Serialize};
 
 use crate::similarity::{is_success, rank, TopTwoRule};
-use crate::{Corpus, Demonstration, Pattern, Split};
+use crate::{Corpus, Demonstration, Pattern, Positions, Split};
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct MeanSd {
@@ -54,11 +54,11 @@ pub struct CorpusStats {
     pub sample_hz: f64,
     pub samples: MeanSd,
     pub duration_s: MeanSd,
-    /// Word width (x extent) and letter height (y extent of the whole word divided by
-    /// nothing: the tallest letter sets it), metres.
-    pub width_m: MeanSd,
-    pub height_m: MeanSd,
-    /// Peak pen speed per demo, metres per second.
+    /// Per channel, in the corpus's order, the extent of a demo (its largest value less
+    /// its smallest): for a pen on paper the word width (x) and the letter height (y,
+    /// ascender to descender), metres.
+    pub extents: Vec<ChannelExtent>,
+    /// Peak speed per demo (over all channels; for a pen, metres per second).
     pub peak_speed_m_s: MeanSd,
     /// Root-mean-square distance between two trials of one pattern (start-aligned),
     /// and between demos of different patterns, metres: trials must differ visibly
@@ -71,6 +71,12 @@ pub struct CorpusStats {
     pub leave_one_out: Readability,
 }
 
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ChannelExtent {
+    pub channel: String,
+    pub extent: MeanSd,
+}
+
 fn extent(d: &Demonstration, axis: usize) -> f64 {
     let (lo, hi) =
         d.positions.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), p| (lo.min(p[axis]), hi.max(p[axis])));
@@ -78,42 +84,46 @@ fn extent(d: &Demonstration, axis: usize) -> f64 {
 }
 
 fn peak_speed(d: &Demonstration) -> f64 {
-    d.positions.windows(2).map(|w| (w[1][0] - w[0][0]).hypot(w[1][1] - w[0][1]) / d.dt).fold(0.0, f64::max)
+    let p = &d.positions;
+    let step = |(a, b): (&[f64], &[f64])| a.iter().zip(b).map(|(a, b)| (b - a) * (b - a)).sum::<f64>().sqrt();
+    p.iter().zip(p.iter().skip(1)).map(|w| step(w) / d.dt).fold(0.0, f64::max)
 }
 
 /// Linear resampling of a start-relative trajectory onto `len` points spread over
 /// the same normalised time.
-fn time_normalised(d: &Demonstration, len: usize) -> Vec<[f64; 2]> {
+fn time_normalised(d: &Demonstration, len: usize) -> Positions {
     let p = &d.positions;
     let last = (p.len() - 1) as f64;
-    (0..len)
-        .map(|k| {
+    let values = (0..len)
+        .flat_map(|k| {
             let u = if len > 1 { k as f64 / (len - 1) as f64 * last } else { 0.0 };
             let i = (u.floor() as usize).min(p.len() - 2);
             let w = u - i as f64;
-            [p[i][0] + w * (p[i + 1][0] - p[i][0]) - p[0][0], p[i][1] + w * (p[i + 1][1] - p[i][1]) - p[0][1]]
+            (0..p.dims()).map(move |c| p[i][c] + w * (p[i + 1][c] - p[i][c]) - p[0][c])
         })
-        .collect()
+        .collect();
+    p.with_values(values)
 }
 
 /// A pattern's mean trial: its trials averaged after normalising their duration to
 /// the mean length; starts at the origin.
-pub fn mean_trial(trials: &[&Demonstration]) -> Vec<[f64; 2]> {
+pub fn mean_trial(trials: &[&Demonstration]) -> Positions {
     let len = (trials.iter().map(|d| d.len()).sum::<usize>() as f64 / trials.len() as f64).round() as usize;
-    let normalised: Vec<Vec<[f64; 2]>> = trials.iter().map(|d| time_normalised(d, len)).collect();
-    (0..len)
-        .map(|k| {
-            let n = trials.len() as f64;
-            [normalised.iter().map(|t| t[k][0]).sum::<f64>() / n, normalised.iter().map(|t| t[k][1]).sum::<f64>() / n]
-        })
-        .collect()
+    let normalised: Vec<Positions> = trials.iter().map(|d| time_normalised(d, len)).collect();
+    let n = trials.len() as f64;
+    let dims = trials[0].positions.dims();
+    let values = (0..len)
+        .flat_map(|k| (0..dims).map(move |c| (k, c)))
+        .map(|(k, c)| normalised.iter().map(|t| t[k][c]).sum::<f64>() / n)
+        .collect();
+    trials[0].positions.with_values(values)
 }
 
 fn readability(corpus: &Corpus, leave_one_out: bool) -> Readability {
     let demos = corpus.demos();
-    let refs: Vec<&[[f64; 2]]> = demos.iter().map(|d| d.positions.as_slice()).collect();
+    let refs: Vec<&Positions> = demos.iter().map(|d| &d.positions).collect();
     let patterns: Vec<&Pattern> = demos.iter().map(|d| &d.pattern).collect();
-    let means: Vec<(Pattern, Vec<[f64; 2]>)> = corpus
+    let means: Vec<(Pattern, Positions)> = corpus
         .patterns()
         .into_iter()
         .map(|p| {
@@ -128,7 +138,8 @@ fn readability(corpus: &Corpus, leave_one_out: bool) -> Readability {
             rank(&d.positions, &refs, Some(i))
         } else {
             let mean = &means.iter().find(|(p, _)| *p == d.pattern).expect("pattern of a demo").1;
-            let g: Vec<[f64; 2]> = mean.iter().map(|q| [q[0] + d.positions[0][0], q[1] + d.positions[0][1]]).collect();
+            let start = &d.positions[0];
+            let g = mean.with_values(mean.iter().flat_map(|q| q.iter().zip(start).map(|(q, s)| q + s)).collect());
             rank(&g, &refs, None)
         };
         one += is_success(&d.pattern, &ranking, &patterns, TopTwoRule::AtLeastOne) as usize;
@@ -145,7 +156,7 @@ impl CorpusStats {
         let (mut same, mut same_n, mut other, mut other_n) = (0.0, 0usize, 0.0, 0usize);
         for (i, a) in demos.iter().enumerate() {
             for b in &demos[i + 1..] {
-                let mse = crate::similarity::aligned_mse(&a.positions, &b.positions) * 2.0;
+                let mse = crate::similarity::aligned_mse(&a.positions, &b.positions) * corpus.dims() as f64;
                 if a.pattern == b.pattern {
                     same += mse;
                     same_n += 1;
@@ -163,8 +174,12 @@ impl CorpusStats {
             sample_hz: 1.0 / corpus.dt(),
             samples: collect(&|d| d.len() as f64),
             duration_s: collect(&|d| d.duration()),
-            width_m: collect(&|d| extent(d, 0)),
-            height_m: collect(&|d| extent(d, 1)),
+            extents: corpus
+                .channels()
+                .iter()
+                .enumerate()
+                .map(|(c, channel)| ChannelExtent { channel: channel.clone(), extent: collect(&|d| extent(d, c)) })
+                .collect(),
             peak_speed_m_s: collect(&peak_speed),
             rms_same_pattern_m: (same / same_n.max(1) as f64).sqrt(),
             rms_other_pattern_m: (other / other_n.max(1) as f64).sqrt(),

@@ -12,7 +12,7 @@ use tvsyn_decoder::SynergyDecoder;
 use tvsyn_demos::preprocess::from_nonnegative;
 use tvsyn_demos::similarity::{is_success, rank, TopTwoRule};
 use tvsyn_demos::stats::MeanSd;
-use tvsyn_demos::{Corpus, Demonstration, Pattern, Split};
+use tvsyn_demos::{Corpus, Demonstration, Pattern, Positions, Split};
 use tvsyn_synergy::{r2, Encoding, R2Definition, Signals, Synergies};
 
 #[derive(Clone, Debug, Serialize)]
@@ -80,14 +80,14 @@ pub enum Error {
     /// Two collections that pair one to one differ in length.
     #[error("{got} {what} for {expected} demonstrations")]
     Count { what: &'static str, got: usize, expected: usize },
-    /// A demonstration's displacement series is not 4 values per position.
+    /// A demonstration's displacement series is not 2D values per position.
     #[error(
-        "{pattern} trial {trial}: {values} values of displacement for {positions} positions (expected 4 per position)"
+        "{pattern} trial {trial}: {values} values of displacement for {positions} positions (expected {per_position} per position)"
     )]
-    SeriesLength { pattern: Pattern, trial: u32, values: usize, positions: usize },
-    /// The best written words are of 2-D pen paths.
-    #[error("the best written words need synergies of 2-D displacements (4 channels), not {channels}")]
-    NotPenPaths { channels: usize },
+    SeriesLength { pattern: Pattern, trial: u32, values: usize, positions: usize, per_position: usize },
+    /// Synergies of another number of channels than the demonstrations' 2D.
+    #[error("the synergies have {channels} channels, the demonstrations' {dims} position channels need {}", 2 * dims)]
+    SynergyChannels { channels: usize, dims: usize },
     #[error(transparent)]
     Decoder(#[from] tvsyn_decoder::Error),
     /// The words do not make a corpus.
@@ -95,7 +95,7 @@ pub enum Error {
     Demos(#[from] tvsyn_demos::Error),
 }
 
-/// The words that displacement series write: each series (`T x 4`, the non-negative form
+/// The words that displacement series write: each series (`T x 2D`, the non-negative form
 /// of a demonstration's displacements, x[t] = p[t+1] - p[t], as synergies are fitted to)
 /// turned back into displacements (phi^-1) and summed from its demonstration's start.
 /// With an encoding's reconstruction (eq. 9) they are the words the synergies write with
@@ -105,24 +105,28 @@ pub fn written_words(corpus: &Corpus, displacements: &[Vec<f64>]) -> Result<Corp
     if displacements.len() != corpus.len() {
         return Err(Error::Count { what: "displacement series", got: displacements.len(), expected: corpus.len() });
     }
+    let dims = corpus.dims();
     let words = corpus.demos().iter().zip(displacements).map(|(demo, series)| {
-        if series.len() != 4 * demo.positions.len() {
+        if series.len() != 2 * dims * demo.positions.len() {
             return Err(Error::SeriesLength {
                 pattern: demo.pattern.clone(),
                 trial: demo.trial,
                 values: series.len(),
                 positions: demo.positions.len(),
+                per_position: 2 * dims,
             });
         }
-        let steps = from_nonnegative(series, 2);
-        let mut position = demo.positions[0];
-        let mut positions = vec![position];
+        let steps = from_nonnegative(series, dims);
+        let mut position = demo.positions[0].to_vec();
+        let mut values = position.clone();
         // The last displacement leads past the last position.
-        for step in steps.chunks_exact(2).take(demo.positions.len() - 1) {
-            position = [position[0] + step[0], position[1] + step[1]];
-            positions.push(position);
+        for step in steps.chunks_exact(dims).take(demo.positions.len() - 1) {
+            for (p, s) in position.iter_mut().zip(step) {
+                *p += s;
+            }
+            values.extend_from_slice(&position);
         }
-        Ok(Demonstration { positions, provenance: None, ..demo.clone() })
+        Ok(Demonstration { positions: demo.positions.with_values(values), provenance: None, ..demo.clone() })
     });
     Ok(corpus.derived(words.collect::<Result<_, _>>()?)?)
 }
@@ -141,7 +145,7 @@ pub struct Outcome {
 /// Scores each generated word (its pattern and split are the commanded ones) against all
 /// demonstrations by the paper's rule.
 pub fn score(generated: &Corpus, demos: &Corpus) -> Vec<Outcome> {
-    let refs: Vec<&[[f64; 2]]> = demos.demos().iter().map(|d| d.positions.as_slice()).collect();
+    let refs: Vec<&Positions> = demos.demos().iter().map(|d| &d.positions).collect();
     let patterns: Vec<&Pattern> = demos.demos().iter().map(|d| &d.pattern).collect();
     generated
         .demos()
@@ -160,7 +164,7 @@ pub fn score(generated: &Corpus, demos: &Corpus) -> Vec<Outcome> {
 }
 
 /// How far written words stray from the demonstrations they were written for: the mean
-/// over demonstrations of the mean squared position difference per coordinate (m^2), the
+/// over demonstrations of the mean squared position difference per channel (m^2), the
 /// quantity the policy's loss measures. `words[i]` is compared with `demos[i]` over their
 /// common length. Unlike R2 on the displacements, it weighs an early error by every later
 /// position it moves, as a policy's rollout does.
@@ -170,12 +174,14 @@ pub fn position_error(words: &Corpus, demos: &Corpus) -> Result<f64, Error> {
     }
     let per_demo = words.demos().iter().zip(demos.demos()).map(|(w, d)| {
         let steps = w.positions.len().min(d.positions.len());
-        let sum: f64 = w.positions[..steps]
+        let sum: f64 = w
+            .positions
             .iter()
-            .zip(&d.positions)
-            .map(|(p, q)| (p[0] - q[0]).powi(2) + (p[1] - q[1]).powi(2))
+            .zip(d.positions.iter())
+            .take(steps)
+            .map(|(p, q)| p.iter().zip(q).map(|(p, q)| (p - q).powi(2)).sum::<f64>())
             .sum();
-        sum / (2 * steps) as f64
+        sum / (demos.dims() * steps) as f64
     });
     Ok(per_demo.sum::<f64>() / demos.len() as f64)
 }
@@ -186,7 +192,7 @@ pub fn position_error(words: &Corpus, demos: &Corpus) -> Result<f64, Error> {
 /// model's unit), after `iterations` steps of the convex fit, the demonstrations split
 /// over `threads`. Returns the words those activities write (each its demonstration's
 /// length, in the demonstrations' unit) and each one's mean squared position error per
-/// coordinate over the padded steps, in the model's unit squared: over the training
+/// channel over the padded steps, in the model's unit squared: over the training
 /// set, their mean is the floor of the proposed model's training loss without its
 /// activity term. [`position_error`] of an extraction's encodings is one sparse activity
 /// among all; this is the least error of any.
@@ -198,22 +204,19 @@ pub fn best_written_words(
     threads: usize,
 ) -> Result<(Corpus, Vec<f64>), Error> {
     let decoder = SynergyDecoder::new(synergies.clone())?;
-    if decoder.m() != 2 {
-        return Err(Error::NotPenPaths { channels: synergies.channels() });
+    let dims = demos.dims();
+    if decoder.m() != dims {
+        return Err(Error::SynergyChannels { channels: synergies.channels(), dims });
     }
     let steps = demos.demos().iter().map(|d| d.positions.len()).max().unwrap_or(1) - 1;
     let best = |d: &Demonstration| {
-        let last = *d.positions.last().expect("demonstrations are not empty");
-        let targets: Vec<f64> =
-            (1..=steps).flat_map(|t| d.positions.get(t).copied().unwrap_or(last)).map(|v| v * scale).collect();
-        let p0 = [d.positions[0][0] * scale, d.positions[0][1] * scale];
+        let p = &d.positions;
+        let targets: Vec<f64> = (1..=steps).flat_map(|t| &p[t.min(p.len() - 1)]).map(|v| v * scale).collect();
+        let p0: Vec<f64> = p[0].iter().map(|v| v * scale).collect();
         let fit = decoder.fit_activity(&targets, &p0, 0.0, iterations);
         let decoded = decoder.decode(&fit.gamma, &p0);
-        let positions = std::iter::once(d.positions[0])
-            .chain(decoded.chunks_exact(2).map(|p| [p[0] / scale, p[1] / scale]))
-            .take(d.positions.len())
-            .collect();
-        (Demonstration { positions, provenance: None, ..d.clone() }, fit.mse)
+        let values = p[0].iter().copied().chain(decoded.iter().map(|v| v / scale)).take(p.len() * dims).collect();
+        (Demonstration { positions: p.with_values(values), provenance: None, ..d.clone() }, fit.mse)
     };
     let chunk = demos.len().div_ceil(threads.max(1)).max(1);
     let fits: Vec<(Demonstration, f64)> = std::thread::scope(|s| {
@@ -320,7 +323,7 @@ mod tests {
             pattern,
             trial,
             dt: SAMPLE_PERIOD,
-            positions: (0..10).map(|t| [t as f64 * 0.01, offset * t as f64]).collect(),
+            positions: Positions::planar((0..10).map(|t| [t as f64 * 0.01, offset * t as f64])),
             provenance: None,
         }
     }
@@ -404,16 +407,35 @@ mod tests {
         let word = &words.demos()[0];
         let mut expected = vec![[0.0, 0.0], [1.0, -0.5], [1.0, -0.5]];
         expected.extend([[3.0, -1.5]; 7]);
-        assert_eq!(word.positions, expected);
+        assert_eq!(word.positions, Positions::planar(expected));
         assert_eq!((word.pattern.to_string(), word.trial, word.split), ("jjj".to_string(), 1, Split::Learned));
         // The demonstration's own displacements give it back; a series of another length is refused.
         let demo_positions = &corpus.demos()[0].positions;
         let own = tvsyn_demos::preprocess::synergy_input(demo_positions, SAMPLE_PERIOD, DisplacementFilter::None);
         let back = written_words(&corpus, &[own]).unwrap();
-        for (p, q) in back.demos()[0].positions.iter().zip(demo_positions) {
+        for (p, q) in back.demos()[0].positions.iter().zip(demo_positions.iter()) {
             assert!((p[0] - q[0]).abs() < 1e-12 && (p[1] - q[1]).abs() < 1e-12, "{p:?} {q:?}");
         }
         assert!(written_words(&corpus, &[vec![0.0; 36]]).is_err());
+    }
+
+    #[test]
+    fn words_and_their_error_take_the_channels_from_the_data() {
+        // Three channels: a displacement (1, 0, -2) once, in the form [+x, +y, +z, -x, -y, -z].
+        let channels = vec!["x".to_string(), "y".into(), "z".into()];
+        let still = Positions::new(channels, vec![0.0; 3 * 6]).unwrap();
+        let d = Demonstration { positions: still, ..demo("jjj", 1, 0.0) };
+        let corpus = Corpus::new(vec![d]).unwrap();
+        let mut series = vec![0.0; 6 * 6];
+        series[..6].copy_from_slice(&[1.0, 0.0, 0.0, 0.0, 0.0, 2.0]);
+        let word = written_words(&corpus, &[series]).unwrap();
+        assert_eq!(word.demos()[0].positions.values()[..6], [0.0, 0.0, 0.0, 1.0, 0.0, -2.0]);
+        // 5 of the 6 samples off by (1, 0, -2): 5 * 5 / (3 channels * 6 samples).
+        assert!((position_error(&word, &corpus).unwrap() - 25.0 / 18.0).abs() < 1e-15);
+        assert!(matches!(
+            written_words(&corpus, &[vec![0.0; 4 * 6]]),
+            Err(Error::SeriesLength { per_position: 6, .. })
+        ));
     }
 
     #[test]
@@ -427,14 +449,14 @@ mod tests {
         let corpus = Corpus::new(vec![demo("jjj", 1, 0.25), down]).unwrap();
         let (words, errors) = best_written_words(&corpus, &synergies, 100.0, 3000, 2).unwrap();
         assert!(errors[0] < 1e-10, "{}", errors[0]);
-        for (w, d) in words.demos()[0].positions.iter().zip(&corpus.demos()[0].positions) {
+        for (w, d) in words.demos()[0].positions.iter().zip(corpus.demos()[0].positions.iter()) {
             assert!((w[0] - d[0]).abs() < 1e-7 && (w[1] - d[1]).abs() < 1e-7, "{w:?} vs {d:?}");
         }
         let second = &words.demos()[1].positions;
         assert_eq!(second.len(), 6);
         assert!(second
             .iter()
-            .zip(&corpus.demos()[1].positions)
+            .zip(corpus.demos()[1].positions.iter())
             .all(|(w, d)| (w[0] - d[0]).abs() < 1e-7 && w[1] == 0.0));
         let expected = (1..=9).map(|t: i32| (10.0 * t.min(5) as f64).powi(2)).sum::<f64>() / 18.0;
         assert!((errors[1] - expected).abs() < 1e-6 * expected, "{} vs {expected}", errors[1]);
@@ -446,7 +468,7 @@ mod tests {
         assert_eq!(position_error(&demos, &demos).unwrap(), 0.0);
         // The first word 0.1 off in x everywhere: (0.01 + 0) / 2 per step; the second exact.
         let mut shifted = demos.clone().into_demos();
-        for p in &mut shifted[0].positions {
+        for p in shifted[0].positions.iter_mut() {
             p[0] += 0.1;
         }
         let words = Corpus::new(shifted).unwrap();

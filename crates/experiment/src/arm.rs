@@ -1,6 +1,7 @@
 //! The paper's robot experiment on the simulated arm: a trained policy writes every
 //! pattern once (per arm seed) from its first demonstration's start, logged to MCAP and
-//! scored by the paper's rule on the pen-tip trace; Figs. 11 and 12.
+//! scored by the paper's rule on the pen-tip trace; Figs. 11 and 12. The arm writes on
+//! paper: it takes corpora of pen positions (x, y) only.
 
 use std::collections::BTreeMap;
 use std::path::Path;
@@ -8,7 +9,7 @@ use std::time::Instant;
 
 use serde::{Deserialize, Serialize};
 use tvsyn_demos::similarity::TopTwoRule;
-use tvsyn_demos::{Corpus, Demonstration, Pattern, MIN_SAMPLES};
+use tvsyn_demos::{Corpus, Demonstration, Pattern, Positions, MIN_SAMPLES};
 use tvsyn_eval::SuccessRates;
 use tvsyn_figures::{self as figures, CorpusFigure};
 use tvsyn_files::mcap_json::JsonMcapWriter;
@@ -24,7 +25,8 @@ struct OnArm<'a>(Stepper<'a>);
 
 impl Policy for OnArm<'_> {
     fn step(&mut self, measured: [f64; 2]) -> tvsyn_robot::Result<[f64; 2]> {
-        self.0.step(measured).map_err(|e| tvsyn_robot::Error::Policy(Box::new(e)))
+        let command = self.0.step(&measured).map_err(|e| tvsyn_robot::Error::Policy(Box::new(e)))?;
+        Ok([command[0], command[1]])
     }
 
     fn output(&self) -> Vec<f64> {
@@ -65,9 +67,10 @@ pub fn trial(
     seed: u64,
     log: Option<&Path>,
 ) -> Result<Trial> {
+    require_pen_paths(corpus)?;
     let chain = Chain::arm5();
-    let start = demo.positions[0];
-    let mut policy = OnArm(Stepper::new(model, start, corpus.task_signal(&demo.pattern))?);
+    let start = [demo.positions[0][0], demo.positions[0][1]];
+    let mut policy = OnArm(Stepper::new(model, &start, corpus.task_signal(&demo.pattern))?);
     let trial = run_trial(&chain, &config.plant, &config.control, &mut policy, start, steps, seed)?;
     if let Some(path) = log {
         write_log(path, &trial, &demo.pattern)?;
@@ -100,6 +103,7 @@ pub fn experiment(
     seeds: u64,
     out: Option<&Path>,
 ) -> Result<(RobotResult, Corpus, Corpus)> {
+    require_pen_paths(corpus)?;
     let steps = corpus.max_len() - 1;
     let firsts: Vec<&Demonstration> =
         corpus.pattern_set().iter().filter_map(|p| corpus.demos().iter().find(|d| &d.pattern == p)).collect();
@@ -120,7 +124,7 @@ pub fn experiment(
                 stops.push(format!("{}{arm_seed}: {}", demo.pattern, describe(stop)));
             }
             let as_demo = |positions: Vec<[f64; 2]>| Demonstration {
-                positions,
+                positions: Positions::planar(positions),
                 provenance: None,
                 trial: seed as u32 + 1,
                 ..(*demo).clone()
@@ -143,6 +147,14 @@ pub fn experiment(
     let result =
         RobotResult { rates, seeds, stopped: stops.len(), stops, real_time_factor: simulated / wall.max(1e-9) };
     Ok((result, traces, inks))
+}
+
+/// The arm writes pen paths: a corpus of other channels cannot go on it.
+fn require_pen_paths(corpus: &Corpus) -> Result<()> {
+    match corpus.is_planar() {
+        true => Ok(()),
+        false => Err(Error::NotPenPaths { channels: corpus.channels().join(",") }),
+    }
 }
 
 /// The paper's rule on each trial's pen-tip trace; a stopped trial (`stopped[i]`) is a

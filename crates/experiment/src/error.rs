@@ -31,6 +31,9 @@ pub enum Error {
     /// Nothing to fit synergies on.
     #[error("{demos} has no learned demonstrations to fit synergies on")]
     NoLearnedDemos { demos: String },
+    /// The simulated arm writes pen paths (x, y) on paper; other positions cannot go on it.
+    #[error("the simulated arm writes pen paths (channels x,y), and these positions have channels {channels}")]
+    NotPenPaths { channels: String },
     /// A count that must be positive (seeds, jobs, restarts).
     #[error("{what} must be at least 1")]
     Zero { what: &'static str },

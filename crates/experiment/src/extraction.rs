@@ -7,7 +7,7 @@ use std::time::Instant;
 use serde::Serialize;
 use tvsyn_demos::preprocess::{synergy_input, DisplacementFilter};
 use tvsyn_demos::similarity::TopTwoRule;
-use tvsyn_demos::{Corpus, Demonstration, Split};
+use tvsyn_demos::{Corpus, Demonstration, Split, PLANAR};
 use tvsyn_eval::{best_written_words, position_error, score, success_rates, table3, written_words, Table3};
 use tvsyn_policy::{ModelConfig, ModelKind};
 use tvsyn_synergy::{
@@ -187,10 +187,11 @@ impl ExtractOptions {
     }
 }
 
-/// The non-negative synergy input of each demonstration.
+/// The non-negative synergy input of each demonstration: 2D channels for D position channels.
 pub fn signals_of(demos: &[&Demonstration], filter: DisplacementFilter) -> Result<Signals> {
     let data = demos.iter().map(|d| synergy_input(&d.positions, d.dt, filter)).collect();
-    Ok(Signals::new(4, data)?)
+    let dims = demos.first().map_or(PLANAR.len(), |d| d.positions.dims());
+    Ok(Signals::new(2 * dims, data)?)
 }
 
 /// One extraction on the learned demonstrations of `corpus`, and the encoding of all of them.
@@ -283,8 +284,8 @@ pub fn fit(corpus: &Corpus, source: &str, options: &ExtractOptions, progress: &d
         format: FORMAT.to_string(),
         n: options.n,
         k: options.k,
-        channels: 4,
-        m: 2,
+        channels: 2 * corpus.dims(),
+        m: corpus.dims(),
         dt: corpus.dt(),
         seed: config.seed,
         restarts,

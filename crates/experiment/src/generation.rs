@@ -20,7 +20,14 @@ pub fn paper_schedule(kind: ModelKind) -> PaperSchedule {
 
 /// The policy's view of demonstrations of `corpus`: positions and task signal.
 pub fn sequences(corpus: &Corpus, demos: &[&Demonstration]) -> Vec<Sequence> {
-    demos.iter().map(|d| Sequence { positions: d.positions.clone(), task: corpus.task_signal(&d.pattern) }).collect()
+    demos
+        .iter()
+        .map(|d| Sequence {
+            positions: d.positions.values().to_vec(),
+            dims: d.positions.dims(),
+            task: corpus.task_signal(&d.pattern),
+        })
+        .collect()
 }
 
 /// The paper's autoregressive evaluation input: the model writes each demonstration's
@@ -28,7 +35,7 @@ pub fn sequences(corpus: &Corpus, demos: &[&Demonstration]) -> Vec<Sequence> {
 /// back as a corpus with the demonstrations' patterns, trials and splits.
 pub fn generate_from_every_start(model: &Model, corpus: &Corpus) -> Result<Corpus> {
     let steps = corpus.max_len() - 1;
-    let starts: Vec<[f64; 2]> = corpus.demos().iter().map(|d| d.positions[0]).collect();
+    let starts: Vec<Vec<f64>> = corpus.demos().iter().map(|d| d.positions[0].to_vec()).collect();
     let tasks: Vec<Vec<f64>> = corpus.demos().iter().map(|d| corpus.task_signal(&d.pattern)).collect();
     let trajectories = rollout(model, &starts, &tasks, steps)?;
     Ok(corpus.derived(
@@ -36,7 +43,11 @@ pub fn generate_from_every_start(model: &Model, corpus: &Corpus) -> Result<Corpu
             .demos()
             .iter()
             .zip(trajectories)
-            .map(|(d, positions)| Demonstration { positions, provenance: None, ..d.clone() })
+            .map(|(d, values)| Demonstration {
+                positions: d.positions.with_values(values),
+                provenance: None,
+                ..d.clone()
+            })
             .collect(),
     )?)
 }

@@ -410,8 +410,11 @@ fn corpus_hash(corpus: &Corpus) -> String {
     let mut h = Hash::new();
     for d in corpus.demos() {
         h = h.json(&(d.pattern.to_string(), d.trial, d.split, d.dt));
-        for p in &d.positions {
-            h = h.bytes(&p[0].to_le_bytes()).bytes(&p[1].to_le_bytes());
+        if !d.positions.is_planar() {
+            h = h.json(&d.positions.channels());
+        }
+        for v in d.positions.values() {
+            h = h.bytes(&v.to_le_bytes());
         }
     }
     h.hex()
@@ -587,7 +590,8 @@ impl Prepared {
         for spec in MODELS {
             let (n, k) = spec.synergies.unwrap_or((0, 0));
             // The task signal's width is the corpus's (the paper's words: 3).
-            let config = ModelConfig { task: corpus.task_width(), ..profile.model_config(spec.kind, n, k) };
+            let config =
+                ModelConfig { task: corpus.task_width(), m: corpus.dims(), ..profile.model_config(spec.kind, n, k) };
             let synergy_file =
                 spec.synergies.map(|(n, k)| out.join("synergies").join(format!("{}.safetensors", synergy_key(n, k))));
             for seed in 0..seeds as u64 {
@@ -864,7 +868,19 @@ impl Prepared {
         }
         seconds.insert("training".to_string(), training_seconds);
         seconds.insert("evaluation".to_string(), evaluation_seconds);
-        let (robot, robot_seconds) = self.robot_stage(&self.profile.robot_config(), progress)?;
+        let robot_skipped = (!self.corpus.is_planar()).then(|| {
+            format!(
+                "The simulated arm writes pen paths (channels x,y); this corpus's positions have channels {}.",
+                self.corpus.channels().join(",")
+            )
+        });
+        let (robot, robot_seconds) = match &robot_skipped {
+            Some(why) => {
+                progress.message(&format!("robot stage skipped: {why}"));
+                (BTreeMap::new(), 0.0)
+            }
+            None => self.robot_stage(&self.profile.robot_config(), progress)?,
+        };
         seconds.insert("robot".to_string(), robot_seconds);
         seconds.insert("wall_this_invocation".to_string(), self.started.elapsed().as_secs_f64());
         let corpus = &self.corpus;
@@ -873,7 +889,7 @@ impl Prepared {
             cpu: cpu_model(),
             demos: DemosJson { source: self.source.clone(), count: corpus.len() },
             table3: self.table3.clone(),
-            table4: Table4Json { autoregressive, robot },
+            table4: Table4Json { autoregressive, robot, robot_skipped },
             parameters,
             seconds,
             chance_percent: 100.0 * corpus_chance_level(corpus, TopTwoRule::AtLeastOne),

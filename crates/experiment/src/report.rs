@@ -108,6 +108,9 @@ pub struct Table4Json {
     pub autoregressive: BTreeMap<String, Table4Entry>,
     /// The simulated arm (proposed x 3 and baseline-B, as the paper): one trial per pattern.
     pub robot: BTreeMap<String, RobotEntry>,
+    /// Why the robot stage did not run (the arm writes pen paths only); absent when it ran.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub robot_skipped: Option<String>,
 }
 
 /// One row of `table4.robot`.
@@ -200,6 +203,9 @@ pub fn tables_markdown(report: &Report) -> String {
             rates_beside_paper(e, theirs),
             over_seeds_text(both, |r| r.total, both.total, both.sd_total),
         );
+    }
+    if let Some(why) = &report.table4.robot_skipped {
+        return s + &format!("\n### Table 4 (robot, simulated arm): not run\n\n{why}\n");
     }
     s += &format!("\n### Table 4 (robot, simulated arm): success %{per_seed}; one trial per pattern and seed\n\n");
     s += "| model | learned (ours) | learned (paper) | unlearned (ours) | unlearned (paper) | total (ours) | total (paper) | stopped |\n";

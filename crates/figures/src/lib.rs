@@ -82,10 +82,15 @@ pub fn save(figure: &impl Figure, path: &Path) -> Result<(PathBuf, PathBuf)> {
     Ok((png, svg))
 }
 
-/// Start-relative positions in centimetres.
+/// Start-relative positions times 100 (centimetres for a pen's metres): the first two
+/// channels (a projection, for paths of more than two), or the one channel against
+/// the sample index.
 fn relative_cm(d: &Demonstration) -> Vec<(f64, f64)> {
-    let p0 = d.positions[0];
-    d.positions.iter().map(|p| ((p[0] - p0[0]) * 100.0, (p[1] - p0[1]) * 100.0)).collect()
+    let p0 = &d.positions[0];
+    match p0.len() {
+        1 => d.positions.iter().enumerate().map(|(t, p)| (t as f64, (p[0] - p0[0]) * 100.0)).collect(),
+        _ => d.positions.iter().map(|p| ((p[0] - p0[0]) * 100.0, (p[1] - p0[1]) * 100.0)).collect(),
+    }
 }
 
 /// Widens the smaller of the two ranges (with 5 % padding) so one unit spans as many

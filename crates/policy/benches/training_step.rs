@@ -45,9 +45,11 @@ fn median_seconds(budget: Duration, mut f: impl FnMut()) -> f64 {
 
 fn sequences(count: usize) -> Vec<Sequence> {
     (0..count)
-        .map(|i| Sequence {
-            positions: (0..=SAMPLES).map(|t| [0.0005 * t as f64, 0.01 * (0.1 * t as f64 + i as f64).sin()]).collect(),
-            task: vec![-1.0, 0.0, 1.0],
+        .map(|i| {
+            Sequence::from_rows(
+                (0..=SAMPLES).map(|t| [0.0005 * t as f64, 0.01 * (0.1 * t as f64 + i as f64).sin()]),
+                vec![-1.0, 0.0, 1.0],
+            )
         })
         .collect()
 }
@@ -137,7 +139,7 @@ fn batch_of(model: &Model, size: usize) -> Batch {
 
 /// Generation of `count` trajectories of `steps` steps, all in one batch.
 fn generate_seconds(model: &Model, budget: Duration, count: usize, steps: usize) -> f64 {
-    let starts = vec![[0.0, 0.0]; count];
+    let starts = vec![vec![0.0, 0.0]; count];
     let tasks = vec![vec![-1.0, 0.0, 1.0]; count];
     median_seconds(budget, || {
         rollout(model, &starts, &tasks, steps).unwrap();

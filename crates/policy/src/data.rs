@@ -22,11 +22,27 @@ pub enum Padding {
     Batch,
 }
 
-/// One demonstration as the policy sees it: positions (metres) and the task signal.
+/// One demonstration as the policy sees it: positions (M channels; metres for a pen)
+/// and the task signal.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Sequence {
-    pub positions: Vec<[f64; 2]>,
+    /// One row of `dims` values per sample.
+    pub positions: Vec<f64>,
+    /// M, the position channels.
+    pub dims: usize,
     pub task: Vec<f64>,
+}
+
+impl Sequence {
+    /// A sequence of rows of D channels.
+    pub fn from_rows<const D: usize>(rows: impl IntoIterator<Item = [f64; D]>, task: Vec<f64>) -> Self {
+        Sequence { positions: rows.into_iter().flatten().collect(), dims: D, task }
+    }
+
+    /// Number of samples.
+    pub fn samples(&self) -> usize {
+        self.positions.len() / self.dims.max(1)
+    }
 }
 
 /// Sequences ready for batching, all of one padded length, in model units.
@@ -63,37 +79,41 @@ impl TrainingSet {
         if let Some(s) = sequences.iter().find(|s| s.task.len() != task) {
             return Err(Error::TaskSignal { expected: task, got: s.task.len() });
         }
-        if let Some(s) = sequences.iter().find(|s| s.positions.len() < 2) {
-            return Err(Error::SequenceTooShort { samples: s.positions.len() });
+        let m = sequences[0].dims;
+        if let Some(s) = sequences.iter().find(|s| s.dims != m || m == 0 || !s.positions.len().is_multiple_of(m)) {
+            return Err(Error::PositionChannels { expected: m, got: s.dims, values: s.positions.len() });
         }
-        let longest = sequences.iter().map(|s| s.positions.len() - 1).max().unwrap_or(0);
+        if let Some(s) = sequences.iter().find(|s| s.samples() < 2) {
+            return Err(Error::SequenceTooShort { samples: s.samples() });
+        }
+        let longest = sequences.iter().map(|s| s.samples() - 1).max().unwrap_or(0);
         let steps = steps.unwrap_or(longest).max(longest);
-        let m = 2;
         let mut set = TrainingSet {
             inputs: vec![],
             targets: vec![],
             anchors: vec![],
             masks: vec![],
-            lengths: sequences.iter().map(|s| s.positions.len() - 1).collect(),
+            lengths: sequences.iter().map(|s| s.samples() - 1).collect(),
             steps,
             input_size: m + task,
             m,
         };
         for s in sequences {
-            let p: Vec<[f64; 2]> = s.positions.iter().map(|q| [q[0] * position_scale, q[1] * position_scale]).collect();
+            let p: Vec<&[f64]> = s.positions.chunks_exact(m).collect();
+            let scaled = |row: &[f64]| row.iter().map(|v| v * position_scale).collect::<Vec<f64>>();
             let real = p.len() - 1;
             let (mut inputs, mut targets, mut mask) = (Vec::new(), Vec::new(), Vec::new());
             for t in 0..steps {
                 // Padding repeats the last input and the last target.
                 let (i, j) = (t.min(real - 1), (t + 1).min(real));
-                inputs.extend_from_slice(&p[i]);
+                inputs.extend(scaled(p[i]));
                 inputs.extend_from_slice(&s.task);
-                targets.extend_from_slice(&p[j]);
+                targets.extend(scaled(p[j]));
                 mask.push(if t < real { 1.0 } else { 0.0 });
             }
             set.inputs.push(inputs);
             set.targets.push(targets);
-            set.anchors.push(p[0].to_vec());
+            set.anchors.push(scaled(p[0]));
             set.masks.push(mask);
         }
         Ok(set)
@@ -141,8 +161,8 @@ mod tests {
 
     #[test]
     fn padding_repeats_the_last_values_and_masks_them() {
-        let a = Sequence { positions: vec![[0.0, 0.0], [0.01, 0.0], [0.02, 0.01]], task: vec![-1.0, 0.0, 1.0] };
-        let b = Sequence { positions: vec![[0.0, 0.0], [0.0, 0.01]], task: vec![1.0, 1.0, 1.0] };
+        let a = Sequence::from_rows([[0.0, 0.0], [0.01, 0.0], [0.02, 0.01]], vec![-1.0, 0.0, 1.0]);
+        let b = Sequence::from_rows([[0.0, 0.0], [0.0, 0.01]], vec![1.0, 1.0, 1.0]);
         let set = TrainingSet::new(&[a, b], 100.0, None).unwrap();
         assert_eq!(set.steps, 2);
         // b has one real step; its second input repeats the first, its target repeats p[1].
@@ -154,11 +174,22 @@ mod tests {
     }
 
     #[test]
+    fn the_position_channels_come_from_the_sequences() {
+        let one = Sequence::from_rows([[0.0], [0.01], [0.03]], vec![1.0]);
+        let set = TrainingSet::new(std::slice::from_ref(&one), 100.0, None).unwrap();
+        assert_eq!((set.m, set.input_size), (1, 2));
+        assert_eq!(set.inputs[0], vec![0.0, 1.0, 1.0, 1.0]);
+        assert_eq!(set.targets[0], vec![1.0, 3.0]);
+        let two = Sequence::from_rows([[0.0, 0.0], [0.01, 0.0]], vec![1.0]);
+        assert!(matches!(
+            TrainingSet::new(&[one, two], 1.0, None),
+            Err(Error::PositionChannels { expected: 1, got: 2, .. })
+        ));
+    }
+
+    #[test]
     fn a_batch_is_padded_to_the_longest_sequence_or_to_its_own() {
-        let line = |samples: usize| Sequence {
-            positions: (0..samples).map(|t| [t as f64, 0.0]).collect(),
-            task: vec![0.0, 0.0, 0.0],
-        };
+        let line = |samples: usize| Sequence::from_rows((0..samples).map(|t| [t as f64, 0.0]), vec![0.0, 0.0, 0.0]);
         let set = TrainingSet::new(&[line(6), line(3), line(4)], 1.0, None).unwrap();
         assert_eq!((set.steps, set.lengths()), (5, &[5, 2, 3][..]));
         let dims = |indices: &[usize], padding| {

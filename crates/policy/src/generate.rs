@@ -17,22 +17,24 @@ struct Batch<'a> {
     steps: Vec<LstmStep>,
     state: Vec<Tensor>,
     decoders: Vec<StreamingDecoder>,
-    commands: Vec<[f64; 2]>,
+    /// Each policy's command, M values.
+    commands: Vec<Vec<f64>>,
     output: Vec<Vec<f64>>,
 }
 
 impl<'a> Batch<'a> {
     /// Resets every policy: initial LSTM state, empty activity history, command = start.
-    fn new(model: &'a Model, starts: &[[f64; 2]], tasks: &[Vec<f64>]) -> Result<Self> {
+    fn new(model: &'a Model, starts: &[Vec<f64>], tasks: &[Vec<f64>]) -> Result<Self> {
         if starts.len() != tasks.len() || starts.is_empty() {
             return Err(Error::StartsAndTasks { starts: starts.len(), tasks: tasks.len() });
         }
+        check_channels(model, starts)?;
         if let Some(t) = tasks.iter().find(|t| t.len() != model.config.task) {
             return Err(Error::TaskSignal { expected: model.config.task, got: t.len() });
         }
         let b = starts.len();
         let scale = model.config.position_scale;
-        let commands: Vec<[f64; 2]> = starts.iter().map(|p| [p[0] * scale, p[1] * scale]).collect();
+        let commands: Vec<Vec<f64>> = starts.iter().map(|p| p.iter().map(|v| v * scale).collect()).collect();
         let packed = model.layers.iter().map(|l| l.packed()).collect::<Result<_>>()?;
         let state = model
             .layers
@@ -59,8 +61,9 @@ impl<'a> Batch<'a> {
     }
 
     /// One step from observed positions (model units): updates and returns the commands.
-    fn advance(&mut self, observed: &[[f64; 2]]) -> Result<&[[f64; 2]]> {
+    fn advance(&mut self, observed: &[Vec<f64>]) -> Result<&[Vec<f64>]> {
         let model = self.model;
+        check_channels(model, observed)?;
         let b = observed.len();
         let input: Vec<f64> = observed
             .iter()
@@ -78,10 +81,11 @@ impl<'a> Batch<'a> {
         let rows: Vec<Vec<f64>> = head.to_dtype(candle_core::DType::F64)?.to_vec2()?;
         for (i, row) in rows.into_iter().enumerate() {
             if model.config.kind == ModelKind::Proposed {
-                let p = self.decoders[i].step(&row);
-                self.commands[i] = [p[0], p[1]];
+                self.commands[i] = self.decoders[i].step(&row).to_vec();
             } else {
-                self.commands[i] = [self.commands[i][0] + row[0], self.commands[i][1] + row[1]];
+                for (c, d) in self.commands[i].iter_mut().zip(&row) {
+                    *c += d;
+                }
             }
             self.output[i] = row;
         }
@@ -89,18 +93,26 @@ impl<'a> Batch<'a> {
     }
 }
 
-/// Autoregressive generation from each start point (metres) with its task signal for
-/// `steps` steps, all in one batch. Returns each trajectory's `steps + 1` positions
-/// (metres), the start first.
-pub fn rollout(model: &Model, starts: &[[f64; 2]], tasks: &[Vec<f64>], steps: usize) -> Result<Vec<Vec<[f64; 2]>>> {
+/// Refuses positions of another number of channels than the model's M.
+fn check_channels(model: &Model, positions: &[Vec<f64>]) -> Result<()> {
+    match positions.iter().find(|p| p.len() != model.config.m) {
+        Some(p) => Err(Error::PositionChannels { expected: model.config.m, got: p.len(), values: p.len() }),
+        None => Ok(()),
+    }
+}
+
+/// Autoregressive generation from each start point (M values; metres for a pen) with its
+/// task signal for `steps` steps, all in one batch. Returns each trajectory's
+/// `steps + 1` positions, rows of M values, the start first.
+pub fn rollout(model: &Model, starts: &[Vec<f64>], tasks: &[Vec<f64>], steps: usize) -> Result<Vec<Vec<f64>>> {
     let scale = model.config.position_scale;
     let mut batch = Batch::new(model, starts, tasks)?;
-    let mut trajectories: Vec<Vec<[f64; 2]>> = starts.iter().map(|p| vec![*p]).collect();
+    let mut trajectories: Vec<Vec<f64>> = starts.to_vec();
     let mut current = batch.commands.clone();
     for _ in 0..steps {
         current = batch.advance(&current)?.to_vec();
         for (trajectory, p) in trajectories.iter_mut().zip(&current) {
-            trajectory.push([p[0] / scale, p[1] / scale]);
+            trajectory.extend(p.iter().map(|v| v / scale));
         }
     }
     Ok(trajectories)
@@ -113,16 +125,16 @@ pub struct Stepper<'a> {
 }
 
 impl<'a> Stepper<'a> {
-    /// A policy writing the word of `task`, starting at `start` (metres).
-    pub fn new(model: &'a Model, start: [f64; 2], task: Vec<f64>) -> Result<Self> {
-        Ok(Stepper { batch: Batch::new(model, &[start], &[task])? })
+    /// A policy writing the word of `task`, starting at `start` (M values; metres for a pen).
+    pub fn new(model: &'a Model, start: &[f64], task: Vec<f64>) -> Result<Self> {
+        Ok(Stepper { batch: Batch::new(model, &[start.to_vec()], &[task])? })
     }
 
-    /// Takes the measured position (metres) and returns the next command (metres).
-    pub fn step(&mut self, measured: [f64; 2]) -> Result<[f64; 2]> {
+    /// Takes the measured position and returns the next command (M values each).
+    pub fn step(&mut self, measured: &[f64]) -> Result<Vec<f64>> {
         let scale = self.batch.model.config.position_scale;
-        let command = self.batch.advance(&[[measured[0] * scale, measured[1] * scale]])?[0];
-        Ok([command[0] / scale, command[1] / scale])
+        let command = &self.batch.advance(&[measured.iter().map(|v| v * scale).collect()])?[0];
+        Ok(command.iter().map(|v| v / scale).collect())
     }
 
     /// The last activities (proposed) or displacements in model units (baselines).

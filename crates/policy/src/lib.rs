@@ -40,6 +40,9 @@ pub enum Error {
     SequenceTooShort { samples: usize },
     #[error("a task signal of {got} values, {expected} expected")]
     TaskSignal { expected: usize, got: usize },
+    /// Positions of another number of channels than the others (or the model's).
+    #[error("positions of {got} channels ({values} values) where {expected} are expected")]
+    PositionChannels { expected: usize, got: usize, values: usize },
     #[error("{starts} start points for {tasks} task signals (one each, at least one)")]
     StartsAndTasks { starts: usize, tasks: usize },
     #[error("the proposed model needs synergies")]

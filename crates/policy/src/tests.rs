@@ -37,7 +37,7 @@ fn sequence(rng: &mut Rng, samples: usize, task: Vec<f64>) -> Sequence {
         let s = t as f64 / samples as f64;
         [0.1 * s, 0.01 * (12.0 * s + phase).sin()]
     });
-    Sequence { positions: positions.collect(), task }
+    Sequence::from_rows(positions, task)
 }
 
 fn model(kind: ModelKind, layers: usize, dtype: DType) -> Model {
@@ -267,9 +267,10 @@ fn a_stepper_fed_the_teachers_positions_writes_the_teacher_forced_positions() {
         let forward = model.forward(&batch.inputs, &batch.anchors).unwrap();
         let predicted: Vec<Vec<f64>> = forward.positions.get(0).unwrap().to_vec2().unwrap();
         let scale = model.config.position_scale;
-        let mut stepper = Stepper::new(&model, seq.positions[0], seq.task.clone()).unwrap();
+        let rows: Vec<&[f64]> = seq.positions.chunks_exact(2).collect();
+        let mut stepper = Stepper::new(&model, rows[0], seq.task.clone()).unwrap();
         for (t, p) in predicted.iter().enumerate() {
-            let command = stepper.step(seq.positions[t]).unwrap();
+            let command = stepper.step(rows[t]).unwrap();
             for d in 0..2 {
                 assert!((command[d] * scale - p[d]).abs() < 1e-10, "{kind:?} step {t}: {command:?} vs {p:?}");
             }
@@ -281,16 +282,16 @@ fn a_stepper_fed_the_teachers_positions_writes_the_teacher_forced_positions() {
 fn stepper_fed_its_own_commands_equals_the_rollout() {
     for (kind, layers) in [(ModelKind::Proposed, 1), (ModelKind::BaselineA, 1), (ModelKind::BaselineB, 2)] {
         let model = model(kind, layers, DType::F64);
-        let starts = [[0.01, 0.02], [-0.03, 0.0]];
+        let starts = [vec![0.01, 0.02], vec![-0.03, 0.0]];
         let tasks = vec![vec![-1.0, 0.0, 1.0], vec![1.0, 1.0, 1.0]];
         let batch = rollout(&model, &starts, &tasks, 25).unwrap();
         for (i, trajectory) in batch.iter().enumerate() {
-            assert_eq!(trajectory.len(), 26);
-            assert_eq!(trajectory[0], starts[i]);
-            let mut stepper = Stepper::new(&model, starts[i], tasks[i].clone()).unwrap();
-            let mut p = starts[i];
-            for expected in &trajectory[1..] {
-                p = stepper.step(p).unwrap();
+            assert_eq!(trajectory.len(), 26 * 2);
+            assert_eq!(trajectory[..2], starts[i]);
+            let mut stepper = Stepper::new(&model, &starts[i], tasks[i].clone()).unwrap();
+            let mut p = starts[i].clone();
+            for expected in trajectory.chunks_exact(2).skip(1) {
+                p = stepper.step(&p).unwrap();
                 assert!((p[0] - expected[0]).abs() < 1e-12 && (p[1] - expected[1]).abs() < 1e-12);
             }
             assert_eq!(stepper.output().len(), model.config.output_size());
@@ -331,7 +332,7 @@ fn bad_input_is_refused() {
     // A NaN in the data stops training with a clear error and writes nothing.
     let mut rng = Rng::new(1);
     let mut seq = sequence(&mut rng, 10, vec![0.0, 0.0, 0.0]);
-    seq.positions[3][0] = f64::NAN;
+    seq.positions[3 * 2] = f64::NAN;
     let model = model(ModelKind::BaselineA, 1, DType::F32);
     let set = TrainingSet::new(&[seq], 100.0, None).unwrap();
     let config = TrainConfig {

@@ -174,10 +174,10 @@ fn check_model(fx: &Fixture, kind: ModelKind, dtype: DType) -> Vec<Row> {
     }
     // The rollout starts from the batch's first positions (model units; tvsyn takes metres).
     let scale = model.config.position_scale;
-    let starts: Vec<[f64; 2]> = values(&anchors).chunks(2).map(|p| [p[0] / scale, p[1] / scale]).collect();
+    let starts: Vec<Vec<f64>> = values(&anchors).chunks(2).map(|p| vec![p[0] / scale, p[1] / scale]).collect();
     let tasks: Vec<Vec<f64>> = fx.get(&format!("{prefix}/tasks")).1.chunks(3).map(<[f64]>::to_vec).collect();
     let trajectories = rollout(&model, &starts, &tasks, m.rollout_steps).unwrap();
-    let ours: Vec<f64> = trajectories.iter().flatten().flat_map(|p| [p[0] * scale, p[1] * scale]).collect();
+    let ours: Vec<f64> = trajectories.iter().flatten().map(|v| v * scale).collect();
     rows.push(compare(label("rollout"), &ours, &fx.get(&format!("{prefix}/rollout")).1));
     rows
 }

@@ -1,6 +1,8 @@
 //! The CSV folder form: `index.csv` with columns `file,pattern,trial` and optional
 //! `split` (learned|unlearned; Table 1 when absent), one file per demonstration with
-//! header `t,x,y` (seconds, metres, any sample rate, any column order), and, for patterns
+//! header `t,x,y` for a pen on paper (seconds, metres, any sample rate, any column
+//! order) or `t,<channel>,...` for D channels (`t,x,y,z`, `t,q1,...,q7`: every file of
+//! a folder has the same channels, in any order), and, for patterns
 //! in another vocabulary than the paper's j, q, k, `vocabulary.json` beside the index
 //! (`{"symbols": [...], "encoding": "one-hot" | "scalar"}`, one-hot when absent). Loading
 //! resamples to 20 Hz. Blank lines and lines starting with `#` are skipped.
@@ -10,7 +12,7 @@ use std::io::Write as _;
 use std::path::{Path, PathBuf};
 
 use crate::preprocess::resample;
-use crate::{Corpus, Demonstration, Error, Pattern, Provenance, Split, Vocabulary, SAMPLE_PERIOD};
+use crate::{Corpus, Demonstration, Error, Pattern, Positions, Provenance, Split, Vocabulary, PLANAR, SAMPLE_PERIOD};
 use tvsyn_files::write_atomically;
 
 pub const INDEX: &str = "index.csv";
@@ -32,6 +34,9 @@ pub fn read_vocabulary(path: &Path) -> Result<Vocabulary, Error> {
 /// `required` columns (and maybe `optional` ones). Returns the column positions.
 struct Table {
     columns: Vec<Option<usize>>,
+    /// The header's column names and its line.
+    names: Vec<String>,
+    header_line: usize,
     rows: Vec<(usize, Vec<String>)>,
 }
 
@@ -71,7 +76,7 @@ fn read_table(path: &Path, required: &[&str], optional: &[&str]) -> Result<Table
             Ok((line, fields))
         })
         .collect::<Result<_, _>>()?;
-    Ok(Table { columns, rows })
+    Ok(Table { columns, names: names.iter().map(|n| n.to_string()).collect(), header_line, rows })
 }
 
 fn parse_number(path: &Path, line: usize, column: &str, field: &str) -> Result<f64, Error> {
@@ -86,12 +91,25 @@ fn parse_number(path: &Path, line: usize, column: &str, field: &str) -> Result<f
     }
 }
 
-/// Reads one `t,x,y` file and resamples it onto the 20 Hz grid starting at its first time.
-pub fn read_trajectory(path: &Path) -> Result<(Vec<[f64; 2]>, Option<f64>), Error> {
-    let table = read_table(path, &["t", "x", "y"], &[])?;
-    let (ct, cx, cy) = (table.columns[0].unwrap(), table.columns[1].unwrap(), table.columns[2].unwrap());
+/// Reads one `t,<channel>,...` file and resamples it onto the 20 Hz grid starting at its
+/// first time. The channels are the header's other columns, in its order, but for a
+/// pen's `x` and `y`, which are always read as x, y.
+pub fn read_trajectory(path: &Path) -> Result<(Positions, Option<f64>), Error> {
+    let table = read_table(path, &["t"], &[])?;
+    let ct = table.columns[0].unwrap();
+    let mut channels: Vec<(usize, String)> =
+        table.names.iter().cloned().enumerate().filter(|&(c, _)| c != ct).collect();
+    if channels.len() == 2 && PLANAR.iter().all(|p| channels.iter().any(|(_, c)| c.eq_ignore_ascii_case(p))) {
+        channels.sort_by_key(|(_, c)| c.to_ascii_lowercase());
+    }
+    let names: Vec<String> = channels.iter().map(|(_, c)| c.to_ascii_lowercase()).collect();
+    crate::check_channels(&names).map_err(|e| Error::Parse {
+        path: path.into(),
+        line: table.header_line,
+        message: format!("{e} (expected a header t,x,y or t,<channel>,...)"),
+    })?;
     let mut times: Vec<f64> = Vec::with_capacity(table.rows.len());
-    let mut values = Vec::with_capacity(table.rows.len());
+    let mut values = Vec::with_capacity(table.rows.len() * names.len());
     for (line, fields) in &table.rows {
         let t = parse_number(path, *line, "t", &fields[ct])?;
         if let Some(&prev) = times.last() {
@@ -104,7 +122,9 @@ pub fn read_trajectory(path: &Path) -> Result<(Vec<[f64; 2]>, Option<f64>), Erro
             }
         }
         times.push(t);
-        values.push([parse_number(path, *line, "x", &fields[cx])?, parse_number(path, *line, "y", &fields[cy])?]);
+        for (c, name) in &channels {
+            values.push(parse_number(path, *line, name, &fields[*c])?);
+        }
     }
     if times.len() < crate::MIN_SAMPLES {
         return Err(Error::file(
@@ -113,7 +133,8 @@ pub fn read_trajectory(path: &Path) -> Result<(Vec<[f64; 2]>, Option<f64>), Erro
         ));
     }
     let rate = (times.len() - 1) as f64 / (times[times.len() - 1] - times[0]);
-    let positions = resample(&times, &values, SAMPLE_PERIOD).map_err(|e| e.in_file(path))?;
+    let resampled = resample(&times, &values, names.len(), SAMPLE_PERIOD).map_err(|e| e.in_file(path))?;
+    let positions = Positions::new(names, resampled).map_err(|e| e.in_file(path))?;
     Ok((positions, Some(rate)))
 }
 
@@ -124,7 +145,7 @@ pub fn read_corpus(dir: &Path) -> Result<Corpus, Error> {
     let vocabulary_file = dir.join(VOCABULARY);
     let vocabulary = if vocabulary_file.exists() { read_vocabulary(&vocabulary_file)? } else { Vocabulary::paper() };
     let table = read_table(&index, &["file", "pattern", "trial"], &["split"])?;
-    let mut demos = Vec::with_capacity(table.rows.len());
+    let mut demos: Vec<Demonstration> = Vec::with_capacity(table.rows.len());
     for (line, fields) in &table.rows {
         let at = |message: String| Error::Parse { path: index.clone(), line: *line, message };
         let file = &fields[table.columns[0].unwrap()];
@@ -141,7 +162,10 @@ pub fn read_corpus(dir: &Path) -> Result<Corpus, Error> {
         if !path.is_file() {
             return Err(at(format!("file {file:?} does not exist in {}", dir.display())));
         }
-        let (positions, capture_hz) = read_trajectory(&path)?;
+        let (mut positions, capture_hz) = read_trajectory(&path)?;
+        if let Some(first) = demos.first() {
+            positions = in_channel_order(positions, &first.positions, &path)?;
+        }
         demos.push(Demonstration {
             pattern,
             trial,
@@ -152,6 +176,30 @@ pub fn read_corpus(dir: &Path) -> Result<Corpus, Error> {
         });
     }
     Corpus::with_vocabulary(demos, vocabulary).map_err(|e| e.in_file(&index))
+}
+
+/// `positions` with its columns in the order of `first`'s channels: a folder's files
+/// may order their columns differently, but must have the same ones.
+fn in_channel_order(positions: Positions, first: &Positions, path: &Path) -> Result<Positions, Error> {
+    if positions.channels() == first.channels() {
+        return Ok(positions);
+    }
+    let order: Option<Vec<usize>> =
+        first.channels().iter().map(|c| positions.channels().iter().position(|o| o == c)).collect();
+    match order {
+        Some(order) if positions.dims() == first.dims() => {
+            let values = positions.iter().flat_map(|row| order.iter().map(|&c| row[c])).collect();
+            Ok(first.with_values(values))
+        }
+        _ => Err(Error::file(
+            path,
+            format!(
+                "its header's channels {} differ from the folder's first file's {}: every demonstration of a corpus has the same channels",
+                positions.channels().join(","),
+                first.channels().join(",")
+            ),
+        )),
+    }
 }
 
 /// The file name a demonstration gets in a CSV folder: `jqk_2.csv`.
@@ -166,10 +214,14 @@ pub fn write_corpus(corpus: &Corpus, dir: &Path) -> Result<(), Error> {
     for d in corpus.demos() {
         let name = demo_file_name(d);
         let mut text = String::with_capacity(d.len() * 48);
-        text.push_str("t,x,y\n");
+        let _ = writeln!(text, "t,{}", d.positions.channels().join(","));
         for (k, p) in d.positions.iter().enumerate() {
             // `{}` prints the shortest decimal that reads back to the same f64.
-            let _ = writeln!(text, "{},{},{}", k as f64 * d.dt, p[0], p[1]);
+            let _ = write!(text, "{}", k as f64 * d.dt);
+            for v in p {
+                let _ = write!(text, ",{v}");
+            }
+            text.push('\n');
         }
         let path = dir.join(&name);
         write_atomically(&path, |w| w.write_all(text.as_bytes()).map_err(|e| Error::io(&path, e)))?;

@@ -1,7 +1,9 @@
 //! A corpus in MCAP: one channel per demonstration, `/demos/<pattern>/<trial>/pen`,
-//! carrying `{"t", "x", "y"}` messages (seconds, metres) stamped with their time; the
-//! channel metadata holds the pattern, trial, split, sample period, sample count and
-//! provenance (as JSON). Positions are stored exactly (shortest round-trip decimals).
+//! carrying `{"t", "x", "y"}` messages (seconds, metres) stamped with their time, or
+//! `{"t", <channel>, ...}` for positions of other channels (named, in order, by the
+//! `channels` metadata, `x,y` when absent); the channel metadata holds the pattern,
+//! trial, split, sample period, sample count and provenance (as JSON). Positions are
+//! stored exactly (shortest round-trip decimals).
 //! A corpus in another vocabulary than the paper's has a `/vocabulary` channel first,
 //! with one message: the vocabulary.
 
@@ -10,23 +12,44 @@ use std::path::Path;
 
 use serde::{Deserialize, Serialize};
 
-use crate::{Corpus, Demonstration, Error, Provenance, Vocabulary};
+use crate::{Corpus, Demonstration, Error, Positions, Provenance, Vocabulary, PLANAR};
 use tvsyn_files::mcap_json::{read_json_messages, JsonMcapWriter};
 
 /// The file name a corpus gets inside a folder written by `tvsyn demos generate`.
 pub const CORPUS_FILE: &str = "corpus.mcap";
 const SCHEMA_NAME: &str = "tvsyn.PenSample";
+const GENERAL_SCHEMA_NAME: &str = "tvsyn.Sample";
 const FORMAT: &str = "tvsyn-corpus/1";
 const VOCABULARY_TOPIC: &str = "/vocabulary";
 
+/// One sample's message: `t` and one number per channel.
 #[derive(Serialize, Deserialize)]
-struct PenSample {
+struct Sample {
     t: f64,
-    x: f64,
-    y: f64,
+    #[serde(flatten)]
+    channels: BTreeMap<String, f64>,
 }
 
-fn schema() -> serde_json::Value {
+fn general_schema(channels: &[String]) -> serde_json::Value {
+    let mut properties = serde_json::Map::new();
+    properties.insert(
+        "t".into(),
+        serde_json::json!({"type": "number", "description": "seconds since the demonstration's first sample"}),
+    );
+    for c in channels {
+        properties.insert(c.clone(), serde_json::json!({"type": "number"}));
+    }
+    let required: Vec<&str> = std::iter::once("t").chain(channels.iter().map(String::as_str)).collect();
+    serde_json::json!({
+        "title": GENERAL_SCHEMA_NAME,
+        "description": "Position of a demonstration at time t",
+        "type": "object",
+        "properties": properties,
+        "required": required
+    })
+}
+
+fn pen_schema() -> serde_json::Value {
     serde_json::json!({
         "title": SCHEMA_NAME,
         "description": "Pen-tip position on the paper at time t of a demonstration",
@@ -60,10 +83,20 @@ pub fn write_corpus(corpus: &Corpus, path: &Path) -> Result<(), Error> {
             metadata.insert("provenance".into(), serde_json::to_string(p).expect("provenance serialises"));
         }
         let topic = format!("/demos/{}/{}/pen", d.pattern, d.trial);
-        let channel = writer.add_channel(&topic, SCHEMA_NAME, &schema(), &metadata)?;
+        let names = d.positions.channels();
+        let channel = if d.positions.is_planar() {
+            writer.add_channel(&topic, SCHEMA_NAME, &pen_schema(), &metadata)?
+        } else {
+            metadata.insert("channels".into(), names.join(","));
+            writer.add_channel(&topic, GENERAL_SCHEMA_NAME, &general_schema(names), &metadata)?
+        };
         for (k, p) in d.positions.iter().enumerate() {
             let t = k as f64 * d.dt;
-            writer.write(channel, t, &PenSample { t, x: p[0], y: p[1] })?;
+            writer.write(
+                channel,
+                t,
+                &Sample { t, channels: names.iter().cloned().zip(p.iter().copied()).collect() },
+            )?;
         }
     }
     Ok(writer.finish()?)
@@ -73,7 +106,7 @@ pub fn read_corpus(path: &Path) -> Result<Corpus, Error> {
     let messages = read_json_messages(path)?;
     // Channels in order of first message; each becomes one demonstration.
     let mut order: Vec<String> = Vec::new();
-    type ChannelSamples = (BTreeMap<String, String>, Vec<[f64; 2]>);
+    type ChannelSamples = (BTreeMap<String, String>, Vec<f64>);
     let mut by_topic: BTreeMap<String, ChannelSamples> = BTreeMap::new();
     let mut vocabulary = Vocabulary::paper();
     for m in messages {
@@ -86,19 +119,24 @@ pub fn read_corpus(path: &Path) -> Result<Corpus, Error> {
             order.push(m.topic.clone());
         }
         let entry = by_topic.entry(m.topic.clone()).or_insert_with(|| (m.metadata.clone(), Vec::new()));
-        let sample: PenSample = serde_json::from_value(m.body)
-            .map_err(|e| Error::file(path, format!("{}: message {}: {e}", m.topic, entry.1.len())))?;
-        entry.1.push([sample.x, sample.y]);
+        let names = channels_of(&entry.0);
+        let message = entry.1.len() / names.len().max(1);
+        let at = |problem: String| Error::file(path, format!("{}: message {message}: {problem}", m.topic));
+        let sample: Sample = serde_json::from_value(m.body).map_err(|e| at(e.to_string()))?;
+        for c in &names {
+            entry.1.push(*sample.channels.get(c).ok_or_else(|| at(format!("no {c:?} field")))?);
+        }
     }
     let mut demos = Vec::new();
     for topic in order {
-        let (metadata, positions) = by_topic.remove(&topic).expect("topic recorded");
+        let (metadata, values) = by_topic.remove(&topic).expect("topic recorded");
         let field = |key: &str| {
             metadata.get(key).ok_or_else(|| {
                 Error::file(path, format!("channel {topic} has no {key:?} metadata: not a tvsyn corpus"))
             })
         };
         let bad = |key: &str, e: String| Error::file(path, format!("channel {topic}: bad {key:?} metadata: {e}"));
+        let positions = Positions::new(channels_of(&metadata), values).map_err(|e| bad("channels", e.to_string()))?;
         let samples: usize =
             field("samples")?.parse().map_err(|e: std::num::ParseIntError| bad("samples", e.to_string()))?;
         if samples != positions.len() {
@@ -121,4 +159,12 @@ pub fn read_corpus(path: &Path) -> Result<Corpus, Error> {
         });
     }
     Corpus::with_vocabulary(demos, vocabulary).map_err(|e| e.in_file(path))
+}
+
+/// A channel's position channels: its `channels` metadata, or a pen's x, y.
+fn channels_of(metadata: &BTreeMap<String, String>) -> Vec<String> {
+    match metadata.get("channels") {
+        Some(list) => list.split(',').map(str::to_string).collect(),
+        None => PLANAR.iter().map(|c| c.to_string()).collect(),
+    }
 }

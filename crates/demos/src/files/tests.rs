@@ -127,6 +127,72 @@ fn csv_round_trip_is_exact_up_to_provenance() {
     }
 }
 
+/// Three demonstrations of a 3-D tool path in a vocabulary of the user's.
+fn three_channel_corpus() -> Corpus {
+    let channels: Vec<String> = ["x", "y", "z"].map(String::from).to_vec();
+    let demo = |pattern: &str, trial: u32, split: Split| {
+        let values = (0..8).flat_map(|t| [0.01 * t as f64, 0.1 / (1.0 + t as f64), -0.003 * (t * t) as f64]).collect();
+        Demonstration {
+            pattern: pattern.parse().unwrap(),
+            trial,
+            split,
+            dt: crate::SAMPLE_PERIOD,
+            positions: crate::Positions::new(channels.clone(), values).unwrap(),
+            provenance: None,
+        }
+    };
+    let vocabulary = crate::Vocabulary {
+        symbols: ["lift", "push"].map(String::from).to_vec(),
+        encoding: crate::TaskEncoding::OneHot,
+    };
+    let demos = vec![
+        demo("lift-push", 1, Split::Learned),
+        demo("lift-push", 2, Split::Learned),
+        demo("push-push-lift-lift", 1, Split::Unlearned),
+    ];
+    Corpus::with_vocabulary(demos, vocabulary).unwrap()
+}
+
+#[test]
+fn positions_of_three_channels_round_trip_through_both_forms() {
+    let corpus = three_channel_corpus();
+    let dir = TempDir::new("three-channels");
+    let path = dir.path().join("c.mcap");
+    mcap_corpus::write_corpus(&corpus, &path).unwrap();
+    assert_eq!(load(&path).unwrap(), corpus);
+    csv::write_corpus(&corpus, &dir.path().join("csv")).unwrap();
+    let header = std::fs::read_to_string(dir.path().join("csv").join("lift-push_1.csv")).unwrap();
+    assert!(header.starts_with("t,x,y,z\n"), "{header}");
+    let back = load(&dir.path().join("csv")).unwrap();
+    assert_eq!((back.dims(), back.channels()), (3, corpus.channels()));
+    for (a, b) in corpus.demos().iter().zip(back.demos()) {
+        assert_eq!(a.positions, b.positions, "{}", a.label());
+    }
+}
+
+#[test]
+fn a_folders_files_share_their_channels_in_any_column_order() {
+    let index = "file,pattern,trial\na.csv,jqk,1\nb.csv,jqk,2\n";
+    let rows = |header: &str| format!("{header}\n0,1,2,3\n0.05,1,2,3\n0.1,1,2,3\n0.15,1,2,3\n0.2,1,2,3\n");
+    let dir = TempDir::new("column-order");
+    std::fs::write(dir.path().join("index.csv"), index).unwrap();
+    std::fs::write(dir.path().join("a.csv"), rows("t,q1,q2,q3")).unwrap();
+    std::fs::write(dir.path().join("b.csv"), rows("t,q3,q1,q2")).unwrap();
+    let corpus = load(dir.path()).unwrap();
+    assert_eq!(corpus.channels(), ["q1", "q2", "q3"]);
+    assert_eq!(&corpus.demos()[0].positions[0], &[1.0, 2.0, 3.0]);
+    assert_eq!(&corpus.demos()[1].positions[0], &[2.0, 3.0, 1.0], "b's q1 is its third column");
+    // A file with other channels is refused, naming it.
+    let (_d, e) = csv_case("other-channels", index, &[("a.csv", &rows("t,q1,q2,q3")), ("b.csv", &rows("t,x,y,z"))]);
+    assert!(e.contains("b.csv") && e.contains("x,y,z differ from") && e.contains("q1,q2,q3"), "{e}");
+    // One channel is a path too.
+    let one = "t,x\n0,0\n0.05,1\n0.1,2\n0.15,3\n0.2,4\n";
+    let dir = TempDir::new("one-channel");
+    std::fs::write(dir.path().join("index.csv"), "file,pattern,trial\na.csv,jqk,1\n").unwrap();
+    std::fs::write(dir.path().join("a.csv"), one).unwrap();
+    assert_eq!(load(dir.path()).unwrap().dims(), 1);
+}
+
 #[test]
 fn csv_import_resamples_any_rate_and_defaults_the_split() {
     let dir = TempDir::new("csv-rate");
@@ -175,8 +241,12 @@ fn malformed_csv_names_file_and_line() {
 
 #[test]
 fn missing_columns_are_named() {
-    let (_d, e) = csv_case("no-y", "file,pattern,trial\na.csv,jqk,1\n", &[("a.csv", "t,x\n0,0\n")]);
-    assert!(e.contains("a.csv:1") && e.contains("missing column \"y\""), "{e}");
+    let (_d, e) = csv_case("no-t", "file,pattern,trial\na.csv,jqk,1\n", &[("a.csv", "x,y\n0,0\n")]);
+    assert!(e.contains("a.csv:1") && e.contains("missing column \"t\""), "{e}");
+    let (_d, e) = csv_case("no-channel", "file,pattern,trial\na.csv,jqk,1\n", &[("a.csv", "t\n0\n")]);
+    assert!(e.contains("a.csv:1") && e.contains("no position channels"), "{e}");
+    let (_d, e) = csv_case("twice", "file,pattern,trial\na.csv,jqk,1\n", &[("a.csv", "t,x,X\n0,0,0\n")]);
+    assert!(e.contains("a.csv:1") && e.contains("appears twice"), "{e}");
     let (_d, e) = csv_case("no-trial", "file,pattern\na.csv,jqk\n", &[]);
     assert!(e.contains("index.csv:1") && e.contains("\"trial\""), "{e}");
 }
