@@ -1,5 +1,6 @@
 //! The committed canonical corpus is exactly what `cargo xtask gen-dataset` makes.
 
+use tvsyn_demos::synth::tool::ToolConfig;
 use tvsyn_demos::synth::SynthConfig;
 use tvsyn_e2e::{root, TempDir};
 
@@ -19,13 +20,26 @@ fn files_under(dir: &std::path::Path) -> Vec<std::path::PathBuf> {
 
 #[test]
 fn committed_corpus_regenerates_byte_for_byte() {
-    let committed = root().join("datasets/jqk-synthetic");
     let fresh = TempDir::new("dataset");
     tvsyn_cli::demos::write_synthetic_corpus(&SynthConfig::default(), fresh.path(), false).unwrap();
     let made = files_under(fresh.path());
     assert!(made.len() > 80, "expected corpus.mcap, synth.json and 82 CSV files, got {}", made.len());
+    same_as_committed(fresh.path(), made, "datasets/jqk-synthetic");
+}
+
+#[test]
+fn committed_tool_path_corpus_regenerates_byte_for_byte() {
+    let fresh = TempDir::new("tool-dataset");
+    tvsyn_cli::demos::write_tool_corpus(&ToolConfig::default(), fresh.path(), false).unwrap();
+    let made = files_under(fresh.path());
+    assert!(made.len() > 40, "expected corpus.mcap, synth.json, vocabulary.json and the CSV files, got {}", made.len());
+    same_as_committed(fresh.path(), made, "datasets/tool-paths");
+}
+
+fn same_as_committed(fresh: &std::path::Path, made: Vec<std::path::PathBuf>, dataset: &str) {
+    let committed = root().join(dataset);
     for path in made {
-        let relative = path.strip_prefix(fresh.path()).unwrap();
+        let relative = path.strip_prefix(fresh).unwrap();
         let expected = std::fs::read(committed.join(relative))
             .unwrap_or_else(|e| panic!("{} is not committed ({e}); run `cargo xtask gen-dataset`", relative.display()));
         assert!(

@@ -187,3 +187,41 @@ fn the_general_experiment_runs_on_a_corpus_of_its_own_vocabulary() {
     let err = tvsyn_error(&["reproduce-paper", "--profile", "smoke", "--demos", &demos, "--out", &dir.join("paper")]);
     assert!(err.contains("up, loop, down") && err.contains("j, q, k"), "{err}");
 }
+
+/// The general experiment on the committed corpus of 3-D tool paths (six primitives,
+/// patterns of two and four, uneven trials and split), smoke schedule: the models named,
+/// positions of three channels through extraction, training and generation, the robot
+/// stage skipped with its reason. A model whose K the shortest demonstration does not
+/// reach is refused before any work, naming the demonstration.
+#[test]
+fn the_general_experiment_runs_on_three_dimensional_tool_paths() {
+    let dir = TempDir::new("experiment-tool-paths");
+    let demos = tvsyn_e2e::root().join("datasets/tool-paths").display().to_string();
+    let corpus = tvsyn_demos::files::load(Path::new(&demos)).unwrap();
+    let out = dir.join("results");
+    let models = "proposed_N4_K25,proposed_N6_K10,baseline_a,baseline_b";
+    let args =
+        ["experiment", "--profile", "smoke", "--seeds", "1", "--demos", &demos, "--models", models, "--out", &out];
+    tvsyn(&args).unwrap();
+    let report: Report = serde_json::from_slice(&std::fs::read(Path::new(&out).join("report.json")).unwrap()).unwrap();
+    let keys: Vec<&str> = report.table4.autoregressive.keys().map(String::as_str).collect();
+    assert_eq!(keys, ["baseline_a", "baseline_b", "proposed_N4_K25", "proposed_N6_K10"]);
+    assert_eq!(report.table3.keys().collect::<Vec<_>>(), ["N4_K25", "N6_K10"]);
+    let learned = corpus.with_split(tvsyn_demos::Split::Learned).count();
+    let rates = &report.table4.autoregressive["proposed_N4_K25"].rates;
+    assert_eq!((rates.n_learned, rates.n_unlearned), (learned, corpus.len() - learned));
+    assert!(report.table4.robot.is_empty());
+    assert!(report.table4.robot_skipped.as_ref().is_some_and(|why| why.contains("x,y,z")), "{report:?}");
+    let words = tvsyn_demos::files::load(&Path::new(&out).join("runs/proposed_N4_K25-seed0/generated.mcap")).unwrap();
+    assert_eq!((words.len(), words.channels()), (corpus.len(), corpus.channels()));
+    let markdown = std::fs::read_to_string(Path::new(&out).join("report.md")).unwrap();
+    assert!(markdown.contains("not run") && !markdown.contains("N3_K80"), "{markdown}");
+
+    let all = dir.join("all");
+    let err = tvsyn_error(&["experiment", "--profile", "smoke", "--demos", &demos, "--out", &all]);
+    assert!(err.contains("K = 80") && err.contains("--models"), "{err}");
+    assert!(!Path::new(&all).exists(), "nothing written for a model the corpus cannot hold: {err}");
+    let err =
+        tvsyn_error(&["experiment", "--profile", "smoke", "--demos", &demos, "--models", "proposed", "--out", &all]);
+    assert!(err.contains("unknown model \"proposed\"") && err.contains("baseline_b"), "{err}");
+}

@@ -114,7 +114,7 @@ fn bad_synergy_input_is_refused() {
         tvsyn_error(&["synergy", "extract", "--demos", &corpus(), "--k", "400", "--out", &dir.join("x.safetensors")]);
     // Named by the demonstration (the shortest learned word) and the corpus.
     assert!(
-        e.contains("fewer than a synergy of K = 400 needs") && e.contains("#") && e.contains("jqk-synthetic"),
+        e.contains("too few for a synergy of K = 400 samples") && e.contains("#") && e.contains("jqk-synthetic"),
         "{e}"
     );
     let e = tvsyn_error(&[

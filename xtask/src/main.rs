@@ -20,8 +20,9 @@ struct Xtask {
 
 #[derive(Subcommand)]
 enum Job {
-    /// Regenerate the canonical synthetic corpus under datasets/jqk-synthetic/ (byte for
-    /// byte, from its fixed seed) and its figures.
+    /// Regenerate the synthetic corpora under datasets/ (byte for byte, from their fixed
+    /// seeds) and their figures: jqk-synthetic/ (the paper's task) and tool-paths/ (3-D
+    /// tool paths, the general experiment's).
     GenDataset,
     /// Run the benchmarks (release build): training step and generation of the fused LSTM
     /// against candle_nn's LSTM (tvsyn-policy), then synergy extraction (tvsyn-synergy).
@@ -69,6 +70,8 @@ fn root() -> PathBuf {
 
 /// Where the canonical corpus lives in the repository.
 pub const DATASET: &str = "datasets/jqk-synthetic";
+/// The second synthetic task (3-D tool paths), on which the general experiment runs.
+pub const TOOL_DATASET: &str = "datasets/tool-paths";
 
 fn main() -> Result<()> {
     match Xtask::parse().job {
@@ -112,6 +115,10 @@ fn gen_dataset() -> Result<()> {
     tvsyn(&["demos", "plot", "--demos", DATASET, "--out", &corpus_png])?;
     tvsyn(&["demos", "strokes", "--pattern", "jqk", "--trial", "1", "--out", &strokes_png])?;
     tvsyn(&["demos", "stats", "--demos", DATASET])?;
+    tvsyn(&["demos", "generate", "--task", "tool-paths", "--out", TOOL_DATASET, "--force"])?;
+    let tool_png = format!("{TOOL_DATASET}/figures/corpus.png");
+    tvsyn(&["demos", "plot", "--demos", TOOL_DATASET, "--out", &tool_png])?;
+    tvsyn(&["demos", "stats", "--demos", TOOL_DATASET])?;
     Ok(())
 }
 

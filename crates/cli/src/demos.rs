@@ -3,9 +3,10 @@
 use std::path::{Path, PathBuf};
 
 use anyhow::{bail, Context, Result};
-use clap::{Args, Subcommand};
+use clap::{Args, Subcommand, ValueEnum};
 use tvsyn_demos::files::{self, csv, mcap_corpus};
 use tvsyn_demos::stats::{CorpusStats, MeanSd};
+use tvsyn_demos::synth::tool::ToolConfig;
 use tvsyn_demos::synth::{self, SynthConfig};
 use tvsyn_demos::{Corpus, Pattern};
 
@@ -13,16 +14,21 @@ use tvsyn_figures::{self as figures, CorpusFigure, StrokesFigure};
 
 #[derive(Subcommand, Debug)]
 pub enum DemosCommand {
-    /// Synthesise the 27-pattern x 3-trial cursive corpus (sigma-lognormal handwriting,
-    /// a 30 Hz capture, the paper's preprocessing) and write it as DIR/corpus.mcap and
-    /// DIR/csv/, with the generator's configuration in DIR/synth.json.
+    /// Synthesise a corpus and write it as DIR/corpus.mcap and DIR/csv/, with the
+    /// generator's configuration in DIR/synth.json: the paper's 27-pattern x 3-trial
+    /// cursive corpus (sigma-lognormal handwriting, a 30 Hz capture, the paper's
+    /// preprocessing), or a second task of 3-D tool paths (`--task tool-paths`).
     Generate {
-        /// Seed of every random choice; the same seed gives the same files, byte for byte.
-        #[arg(long, default_value_t = SynthConfig::default().seed)]
-        seed: u64,
-        /// Trials per pattern.
-        #[arg(long, default_value_t = 3)]
-        trials: u32,
+        #[arg(long, value_enum, default_value_t = Task::Handwriting)]
+        task: Task,
+        /// Seed of every random choice; the same seed gives the same files, byte for byte
+        /// (default: the committed corpus's seed of the task).
+        #[arg(long)]
+        seed: Option<u64>,
+        /// Trials per pattern of the handwriting [default: 3] (the tool paths draw 2 to 4
+        /// per pattern).
+        #[arg(long)]
+        trials: Option<u32>,
         #[arg(long)]
         out: PathBuf,
         /// Replace the files of an earlier corpus in DIR.
@@ -73,6 +79,16 @@ pub enum DemosCommand {
     },
 }
 
+/// Which synthetic corpus `demos generate` makes.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+pub enum Task {
+    /// The paper's task: cursive words of three letters j, q, k, pen positions x, y.
+    Handwriting,
+    /// 3-D tool paths (x, y, z) of six motion primitives, patterns of two and of four,
+    /// uneven trials and split (`tvsyn_demos::synth::tool`).
+    ToolPaths,
+}
+
 /// Where demonstrations come from: an MCAP file, a CSV folder, or a folder holding corpus.mcap.
 #[derive(Args, Debug, Clone)]
 pub struct DemosArg {
@@ -89,9 +105,24 @@ impl DemosArg {
 
 pub fn run(command: DemosCommand) -> Result<()> {
     match command {
-        DemosCommand::Generate { seed, trials, out, force } => {
-            let config = SynthConfig { seed, trials_per_pattern: trials, ..SynthConfig::default() };
+        DemosCommand::Generate { task: Task::Handwriting, seed, trials, out, force } => {
+            let defaults = SynthConfig::default();
+            let config = SynthConfig {
+                seed: seed.unwrap_or(defaults.seed),
+                trials_per_pattern: trials.unwrap_or(defaults.trials_per_pattern),
+                ..defaults
+            };
             let corpus = write_synthetic_corpus(&config, &out, force)?;
+            println!("wrote {} demonstrations to {} (corpus.mcap, csv/, synth.json)", corpus.len(), out.display());
+            Ok(())
+        }
+        DemosCommand::Generate { task: Task::ToolPaths, seed, trials, out, force } => {
+            if trials.is_some() {
+                bail!("--trials sets the handwriting's trials; the tool paths draw 2 to 4 trials per pattern");
+            }
+            let defaults = ToolConfig::default();
+            let config = ToolConfig { seed: seed.unwrap_or(defaults.seed), ..defaults };
+            let corpus = write_tool_corpus(&config, &out, force)?;
             println!("wrote {} demonstrations to {} (corpus.mcap, csv/, synth.json)", corpus.len(), out.display());
             Ok(())
         }
@@ -136,14 +167,28 @@ pub fn run(command: DemosCommand) -> Result<()> {
     }
 }
 
-/// Generates the synthetic corpus into `dir`: corpus.mcap, csv/ and synth.json.
-/// Refuses to replace an earlier corpus unless `force`.
+/// Generates the synthetic handwriting corpus into `dir`: corpus.mcap, csv/ and
+/// synth.json. Refuses to replace an earlier corpus unless `force`.
 pub fn write_synthetic_corpus(config: &SynthConfig, dir: &Path, force: bool) -> Result<Corpus> {
-    let mcap = dir.join(mcap_corpus::CORPUS_FILE);
-    if !force && (mcap.exists() || dir.join("csv").exists()) {
+    refuse_to_replace(dir, force)?;
+    write_corpus_folder(synth::generate_corpus(config)?, config, dir)
+}
+
+/// Generates the tool-path corpus into `dir`, as [`write_synthetic_corpus`] does.
+pub fn write_tool_corpus(config: &ToolConfig, dir: &Path, force: bool) -> Result<Corpus> {
+    refuse_to_replace(dir, force)?;
+    write_corpus_folder(synth::tool::generate_corpus(config)?, config, dir)
+}
+
+fn refuse_to_replace(dir: &Path, force: bool) -> Result<()> {
+    if !force && (dir.join(mcap_corpus::CORPUS_FILE).exists() || dir.join("csv").exists()) {
         bail!("{} already holds a corpus; pass --force to replace it", dir.display());
     }
-    let corpus = synth::generate_corpus(config)?;
+    Ok(())
+}
+
+fn write_corpus_folder(corpus: Corpus, config: &impl serde::Serialize, dir: &Path) -> Result<Corpus> {
+    let mcap = dir.join(mcap_corpus::CORPUS_FILE);
     let config_json = serde_json::to_string_pretty(config)? + "\n";
     tvsyn_files::write_bytes(&dir.join("synth.json"), config_json.as_bytes())?;
     mcap_corpus::write_corpus(&corpus, &mcap)?;

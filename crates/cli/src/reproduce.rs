@@ -36,6 +36,12 @@ pub struct ReproduceArgs {
     /// the paper profile's are the demonstrations, every other profile's reachable.
     #[arg(long, value_enum)]
     pub proposed_targets: Option<ProposedTargets>,
+    /// The models to train, by their keys in report.json, comma-separated (e.g.
+    /// `proposed_N4_K25,baseline_a,baseline_b`) [default: all five of Table 4]. A
+    /// proposed model's synergies span K samples: leave out those whose K a corpus's
+    /// shortest demonstration does not reach.
+    #[arg(long, value_delimiter = ',', value_name = "MODEL,...")]
+    pub models: Option<Vec<String>>,
     /// Output folder [default: results/<profile>].
     #[arg(long)]
     pub out: Option<PathBuf>,
@@ -84,6 +90,7 @@ impl ReproduceArgs {
             out: self.out.clone(),
             force: self.force,
             paper_task: !self.general,
+            models: self.models.clone(),
         }
     }
 

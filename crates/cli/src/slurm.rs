@@ -126,10 +126,11 @@ fn shell_quote(s: &str) -> String {
 }
 
 /// The `reproduce-paper` command line of this run (profile, demos, seeds, synergy
-/// restarts, the proposed models' targets, out), quoted.
+/// restarts, the proposed models' targets, the models, out), quoted.
 fn pipeline_command(args: &ReproduceArgs, out: &Path, seeds: usize) -> Result<String> {
     let exe = std::env::current_exe().context("finding the tvsyn binary")?;
     let profile = args.profile.name();
+    let models = args.models.as_ref().map(|m| format!("--models {}", shell_quote(&m.join(","))));
     Ok([
         shell_quote(&exe.display().to_string()),
         if args.general { "experiment" } else { "reproduce-paper" }.to_string(),
@@ -140,6 +141,9 @@ fn pipeline_command(args: &ReproduceArgs, out: &Path, seeds: usize) -> Result<St
         format!("--proposed-targets {}", args.proposed_targets.unwrap_or(args.profile.proposed_targets()).name()),
         format!("--out {}", shell_quote(&out.display().to_string())),
     ]
+    .into_iter()
+    .chain(models)
+    .collect::<Vec<_>>()
     .join(" "))
 }
 

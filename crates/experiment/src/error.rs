@@ -26,7 +26,7 @@ pub enum Error {
     #[error("{} is written in the symbols {symbols}: the paper's experiment needs its letters j, q, k", demos.display())]
     NotPaperVocabulary { demos: PathBuf, symbols: String },
     /// A demonstration too short for synergies of K samples.
-    #[error("{demos}: {demo} gives {samples} samples of displacement, fewer than a synergy of K = {k} needs (choose a smaller K)")]
+    #[error("{demos}: {demo} gives {samples} samples of displacement, too few for a synergy of K = {k} samples (choose a smaller K, or name the models to train without it: --models)")]
     DemoTooShort { demos: String, demo: String, samples: usize, k: usize },
     /// Nothing to fit synergies on.
     #[error("{demos} has no learned demonstrations to fit synergies on")]
@@ -40,6 +40,9 @@ pub enum Error {
     /// A model's configuration or schedule cannot work (checked before any work starts).
     #[error("{model} {what}: {source}")]
     Config { model: String, what: &'static str, source: tvsyn_policy::Error },
+    /// A model name that is not one of Table 4's.
+    #[error("unknown model {name:?} (the models are {known})")]
+    UnknownModel { name: String, known: String },
     /// No training of this model and seed in the experiment.
     #[error("no run {model} seed {seed} in this profile with {seeds} seed(s)")]
     UnknownTraining { model: String, seed: u64, seeds: usize },

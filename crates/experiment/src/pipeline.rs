@@ -184,6 +184,9 @@ pub struct Experiment {
     /// general experiment), any corpus of 2-D pen paths runs: its own vocabulary, the
     /// patterns it has, its split.
     pub paper_task: bool,
+    /// The models to train, by their keys in report.json (`proposed_N4_K25`,
+    /// `baseline_a`, ...); all five of Table 4 when `None`.
+    pub models: Option<Vec<String>>,
 }
 
 impl Experiment {
@@ -198,7 +201,23 @@ impl Experiment {
             out: None,
             force: false,
             paper_task: true,
+            models: None,
         }
+    }
+
+    /// The models this experiment trains, in Table 4's order.
+    pub fn model_specs(&self) -> Result<Vec<ModelSpec>> {
+        let Some(names) = &self.models else { return Ok(MODELS.to_vec()) };
+        if let Some(unknown) = names.iter().find(|n| !MODELS.iter().any(|m| m.key == n.as_str())) {
+            return Err(Error::UnknownModel {
+                name: unknown.clone(),
+                known: MODELS.iter().map(|m| m.key).collect::<Vec<_>>().join(", "),
+            });
+        }
+        if names.is_empty() {
+            return Err(Error::Zero { what: "--models" });
+        }
+        Ok(MODELS.iter().filter(|m| names.iter().any(|n| n == m.key)).copied().collect())
     }
 
     /// The run folder: `results/<profile>` (the general experiment's `results/experiment-<profile>`).
@@ -227,7 +246,7 @@ impl Experiment {
         if self.synergy_restarts == 0 {
             return Err(Error::Zero { what: "--synergy-restarts" });
         }
-        for spec in MODELS {
+        for spec in self.model_specs()? {
             let (n, k) = spec.synergies.unwrap_or((0, 0));
             let config_error = |what| move |source| Error::Config { model: spec.key.to_string(), what, source };
             self.profile.model_config(spec.kind, n, k).validate().map_err(config_error("model"))?;
@@ -265,12 +284,25 @@ impl Experiment {
     }
 
     /// Loads and checks the demonstrations: some must be learned (the synergies and the
-    /// policies are fitted on them). The paper's task needs the paper's vocabulary and
+    /// policies are fitted on them), and each must be long enough for the synergies of
+    /// every proposed model named. The paper's task needs the paper's vocabulary and
     /// every pattern of Table 1 present, for the success rule to mean what it means.
     pub fn load_corpus(&self) -> Result<Corpus> {
         let corpus = tvsyn_demos::files::load(&self.demos)?;
         if corpus.with_split(Split::Learned).next().is_none() {
             return Err(Error::NoLearnedDemos { demos: self.demos.display().to_string() });
+        }
+        for (n, k) in self.model_specs()?.iter().filter_map(|m| m.synergies) {
+            // Every demonstration is encoded, so every one must hold a synergy's onset.
+            let onsets = ExtractOptions::new(n, k, 0).config().onset_range;
+            if let Some(d) = corpus.demos().iter().find(|d| onsets.count(d.len(), k) == 0) {
+                return Err(Error::DemoTooShort {
+                    demos: self.demos.display().to_string(),
+                    demo: d.label(),
+                    samples: d.len(),
+                    k,
+                });
+            }
         }
         if !self.paper_task {
             return Ok(corpus);
@@ -528,6 +560,7 @@ pub struct Prepared {
     seeds: usize,
     targets: ProposedTargets,
     paper_task: bool,
+    models: Vec<ModelSpec>,
     corpus: Corpus,
     source: String,
     table3: BTreeMap<String, Table3Json>,
@@ -565,7 +598,9 @@ impl Prepared {
         let mut table3 = BTreeMap::new();
         let mut synergy_hashes = BTreeMap::new();
         let mut synergy_seconds = 0.0;
-        for (n, k) in SYNERGY_SETS {
+        let models = experiment.model_specs()?;
+        // The synergies of the proposed models the experiment trains.
+        for (n, k) in SYNERGY_SETS.into_iter().filter(|nk| models.iter().any(|m| m.synergies == Some(*nk))) {
             let key = synergy_key(n, k);
             let options = ExtractOptions { restarts: experiment.synergy_restarts, ..ExtractOptions::new(n, k, 0) };
             let hash = Hash::new().bytes(demos_hash.as_bytes()).json(&options).hex();
@@ -587,7 +622,7 @@ impl Prepared {
 
         let mut runs = Vec::new();
         let mut schedules = BTreeMap::new();
-        for spec in MODELS {
+        for spec in models.iter().copied() {
             let (n, k) = spec.synergies.unwrap_or((0, 0));
             // The task signal's width is the corpus's (the paper's words: 3).
             let config =
@@ -632,6 +667,7 @@ impl Prepared {
             seeds,
             targets,
             paper_task: experiment.paper_task,
+            models,
             corpus,
             source,
             table3,
@@ -837,7 +873,7 @@ impl Prepared {
         let mut confusions = Vec::new();
         let mut training_seconds = 0.0;
         let mut evaluation_seconds = 0.0;
-        for spec in MODELS {
+        for spec in &self.models {
             let mut at_least_one = Vec::new();
             let mut both = Vec::new();
             let mut losses = Vec::new();
@@ -915,7 +951,7 @@ impl Prepared {
     ) -> Result<(BTreeMap<String, RobotEntry>, f64)> {
         let mut table = BTreeMap::new();
         let mut seconds = 0.0;
-        for spec in MODELS.iter().filter(|m| m.kind != ModelKind::BaselineA) {
+        for spec in self.models.iter().filter(|m| m.kind != ModelKind::BaselineA) {
             let mut rates = Vec::new();
             let (mut stopped, mut factor, mut stops) = (0, 0.0, Vec::new());
             for run in self.runs.iter().filter(|r| r.spec.key == spec.key) {

@@ -151,6 +151,12 @@ fn rates_beside_paper(e: &OverSeeds, theirs: Option<&PaperSuccess>) -> String {
     .join(" | ")
 }
 
+/// The models the report holds (an experiment may name fewer than Table 4's five), in
+/// Table 4's order.
+fn models_in(report: &Report) -> Vec<&'static ModelSpec> {
+    MODELS.iter().filter(|m| report.table4.autoregressive.contains_key(m.key)).collect()
+}
+
 /// Tables 3 and 4, ours beside the paper's.
 pub fn tables_markdown(report: &Report) -> String {
     // The paper's numbers beside ours only where the task is the paper's.
@@ -161,7 +167,8 @@ pub fn tables_markdown(report: &Report) -> String {
     s += "|---|---|---|---|---|---|---|---|---|---|---|\n";
     for (n, k) in SYNERGY_SETS {
         let key = synergy_key(n, k);
-        let (ours, theirs) = (&report.table3[&key], paper.as_ref().and_then(|p| p.table3_r2.get(&key)));
+        let Some(ours) = report.table3.get(&key) else { continue };
+        let theirs = paper.as_ref().and_then(|p| p.table3_r2.get(&key));
         let p = |f: fn(&tvsyn_eval::paper::PaperR2) -> (f64, f64)| {
             theirs.map_or("-".to_string(), |t| {
                 let (m, sd) = f(t);
@@ -193,7 +200,7 @@ pub fn tables_markdown(report: &Report) -> String {
     s += &format!("\n### Table 4 (autoregressive): success %{per_seed}; at least one of the two nearest demonstrations has the commanded pattern\n\n");
     s += "| model | learned (ours) | learned (paper) | unlearned (ours) | unlearned (paper) | total (ours) | total (paper) | both-rule total |\n";
     s += "|---|---|---|---|---|---|---|---|\n";
-    for spec in MODELS {
+    for spec in models_in(report) {
         let (e, both) =
             (&report.table4.autoregressive[spec.key].rates, &report.table4.autoregressive[spec.key].both_rule);
         let theirs = paper.as_ref().and_then(|p| p.table4_success_percent.autoregressive.get(spec.key));
@@ -250,7 +257,7 @@ pub(crate) fn report_markdown(report: &Report, patterns: &[Pattern], confusions:
                 "reachable targets: the learned demonstrations projected onto what each one's synergies write (`--proposed-targets reachable`)",
         }
     );
-    for spec in MODELS {
+    for spec in models_in(report) {
         let c = &report.schedules[spec.key];
         s += &format!("| {} | {} | {} | {} | {} |\n", spec.key, c.epochs, c.batch, c.lr, report.parameters[spec.key]);
     }
@@ -295,24 +302,35 @@ fn in_seeds(seeds: usize, holds: impl Fn(usize) -> bool) -> (bool, String) {
 fn reading(report: &Report) -> String {
     let t4 = &report.table4.autoregressive;
     let rates = |key: &str| &t4[key].rates;
-    let proposed: Vec<&ModelSpec> = MODELS.iter().filter(|m| m.kind == ModelKind::Proposed).collect();
-    let seeds = MODELS.iter().map(|m| rates(m.key).per_seed.len()).min().unwrap_or(0);
+    let models = models_in(report);
+    let proposed: Vec<&ModelSpec> = models.iter().copied().filter(|m| m.kind == ModelKind::Proposed).collect();
+    let baselines: Vec<&str> = models.iter().filter(|m| m.kind != ModelKind::Proposed).map(|m| m.key).collect();
+    let seeds = models.iter().map(|m| rates(m.key).per_seed.len()).min().unwrap_or(0);
     let total = |key: &str, seed: usize| rates(key).per_seed[seed].total;
     let mut s = String::new();
     let min_learned = proposed.iter().map(|m| rates(m.key).learned).fold(f64::INFINITY, f64::min);
     let paper = |text: &str| if report.paper_task { format!(" ({text})") } else { String::new() };
-    s += &format!(
-        "- Learned patterns{}: the lowest proposed model's mean here is {min_learned:.1} %.\n",
-        paper("the paper: 100 % for every proposed model")
-    );
-    for m in &proposed {
-        let (_, text) = in_seeds(seeds, |i| total(m.key, i) > total("baseline_a", i).max(total("baseline_b", i)));
-        s += &format!("- {} writes more words in total than both baselines in {text}.\n", m.key);
+    if !proposed.is_empty() {
+        s += &format!(
+            "- Learned patterns{}: the lowest proposed model's mean here is {min_learned:.1} %.\n",
+            paper("the paper: 100 % for every proposed model")
+        );
     }
-    let (_, a_worst) = in_seeds(seeds, |i| {
-        MODELS.iter().filter(|m| m.key != "baseline_a").all(|m| total(m.key, i) > total("baseline_a", i))
-    });
-    s += &format!("- Baseline-A is the worst model in {a_worst}.\n");
+    let than = match baselines.len() {
+        2 => "both baselines".to_string(),
+        _ => baselines.join(" and "),
+    };
+    for m in proposed.iter().filter(|_| !baselines.is_empty()) {
+        let best_baseline = |i: usize| baselines.iter().map(|b| total(b, i)).fold(f64::NEG_INFINITY, f64::max);
+        let (_, text) = in_seeds(seeds, |i| total(m.key, i) > best_baseline(i));
+        s += &format!("- {} writes more words in total than {than} in {text}.\n", m.key);
+    }
+    if baselines.contains(&"baseline_a") && models.len() > 1 {
+        let (_, a_worst) = in_seeds(seeds, |i| {
+            models.iter().filter(|m| m.key != "baseline_a").all(|m| total(m.key, i) > total("baseline_a", i))
+        });
+        s += &format!("- Baseline-A is the worst model in {a_worst}.\n");
+    }
     let robot = &report.table4.robot;
     if let Some(b) = robot.get("baseline_b") {
         let (_, drops) =

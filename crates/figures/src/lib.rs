@@ -277,7 +277,8 @@ impl Figure for SynergyFigure<'_> {
         let (left, right) = body.split_horizontally(SYNERGY_COLUMN * n as u32);
         let columns = left.split_evenly((3, n));
         let peak = syn.as_slice().iter().copied().fold(0.0, f64::max) * 1.1;
-        let dims = ["x", "y"];
+        // A pen's x and y; the first two channels of other positions.
+        let dims = if m == 2 { ["x", "y"] } else { ["channel 1", "channel 2"] };
         for i in 0..n {
             let w = syn.get(i);
             for (d, name) in dims.iter().enumerate().take(m) {
@@ -306,11 +307,13 @@ impl Figure for SynergyFigure<'_> {
                     .draw_series(AreaSeries::new(negative, 0.0, NEGATIVE.mix(0.5)).border_style(NEGATIVE))
                     .map_err(plot_error)?;
             }
-            // The path the synergy draws at unit amplitude: the running sum of phi^-1(W).
+            // The path the synergy draws at unit amplitude: the running sum of phi^-1(W), in
+            // its first two channels (one channel: against time).
             let mut p = (0.0, 0.0);
             let mut path = vec![p];
             for t in 0..k {
-                p = (p.0 + w[t * c] - w[t * c + m], p.1 + w[t * c + 1] - w[t * c + m + 1]);
+                let step = |d: usize| w[t * c + d] - w[t * c + m + d];
+                p = if m >= 2 { (p.0 + step(0), p.1 + step(1)) } else { (t as f64 + 1.0, p.1 + step(0)) };
                 path.push(p);
             }
             let bounds = path.iter().fold((0.0f64, 0.0f64, 0.0f64, 0.0f64), |(a, b, cc, d), q| {
@@ -617,6 +620,31 @@ mod tests {
         // Any shape: units per pixel equal on both axes.
         let (a, b, c, d) = equal_aspect((-3.0, 1.0, 2.0, 9.0), (640, 200));
         assert!(((b - a) / 640.0 - (d - c) / 200.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn synergies_and_corpora_of_one_and_of_three_channels_are_drawn() {
+        let dir = std::env::temp_dir().join(format!("tvsyn-figures-dims-{}", std::process::id()));
+        for dims in [1, 3] {
+            let synergies = tvsyn_synergy::Synergies::random(2, 5, 2 * dims, 1).unwrap();
+            let channels: Vec<String> = (0..dims).map(|c| format!("q{c}")).collect();
+            let positions = tvsyn_demos::Positions::new(channels, (0..8 * dims).map(|v| v as f64 * 0.01).collect());
+            let demo = Demonstration {
+                pattern: "jqk".parse().unwrap(),
+                trial: 1,
+                split: Split::Learned,
+                dt: 0.05,
+                positions: positions.unwrap(),
+                provenance: None,
+            };
+            let corpus = Corpus::new(vec![demo]).unwrap();
+            let figure = SynergyFigure { synergies: &synergies, rasters: vec![], title: format!("{dims} channels") };
+            save(&figure, &dir.join(format!("synergies-{dims}.png"))).unwrap();
+            let figure = CorpusFigure { corpus: &corpus, background: None, title: String::new() };
+            save(&figure, &dir.join(format!("corpus-{dims}.png"))).unwrap();
+        }
+        assert_eq!(std::fs::read_dir(&dir).unwrap().count(), 8);
+        std::fs::remove_dir_all(&dir).unwrap();
     }
 
     #[test]

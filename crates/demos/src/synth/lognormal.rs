@@ -15,13 +15,19 @@ pub struct Stroke {
     pub theta_e: f64,
 }
 
+/// The lognormal's cumulative distribution at t for a command at t0: the fraction of a
+/// stroke done.
+pub fn lognormal_progress(t: f64, t0: f64, mu: f64, sigma: f64) -> f64 {
+    if t <= t0 {
+        return 0.0;
+    }
+    0.5 * (1.0 + libm::erf(((t - t0).ln() - mu) / (sigma * std::f64::consts::SQRT_2)))
+}
+
 impl Stroke {
     /// Fraction of the stroke done at time t: the lognormal's cumulative distribution.
     pub fn progress(&self, t: f64) -> f64 {
-        if t <= self.t0 {
-            return 0.0;
-        }
-        0.5 * (1.0 + libm::erf(((t - self.t0).ln() - self.mu) / (self.sigma * std::f64::consts::SQRT_2)))
+        lognormal_progress(t, self.t0, self.mu, self.sigma)
     }
 
     /// Speed |v(t)|, metres per second.

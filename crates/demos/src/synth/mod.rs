@@ -1,4 +1,5 @@
-//! A generator of human-like cursive j-q-k demonstrations (models.md part A).
+//! A generator of human-like cursive j-q-k demonstrations (models.md part A), and in
+//! [`tool`] a second synthetic task of 3-D tool paths.
 //!
 //! Each word is planned as one pen-down path through the Hershey via-points of its
 //! letters and the connectors between them; every segment of that path becomes one
@@ -10,6 +11,7 @@
 
 pub mod glyphs;
 pub mod lognormal;
+pub mod tool;
 
 use serde::{Deserialize, Serialize};
 use tvsyn_rng::Rng;
