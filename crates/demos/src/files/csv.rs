@@ -92,9 +92,10 @@ fn parse_number(path: &Path, line: usize, column: &str, field: &str) -> Result<f
 }
 
 /// Reads one `t,<channel>,...` file and resamples it onto the 20 Hz grid starting at its
-/// first time. The channels are the header's other columns, in its order, but for a
-/// pen's `x` and `y`, which are always read as x, y.
-pub fn read_trajectory(path: &Path) -> Result<(Positions, Option<f64>), Error> {
+/// first time. The channels are the header's other columns, in its order (a pen's `x`
+/// and `y` always as x, y), or in the order of `expected`, which the header must hold
+/// exactly (the channels of a folder's first file).
+pub fn read_trajectory(path: &Path, expected: Option<&[String]>) -> Result<(Positions, Option<f64>), Error> {
     let table = read_table(path, &["t"], &[])?;
     let ct = table.columns[0].unwrap();
     let mut channels: Vec<(usize, String)> =
@@ -102,12 +103,25 @@ pub fn read_trajectory(path: &Path) -> Result<(Positions, Option<f64>), Error> {
     if channels.len() == 2 && PLANAR.iter().all(|p| channels.iter().any(|(_, c)| c.eq_ignore_ascii_case(p))) {
         channels.sort_by_key(|(_, c)| c.to_ascii_lowercase());
     }
-    let names: Vec<String> = channels.iter().map(|(_, c)| c.to_ascii_lowercase()).collect();
-    crate::check_channels(&names).map_err(|e| Error::Parse {
-        path: path.into(),
-        line: table.header_line,
-        message: format!("{e} (expected a header t,x,y or t,<channel>,...)"),
-    })?;
+    for (_, c) in channels.iter_mut() {
+        *c = c.to_ascii_lowercase();
+    }
+    let header_error = |message: String| Error::Parse { path: path.into(), line: table.header_line, message };
+    if let Some(expected) = expected {
+        let place = |c: &String| expected.iter().position(|e| e == c);
+        if channels.len() != expected.len() || channels.iter().any(|(_, c)| place(c).is_none()) {
+            let names: Vec<&str> = channels.iter().map(|(_, c)| c.as_str()).collect();
+            return Err(header_error(format!(
+                "channels {} differ from the folder's first file's {}: every demonstration of a corpus has the same channels",
+                names.join(","),
+                expected.join(",")
+            )));
+        }
+        channels.sort_by_key(|(_, c)| place(c));
+    }
+    let names: Vec<String> = channels.iter().map(|(_, c)| c.clone()).collect();
+    crate::check_channels(&names)
+        .map_err(|e| header_error(format!("{e} (expected a header t,x,y or t,<channel>,...)")))?;
     let mut times: Vec<f64> = Vec::with_capacity(table.rows.len());
     let mut values = Vec::with_capacity(table.rows.len() * names.len());
     for (line, fields) in &table.rows {
@@ -162,10 +176,7 @@ pub fn read_corpus(dir: &Path) -> Result<Corpus, Error> {
         if !path.is_file() {
             return Err(at(format!("file {file:?} does not exist in {}", dir.display())));
         }
-        let (mut positions, capture_hz) = read_trajectory(&path)?;
-        if let Some(first) = demos.first() {
-            positions = in_channel_order(positions, &first.positions, &path)?;
-        }
+        let (positions, capture_hz) = read_trajectory(&path, demos.first().map(|d| d.positions.channels()))?;
         demos.push(Demonstration {
             pattern,
             trial,
@@ -176,30 +187,6 @@ pub fn read_corpus(dir: &Path) -> Result<Corpus, Error> {
         });
     }
     Corpus::with_vocabulary(demos, vocabulary).map_err(|e| e.in_file(&index))
-}
-
-/// `positions` with its columns in the order of `first`'s channels: a folder's files
-/// may order their columns differently, but must have the same ones.
-fn in_channel_order(positions: Positions, first: &Positions, path: &Path) -> Result<Positions, Error> {
-    if positions.channels() == first.channels() {
-        return Ok(positions);
-    }
-    let order: Option<Vec<usize>> =
-        first.channels().iter().map(|c| positions.channels().iter().position(|o| o == c)).collect();
-    match order {
-        Some(order) if positions.dims() == first.dims() => {
-            let values = positions.iter().flat_map(|row| order.iter().map(|&c| row[c])).collect();
-            Ok(first.with_values(values))
-        }
-        _ => Err(Error::file(
-            path,
-            format!(
-                "its header's channels {} differ from the folder's first file's {}: every demonstration of a corpus has the same channels",
-                positions.channels().join(","),
-                first.channels().join(",")
-            ),
-        )),
-    }
 }
 
 /// The file name a demonstration gets in a CSV folder: `jqk_2.csv`.

@@ -184,7 +184,7 @@ fn a_folders_files_share_their_channels_in_any_column_order() {
     assert_eq!(&corpus.demos()[1].positions[0], &[2.0, 3.0, 1.0], "b's q1 is its third column");
     // A file with other channels is refused, naming it.
     let (_d, e) = csv_case("other-channels", index, &[("a.csv", &rows("t,q1,q2,q3")), ("b.csv", &rows("t,x,y,z"))]);
-    assert!(e.contains("b.csv") && e.contains("x,y,z differ from") && e.contains("q1,q2,q3"), "{e}");
+    assert!(e.contains("b.csv:1") && e.contains("x,y,z differ from") && e.contains("q1,q2,q3"), "{e}");
     // One channel is a path too.
     let one = "t,x\n0,0\n0.05,1\n0.1,2\n0.15,3\n0.2,4\n";
     let dir = TempDir::new("one-channel");
