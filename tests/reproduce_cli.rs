@@ -61,6 +61,7 @@ fn a_small_corpus_runs_through_and_a_rerun_reuses_every_stage() {
     assert!(!report.table4.robot.contains_key("baseline_a"), "baseline-A is not put on the arm, as in the paper");
     let markdown = std::fs::read_to_string(Path::new(&out).join("report.md")).unwrap();
     assert!(markdown.contains("| proposed_N4_K25 |") && markdown.contains("82.7"), "Table 4 with the paper's column");
+    assert!(markdown.contains("| model | learned (ours) | learned (paper) | unlearned (ours) |"), "{markdown}");
     assert!(markdown.contains("reachable targets"), "the report says what the proposed models learned");
     for figure in
         ["fig4-demonstrations.png", "fig8-synergies-N4_K25.svg", "fig9-baseline_b.png", "fig12-proposed_N6_K10.png"]
@@ -216,6 +217,10 @@ fn the_general_experiment_runs_on_three_dimensional_tool_paths() {
     assert_eq!((words.len(), words.channels()), (corpus.len(), corpus.channels()));
     let markdown = std::fs::read_to_string(Path::new(&out).join("report.md")).unwrap();
     assert!(markdown.contains("not run") && !markdown.contains("N3_K80"), "{markdown}");
+    assert!(
+        markdown.contains("| model | learned | unlearned | total |") && !markdown.contains("(paper)"),
+        "{markdown}"
+    );
 
     let all = dir.join("all");
     let err = tvsyn_error(&["experiment", "--profile", "smoke", "--demos", &demos, "--out", &all]);

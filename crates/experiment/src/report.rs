@@ -138,17 +138,31 @@ fn over_seeds_text(e: &OverSeeds, rate: fn(&SuccessRates) -> f64, mean: f64, sd:
     format!("{mean:.1} +- {sd:.1} ({})", each.join(", "))
 }
 
-/// Learned, unlearned and total, each ours then the paper's: six cells of a table row.
-fn rates_beside_paper(e: &OverSeeds, theirs: Option<&PaperSuccess>) -> String {
-    [
+/// Learned, unlearned and total, each ours then, for the paper's task (`paper` is
+/// `Some`), the paper's: three or six cells of a table row.
+fn rates_beside_paper(e: &OverSeeds, paper: Option<Option<&PaperSuccess>>) -> String {
+    let ours = [
         over_seeds_text(e, |r| r.learned, e.learned, e.sd_learned),
-        fmt_paper(theirs.map(|t| t.learned)),
         over_seeds_text(e, |r| r.unlearned, e.unlearned, e.sd_unlearned),
-        fmt_paper(theirs.map(|t| t.unlearned)),
         over_seeds_text(e, |r| r.total, e.total, e.sd_total),
-        fmt_paper(theirs.map(|t| t.total)),
-    ]
-    .join(" | ")
+    ];
+    let Some(theirs) = paper else { return ours.join(" | ") };
+    let theirs = [theirs.map(|t| t.learned), theirs.map(|t| t.unlearned), theirs.map(|t| t.total)];
+    ours.iter().zip(theirs).flat_map(|(o, t)| [o.clone(), fmt_paper(t)]).collect::<Vec<_>>().join(" | ")
+}
+
+/// A table's header and rule: `first`, then each of `rates` as "(ours)" and, for the
+/// paper's task, "(paper)", then `last`.
+fn header(first: &str, rates: &[&str], last: &[&str], paper: bool) -> String {
+    let mut cells = vec![first.to_string()];
+    for r in rates {
+        cells.push(if paper { format!("{r} (ours)") } else { r.to_string() });
+        if paper {
+            cells.push(format!("{r} (paper)"));
+        }
+    }
+    cells.extend(last.iter().map(|c| c.to_string()));
+    format!("| {} |\n|{}\n", cells.join(" | "), "---|".repeat(cells.len()))
 }
 
 /// The models the report holds (an experiment may name fewer than Table 4's five), in
@@ -157,32 +171,38 @@ fn models_in(report: &Report) -> Vec<&'static ModelSpec> {
     MODELS.iter().filter(|m| report.table4.autoregressive.contains_key(m.key)).collect()
 }
 
-/// Tables 3 and 4, ours beside the paper's.
+/// Tables 3 and 4, ours beside the paper's (for the paper's task).
 pub fn tables_markdown(report: &Report) -> String {
     // The paper's numbers beside ours only where the task is the paper's.
     let paper = report.paper_task.then(PaperTables::get);
     let mut s = String::new();
     s += "### Table 3: R2 of the reconstruction (eq. 17), mean +- sd over patterns\n\n";
-    s += "| N, K | learned (ours) | learned (paper) | unlearned (ours) | unlearned (paper) | update | kept seed (of restarts) | iterations | synergies used | best activity writes: learned / unlearned %, loss floor (cm^2) | seconds |\n";
-    s += "|---|---|---|---|---|---|---|---|---|---|---|\n";
+    let extraction = [
+        "update",
+        "kept seed (of restarts)",
+        "iterations",
+        "synergies used",
+        "best activity writes: learned / unlearned %, loss floor (cm^2)",
+        "seconds",
+    ];
+    s += &header("N, K", &["learned", "unlearned"], &extraction, report.paper_task);
     for (n, k) in SYNERGY_SETS {
         let key = synergy_key(n, k);
         let Some(ours) = report.table3.get(&key) else { continue };
         let theirs = paper.as_ref().and_then(|p| p.table3_r2.get(&key));
-        let p = |f: fn(&tvsyn_eval::paper::PaperR2) -> (f64, f64)| {
-            theirs.map_or("-".to_string(), |t| {
-                let (m, sd) = f(t);
-                format!("{m:.3} +- {sd:.3}")
-            })
+        // Ours, then the paper's where the task is the paper's.
+        let cell = |ours: &MeanSdJson, theirs: Option<&tvsyn_eval::paper::PaperMeanSd>| {
+            let ours = format!("{:.3} +- {:.3}", ours.mean, ours.sd);
+            match (report.paper_task, theirs) {
+                (false, _) => ours,
+                (true, Some(t)) => format!("{ours} | {:.3} +- {:.3}", t.0, t.1),
+                (true, None) => format!("{ours} | -"),
+            }
         };
         s += &format!(
-            "| {n}, {k} | {:.3} +- {:.3} | {} | {:.3} +- {:.3} | {} | {} | {} ({}) | {} | {} of {n} | {} | {:.1} |\n",
-            ours.learned.mean,
-            ours.learned.sd,
-            p(|t| (t.learned.0, t.learned.1)),
-            ours.unlearned.mean,
-            ours.unlearned.sd,
-            p(|t| (t.unlearned.0, t.unlearned.1)),
+            "| {n}, {k} | {} | {} | {} | {} ({}) | {} | {} of {n} | {} | {:.1} |\n",
+            cell(&ours.learned, theirs.map(|t| &t.learned)),
+            cell(&ours.unlearned, theirs.map(|t| &t.unlearned)),
             ours.algorithm,
             ours.seed,
             ours.restarts,
@@ -198,12 +218,12 @@ pub fn tables_markdown(report: &Report) -> String {
     let per_seed =
         if seeds > 1 { format!(": mean +- sd over {seeds} seeds (each seed's value)") } else { String::new() };
     s += &format!("\n### Table 4 (autoregressive): success %{per_seed}; at least one of the two nearest demonstrations has the commanded pattern\n\n");
-    s += "| model | learned (ours) | learned (paper) | unlearned (ours) | unlearned (paper) | total (ours) | total (paper) | both-rule total |\n";
-    s += "|---|---|---|---|---|---|---|---|\n";
+    let rates = ["learned", "unlearned", "total"];
+    s += &header("model", &rates, &["both-rule total"], report.paper_task);
     for spec in models_in(report) {
         let (e, both) =
             (&report.table4.autoregressive[spec.key].rates, &report.table4.autoregressive[spec.key].both_rule);
-        let theirs = paper.as_ref().and_then(|p| p.table4_success_percent.autoregressive.get(spec.key));
+        let theirs = paper.as_ref().map(|p| p.table4_success_percent.autoregressive.get(spec.key));
         s += &format!(
             "| {} | {} | {} |\n",
             spec.key,
@@ -215,11 +235,10 @@ pub fn tables_markdown(report: &Report) -> String {
         return s + &format!("\n### Table 4 (robot, simulated arm): not run\n\n{why}\n");
     }
     s += &format!("\n### Table 4 (robot, simulated arm): success %{per_seed}; one trial per pattern and seed\n\n");
-    s += "| model | learned (ours) | learned (paper) | unlearned (ours) | unlearned (paper) | total (ours) | total (paper) | stopped |\n";
-    s += "|---|---|---|---|---|---|---|---|\n";
+    s += &header("model", &rates, &["stopped"], report.paper_task);
     for (key, entry) in &report.table4.robot {
         let (e, stopped) = (&entry.rates, entry.stopped);
-        let theirs = paper.as_ref().and_then(|p| p.table4_success_percent.robot.get(key));
+        let theirs = paper.as_ref().map(|p| p.table4_success_percent.robot.get(key));
         s += &format!(
             "| {key} | {} | {} of {} |\n",
             rates_beside_paper(e, theirs),
