@@ -35,8 +35,8 @@ pub enum DemosCommand {
         #[arg(long)]
         force: bool,
     },
-    /// Read a CSV folder (index.csv + one t,x,y file per demonstration, any sample
-    /// rate) and write it as one MCAP file.
+    /// Read a CSV folder (index.csv + one t,x,y file per demonstration, or t,<channel>,...
+    /// for positions of other channels, any sample rate) and write it as one MCAP file.
     Import {
         #[arg(long)]
         csv: PathBuf,
