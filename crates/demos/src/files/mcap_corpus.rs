@@ -106,7 +106,8 @@ pub fn read_corpus(path: &Path) -> Result<Corpus, Error> {
     let messages = read_json_messages(path)?;
     // Channels in order of first message; each becomes one demonstration.
     let mut order: Vec<String> = Vec::new();
-    type ChannelSamples = (BTreeMap<String, String>, Vec<f64>);
+    // Per topic: its metadata, its position channels (read once) and their values.
+    type ChannelSamples = (BTreeMap<String, String>, Vec<String>, Vec<f64>);
     let mut by_topic: BTreeMap<String, ChannelSamples> = BTreeMap::new();
     let mut vocabulary = Vocabulary::paper();
     for m in messages {
@@ -118,25 +119,26 @@ pub fn read_corpus(path: &Path) -> Result<Corpus, Error> {
         if !by_topic.contains_key(&m.topic) {
             order.push(m.topic.clone());
         }
-        let entry = by_topic.entry(m.topic.clone()).or_insert_with(|| (m.metadata.clone(), Vec::new()));
-        let names = channels_of(&entry.0);
-        let message = entry.1.len() / names.len().max(1);
+        let (_, names, values) = by_topic
+            .entry(m.topic.clone())
+            .or_insert_with(|| (m.metadata.clone(), channels_of(&m.metadata), Vec::new()));
+        let message = values.len() / names.len().max(1);
         let at = |problem: String| Error::file(path, format!("{}: message {message}: {problem}", m.topic));
         let sample: Sample = serde_json::from_value(m.body).map_err(|e| at(e.to_string()))?;
-        for c in &names {
-            entry.1.push(*sample.channels.get(c).ok_or_else(|| at(format!("no {c:?} field")))?);
+        for c in names.iter() {
+            values.push(*sample.channels.get(c).ok_or_else(|| at(format!("no {c:?} field")))?);
         }
     }
     let mut demos = Vec::new();
     for topic in order {
-        let (metadata, values) = by_topic.remove(&topic).expect("topic recorded");
+        let (metadata, names, values) = by_topic.remove(&topic).expect("topic recorded");
         let field = |key: &str| {
             metadata.get(key).ok_or_else(|| {
                 Error::file(path, format!("channel {topic} has no {key:?} metadata: not a tvsyn corpus"))
             })
         };
         let bad = |key: &str, e: String| Error::file(path, format!("channel {topic}: bad {key:?} metadata: {e}"));
-        let positions = Positions::new(channels_of(&metadata), values).map_err(|e| bad("channels", e.to_string()))?;
+        let positions = Positions::new(names, values).map_err(|e| bad("channels", e.to_string()))?;
         let samples: usize =
             field("samples")?.parse().map_err(|e: std::num::ParseIntError| bad("samples", e.to_string()))?;
         if samples != positions.len() {
