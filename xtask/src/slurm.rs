@@ -134,14 +134,23 @@ fn job_of(out: &Path, model: &str) -> Result<String> {
         .with_context(|| format!("no job of {model} in {}", out.display()))
 }
 
-/// Waits until `run` has a checkpoint of at least `epochs` and returns its epochs.
-fn wait_for_checkpoint(run: &Path, epochs: usize) -> Result<usize> {
-    let started = Instant::now();
-    while epochs_done(run) < epochs {
-        ensure!(started.elapsed() < Duration::from_secs(900), "{} never reached epoch {epochs}", run.display());
-        std::thread::sleep(Duration::from_millis(500));
+/// Interrupts `model`'s training (by `interrupt`, given its job id) once its run has the
+/// checkpoint of epoch 100 of its 200; true once done. A run that completed first is an
+/// error: the test would show nothing.
+fn interrupt_at_midpoint(
+    out: &Path,
+    run: &Path,
+    model: &str,
+    interrupt: impl FnOnce(&str) -> Result<String>,
+) -> Result<bool> {
+    let epochs = epochs_done(run);
+    ensure!(epochs < 200, "{model} finished its 200 epochs before it could be interrupted at epoch 100");
+    if epochs < 100 {
+        return Ok(false);
     }
-    Ok(epochs_done(run))
+    let what = interrupt(&job_of(out, model)?)?;
+    println!("slurm-test 2: {what} at a checkpoint of epoch {epochs}");
+    Ok(true)
 }
 
 pub fn slurm_test() -> Result<()> {
@@ -165,16 +174,30 @@ pub fn slurm_test() -> Result<()> {
     let out = dir.join("interrupted");
     let out_arg = out.display().to_string();
     tvsyn(&[&regression[..], &["--out", &out_arg, "--detach"]].concat())?;
-    // Job-id order on two cores: baseline-A and baseline-B run first; baseline-A's 200
-    // epochs take a third of baseline-B's, and proposed N3 K80 follows it on its core.
-    let warned_at = wait_for_checkpoint(&out.join("runs/baseline_b-seed0"), 100)?;
-    let b = job_of(&out, "baseline_b")?;
-    sh(&format!("scancel --batch --signal=USR1 {b}_0"))?;
-    println!("slurm-test 2: sent the time-limit warning to baseline_b (job {b}) at a checkpoint of epoch {warned_at}");
-    let cancelled_at = wait_for_checkpoint(&out.join("runs/proposed_N3_K80-seed0"), 100)?;
+    // Both interruptions are made at a run's epoch-100 checkpoint (of 200), whichever run
+    // gets there first: the jobs' order on the node's cores is the scheduler's, and a
+    // run that finished before it was interrupted tests nothing.
+    let b_run = out.join("runs/baseline_b-seed0");
+    let n3_run = out.join("runs/proposed_N3_K80-seed0");
+    let (mut warned, mut cancelled) = (false, false);
+    let polling = Instant::now();
+    while !(warned && cancelled) {
+        ensure!(polling.elapsed() < Duration::from_secs(1800), "the trainings never reached epoch 100");
+        if !warned {
+            warned = interrupt_at_midpoint(&out, &b_run, "baseline_b", |job| {
+                sh(&format!("scancel --batch --signal=USR1 {job}_0"))?;
+                Ok(format!("sent the time-limit warning to baseline_b (job {job})"))
+            })?;
+        }
+        if !cancelled {
+            cancelled = interrupt_at_midpoint(&out, &n3_run, "proposed_N3_K80", |job| {
+                sh(&format!("scancel {job}"))?;
+                Ok(format!("cancelled proposed_N3_K80 (job {job})"))
+            })?;
+        }
+        std::thread::sleep(Duration::from_millis(500));
+    }
     let n3 = job_of(&out, "proposed_N3_K80")?;
-    sh(&format!("scancel {n3}"))?;
-    println!("slurm-test 2: cancelled proposed_N3_K80 (job {n3}) at a checkpoint of epoch {cancelled_at}");
     // Wait until the cancelled job has left, then resubmit and watch to the end.
     let left = Instant::now();
     while sh(&format!("squeue --noheader --array --jobs={n3}_0 --format=%T"))
