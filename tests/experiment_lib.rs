@@ -1,7 +1,8 @@
 //! The pipeline as a library (`tvsyn_experiment`), driven as a program would: a
 //! cancelled run stops with its synergies saved and no training done, the same call
-//! then finishes, its typed report is what report.json holds, and another experiment
-//! into the same folder is refused with the variant a caller matches.
+//! then finishes, its typed report is what report.json holds, a second seed continues
+//! the run, and another experiment into the same folder is refused with the variant a
+//! caller matches.
 
 use std::sync::atomic::AtomicBool;
 
@@ -43,6 +44,12 @@ fn a_program_runs_cancels_resumes_and_reads_the_typed_report() {
     let on_disk: Report = serde_json::from_slice(&std::fs::read(out.join("report.json")).unwrap()).unwrap();
     let value = |r: &Report| serde_json::to_value((&r.table3, &r.table4, &r.parameters, &r.schedules)).unwrap();
     assert_eq!(value(&on_disk), value(&report), "report.json is the returned report");
+
+    let more_seeds = Experiment { seeds: Some(2), ..experiment.clone() };
+    assert_eq!(more_seeds.folder_state(&corpus), FolderState::ThisRun, "another seed count continues the run");
+    let trainings = more_seeds.prepare(&Quiet).unwrap().trainings();
+    let done: Vec<u64> = trainings.iter().filter(|t| t.done).map(|t| t.seed).collect();
+    assert_eq!((trainings.len(), done), (10, vec![0; 5]), "seed 0's trainings are kept, seed 1's to do");
 
     let other = Experiment { profile: Profile::Regression, ..experiment.clone() };
     match run(&other, &threads, &Quiet, Cancel::never()) {

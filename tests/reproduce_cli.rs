@@ -43,7 +43,7 @@ fn a_small_corpus_runs_through_and_a_rerun_reuses_every_stage() {
         assert!(t.seed < 2, "{set}");
     }
     for spec in MODELS {
-        let model = spec.key;
+        let model = &*spec.key;
         let e = &report.table4.autoregressive[model].rates;
         assert_eq!((e.n_learned, e.n_unlearned, e.seeds), (16, 11, 1), "{model}");
         assert!(
@@ -176,7 +176,7 @@ fn the_general_experiment_runs_on_a_corpus_of_its_own_vocabulary() {
     assert!(!report.paper_task);
     let learned = movements.with_split(tvsyn_demos::Split::Learned).count();
     for spec in MODELS {
-        let e = &report.table4.autoregressive[spec.key].rates;
+        let e = &report.table4.autoregressive[&*spec.key].rates;
         assert_eq!((e.n_learned, e.n_unlearned), (learned, movements.len() - learned), "{}", spec.key);
     }
     let patterns = movements.pattern_set().len();
@@ -200,14 +200,16 @@ fn the_general_experiment_runs_on_three_dimensional_tool_paths() {
     let demos = tvsyn_e2e::root().join("datasets/tool-paths").display().to_string();
     let corpus = tvsyn_demos::files::load(Path::new(&demos)).unwrap();
     let out = dir.join("results");
-    let models = "proposed_N4_K25,proposed_N6_K10,baseline_a,baseline_b";
+    // One of Table 4's proposed models and one of synergies chosen here.
+    let models = "baseline_b,proposed_N5_K12,baseline_a,proposed_N4_K25";
     let args =
         ["experiment", "--profile", "smoke", "--seeds", "1", "--demos", &demos, "--models", models, "--out", &out];
     tvsyn(&args).unwrap();
     let report: Report = serde_json::from_slice(&std::fs::read(Path::new(&out).join("report.json")).unwrap()).unwrap();
     let keys: Vec<&str> = report.table4.autoregressive.keys().map(String::as_str).collect();
-    assert_eq!(keys, ["baseline_a", "baseline_b", "proposed_N4_K25", "proposed_N6_K10"]);
-    assert_eq!(report.table3.keys().collect::<Vec<_>>(), ["N4_K25", "N6_K10"]);
+    assert_eq!(keys, ["baseline_a", "baseline_b", "proposed_N4_K25", "proposed_N5_K12"]);
+    assert_eq!(report.table3.keys().collect::<Vec<_>>(), ["N4_K25", "N5_K12"]);
+    assert_eq!(report.table3["N5_K12"].used, 5, "{:?}", report.table3["N5_K12"]);
     let learned = corpus.with_split(tvsyn_demos::Split::Learned).count();
     let rates = &report.table4.autoregressive["proposed_N4_K25"].rates;
     assert_eq!((rates.n_learned, rates.n_unlearned), (learned, corpus.len() - learned));
@@ -221,6 +223,10 @@ fn the_general_experiment_runs_on_three_dimensional_tool_paths() {
         markdown.contains("| model | learned | unlearned | total |") && !markdown.contains("(paper)"),
         "{markdown}"
     );
+    let table4 = &markdown[markdown.find("### Table 4").unwrap()..];
+    let row = |model: &str| table4.find(&format!("| {model} |")).unwrap_or_else(|| panic!("no row {model}: {table4}"));
+    assert!(row("proposed_N4_K25") < row("proposed_N5_K12") && row("proposed_N5_K12") < row("baseline_a"));
+    assert!(markdown.contains("| 5, 12 |"), "Table 3 has the chosen synergies: {markdown}");
 
     let all = dir.join("all");
     let err = tvsyn_error(&["experiment", "--profile", "smoke", "--demos", &demos, "--out", &all]);
@@ -229,4 +235,16 @@ fn the_general_experiment_runs_on_three_dimensional_tool_paths() {
     let err =
         tvsyn_error(&["experiment", "--profile", "smoke", "--demos", &demos, "--models", "proposed", "--out", &all]);
     assert!(err.contains("unknown model \"proposed\"") && err.contains("baseline_b"), "{err}");
+    let err = tvsyn_error(&[
+        "experiment",
+        "--profile",
+        "smoke",
+        "--demos",
+        &demos,
+        "--models",
+        "proposed_N0_K12",
+        "--out",
+        &all,
+    ]);
+    assert!(err.contains("unknown model \"proposed_N0_K12\"") && err.contains("proposed_N<n>_K<k>"), "{err}");
 }

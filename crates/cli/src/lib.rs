@@ -46,9 +46,10 @@ pub enum Command {
     /// The paper's experiment end to end: synergies, the five models, autoregressive
     /// evaluation, report.md / report.json and figures; cached and resumable.
     ReproducePaper(reproduce::ReproduceArgs),
-    /// The same pipeline on a corpus of one's own (2-D pen paths in any vocabulary, the
-    /// patterns and split it has): synergies, the five models, autoregressive and robot
-    /// evaluation, a report without the paper's columns; results/experiment-<profile>.
+    /// The same pipeline on a corpus of one's own (positions of any channels, any
+    /// vocabulary, the patterns and split it has): synergies, the models --models names,
+    /// autoregressive evaluation, the robot's where the positions are pen paths, a report
+    /// without the paper's columns; results/experiment-<profile>.
     Experiment(reproduce::ReproduceArgs),
     /// The simulated 5-DoF arm writing with a trained policy: one trial, or the paper's
     /// experiment (one trial per pattern), logged to MCAP and scored.

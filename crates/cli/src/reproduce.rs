@@ -20,7 +20,8 @@ pub struct ReproduceArgs {
     #[arg(long, value_name = "PATH", default_value = "datasets/jqk-synthetic")]
     pub demos: PathBuf,
     /// Training seeds per model (each model is trained once per seed); the profile's
-    /// default when omitted (smoke 2, regression 1, quick 3, long 3, paper 1).
+    /// default when omitted (smoke 2, regression 1, quick 3, long 3, paper 1). Seeds
+    /// 0..SEEDS; another count over a folder continues its run (only the new seeds train).
     #[arg(long)]
     pub seeds: Option<usize>,
     /// Synergy extractions per (N, K), from seeds 0, 1, ...; the one kept writes the learned
@@ -37,9 +38,10 @@ pub struct ReproduceArgs {
     #[arg(long, value_enum)]
     pub proposed_targets: Option<ProposedTargets>,
     /// The models to train, by their keys in report.json, comma-separated (e.g.
-    /// `proposed_N4_K25,baseline_a,baseline_b`) [default: all five of Table 4]. A
-    /// proposed model's synergies span K samples: leave out those whose K a corpus's
-    /// shortest demonstration does not reach.
+    /// `proposed_N4_K25,baseline_a,baseline_b`) [default: all five of Table 4];
+    /// `proposed_N<n>_K<k>` is the proposed model on N synergies of K samples of one's own
+    /// choice (e.g. `proposed_N8_K15`). A proposed model's synergies span K samples: leave
+    /// out those whose K a corpus's shortest demonstration does not reach.
     #[arg(long, value_delimiter = ',', value_name = "MODEL,...")]
     pub models: Option<Vec<String>>,
     /// Output folder [default: results/<profile>].

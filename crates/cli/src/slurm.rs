@@ -241,8 +241,8 @@ pub fn run(args: &ReproduceArgs, out: &Path, trainings: &[Training]) -> Result<(
     }
     let waiting_on = |model: &str, seed: u64| kept.iter().any(|j| j.name == model && j.seeds.contains(&seed));
     let mut to_submit: BTreeMap<&str, Vec<u64>> = BTreeMap::new();
-    for t in trainings.iter().filter(|t| !t.done && !waiting_on(t.model, t.seed)) {
-        to_submit.entry(t.model).or_default().push(t.seed);
+    for t in trainings.iter().filter(|t| !t.done && !waiting_on(&t.model, t.seed)) {
+        to_submit.entry(&t.model).or_default().push(t.seed);
     }
 
     let base = pipeline_command(args, &out, seeds)?;

@@ -40,8 +40,8 @@ pub enum Error {
     /// A model's configuration or schedule cannot work (checked before any work starts).
     #[error("{model} {what}: {source}")]
     Config { model: String, what: &'static str, source: tvsyn_policy::Error },
-    /// A model name that is not one of Table 4's.
-    #[error("unknown model {name:?} (the models are {known})")]
+    /// A model name that is neither one of Table 4's nor `proposed_N<n>_K<k>`.
+    #[error("unknown model {name:?} (the models are {known}, or proposed_N<n>_K<k> for the proposed model on N synergies of K samples)")]
     UnknownModel { name: String, known: String },
     /// No training of this model and seed in the experiment.
     #[error("no run {model} seed {seed} in this profile with {seeds} seed(s)")]

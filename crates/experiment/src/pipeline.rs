@@ -3,6 +3,7 @@
 //! interrupted trainings from their checkpoints. `run.json` names the run a folder
 //! holds; another run's folder is refused unless the experiment says `force`.
 
+use std::borrow::Cow;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::sync::Mutex;
@@ -13,7 +14,6 @@ use serde::{Deserialize, Serialize};
 use tvsyn_demos::files::mcap_corpus;
 use tvsyn_demos::similarity::{corpus_chance_level, TopTwoRule};
 use tvsyn_demos::{Corpus, Demonstration, Pattern, Split};
-use tvsyn_eval::paper::SYNERGY_SETS;
 use tvsyn_eval::{over_seeds, SuccessRates};
 use tvsyn_figures::{self as figures, CorpusFigure, SynergyFigure};
 use tvsyn_policy::{
@@ -181,11 +181,12 @@ pub struct Experiment {
     pub force: bool,
     /// The paper's task (reproduce-paper): the paper's vocabulary and all 27 words are
     /// required, and the report sets the paper's numbers beside ours. When false (the
-    /// general experiment), any corpus of 2-D pen paths runs: its own vocabulary, the
-    /// patterns it has, its split.
+    /// general experiment), any corpus runs: positions of any channels, its own vocabulary,
+    /// the patterns it has, its split.
     pub paper_task: bool,
     /// The models to train, by their keys in report.json (`proposed_N4_K25`,
-    /// `baseline_a`, ...); all five of Table 4 when `None`.
+    /// `baseline_a`, ..., or `proposed_N<n>_K<k>` for other synergies); all five of
+    /// Table 4 when `None`.
     pub models: Option<Vec<String>>,
 }
 
@@ -205,19 +206,24 @@ impl Experiment {
         }
     }
 
-    /// The models this experiment trains, in Table 4's order.
+    /// The models this experiment trains: Table 4's in its order, then the others named.
     pub fn model_specs(&self) -> Result<Vec<ModelSpec>> {
         let Some(names) = &self.models else { return Ok(MODELS.to_vec()) };
-        if let Some(unknown) = names.iter().find(|n| !MODELS.iter().any(|m| m.key == n.as_str())) {
-            return Err(Error::UnknownModel {
-                name: unknown.clone(),
-                known: MODELS.iter().map(|m| m.key).collect::<Vec<_>>().join(", "),
-            });
-        }
         if names.is_empty() {
             return Err(Error::Zero { what: "--models" });
         }
-        Ok(MODELS.iter().filter(|m| names.iter().any(|n| n == m.key)).copied().collect())
+        let mut specs: Vec<ModelSpec> = Vec::new();
+        for name in names {
+            let spec = ModelSpec::parse(name).ok_or_else(|| Error::UnknownModel {
+                name: name.clone(),
+                known: MODELS.iter().map(|m| &*m.key).collect::<Vec<_>>().join(", "),
+            })?;
+            if !specs.contains(&spec) {
+                specs.push(spec);
+            }
+        }
+        specs.sort_by_key(ModelSpec::rank);
+        Ok(specs)
     }
 
     /// The run folder: `results/<profile>` (the general experiment's `results/experiment-<profile>`).
@@ -248,7 +254,8 @@ impl Experiment {
         }
         for spec in self.model_specs()? {
             let (n, k) = spec.synergies.unwrap_or((0, 0));
-            let config_error = |what| move |source| Error::Config { model: spec.key.to_string(), what, source };
+            let key = &spec.key;
+            let config_error = |what| move |source| Error::Config { model: key.to_string(), what, source };
             self.profile.model_config(spec.kind, n, k).validate().map_err(config_error("model"))?;
             self.profile.schedule(spec.kind).validate().map_err(config_error("schedule"))?;
         }
@@ -276,7 +283,7 @@ impl Experiment {
         let non_empty = std::fs::read_dir(&out).map(|mut d| d.next().is_some()).unwrap_or(false);
         if !non_empty {
             FolderState::Empty
-        } else if existing.as_ref() == Some(identity) {
+        } else if existing.as_ref().is_some_and(|e| e.same_run(identity)) {
             FolderState::ThisRun
         } else {
             FolderState::Other(existing)
@@ -413,6 +420,15 @@ pub struct RunIdentity {
     pub seeds: usize,
 }
 
+impl RunIdentity {
+    /// Whether `other` continues this run: everything equal but the seed count, since the
+    /// trainings are kept per model and seed (more seeds train only the new ones; fewer
+    /// report over the first ones).
+    pub fn same_run(&self, other: &RunIdentity) -> bool {
+        RunIdentity { seeds: other.seeds, ..self.clone() } == *other
+    }
+}
+
 /// A 64-bit FNV-1a hash, printed in hex: stable across runs, platforms and versions.
 #[derive(Clone, Copy)]
 struct Hash(u64);
@@ -452,10 +468,11 @@ fn corpus_hash(corpus: &Corpus) -> String {
     h.hex()
 }
 
-/// One model of Table 4, as `report.json` names it.
-#[derive(Clone, Copy, Debug)]
+/// One model of an experiment, as `report.json` names it: one of Table 4's five, or a
+/// proposed model of other synergies (`proposed_N<n>_K<k>`).
+#[derive(Clone, Debug, PartialEq)]
 pub struct ModelSpec {
-    pub key: &'static str,
+    pub key: Cow<'static, str>,
     pub kind: ModelKind,
     /// (N, K) of a proposed model's synergies.
     pub synergies: Option<(usize, usize)>,
@@ -463,12 +480,38 @@ pub struct ModelSpec {
 
 /// The five models of Table 4.
 pub const MODELS: [ModelSpec; 5] = [
-    ModelSpec { key: "proposed_N4_K25", kind: ModelKind::Proposed, synergies: Some((4, 25)) },
-    ModelSpec { key: "proposed_N6_K10", kind: ModelKind::Proposed, synergies: Some((6, 10)) },
-    ModelSpec { key: "proposed_N3_K80", kind: ModelKind::Proposed, synergies: Some((3, 80)) },
-    ModelSpec { key: "baseline_a", kind: ModelKind::BaselineA, synergies: None },
-    ModelSpec { key: "baseline_b", kind: ModelKind::BaselineB, synergies: None },
+    ModelSpec { key: Cow::Borrowed("proposed_N4_K25"), kind: ModelKind::Proposed, synergies: Some((4, 25)) },
+    ModelSpec { key: Cow::Borrowed("proposed_N6_K10"), kind: ModelKind::Proposed, synergies: Some((6, 10)) },
+    ModelSpec { key: Cow::Borrowed("proposed_N3_K80"), kind: ModelKind::Proposed, synergies: Some((3, 80)) },
+    ModelSpec { key: Cow::Borrowed("baseline_a"), kind: ModelKind::BaselineA, synergies: None },
+    ModelSpec { key: Cow::Borrowed("baseline_b"), kind: ModelKind::BaselineB, synergies: None },
 ];
+
+impl ModelSpec {
+    /// The model a key names: Table 4's five, or `proposed_N<n>_K<k>` (N, K >= 1) for the
+    /// proposed model on synergies of one's own choice.
+    pub fn parse(key: &str) -> Option<ModelSpec> {
+        if let Some(known) = MODELS.iter().find(|m| m.key == key) {
+            return Some(known.clone());
+        }
+        let (n, k) = key.strip_prefix("proposed_N")?.split_once("_K")?;
+        let digits = |s: &str| !s.is_empty() && s.bytes().all(|b| b.is_ascii_digit()) && !s.starts_with('0');
+        if !digits(n) || !digits(k) {
+            return None;
+        }
+        let (n, k) = (n.parse().ok()?, k.parse().ok()?);
+        Some(ModelSpec { key: Cow::Owned(key.to_string()), kind: ModelKind::Proposed, synergies: Some((n, k)) })
+    }
+
+    /// Where the model stands in a report: Table 4's proposed models, the others of one's
+    /// own choice (in the order given), then the baselines.
+    pub fn rank(&self) -> usize {
+        match MODELS.iter().position(|m| m.key == self.key) {
+            Some(i) => 2 * i,
+            None => 2 * MODELS.iter().filter(|m| m.kind == ModelKind::Proposed).count() - 1,
+        }
+    }
+}
 
 pub(crate) fn synergy_key(n: usize, k: usize) -> String {
     format!("N{n}_K{k}")
@@ -532,7 +575,7 @@ impl Run {
 #[derive(Clone, Debug)]
 pub struct Training {
     /// The model's key in report.json (e.g. `proposed_N4_K25`).
-    pub model: &'static str,
+    pub model: String,
     pub seed: u64,
     /// Its folder (checkpoints, log, stage.json).
     pub dir: PathBuf,
@@ -599,8 +642,8 @@ impl Prepared {
         let mut synergy_hashes = BTreeMap::new();
         let mut synergy_seconds = 0.0;
         let models = experiment.model_specs()?;
-        // The synergies of the proposed models the experiment trains.
-        for (n, k) in SYNERGY_SETS.into_iter().filter(|nk| models.iter().any(|m| m.synergies == Some(*nk))) {
+        // The synergies of the proposed models the experiment trains (one model per set).
+        for (n, k) in models.iter().filter_map(|m| m.synergies) {
             let key = synergy_key(n, k);
             let options = ExtractOptions { restarts: experiment.synergy_restarts, ..ExtractOptions::new(n, k, 0) };
             let hash = Hash::new().bytes(demos_hash.as_bytes()).json(&options).hex();
@@ -622,7 +665,7 @@ impl Prepared {
 
         let mut runs = Vec::new();
         let mut schedules = BTreeMap::new();
-        for spec in models.iter().copied() {
+        for spec in models.iter().cloned() {
             let (n, k) = spec.synergies.unwrap_or((0, 0));
             // The task signal's width is the corpus's (the paper's words: 3).
             let config =
@@ -641,7 +684,7 @@ impl Prepared {
                 let hash = hash.hex();
                 let dir = out.join("runs").join(format!("{}-seed{seed}", spec.key));
                 runs.push(Run {
-                    spec,
+                    spec: spec.clone(),
                     seed,
                     dir,
                     hash,
@@ -685,7 +728,7 @@ impl Prepared {
         self.runs
             .iter()
             .map(|r| Training {
-                model: r.spec.key,
+                model: r.spec.key.to_string(),
                 seed: r.seed,
                 dir: r.dir.clone(),
                 epochs: r.schedule.epochs,
@@ -736,9 +779,9 @@ impl Prepared {
         // One reachable training set per proposed model (its synergies), for the runs to do.
         let mut reachable_sets: BTreeMap<&str, TrainingSet> = BTreeMap::new();
         for run in &pending {
-            if !reachable_sets.contains_key(run.spec.key) {
+            if !reachable_sets.contains_key(&*run.spec.key) {
                 if let Some(set) = reachable_training_set(run, &self.corpus)? {
-                    reachable_sets.insert(run.spec.key, set);
+                    reachable_sets.insert(&run.spec.key, set);
                 }
             }
         }
@@ -766,7 +809,7 @@ impl Prepared {
                     let share = running.join();
                     let task =
                         progress.task(&format!("{} seed {}", run.spec.key, run.seed), Some(run.schedule.epochs as u64));
-                    let set = reachable_sets.get(run.spec.key).unwrap_or(&self.train_set);
+                    let set = reachable_sets.get(&*run.spec.key).unwrap_or(&self.train_set);
                     let result = share.budget.enter(|| self.train_and_evaluate(run, set, cancel, &*task, progress));
                     drop(task);
                     match result {
@@ -890,7 +933,7 @@ impl Prepared {
                 evaluation_seconds += record.seconds - result.training_seconds;
                 parameters.insert(spec.key.to_string(), result.parameters);
                 if run.seed == 0 {
-                    confusions.push((spec.key, result.confusion));
+                    confusions.push((&*spec.key, result.confusion));
                 }
             }
             let entry = Table4Entry {
@@ -964,7 +1007,13 @@ impl Prepared {
                         let loaded = load_checkpoint(&run.dir, DType::F32, &Device::Cpu)?;
                         let (result, traces, inks) = arm::experiment(&loaded.model, &self.corpus, config, 1, None)?;
                         if run.seed == 0 {
-                            arm::experiment_figures(&self.out.join("figures"), spec.key, &self.corpus, &traces, &inks)?;
+                            arm::experiment_figures(
+                                &self.out.join("figures"),
+                                &spec.key,
+                                &self.corpus,
+                                &traces,
+                                &inks,
+                            )?;
                         }
                         let record = StageRecord { hash, seconds: started.elapsed().as_secs_f64(), result };
                         write_json(&stage, &record)?;
@@ -1146,4 +1195,48 @@ pub fn run(experiment: &Experiment, threads: &Threads, progress: &dyn Progress, 
     let prepared = experiment.prepare(progress)?;
     prepared.train_all(threads, progress, cancel)?;
     prepared.report(progress)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn model_keys_name_table_4_models_or_synergies_of_ones_choice() {
+        assert_eq!(ModelSpec::parse("proposed_N4_K25"), Some(MODELS[0].clone()));
+        assert_eq!(ModelSpec::parse("baseline_b"), Some(MODELS[4].clone()));
+        let chosen = ModelSpec::parse("proposed_N8_K15").unwrap();
+        assert_eq!(
+            (chosen.kind, chosen.synergies, &*chosen.key),
+            (ModelKind::Proposed, Some((8, 15)), "proposed_N8_K15")
+        );
+        for bad in [
+            "proposed",
+            "proposed_N4",
+            "proposed_N4_K",
+            "proposed_N0_K5",
+            "proposed_N4_K0",
+            "proposed_N04_K25",
+            "proposed_N4_K25x",
+            "proposed_N-4_K25",
+            "proposed_N4_K+25",
+            "baseline_c",
+            "Proposed_N4_K25",
+        ] {
+            assert_eq!(ModelSpec::parse(bad), None, "{bad}");
+        }
+    }
+
+    #[test]
+    fn models_are_ordered_proposed_first_then_the_baselines_and_named_once() {
+        let named = ["baseline_a", "proposed_N8_K15", "proposed_N6_K10", "proposed_N2_K5", "baseline_a"];
+        let experiment = Experiment {
+            models: Some(named.iter().map(|s| s.to_string()).collect()),
+            ..Experiment::new(Profile::Smoke, "demos")
+        };
+        let keys: Vec<String> = experiment.model_specs().unwrap().iter().map(|m| m.key.to_string()).collect();
+        assert_eq!(keys, ["proposed_N6_K10", "proposed_N8_K15", "proposed_N2_K5", "baseline_a"]);
+        let unknown = Experiment { models: Some(vec!["proposed_N8".to_string()]), ..experiment };
+        assert!(matches!(unknown.model_specs(), Err(Error::UnknownModel { name, .. }) if name == "proposed_N8"));
+    }
 }

@@ -6,11 +6,11 @@ use std::collections::BTreeMap;
 
 use serde::{Deserialize, Serialize};
 use tvsyn_demos::Pattern;
-use tvsyn_eval::paper::{PaperSuccess, PaperTables, SYNERGY_SETS};
+use tvsyn_eval::paper::{PaperSuccess, PaperTables};
 use tvsyn_eval::{OverSeeds, SuccessRates};
 use tvsyn_policy::{ModelKind, TrainConfig};
 
-use crate::pipeline::{synergy_key, ModelSpec, ProposedTargets, MODELS};
+use crate::pipeline::{synergy_key, ModelSpec, ProposedTargets};
 use crate::synergy_file::BestActivityJson;
 
 /// One row of `table4.autoregressive` in report.json: the rates over seeds (learned,
@@ -165,10 +165,12 @@ fn header(first: &str, rates: &[&str], last: &[&str], paper: bool) -> String {
     format!("| {} |\n|{}\n", cells.join(" | "), "---|".repeat(cells.len()))
 }
 
-/// The models the report holds (an experiment may name fewer than Table 4's five), in
-/// Table 4's order.
-fn models_in(report: &Report) -> Vec<&'static ModelSpec> {
-    MODELS.iter().filter(|m| report.table4.autoregressive.contains_key(m.key)).collect()
+/// The models the report holds (an experiment may name fewer than Table 4's five, or
+/// others), Table 4's in its order first.
+fn models_in(report: &Report) -> Vec<ModelSpec> {
+    let mut models: Vec<ModelSpec> = report.table4.autoregressive.keys().filter_map(|k| ModelSpec::parse(k)).collect();
+    models.sort_by_key(ModelSpec::rank);
+    models
 }
 
 /// Tables 3 and 4, ours beside the paper's (for the paper's task).
@@ -186,7 +188,7 @@ pub fn tables_markdown(report: &Report) -> String {
         "seconds",
     ];
     s += &header("N, K", &["learned", "unlearned"], &extraction, report.paper_task);
-    for (n, k) in SYNERGY_SETS {
+    for (n, k) in models_in(report).iter().filter_map(|m| m.synergies) {
         let key = synergy_key(n, k);
         let Some(ours) = report.table3.get(&key) else { continue };
         let theirs = paper.as_ref().and_then(|p| p.table3_r2.get(&key));
@@ -222,8 +224,8 @@ pub fn tables_markdown(report: &Report) -> String {
     s += &header("model", &rates, &["both-rule total"], report.paper_task);
     for spec in models_in(report) {
         let (e, both) =
-            (&report.table4.autoregressive[spec.key].rates, &report.table4.autoregressive[spec.key].both_rule);
-        let theirs = paper.as_ref().map(|p| p.table4_success_percent.autoregressive.get(spec.key));
+            (&report.table4.autoregressive[&*spec.key].rates, &report.table4.autoregressive[&*spec.key].both_rule);
+        let theirs = paper.as_ref().map(|p| p.table4_success_percent.autoregressive.get(&*spec.key));
         s += &format!(
             "| {} | {} | {} |\n",
             spec.key,
@@ -277,8 +279,8 @@ pub(crate) fn report_markdown(report: &Report, patterns: &[Pattern], confusions:
         }
     );
     for spec in models_in(report) {
-        let c = &report.schedules[spec.key];
-        s += &format!("| {} | {} | {} | {} | {} |\n", spec.key, c.epochs, c.batch, c.lr, report.parameters[spec.key]);
+        let c = &report.schedules[&*spec.key];
+        s += &format!("| {} | {} | {} | {} | {} |\n", spec.key, c.epochs, c.batch, c.lr, report.parameters[&*spec.key]);
     }
     s += "\n### Time (compute seconds per stage)\n\n";
     for (stage, secs) in &report.seconds {
@@ -322,12 +324,12 @@ fn reading(report: &Report) -> String {
     let t4 = &report.table4.autoregressive;
     let rates = |key: &str| &t4[key].rates;
     let models = models_in(report);
-    let proposed: Vec<&ModelSpec> = models.iter().copied().filter(|m| m.kind == ModelKind::Proposed).collect();
-    let baselines: Vec<&str> = models.iter().filter(|m| m.kind != ModelKind::Proposed).map(|m| m.key).collect();
-    let seeds = models.iter().map(|m| rates(m.key).per_seed.len()).min().unwrap_or(0);
+    let proposed: Vec<&ModelSpec> = models.iter().filter(|m| m.kind == ModelKind::Proposed).collect();
+    let baselines: Vec<&str> = models.iter().filter(|m| m.kind != ModelKind::Proposed).map(|m| &*m.key).collect();
+    let seeds = models.iter().map(|m| rates(&m.key).per_seed.len()).min().unwrap_or(0);
     let total = |key: &str, seed: usize| rates(key).per_seed[seed].total;
     let mut s = String::new();
-    let min_learned = proposed.iter().map(|m| rates(m.key).learned).fold(f64::INFINITY, f64::min);
+    let min_learned = proposed.iter().map(|m| rates(&m.key).learned).fold(f64::INFINITY, f64::min);
     let paper = |text: &str| if report.paper_task { format!(" ({text})") } else { String::new() };
     if !proposed.is_empty() {
         s += &format!(
@@ -341,12 +343,12 @@ fn reading(report: &Report) -> String {
     };
     for m in proposed.iter().filter(|_| !baselines.is_empty()) {
         let best_baseline = |i: usize| baselines.iter().map(|b| total(b, i)).fold(f64::NEG_INFINITY, f64::max);
-        let (_, text) = in_seeds(seeds, |i| total(m.key, i) > best_baseline(i));
+        let (_, text) = in_seeds(seeds, |i| total(&m.key, i) > best_baseline(i));
         s += &format!("- {} writes more words in total than {than} in {text}.\n", m.key);
     }
     if baselines.contains(&"baseline_a") && models.len() > 1 {
         let (_, a_worst) = in_seeds(seeds, |i| {
-            models.iter().filter(|m| m.key != "baseline_a").all(|m| total(m.key, i) > total("baseline_a", i))
+            models.iter().filter(|m| m.key != "baseline_a").all(|m| total(&m.key, i) > total("baseline_a", i))
         });
         s += &format!("- Baseline-A is the worst model in {a_worst}.\n");
     }
@@ -362,12 +364,12 @@ fn reading(report: &Report) -> String {
         );
     }
     for m in &proposed {
-        if let Some(r) = robot.get(m.key) {
+        if let Some(r) = robot.get(&*m.key) {
             s += &format!(
                 "- {} on the arm: {:.1} % total against {:.1} % autoregressive.\n",
                 m.key,
                 r.rates.total,
-                rates(m.key).total
+                rates(&m.key).total
             );
         }
     }
