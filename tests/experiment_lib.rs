@@ -45,11 +45,22 @@ fn a_program_runs_cancels_resumes_and_reads_the_typed_report() {
     let value = |r: &Report| serde_json::to_value((&r.table3, &r.table4, &r.parameters, &r.schedules)).unwrap();
     assert_eq!(value(&on_disk), value(&report), "report.json is the returned report");
 
+    let default_seeds = Experiment { seeds: None, ..experiment.clone() };
+    assert!(
+        matches!(default_seeds.folder_state(&corpus), FolderState::Other(_)),
+        "the profile's default count (2) does not silently change a folder of 1 seed"
+    );
     let more_seeds = Experiment { seeds: Some(2), ..experiment.clone() };
-    assert_eq!(more_seeds.folder_state(&corpus), FolderState::ThisRun, "another seed count continues the run");
+    assert_eq!(
+        more_seeds.folder_state(&corpus),
+        FolderState::ThisRun,
+        "another seed count, asked for, continues the run"
+    );
     let trainings = more_seeds.prepare(&Quiet).unwrap().trainings();
     let done: Vec<u64> = trainings.iter().filter(|t| t.done).map(|t| t.seed).collect();
     assert_eq!((trainings.len(), done), (10, vec![0; 5]), "seed 0's trainings are kept, seed 1's to do");
+    let job_of_one_seed = experiment.open_prepared(&Quiet).unwrap();
+    assert_eq!(job_of_one_seed.trainings().len(), 5, "a job submitted with the earlier count still opens the run");
 
     let other = Experiment { profile: Profile::Regression, ..experiment.clone() };
     match run(&other, &threads, &Quiet, Cancel::never()) {

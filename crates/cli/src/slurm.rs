@@ -235,8 +235,16 @@ pub fn run(args: &ReproduceArgs, out: &Path, trainings: &[Training]) -> Result<(
             if task_state(&states, &job.id, None).is_some_and(is_active) {
                 let _ = Command::new("scancel").arg(&job.id).status();
             }
-        } else if !active.is_empty() {
-            kept.push(Submitted { seeds: active, ..job.clone() });
+        } else {
+            // A task of a seed the run no longer has (a lower --seeds) is cancelled.
+            let wanted = |s: &u64| trainings.iter().any(|t| t.model == job.name && t.seed == *s);
+            for s in active.iter().filter(|s| !wanted(s)) {
+                let _ = Command::new("scancel").arg(format!("{}_{s}", job.id)).status();
+            }
+            let active: Vec<u64> = active.into_iter().filter(|s| wanted(s)).collect();
+            if !active.is_empty() {
+                kept.push(Submitted { seeds: active, ..job.clone() });
+            }
         }
     }
     let waiting_on = |model: &str, seed: u64| kept.iter().any(|j| j.name == model && j.seeds.contains(&seed));

@@ -206,7 +206,7 @@ impl Experiment {
         }
     }
 
-    /// The models this experiment trains: Table 4's in its order, then the others named.
+    /// The models this experiment trains, in report order ([`ModelSpec::rank`]).
     pub fn model_specs(&self) -> Result<Vec<ModelSpec>> {
         let Some(names) = &self.models else { return Ok(MODELS.to_vec()) };
         if names.is_empty() {
@@ -283,7 +283,9 @@ impl Experiment {
         let non_empty = std::fs::read_dir(&out).map(|mut d| d.next().is_some()).unwrap_or(false);
         if !non_empty {
             FolderState::Empty
-        } else if existing.as_ref().is_some_and(|e| e.same_run(identity)) {
+        } else if existing.as_ref().is_some_and(|e| e == identity || (self.seeds.is_some() && e.same_run(identity))) {
+            // Another seed count continues the run only when asked for: a command that
+            // leaves --seeds out does not lower a folder's count to the profile's.
             FolderState::ThisRun
         } else {
             FolderState::Other(existing)
@@ -369,7 +371,8 @@ impl Experiment {
         self.validate()?;
         let corpus = self.load_corpus()?;
         let demos_hash = corpus_hash(&corpus);
-        if read_identity(&self.out()).as_ref() != Some(&self.identity(&demos_hash)) {
+        // A job submitted before the run's seed count was raised keeps its own count.
+        if !read_identity(&self.out()).is_some_and(|e| e.same_run(&self.identity(&demos_hash))) {
             return Err(Error::NotPrepared { folder: self.out() });
         }
         Prepared::new(self, corpus, demos_hash, progress, false)
@@ -503,12 +506,12 @@ impl ModelSpec {
         Some(ModelSpec { key: Cow::Owned(key.to_string()), kind: ModelKind::Proposed, synergies: Some((n, k)) })
     }
 
-    /// Where the model stands in a report: Table 4's proposed models, the others of one's
-    /// own choice (in the order given), then the baselines.
-    pub fn rank(&self) -> usize {
+    /// Where the model stands in a report (sort by it): Table 4's proposed models, the
+    /// others of one's own choice by N, then K, then the baselines.
+    pub fn rank(&self) -> (usize, Option<(usize, usize)>) {
         match MODELS.iter().position(|m| m.key == self.key) {
-            Some(i) => 2 * i,
-            None => 2 * MODELS.iter().filter(|m| m.kind == ModelKind::Proposed).count() - 1,
+            Some(i) => (2 * i, None),
+            None => (2 * MODELS.iter().filter(|m| m.kind == ModelKind::Proposed).count() - 1, self.synergies),
         }
     }
 }
@@ -1235,7 +1238,7 @@ mod tests {
             ..Experiment::new(Profile::Smoke, "demos")
         };
         let keys: Vec<String> = experiment.model_specs().unwrap().iter().map(|m| m.key.to_string()).collect();
-        assert_eq!(keys, ["proposed_N6_K10", "proposed_N8_K15", "proposed_N2_K5", "baseline_a"]);
+        assert_eq!(keys, ["proposed_N6_K10", "proposed_N2_K5", "proposed_N8_K15", "baseline_a"]);
         let unknown = Experiment { models: Some(vec!["proposed_N8".to_string()]), ..experiment };
         assert!(matches!(unknown.model_specs(), Err(Error::UnknownModel { name, .. }) if name == "proposed_N8"));
     }

@@ -10,7 +10,7 @@ use tvsyn_eval::paper::{PaperSuccess, PaperTables};
 use tvsyn_eval::{OverSeeds, SuccessRates};
 use tvsyn_policy::{ModelKind, TrainConfig};
 
-use crate::pipeline::{synergy_key, ModelSpec, ProposedTargets};
+use crate::pipeline::{synergy_key, ModelSpec, ProposedTargets, MODELS};
 use crate::synergy_file::BestActivityJson;
 
 /// One row of `table4.autoregressive` in report.json: the rates over seeds (learned,
@@ -238,7 +238,8 @@ pub fn tables_markdown(report: &Report) -> String {
     }
     s += &format!("\n### Table 4 (robot, simulated arm): success %{per_seed}; one trial per pattern and seed\n\n");
     s += &header("model", &rates, &["stopped"], report.paper_task);
-    for (key, entry) in &report.table4.robot {
+    for spec in models_in(report) {
+        let (key, Some(entry)) = (&*spec.key, report.table4.robot.get(&*spec.key)) else { continue };
         let (e, stopped) = (&entry.rates, entry.stopped);
         let theirs = paper.as_ref().map(|p| p.table4_success_percent.robot.get(key));
         s += &format!(
@@ -329,12 +330,16 @@ fn reading(report: &Report) -> String {
     let seeds = models.iter().map(|m| rates(&m.key).per_seed.len()).min().unwrap_or(0);
     let total = |key: &str, seed: usize| rates(key).per_seed[seed].total;
     let mut s = String::new();
-    let min_learned = proposed.iter().map(|m| rates(&m.key).learned).fold(f64::INFINITY, f64::min);
     let paper = |text: &str| if report.paper_task { format!(" ({text})") } else { String::new() };
-    if !proposed.is_empty() {
+    // Beside the paper's figure, only the proposed models the paper has.
+    let compared: Vec<&&ModelSpec> =
+        proposed.iter().filter(|m| !report.paper_task || MODELS.iter().any(|p| p.key == m.key)).collect();
+    if !compared.is_empty() {
+        let min_learned = compared.iter().map(|m| rates(&m.key).learned).fold(f64::INFINITY, f64::min);
         s += &format!(
-            "- Learned patterns{}: the lowest proposed model's mean here is {min_learned:.1} %.\n",
-            paper("the paper: 100 % for every proposed model")
+            "- Learned patterns{}: the lowest {}proposed model's mean here is {min_learned:.1} %.\n",
+            paper("the paper: 100 % for every proposed model"),
+            if compared.len() < proposed.len() { "of Table 4's " } else { "" }
         );
     }
     let than = match baselines.len() {
