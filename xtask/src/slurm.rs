@@ -134,16 +134,11 @@ fn job_of(out: &Path, model: &str) -> Result<String> {
         .with_context(|| format!("no job of {model} in {}", out.display()))
 }
 
-/// Interrupts `model`'s training (by `interrupt`, given its job id) once its run has the
-/// checkpoint of epoch 100 of its 200; true once done. A run that completed first is an
-/// error: the test would show nothing.
-fn interrupt_at_midpoint(
-    out: &Path,
-    run: &Path,
-    model: &str,
-    interrupt: impl FnOnce(&str) -> Result<String>,
-) -> Result<bool> {
-    let epochs = epochs_done(run);
+/// Interrupts `model`'s seed-0 training (by `interrupt`, given its job id) once its run
+/// has the checkpoint of epoch 100 of its 200; true once done. A run that completed first
+/// is an error: the test would show nothing.
+fn interrupt_at_midpoint(out: &Path, model: &str, interrupt: impl FnOnce(&str) -> Result<String>) -> Result<bool> {
+    let epochs = epochs_done(&out.join(format!("runs/{model}-seed0")));
     ensure!(epochs < 200, "{model} finished its 200 epochs before it could be interrupted at epoch 100");
     if epochs < 100 {
         return Ok(false);
@@ -177,20 +172,18 @@ pub fn slurm_test() -> Result<()> {
     // Both interruptions are made at a run's epoch-100 checkpoint (of 200), whichever run
     // gets there first: the jobs' order on the node's cores is the scheduler's, and a
     // run that finished before it was interrupted tests nothing.
-    let b_run = out.join("runs/baseline_b-seed0");
-    let n3_run = out.join("runs/proposed_N3_K80-seed0");
     let (mut warned, mut cancelled) = (false, false);
     let polling = Instant::now();
     while !(warned && cancelled) {
         ensure!(polling.elapsed() < Duration::from_secs(1800), "the trainings never reached epoch 100");
         if !warned {
-            warned = interrupt_at_midpoint(&out, &b_run, "baseline_b", |job| {
+            warned = interrupt_at_midpoint(&out, "baseline_b", |job| {
                 sh(&format!("scancel --batch --signal=USR1 {job}_0"))?;
                 Ok(format!("sent the time-limit warning to baseline_b (job {job})"))
             })?;
         }
         if !cancelled {
-            cancelled = interrupt_at_midpoint(&out, &n3_run, "proposed_N3_K80", |job| {
+            cancelled = interrupt_at_midpoint(&out, "proposed_N3_K80", |job| {
                 sh(&format!("scancel {job}"))?;
                 Ok(format!("cancelled proposed_N3_K80 (job {job})"))
             })?;
