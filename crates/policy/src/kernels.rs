@@ -197,13 +197,14 @@ pub fn pack_transposed<T: Real, const TILE: usize>(src: &[T], inner: usize, rows
 
 /// `out` (rows x cols) += `a` (rows x inner) `w` (inner x cols), `out` row-major with
 /// leading dimension `ldo` (its slice starting at element (0, 0)), `w` packed (see [`packed_index`]).
-/// Blocks of eight rows (four or fewer at the end, and for the batch of a recurrent
-/// step) times `TILE` columns accumulate in registers over the whole inner dimension;
-/// the column tiles are the outer loop, so one tile of `w` (inner x TILE) stays in
-/// cache while every row block passes over it. Each output element is the same chain
-/// of fused multiply-adds over `k = 0..inner` in every path (any block, tile or edge,
-/// any instruction set), so splitting a product by rows or columns between threads
-/// does not change a bit of it.
+/// Blocks of [`tall_block`] rows (four or fewer at the end, and for the batch of a
+/// recurrent step) times `TILE` columns accumulate in registers over the whole inner
+/// dimension; the column tiles are the outer loop, so one tile of `w` (inner x TILE)
+/// stays in cache while every row block passes over it. The last, narrower tile is
+/// computed whole (the packing pads it with zeros) and only its columns are stored.
+/// Each output element is the same chain of fused multiply-adds over `k = 0..inner` in
+/// every path (any block, tile or width, any instruction set), so splitting a product
+/// by rows or columns between threads does not change a bit of it.
 #[allow(clippy::too_many_arguments)]
 #[inline(always)]
 pub fn gemm_acc<T: Real, const TILE: usize>(
@@ -224,31 +225,73 @@ pub fn gemm_acc<T: Real, const TILE: usize>(
         Lhs::RowGroups(a) => assert!(a.len() >= rows.div_ceil(ROW_GROUP) * ROW_GROUP * inner, "gemm: a too short"),
     }
     assert!(w.len() >= cols.div_ceil(TILE) * TILE * inner, "gemm: packed w too short");
+    let tall = tall_block(TILE);
     let mut j0 = 0;
     while j0 < cols {
         let width = (cols - j0).min(TILE);
         let (w, ldw) = (&w[j0 * inner..], TILE);
         let mut r0 = 0;
         while r0 < rows {
-            let block = if rows - r0 >= 8 && width == TILE { 8 } else { (rows - r0).min(4) };
-            // A block never crosses a row group: blocks of 8 from row 0, then of 4 or fewer.
-            // Element (r0 + r, k) of a at a[r * ars + k * acs].
+            let block = if rows - r0 >= tall { tall } else { (rows - r0).min(4) };
+            // A block never crosses a row group: blocks of `tall` (8 or 4) from row 0, then
+            // of 4 or fewer. Element (r0 + r, k) of a at a[r * ars + k * acs].
             let a = match a {
                 Lhs::RowMajor(a, ld) => (&a[r0 * ld..], ld, 1),
                 Lhs::RowGroups(a) => (&a[(r0 / ROW_GROUP) * ROW_GROUP * inner + r0 % ROW_GROUP..], 1, ROW_GROUP),
             };
             let out = &mut out[r0 * ldo + j0..];
-            match (block, width == TILE) {
-                (8, true) => tile::<T, 8, TILE>(out, ldo, a, w, ldw, inner),
-                (4, true) => tile::<T, 4, TILE>(out, ldo, a, w, ldw, inner),
-                (3, true) => tile::<T, 3, TILE>(out, ldo, a, w, ldw, inner),
-                (2, true) => tile::<T, 2, TILE>(out, ldo, a, w, ldw, inner),
-                (1, true) => tile::<T, 1, TILE>(out, ldo, a, w, ldw, inner),
-                _ => edge(out, ldo, a, w, ldw, block, inner, width),
+            if width == TILE {
+                block_product::<T, TILE>(out, ldo, a, w, ldw, inner, block);
+            } else {
+                // The narrower last tile, computed whole in a buffer of full tiles: the
+                // tile's accumulators stay in registers only if every copy has a fixed
+                // length (copied by a run-time width, they lived in memory: 9 x slower).
+                let mut buffer = [[T::ZERO; TILE]; 8];
+                for (r, row) in buffer.iter_mut().take(block).enumerate() {
+                    row[..width].copy_from_slice(&out[r * ldo..r * ldo + width]);
+                }
+                block_product::<T, TILE>(buffer.as_flattened_mut(), TILE, a, w, ldw, inner, block);
+                for (r, row) in buffer.iter().take(block).enumerate() {
+                    out[r * ldo..r * ldo + width].copy_from_slice(&row[..width]);
+                }
             }
             r0 += block;
         }
         j0 += width;
+    }
+}
+
+/// One block of `block` rows by a whole tile.
+#[inline(always)]
+fn block_product<T: Real, const TILE: usize>(
+    out: &mut [T],
+    ldo: usize,
+    a: (&[T], usize, usize),
+    w: &[T],
+    ldw: usize,
+    inner: usize,
+    block: usize,
+) {
+    match block {
+        8 => tile::<T, 8, TILE>(out, ldo, a, w, ldw, inner),
+        4 => tile::<T, 4, TILE>(out, ldo, a, w, ldw, inner),
+        3 => tile::<T, 3, TILE>(out, ldo, a, w, ldw, inner),
+        2 => tile::<T, 2, TILE>(out, ldo, a, w, ldw, inner),
+        _ => tile::<T, 1, TILE>(out, ldo, a, w, ldw, inner),
+    }
+}
+
+/// The rows of [`gemm_acc`]'s tallest block for a column tile of `tile` f32: its
+/// `rows x tile` accumulators must stay in the vector registers with a row of `w` and a
+/// broadcast beside them. Eight rows of 32 are 16 of AVX-512's 32 registers; eight rows
+/// of AVX2's 16 were all of its 16 registers, spilled, and ran at a third of the rate
+/// of four rows (measured on a Zen 3 EPYC: 30.5 against 87.6 GFLOP/s for 1056 x 256 by
+/// 256 x 1008), so narrower tiles take blocks of four.
+pub const fn tall_block(tile: usize) -> usize {
+    if tile >= 32 {
+        8
+    } else {
+        4
     }
 }
 
@@ -308,30 +351,6 @@ fn tile<T: Real, const R: usize, const TILE: usize>(
     }
 }
 
-/// The last, narrower column tile: element by element, the same arithmetic.
-#[allow(clippy::too_many_arguments)]
-#[inline(always)]
-fn edge<T: Real>(
-    out: &mut [T],
-    ldo: usize,
-    (a, ars, acs): (&[T], usize, usize),
-    w: &[T],
-    ldw: usize,
-    rows: usize,
-    inner: usize,
-    cols: usize,
-) {
-    for r in 0..rows {
-        for j in 0..cols {
-            let mut s = out[r * ldo + j];
-            for k in 0..inner {
-                s = a[r * ars + k * acs].mul_add(w[k * ldw + j], s);
-            }
-            out[r * ldo + j] = s;
-        }
-    }
-}
-
 /// A computation to compile for several instruction sets and run with the best one
 /// this CPU has ([`dispatch_with`]). `run` must be `#[inline(always)]`, and so must what it
 /// calls in its hot loops: inlined, they are compiled with the target features of
@@ -350,7 +369,7 @@ pub(crate) trait Simd {
 pub enum Isa {
     /// AVX-512F (with AVX2 and FMA): column tiles of 32 f32.
     Avx512,
-    /// AVX2 and FMA: tiles of 16.
+    /// AVX2 and FMA: tiles of 24 f32 (three registers; blocks of four rows, [`tall_block`]).
     Avx2,
     /// Baseline x86-64 (SSE2), or any other architecture: tiles of 8.
     Baseline,
@@ -478,7 +497,7 @@ pub(crate) fn dispatch_with<S: Simd>(isa: Isa, job: S) -> S::Output {
         }
         #[target_feature(enable = "avx2,fma")]
         unsafe fn avx2<S: Simd>(job: S) -> S::Output {
-            job.run::<16>()
+            job.run::<24>()
         }
         match isa {
             // SAFETY: the CPU has the features the function is compiled for (asserted).
@@ -563,7 +582,7 @@ mod tests {
     #[test]
     fn gemm_matches_the_textbook_product_for_every_block_shape() {
         // 1..=6 rows cover the 4-row block and each remainder; 137 columns two or more
-        // tiles and an edge at every tile width; the leading dimensions exceed the
+        // tiles and a narrower last one at every tile width; the leading dimensions exceed the
         // widths (sub-matrices of larger ones); a stored row-major, and transposed then
         // packed into row groups (11 rows: a padded second group).
         let (inner, cols, pad) = (7, 137, 3);
