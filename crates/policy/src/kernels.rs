@@ -246,7 +246,7 @@ pub fn gemm_acc<T: Real, const TILE: usize>(
                 // The narrower last tile, computed whole in a buffer of full tiles: the
                 // tile's accumulators stay in registers only if every copy has a fixed
                 // length (copied by a run-time width, they lived in memory: 9 x slower).
-                let mut buffer = [[T::ZERO; TILE]; 8];
+                let mut buffer = [[T::ZERO; TILE]; ROW_GROUP];
                 for (r, row) in buffer.iter_mut().take(block).enumerate() {
                     row[..width].copy_from_slice(&out[r * ldo..r * ldo + width]);
                 }
