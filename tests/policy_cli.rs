@@ -136,5 +136,5 @@ fn a_corpus_of_its_own_vocabulary_trains_and_generates() {
     assert_eq!(words.vocabulary(), movements.vocabulary(), "the words keep their corpus's vocabulary");
     // The paper's corpus and this policy do not fit: refused, not misread.
     let err = tvsyn_error(&["generate", "--checkpoint", &run, "--demos", &corpus(), "--out", &generated]);
-    assert!(err.contains("task signal"), "{err}");
+    assert!(err.contains("vocabulary j, q, k") && err.contains("card says up, loop, down"), "{err}");
 }

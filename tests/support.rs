@@ -70,3 +70,36 @@ pub fn movements_corpus() -> tvsyn_demos::Corpus {
     let vocabulary = serde_json::from_str(r#"{"symbols": ["up", "loop", "down"]}"#).expect("a vocabulary");
     tvsyn_demos::Corpus::with_vocabulary(demos, vocabulary).expect("a corpus")
 }
+
+/// A corpus whose patterns include one symbol of several letters: the vocabulary reach,
+/// lift; the committed jjj written as `reach`, qqq as `lift`, jqj as `lift-reach` (its
+/// third trial held out).
+pub fn reach_lift_corpus() -> tvsyn_demos::Corpus {
+    let paper = tvsyn_demos::files::load(&root().join("datasets/jqk-synthetic")).expect("the committed corpus");
+    let named = [("jjj", vec!["reach"]), ("qqq", vec!["lift"]), ("jqj", vec!["lift", "reach"])];
+    let mut demos = Vec::new();
+    for d in paper.demos() {
+        let Some((_, symbols)) = named.iter().find(|(word, _)| d.pattern.to_string() == *word) else { continue };
+        let pattern = tvsyn_demos::Pattern::new(symbols.iter().map(|s| s.to_string()).collect()).expect("a pattern");
+        let split = if symbols.len() == 2 && d.trial == 3 {
+            tvsyn_demos::Split::Unlearned
+        } else {
+            tvsyn_demos::Split::Learned
+        };
+        demos.push(tvsyn_demos::Demonstration { pattern, split, ..d.clone() });
+    }
+    let vocabulary = serde_json::from_str(r#"{"symbols": ["reach", "lift"]}"#).expect("a vocabulary");
+    tvsyn_demos::Corpus::with_vocabulary(demos, vocabulary).expect("a corpus")
+}
+
+/// A checkpoint's bytes with its JSON document changed by `edit` (the tensors as they were).
+pub fn rewrite_checkpoint_metadata(bytes: &[u8], edit: impl FnOnce(&mut serde_json::Value)) -> Vec<u8> {
+    let (_, header) = safetensors::SafeTensors::read_metadata(bytes).expect("a checkpoint");
+    let mut meta: serde_json::Value =
+        serde_json::from_str(&header.metadata().as_ref().expect("metadata")["tvsyn"]).expect("JSON");
+    edit(&mut meta);
+    let file = safetensors::SafeTensors::deserialize(bytes).expect("a checkpoint");
+    let tensors: Vec<(String, safetensors::tensor::TensorView)> = file.tensors();
+    let info = std::collections::HashMap::from([("tvsyn".to_string(), meta.to_string())]);
+    safetensors::serialize(tensors, Some(info)).expect("serialises")
+}

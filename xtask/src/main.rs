@@ -25,7 +25,8 @@ enum Job {
     /// tool paths, the general experiment's).
     GenDataset,
     /// Run the benchmarks (release build): training step and generation of the fused LSTM
-    /// against candle_nn's LSTM (tvsyn-policy), then synergy extraction (tvsyn-synergy).
+    /// against candle_nn's LSTM (tvsyn-policy), synergy extraction (tvsyn-synergy), then the
+    /// round trip of `tvsyn serve` on loopback (tvsyn-serve).
     /// Candle's thread pool is held at one thread for the policy, the arrangement
     /// docs/policy.md measured.
     Bench,
@@ -126,9 +127,11 @@ fn bench() -> Result<()> {
     std::env::set_current_dir(root())?;
     std::fs::create_dir_all("target/bench")?;
     let ours_json = root().join("target/bench/training_step.json");
-    for (package, bench, candle_threads) in
-        [("tvsyn-policy", "training_step", Some("1")), ("tvsyn-synergy", "extraction", None)]
-    {
+    for (package, bench, candle_threads) in [
+        ("tvsyn-policy", "training_step", Some("1")),
+        ("tvsyn-synergy", "extraction", None),
+        ("tvsyn-serve", "latency", Some("1")),
+    ] {
         let mut command = std::process::Command::new(env!("CARGO"));
         command.args(["bench", "--locked", "-p", package, "--bench", bench]).env("TVSYN_BENCH_JSON", &ours_json);
         if let Some(threads) = candle_threads {

@@ -43,6 +43,10 @@ pub enum Command {
     /// Roll a trained policy out from every demonstration's start point, score it by the
     /// success rule and draw it over the demonstrations.
     Generate(policy::GenerateArgs),
+    /// A trained policy's card (what it was trained on and how to feed it) and its
+    /// safety limits.
+    #[command(subcommand)]
+    Policy(policy::PolicyCommand),
     /// The paper's experiment end to end: synergies, the five models, autoregressive
     /// evaluation, report.md / report.json and figures; cached and resumable.
     ReproducePaper(reproduce::ReproduceArgs),
@@ -55,8 +59,8 @@ pub enum Command {
     /// experiment (one trial per pattern), logged to MCAP and scored.
     #[command(subcommand)]
     Robot(robot::RobotCommand),
-    /// The policy loop for a real arm: answer an external controller's measured pen
-    /// positions with position commands over TCP (protocol in docs/robot.md).
+    /// The policy loop for a real arm: answer an external controller's measured positions
+    /// with position commands over TCP, through a safety guard (docs/robot.md).
     Serve(serve::ServeArgs),
 }
 
@@ -141,6 +145,7 @@ where
         Command::Synergy(c) => synergy::run(c),
         Command::Train(a) => policy::run_train(a),
         Command::Generate(a) => policy::run_generate(a),
+        Command::Policy(c) => policy::run_policy(c),
         Command::ReproducePaper(a) => reproduce::run(a),
         Command::Experiment(a) => reproduce::run(reproduce::ReproduceArgs { general: true, ..a }),
         Command::Robot(c) => robot::run(c),

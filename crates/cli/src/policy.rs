@@ -11,9 +11,10 @@ use indicatif::{ProgressBar, ProgressStyle};
 use tvsyn_demos::files::{csv, mcap_corpus};
 use tvsyn_demos::similarity::TopTwoRule;
 use tvsyn_demos::{Demonstration, Split};
+use tvsyn_experiment::card::{PolicyCard, SynergyCard};
+use tvsyn_experiment::load_policy;
 use tvsyn_policy::{
-    load_checkpoint, train, EpochRecord, Model, ModelConfig, ModelKind, Padding, TrainConfig, TrainState, TrainingSet,
-    CHECKPOINT_FILE,
+    train, EpochRecord, Model, ModelConfig, ModelKind, Padding, TrainConfig, TrainState, TrainingSet, CHECKPOINT_FILE,
 };
 
 use tvsyn_experiment::generation::{generate_from_every_start, paper_schedule, sequences};
@@ -142,6 +143,10 @@ pub struct TrainArgs {
     /// Continue the run in --out (exactly: same losses as if never stopped).
     #[arg(long)]
     pub resume: bool,
+    /// The unit of the demonstrations' positions, recorded in the policy's card (what
+    /// `tvsyn serve` tells a client and its safety limits are in).
+    #[arg(long, default_value = tvsyn_experiment::card::DEFAULT_UNITS)]
+    pub units: String,
     #[command(flatten)]
     pub threads: ThreadsArg,
 }
@@ -184,47 +189,32 @@ fn train_command(args: &TrainArgs) -> Result<()> {
     }
     let device = Device::Cpu;
     let checkpoint = args.out.join(CHECKPOINT_FILE);
-    let (model, adam, state, train_config) = if args.resume {
-        let loaded = load_checkpoint(&args.out, DType::F32, &device)
-            .with_context(|| format!("resuming from {}", args.out.display()))?;
+    let (model, adam, state, train_config, card) = if args.resume {
+        let loaded = load_policy(&args.out).with_context(|| format!("resuming from {}", args.out.display()))?;
         if loaded.model.config.kind != args.model.kind() {
             bail!("{} holds a {:?} model, not {:?}", checkpoint.display(), loaded.model.config.kind, args.model.kind());
         }
-        if loaded.model.config.m != corpus.dims() {
-            bail!(
-                "{} writes positions of {} channels, {} has {} ({})",
-                checkpoint.display(),
-                loaded.model.config.m,
-                args.demos.path.display(),
-                corpus.dims(),
-                corpus.channels().join(",")
-            );
-        }
-        if loaded.model.config.task != corpus.task_width() {
-            bail!(
-                "{} takes task signals of {} values, {} has {}",
-                checkpoint.display(),
-                loaded.model.config.task,
-                args.demos.path.display(),
-                corpus.task_width()
-            );
-        }
+        loaded.card.check_corpus(&corpus, &args.demos.path.display().to_string())?;
         let mut config = loaded.train;
         if let Some(e) = args.epochs {
             config.epochs = e;
         }
-        (loaded.model, Some(loaded.resume), loaded.state, config)
+        (loaded.model, Some(loaded.resume), loaded.state, config, loaded.card)
     } else {
         if checkpoint.exists() {
             bail!("{} already holds a run; pass --resume to continue it or choose another --out", args.out.display());
         }
         let kind = args.model.kind();
-        let synergies = match (kind, &args.synergies) {
+        let (synergies, synergy_card) = match (kind, &args.synergies) {
             (ModelKind::Proposed, None) => {
                 bail!("the proposed model needs --synergies FILE (from `tvsyn synergy extract`)")
             }
-            (ModelKind::Proposed, Some(path)) => Some(tvsyn_experiment::synergy_file::read_synergies(path)?.0),
-            (_, _) => None,
+            (ModelKind::Proposed, Some(path)) => {
+                let synergies = tvsyn_experiment::synergy_file::read_synergies(path)?.0;
+                let card = SynergyCard::of_file(path, synergies.n(), synergies.k())?;
+                (Some(synergies), Some(card))
+            }
+            (_, _) => (None, None),
         };
         let (n, k) = synergies.as_ref().map_or((0, 0), |s| (s.n(), s.k()));
         let mut config = ModelConfig::paper(kind, n, k);
@@ -237,6 +227,8 @@ fn train_command(args: &TrainArgs) -> Result<()> {
             config.offset = args.offset;
             config.alpha = args.alpha;
         }
+        let card =
+            PolicyCard::new(&corpus, &args.demos.path.display().to_string(), &config, synergy_card, &args.units)?;
         let model = Model::new(config, synergies, args.seed, DType::F32, &device)?;
         let paper = paper_schedule(kind);
         let train_config = TrainConfig {
@@ -251,7 +243,7 @@ fn train_command(args: &TrainArgs) -> Result<()> {
             lr_final: args.lr_final,
             keep_lowest_every: (args.keep_lowest_every > 0).then_some(args.keep_lowest_every),
         };
-        (model, None, TrainState::default(), train_config)
+        (model, None, TrainState::default(), train_config, card)
     };
     let train_set = TrainingSet::new(&sequences(&corpus, &learned), model.config.position_scale, None)?;
     let validation = if unlearned.is_empty() {
@@ -286,14 +278,16 @@ fn train_command(args: &TrainArgs) -> Result<()> {
     let first_epoch = state.epochs_done;
     let mut log_file =
         std::fs::OpenOptions::new().append(true).open(&log).with_context(|| format!("opening {}", log.display()))?;
-    let result = train(&model, adam, &train_set, validation.as_ref(), &train_config, state, &args.out, stop, |r| {
-        let done = (r.epoch - first_epoch) as f64;
-        let rate = done * steps_per_epoch as f64 / started.elapsed().as_secs_f64();
-        let val = r.validation_loss.map_or("-".into(), |v| format!("{v:.4e}"));
-        bar.set_message(format!("loss {:.4e} validation {val} {rate:.1} steps/s", r.loss));
-        bar.set_position(r.epoch as u64);
-        let _ = writeln!(log_file, "{}", log_row(r));
-    });
+    let card = card.to_json();
+    let result =
+        train(&model, adam, &train_set, validation.as_ref(), &train_config, state, &args.out, &card, stop, |r| {
+            let done = (r.epoch - first_epoch) as f64;
+            let rate = done * steps_per_epoch as f64 / started.elapsed().as_secs_f64();
+            let val = r.validation_loss.map_or("-".into(), |v| format!("{v:.4e}"));
+            bar.set_message(format!("loss {:.4e} validation {val} {rate:.1} steps/s", r.loss));
+            bar.set_position(r.epoch as u64);
+            let _ = writeln!(log_file, "{}", log_row(r));
+        });
     bar.finish_and_clear();
     let state = result.with_context(|| format!("training into {}", args.out.display()))?;
     let seconds = started.elapsed().as_secs_f64();
@@ -351,11 +345,12 @@ pub fn run_generate(args: GenerateArgs) -> Result<()> {
 }
 
 fn generate_command(args: &GenerateArgs) -> Result<()> {
-    let loaded = load_checkpoint(&args.checkpoint, DType::F32, &Device::Cpu)?;
+    let policy = load_policy(&args.checkpoint)?;
     let corpus = args.demos.load()?;
+    policy.card.check_corpus(&corpus, &args.demos.path.display().to_string())?;
     let steps = corpus.max_len() - 1;
     let started = std::time::Instant::now();
-    let generated = generate_from_every_start(&loaded.model, &corpus)?;
+    let generated = generate_from_every_start(&policy.model, &policy.card, &corpus)?;
     let seconds = started.elapsed().as_secs_f64();
     mcap_corpus::write_corpus(&generated, &args.out.join("trajectories.mcap"))?;
     csv::write_corpus(&generated, &args.out.join("csv"))?;
@@ -382,6 +377,93 @@ fn generate_command(args: &GenerateArgs) -> Result<()> {
     )?;
     println!("wrote {}/trajectories.mcap, csv/, {} and {}", args.out.display(), png.display(), svg.display());
     Ok(())
+}
+
+#[derive(clap::Subcommand, Debug)]
+pub enum PolicyCommand {
+    /// Print a trained policy's card: its task signal and vocabulary, channels, units and
+    /// tick, word length, synergies, corpus, training and the safety envelope of its
+    /// demonstrations.
+    Info {
+        #[arg(long)]
+        checkpoint: PathBuf,
+        /// Print the card as JSON instead.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Write the safety guard's default limits for a policy (from its card) to a JSON
+    /// file, to edit and give to `tvsyn serve --safety FILE`.
+    Limits {
+        #[arg(long)]
+        checkpoint: PathBuf,
+        #[arg(long)]
+        out: PathBuf,
+    },
+}
+
+pub fn run_policy(command: PolicyCommand) -> Result<()> {
+    match command {
+        PolicyCommand::Info { checkpoint, json } => {
+            let policy = load_policy(&checkpoint)?;
+            if json {
+                println!("{}", serde_json::to_string_pretty(&policy.card)?);
+                return Ok(());
+            }
+            let (config, train) = (&policy.model.config, &policy.train);
+            println!("{}", checkpoint.display());
+            println!(
+                "model: {:?}, {} x {} LSTM, {} parameters{}",
+                config.kind,
+                config.layers,
+                config.hidden,
+                policy.model.parameter_count(),
+                if config.kind == ModelKind::Proposed {
+                    format!(", softplus offset {}, activity penalty alpha {}", config.offset, config.alpha)
+                } else {
+                    String::new()
+                }
+            );
+            println!(
+                "training: {} of {} epochs, batch {}, lr {}{}, seed {}{}",
+                policy.state.epochs_done,
+                train.epochs,
+                train.batch,
+                train.lr,
+                train.lr_final.map_or(String::new(), |l| format!(" falling to {l}")),
+                train.seed,
+                policy
+                    .state
+                    .kept
+                    .map_or(String::new(), |k| format!("; weights of epoch {} (loss {:.4e})", k.epoch, k.loss))
+            );
+            println!("{}", policy.card.describe());
+            let limits = policy.card.safety_limits();
+            println!(
+                "safety defaults: workspace {}; speed {:.4} {u}/s, acceleration {:.4} {u}/s^2, following error {:.4} {u}; oscillation over {} reversals in {} s",
+                limits
+                    .channels
+                    .iter()
+                    .enumerate()
+                    .map(|(i, c)| format!("{c} [{:.4}, {:.4}]", limits.workspace.lower[i], limits.workspace.upper[i]))
+                    .collect::<Vec<_>>()
+                    .join(", "),
+                limits.max_speed,
+                limits.max_acceleration,
+                limits.max_following_error,
+                limits.oscillation.max_reversals,
+                limits.oscillation.window,
+                u = limits.units
+            );
+            Ok(())
+        }
+        PolicyCommand::Limits { checkpoint, out } => {
+            let policy = load_policy(&checkpoint)?;
+            let text = serde_json::to_string_pretty(&policy.card.safety_limits())? + "\n";
+            tvsyn_files::write_bytes(&out, text.as_bytes())?;
+            println!("wrote {} (the defaults from {}'s training demonstrations)", out.display(), checkpoint.display());
+            Ok(())
+        }
+    }
 }
 
 #[cfg(test)]

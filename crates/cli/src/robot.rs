@@ -4,12 +4,15 @@
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
+use std::time::Duration;
+
 use anyhow::{bail, Context, Result};
-use candle_core::{DType, Device};
 use clap::{Args, Subcommand};
 use tvsyn_demos::{Corpus, Demonstration, Pattern, Positions};
-use tvsyn_experiment::arm::{describe, experiment, experiment_figures, trial, RobotConfig};
-use tvsyn_policy::load_checkpoint;
+use tvsyn_experiment::arm::{describe, drive, experiment, experiment_figures, trial, RobotConfig};
+use tvsyn_experiment::load_policy;
+use tvsyn_robot::control::Trial;
+use tvsyn_serve::Client;
 
 use crate::demos::DemosArg;
 use tvsyn_figures::{self as figures, ActivityFigure, CorpusFigure, SensitivityFigure};
@@ -82,6 +85,34 @@ pub enum RobotCommand {
         #[command(flatten)]
         on_arm: OnArmArgs,
     },
+    /// The simulated arm as a client of `tvsyn serve`: the dry run of a real arm over the
+    /// exact wire protocol. The arm writes the pattern from its first demonstration's
+    /// start (or --start), its controller sending the measured pen position each tick and
+    /// following the server's commands, holding the last one when the server stops the
+    /// word; the trial is logged to MCAP and scored like `robot run`.
+    Client {
+        /// The server's address.
+        #[arg(long, default_value = "127.0.0.1:7878")]
+        connect: String,
+        #[arg(long)]
+        pattern: String,
+        /// The pen's start, `x,y` in the demonstrations' frame [default: the pattern's
+        /// first demonstration's start].
+        #[arg(long, value_parser = parse_start, allow_hyphen_values = true)]
+        start: Option<[f64; 2]>,
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// Seconds to wait for each reply.
+        #[arg(long, default_value_t = 5.0)]
+        timeout: f64,
+        #[command(flatten)]
+        demos: DemosArg,
+        #[command(flatten)]
+        arm: ArmArgs,
+        /// The trial's MCAP log (figures beside it).
+        #[arg(long)]
+        out: PathBuf,
+    },
     /// Beyond the paper: success against pen-paper friction (x 0, 0.5, 1, 2 of the
     /// default coefficients) and controller gain (Kp x 0.5, 1, 2) for each checkpoint
     /// given, as a table (sensitivity.md, .json) and a figure.
@@ -94,6 +125,18 @@ pub enum RobotCommand {
         #[arg(long)]
         out: PathBuf,
     },
+}
+
+fn parse_start(text: &str) -> std::result::Result<[f64; 2], String> {
+    let values: Vec<f64> = text
+        .split(',')
+        .map(|v| v.trim().parse::<f64>())
+        .collect::<std::result::Result<_, _>>()
+        .map_err(|e| format!("expected x,y, got {text}: {e}"))?;
+    match values[..] {
+        [x, y] if x.is_finite() && y.is_finite() => Ok([x, y]),
+        _ => Err(format!("expected two finite numbers x,y, got {text}")),
+    }
 }
 
 fn parse_named(text: &str) -> std::result::Result<(String, PathBuf), String> {
@@ -112,7 +155,7 @@ fn sensitivity(models: &[(String, PathBuf)], corpus: &Corpus, out: &Path) -> Res
         "| model | Kp x | friction x | learned % | unlearned % | total % | stopped |\n|---|---|---|---|---|---|---|\n",
     );
     for (name, dir) in models {
-        let loaded = load_checkpoint(dir, DType::F32, &Device::Cpu)?;
+        let policy = load_policy(dir)?;
         for gain in GAIN_SCALES {
             for friction in FRICTION_SCALES {
                 let mut config = RobotConfig::default();
@@ -121,7 +164,7 @@ fn sensitivity(models: &[(String, PathBuf)], corpus: &Corpus, out: &Path) -> Res
                 contact.friction = friction > 0.0;
                 contact.mu_static *= friction;
                 contact.mu_kinetic *= friction;
-                let (r, _, _) = experiment(&loaded.model, corpus, &config, 1, None)?;
+                let (r, _, _) = experiment(&policy, corpus, &config, 1, None)?;
                 let (rates, stopped) = (&r.rates, r.stopped);
                 println!("{name} Kp x {gain} friction x {friction}: total {:.1} %, {stopped} stopped", rates.total);
                 table += &format!(
@@ -140,65 +183,110 @@ fn sensitivity(models: &[(String, PathBuf)], corpus: &Corpus, out: &Path) -> Res
     Ok(())
 }
 
+/// The first demonstration of `pattern`, where a trial starts.
+fn first_demo<'a>(corpus: &'a Corpus, pattern: &Pattern, demos: &DemosArg) -> Result<&'a Demonstration> {
+    match corpus.demos().iter().find(|d| &d.pattern == pattern) {
+        Some(demo) => Ok(demo),
+        None => bail!("{} has no demonstration of {pattern} to start from", demos.path.display()),
+    }
+}
+
+/// Scores one trial's trace against the corpus, draws it (the trace over the
+/// demonstrations, the policy's output over time) and prints the outcome.
+fn report_trial(t: &Trial, corpus: &Corpus, demo: &Demonstration, wall: f64, what: &str, out: &Path) -> Result<()> {
+    let simulated = t.records.last().map_or(0.0, |r| r.time);
+    let traced = corpus.derived(vec![Demonstration {
+        positions: Positions::planar(t.trace.clone()),
+        provenance: None,
+        ..demo.clone()
+    }])?;
+    let outcome = &tvsyn_eval::score(&traced, corpus)[0];
+    let pattern = &demo.pattern;
+    let series: Vec<(f64, Vec<f64>)> = t.records.iter().map(|r| (r.time, r.policy_output.clone())).collect();
+    let (png, _) = figures::save(
+        &ActivityFigure { series: &series, title: format!("Fig. 14 analogue: {pattern} on the arm, {what}") },
+        &out.with_extension("activity.png"),
+    )?;
+    figures::save(
+        &CorpusFigure {
+            corpus: &traced,
+            background: Some(corpus),
+            title: format!("{pattern} on the arm (colour) over the demonstrations (grey)"),
+        },
+        &out.with_extension("trace.png"),
+    )?;
+    println!(
+        "{pattern}: {} (nearest demonstration {}); {simulated:.1} s simulated in {wall:.2} s ({:.0} x real time); wrote {}",
+        if outcome.at_least_one && t.stop.is_none() { "success" } else { "failure" },
+        outcome.nearest,
+        simulated / wall.max(1e-9),
+        out.display()
+    );
+    println!("figures: {} and {}", png.display(), out.with_extension("trace.png").display());
+    Ok(())
+}
+
 pub fn run(command: RobotCommand) -> Result<()> {
     match command {
         RobotCommand::Run { pattern, seed, on_arm: OnArmArgs { checkpoint, demos, arm, out } } => {
-            let loaded = load_checkpoint(&checkpoint, DType::F32, &Device::Cpu)?;
+            let policy = load_policy(&checkpoint)?;
             let corpus = demos.load()?;
-            let pattern: Pattern = pattern
-                .parse()
-                .and_then(|p| corpus.vocabulary().check(&p).map(|()| p))
-                .with_context(|| format!("--pattern {pattern}"))?;
-            let Some(demo) = corpus.demos().iter().find(|d| d.pattern == pattern) else {
-                bail!("{} has no demonstration of {pattern} to start from", demos.path.display());
-            };
+            policy.card.check_corpus(&corpus, &demos.path.display().to_string())?;
+            let pattern = policy.card.pattern(&pattern).with_context(|| format!("--pattern {pattern}"))?;
+            let demo = first_demo(&corpus, &pattern, &demos)?;
             let started = Instant::now();
-            let t = trial(&loaded.model, &arm.config()?, &corpus, demo, corpus.max_len() - 1, seed, Some(&out))?;
-            let wall = started.elapsed().as_secs_f64();
-            let simulated = t.records.last().map_or(0.0, |r| r.time);
-            let traced = corpus.derived(vec![Demonstration {
-                positions: Positions::planar(t.trace.clone()),
-                provenance: None,
-                ..demo.clone()
-            }])?;
-            let outcome = &tvsyn_eval::score(&traced, &corpus)[0];
-            let series: Vec<(f64, Vec<f64>)> = t.records.iter().map(|r| (r.time, r.policy_output.clone())).collect();
-            let what = if loaded.model.config.kind == tvsyn_policy::ModelKind::Proposed {
+            let t = trial(&policy, &arm.config()?, &corpus, demo, corpus.max_len() - 1, seed, Some(&out))?;
+            let what = if policy.model.config.kind == tvsyn_policy::ModelKind::Proposed {
                 "synergy activities"
             } else {
                 "displacements (model units)"
             };
-            let (png, _) = figures::save(
-                &ActivityFigure {
-                    series: &series,
-                    title: format!("Fig. 14 analogue: {pattern} on the arm, the policy's {what}"),
-                },
-                &out.with_extension("activity.png"),
-            )?;
-            figures::save(
-                &CorpusFigure {
-                    corpus: &traced,
-                    background: Some(&corpus),
-                    title: format!("{pattern} on the arm (colour) over the demonstrations (grey)"),
-                },
-                &out.with_extension("trace.png"),
-            )?;
+            report_trial(&t, &corpus, demo, started.elapsed().as_secs_f64(), what, &out)?;
+            println!("{}", t.stop.as_ref().map_or("not stopped".to_string(), describe));
+            Ok(())
+        }
+        RobotCommand::Client { connect, pattern, start, seed, timeout, demos, arm, out } => {
+            let corpus = demos.load()?;
+            let pattern_read = corpus.vocabulary().parse(&pattern).with_context(|| format!("--pattern {pattern}"))?;
+            let demo = first_demo(&corpus, &pattern_read, &demos)?;
+            let start = start.unwrap_or([demo.positions[0][0], demo.positions[0][1]]);
+            let mut client =
+                Client::connect(&connect, &start, &pattern_read.to_string(), Duration::from_secs_f64(timeout))
+                    .with_context(|| format!("asking {connect} for {pattern_read}"))?;
+            if client.ready.channels != ["x", "y"] {
+                bail!(
+                    "{connect} serves a policy of channels {}: the simulated arm writes pen paths (x, y)",
+                    client.ready.channels.join(",")
+                );
+            }
+            let mut config = arm.config()?;
+            config.control.policy_hz = client.ready.policy_hz;
             println!(
-                "{pattern}: {} (nearest demonstration {}), {}; {simulated:.1} s simulated in {wall:.2} s ({:.0} x real time); wrote {}",
-                if outcome.at_least_one && t.stop.is_none() { "success" } else { "failure" },
-                outcome.nearest,
-                t.stop.as_ref().map_or("not stopped".to_string(), describe),
-                simulated / wall.max(1e-9),
-                out.display()
+                "{connect}: {} steps at {} Hz, safety guard {}",
+                client.ready.steps,
+                client.ready.policy_hz,
+                if client.ready.guard { "on" } else { "OFF" }
             );
-            println!("figures: {} and {}", png.display(), out.with_extension("trace.png").display());
+            let started = Instant::now();
+            let steps = client.ready.steps;
+            let t = drive(&mut client, &config, start, &pattern_read, steps, seed, Some(&out))?;
+            let wall = started.elapsed().as_secs_f64();
+            let answered = client.answered();
+            let ending = client.finish()?;
+            let demo = Demonstration { positions: Positions::planar([start]), ..demo.clone() };
+            report_trial(&t, &corpus, &demo, wall, "the served policy's output", &out)?;
+            println!("the server answered {answered} of {steps} steps and ended the word: {ending}");
+            if let Some(stop) = &t.stop {
+                println!("the arm's own monitor: {}", describe(stop));
+            }
             Ok(())
         }
         RobotCommand::Experiment { seeds, on_arm: OnArmArgs { checkpoint, demos, arm, out } } => {
-            let loaded = load_checkpoint(&checkpoint, DType::F32, &Device::Cpu)?;
+            let policy = load_policy(&checkpoint)?;
             let corpus = demos.load()?;
+            policy.card.check_corpus(&corpus, &demos.path.display().to_string())?;
             std::fs::create_dir_all(&out)?;
-            let (result, traces, inks) = experiment(&loaded.model, &corpus, &arm.config()?, seeds, Some(&out))?;
+            let (result, traces, inks) = experiment(&policy, &corpus, &arm.config()?, seeds, Some(&out))?;
             experiment_figures(&out, "policy", &corpus, &traces, &inks)?;
             let text = serde_json::to_string_pretty(&result)? + "\n";
             tvsyn_files::write_bytes(&out.join("robot.json"), text.as_bytes())?;
@@ -210,7 +298,7 @@ pub fn run(command: RobotCommand) -> Result<()> {
                 result.rates.n_unlearned,
                 result.rates.total,
                 result.stopped,
-                27 * seeds,
+                corpus.pattern_set().len() as u64 * seeds,
                 result.real_time_factor
             );
             for s in &result.stops {

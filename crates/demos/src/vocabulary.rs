@@ -48,7 +48,9 @@ impl Vocabulary {
         *self == Vocabulary::paper()
     }
 
-    /// Checks the symbols: at least one, each a valid symbol name, none twice.
+    /// Checks the symbols: at least one, each a valid symbol name, none twice, and no
+    /// name of several characters spelled by one-character symbols of the vocabulary (a
+    /// pattern `ab` of the symbols `a`, `b` and `ab` would read two ways).
     pub fn validate(&self) -> Result<(), Error> {
         let problem = |problem: String| Err(Error::Vocabulary { problem });
         if self.symbols.is_empty() {
@@ -61,8 +63,28 @@ impl Vocabulary {
             if self.symbols[..i].contains(s) {
                 return problem(format!("symbol {s:?} appears twice"));
             }
+            if s.chars().count() > 1 && s.chars().all(|c| self.symbols.contains(&c.to_string())) {
+                return problem(format!(
+                    "symbol {s:?} is spelled by the vocabulary's one-character symbols, so the pattern {s:?} \
+                     would read two ways; rename it"
+                ));
+            }
         }
         Ok(())
+    }
+
+    /// Reads a pattern written in this vocabulary: symbols joined by dashes (`lift-reach`),
+    /// one symbol's name alone (`reach`), or, where each symbol is one character, the
+    /// characters run together (`jqk`). Refuses a symbol outside the vocabulary.
+    pub fn parse(&self, text: &str) -> Result<Pattern, Error> {
+        let text = text.trim().to_ascii_lowercase();
+        let pattern = if text.contains('-') || !self.symbols.contains(&text) {
+            text.parse::<Pattern>()?
+        } else {
+            Pattern::new(vec![text])?
+        };
+        self.check(&pattern)?;
+        Ok(pattern)
     }
 
     /// Refuses a pattern with a symbol outside the vocabulary.
@@ -146,6 +168,34 @@ mod tests {
             encoding: TaskEncoding::Scalar,
         };
         assert_eq!(five.task_signal(&pattern("aec"), 3), vec![-1.0, 1.0, 0.0]);
+    }
+
+    #[test]
+    fn a_pattern_of_one_symbol_of_several_letters_reads_as_that_symbol() {
+        let v = Vocabulary { symbols: ["reach", "lift"].map(String::from).to_vec(), encoding: TaskEncoding::OneHot };
+        v.validate().unwrap();
+        for (text, symbols) in
+            [("reach", vec!["reach"]), ("lift-reach", vec!["lift", "reach"]), (" Lift ", vec!["lift"])]
+        {
+            let p = v.parse(text).unwrap();
+            assert_eq!(p.symbols(), symbols, "{text}");
+            assert_eq!(v.parse(&p.to_string()).unwrap(), p, "{text} reads back from its own text");
+        }
+        let e = v.parse("reac").unwrap_err().to_string();
+        assert!(e.contains("\"r\"") && e.contains("reach, lift"), "{e}");
+        // The paper's words still read one letter per character.
+        assert_eq!(Vocabulary::paper().parse("jqk").unwrap().len(), 3);
+        assert!(Vocabulary::paper().parse("jxk").is_err());
+    }
+
+    #[test]
+    fn a_symbol_spelled_by_one_letter_symbols_is_refused() {
+        let v = Vocabulary { symbols: ["a", "b", "ab"].map(String::from).to_vec(), encoding: TaskEncoding::OneHot };
+        let e = v.validate().unwrap_err().to_string();
+        assert!(e.contains("\"ab\"") && e.contains("two ways"), "{e}");
+        // A symbol that only shares letters with them is fine.
+        let v = Vocabulary { symbols: ["a", "b", "abc"].map(String::from).to_vec(), encoding: TaskEncoding::OneHot };
+        v.validate().unwrap();
     }
 
     #[test]

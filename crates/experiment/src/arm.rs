@@ -13,12 +13,12 @@ use tvsyn_demos::{Corpus, Demonstration, Pattern, Positions, MIN_SAMPLES};
 use tvsyn_eval::SuccessRates;
 use tvsyn_figures::{self as figures, CorpusFigure};
 use tvsyn_files::mcap_json::JsonMcapWriter;
-use tvsyn_policy::{Model, Stepper};
+use tvsyn_policy::Stepper;
 use tvsyn_robot::control::{run_trial, LoopParams, Policy, Stop, Trial};
 use tvsyn_robot::kinematics::Chain;
 use tvsyn_robot::plant::PlantParams;
 
-use crate::{Error, Result};
+use crate::{Error, LoadedPolicy, Result};
 
 /// The trained policy behind the robot crate's trait.
 struct OnArm<'a>(Stepper<'a>);
@@ -56,10 +56,10 @@ pub struct RobotResult {
     pub real_time_factor: f64,
 }
 
-/// One trial of `demo`'s pattern from its start (the task signal of `corpus`), logged to
-/// `log` when given.
+/// One trial of `demo`'s pattern from its start with the trained `policy` in the loop
+/// (its task signal from its card), logged to `log` when given.
 pub fn trial(
-    model: &Model,
+    policy: &LoadedPolicy,
     config: &RobotConfig,
     corpus: &Corpus,
     demo: &Demonstration,
@@ -68,12 +68,25 @@ pub fn trial(
     log: Option<&Path>,
 ) -> Result<Trial> {
     require_pen_paths(corpus)?;
-    let chain = Chain::arm5();
     let start = [demo.positions[0][0], demo.positions[0][1]];
-    let mut policy = OnArm(Stepper::new(model, &start, corpus.task_signal(&demo.pattern))?);
-    let trial = run_trial(&chain, &config.plant, &config.control, &mut policy, start, steps, seed)?;
+    let mut stepper = OnArm(Stepper::new(&policy.model, &start, policy.card.task_signal(&demo.pattern))?);
+    drive(&mut stepper, config, start, &demo.pattern, steps, seed, log)
+}
+
+/// One trial of `pattern` from `start` with any policy in the loop (a trained one, or
+/// one behind a socket), logged to `log` when given.
+pub fn drive(
+    policy: &mut dyn Policy,
+    config: &RobotConfig,
+    start: [f64; 2],
+    pattern: &Pattern,
+    steps: usize,
+    seed: u64,
+    log: Option<&Path>,
+) -> Result<Trial> {
+    let trial = run_trial(&Chain::arm5(), &config.plant, &config.control, policy, start, steps, seed)?;
     if let Some(path) = log {
-        write_log(path, &trial, &demo.pattern)?;
+        write_log(path, &trial, pattern)?;
     }
     Ok(trial)
 }
@@ -97,13 +110,14 @@ fn write_log(path: &Path, trial: &Trial, pattern: &Pattern) -> Result<()> {
 /// The paper's experiment: one trial per pattern from its first demonstration's start,
 /// for each seed; the traces scored against all demonstrations.
 pub fn experiment(
-    model: &Model,
+    policy: &LoadedPolicy,
     corpus: &Corpus,
     config: &RobotConfig,
     seeds: u64,
     out: Option<&Path>,
 ) -> Result<(RobotResult, Corpus, Corpus)> {
     require_pen_paths(corpus)?;
+    policy.card.check_corpus(corpus, "the corpus")?;
     let steps = corpus.max_len() - 1;
     let firsts: Vec<&Demonstration> =
         corpus.pattern_set().iter().filter_map(|p| corpus.demos().iter().find(|d| &d.pattern == p)).collect();
@@ -116,7 +130,7 @@ pub fn experiment(
             if let Some(parent) = log.as_ref().and_then(|l| l.parent()) {
                 std::fs::create_dir_all(parent).map_err(Error::io(parent))?;
             }
-            let t = trial(model, config, corpus, demo, steps, seed * 1000 + i as u64, log.as_deref())?;
+            let t = trial(policy, config, corpus, demo, steps, seed * 1000 + i as u64, log.as_deref())?;
             simulated += t.records.last().map_or(0.0, |r| r.time);
             if let Some(stop) = &t.stop {
                 // The arm's noise seed, where the experiment runs several.

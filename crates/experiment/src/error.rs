@@ -55,6 +55,15 @@ pub enum Error {
     /// Cancelled through the [`crate::Cancel`] token; checkpoints are saved.
     #[error("stopped; checkpoints are saved: run the same command again to resume")]
     Stopped,
+    /// A checkpoint whose policy card is missing, of another format, or not its model's.
+    #[error("{}: {message}", path.display())]
+    PolicyCard { path: PathBuf, message: String },
+    /// Something given with a policy (a corpus, a limit file, a setting) that contradicts its card.
+    #[error("{given} has {what} {other}, the policy's card says {card}")]
+    CardMismatch { what: &'static str, card: String, given: String, other: String },
+    /// A pattern with more symbols than the policy's task signal has slots for.
+    #[error("pattern {pattern} has {symbols} symbols, the policy takes at most {positions}")]
+    PatternTooLong { pattern: String, symbols: usize, positions: usize },
     /// A synergy file that is not one, or not of this format.
     #[error("{}: {message}", path.display())]
     SynergyFile { path: PathBuf, message: String },

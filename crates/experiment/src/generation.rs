@@ -5,7 +5,7 @@ use tvsyn_demos::{Corpus, Demonstration};
 use tvsyn_eval::paper::{PaperSchedule, PaperTables};
 use tvsyn_policy::{rollout, Model, ModelKind, Sequence};
 
-use crate::Result;
+use crate::{PolicyCard, Result};
 
 /// A model's row of the paper's Table 2, from the eval crate's transcription (the one
 /// place the schedule is written).
@@ -31,12 +31,13 @@ pub fn sequences(corpus: &Corpus, demos: &[&Demonstration]) -> Vec<Sequence> {
 }
 
 /// The paper's autoregressive evaluation input: the model writes each demonstration's
-/// pattern from its start point for the longest demonstration's length; the words come
-/// back as a corpus with the demonstrations' patterns, trials and splits.
-pub fn generate_from_every_start(model: &Model, corpus: &Corpus) -> Result<Corpus> {
+/// pattern from its start point (the task signal its card gives) for the longest
+/// demonstration's length; the words come back as a corpus with the demonstrations'
+/// patterns, trials and splits.
+pub fn generate_from_every_start(model: &Model, card: &PolicyCard, corpus: &Corpus) -> Result<Corpus> {
     let steps = corpus.max_len() - 1;
     let starts: Vec<Vec<f64>> = corpus.demos().iter().map(|d| d.positions[0].to_vec()).collect();
-    let tasks: Vec<Vec<f64>> = corpus.demos().iter().map(|d| corpus.task_signal(&d.pattern)).collect();
+    let tasks: Vec<Vec<f64>> = corpus.demos().iter().map(|d| card.task_signal(&d.pattern)).collect();
     let trajectories = rollout(model, &starts, &tasks, steps)?;
     Ok(corpus.derived(
         corpus

@@ -11,15 +11,19 @@
 //! token and a [`Threads`] budget.
 
 pub mod arm;
+pub mod card;
 mod error;
 pub mod extraction;
 pub mod generation;
+mod hash;
 mod pipeline;
 mod progress;
 mod report;
 pub mod synergy_file;
 
+pub use card::{load_policy, LoadedPolicy, PolicyCard};
 pub use error::{Error, Result};
+pub use hash::corpus_hash;
 pub use pipeline::{
     cpu_model, run, Experiment, FolderState, ModelSpec, Prepared, Profile, ProposedTargets, RunIdentity, Threads,
     Trained, Training, MODELS,

@@ -17,13 +17,15 @@ use tvsyn_demos::{Corpus, Demonstration, Pattern, Split};
 use tvsyn_eval::{over_seeds, SuccessRates};
 use tvsyn_figures::{self as figures, CorpusFigure, SynergyFigure};
 use tvsyn_policy::{
-    load_checkpoint, train, Kept, Model, ModelConfig, ModelKind, Padding, ThreadBudget, TrainConfig, TrainState,
-    TrainingSet, CHECKPOINT_FILE,
+    train, Kept, Model, ModelConfig, ModelKind, Padding, ThreadBudget, TrainConfig, TrainState, TrainingSet,
+    CHECKPOINT_FILE,
 };
 
 use crate::arm::{self, RobotConfig, RobotResult};
+use crate::card::{load_policy, PolicyCard, SynergyCard, DEFAULT_UNITS};
 use crate::extraction::{best_activity, fit, reachable_words, used_and_random, ExtractOptions};
 use crate::generation::{generate_from_every_start, paper_schedule, sequences};
+use crate::hash::{corpus_hash, Hash};
 use crate::report::{report_markdown, DemosJson, MeanSdJson, Report, RobotEntry, Table3Json, Table4Entry, Table4Json};
 use crate::synergy_file::{read_synergies, write_synergies};
 use crate::{Cancel, Error, Progress, Result, Task};
@@ -432,45 +434,6 @@ impl RunIdentity {
     }
 }
 
-/// A 64-bit FNV-1a hash, printed in hex: stable across runs, platforms and versions.
-#[derive(Clone, Copy)]
-struct Hash(u64);
-
-impl Hash {
-    fn new() -> Self {
-        Hash(0xcbf2_9ce4_8422_2325)
-    }
-
-    fn bytes(mut self, data: &[u8]) -> Self {
-        for &b in data {
-            self.0 = (self.0 ^ b as u64).wrapping_mul(0x100_0000_01b3);
-        }
-        self
-    }
-
-    fn json(self, value: &impl Serialize) -> Self {
-        self.bytes(&serde_json::to_vec(value).expect("serialisable"))
-    }
-
-    fn hex(self) -> String {
-        format!("{:016x}", self.0)
-    }
-}
-
-fn corpus_hash(corpus: &Corpus) -> String {
-    let mut h = Hash::new();
-    for d in corpus.demos() {
-        h = h.json(&(d.pattern.to_string(), d.trial, d.split, d.dt));
-        if !d.positions.is_planar() {
-            h = h.json(&d.positions.channels());
-        }
-        for v in d.positions.values() {
-            h = h.bytes(&v.to_le_bytes());
-        }
-    }
-    h.hex()
-}
-
 /// One model of an experiment, as `report.json` names it: one of Table 4's five, or a
 /// proposed model of other synergies (`proposed_N<n>_K<k>`).
 #[derive(Clone, Debug, PartialEq)]
@@ -856,22 +819,45 @@ impl Prepared {
         let hash_file = run.dir.join("hash.txt");
         let resumable = run.dir.join(CHECKPOINT_FILE).exists()
             && std::fs::read_to_string(&hash_file).is_ok_and(|h| h.trim() == run.hash);
-        let (model, adam, state) = if resumable {
-            let loaded = load_checkpoint(&run.dir, DType::F32, &device)?;
-            progress.message(&format!(
-                "{} seed {}: resuming from epoch {}",
-                run.spec.key, run.seed, loaded.state.epochs_done
-            ));
-            (loaded.model, Some(loaded.resume), loaded.state)
-        } else {
-            if run.dir.exists() {
-                std::fs::remove_dir_all(&run.dir).map_err(Error::io(&run.dir))?;
+        let loaded = if resumable {
+            match load_policy(&run.dir) {
+                Ok(loaded) => Some(loaded),
+                Err(Error::Policy(tvsyn_policy::Error::OldCheckpoint { format, .. })) => {
+                    progress.message(&format!(
+                        "{} seed {}: its checkpoint is of an older format ({format}): training it again",
+                        run.spec.key, run.seed
+                    ));
+                    None
+                }
+                Err(e) => return Err(e),
             }
-            std::fs::create_dir_all(&run.dir).map_err(Error::io(&run.dir))?;
-            tvsyn_files::write_bytes(&hash_file, run.hash.as_bytes())?;
-            let synergies = run.synergy_file.as_ref().map(|f| read_synergies(f).map(|s| s.0)).transpose()?;
-            (Model::new(run.config.clone(), synergies, run.seed, DType::F32, &device)?, None, TrainState::default())
+        } else {
+            None
         };
+        let (model, adam, state) = match loaded {
+            Some(loaded) => {
+                progress.message(&format!(
+                    "{} seed {}: resuming from epoch {}",
+                    run.spec.key, run.seed, loaded.state.epochs_done
+                ));
+                (loaded.model, Some(loaded.resume), loaded.state)
+            }
+            None => {
+                if run.dir.exists() {
+                    std::fs::remove_dir_all(&run.dir).map_err(Error::io(&run.dir))?;
+                }
+                std::fs::create_dir_all(&run.dir).map_err(Error::io(&run.dir))?;
+                tvsyn_files::write_bytes(&hash_file, run.hash.as_bytes())?;
+                let synergies = run.synergy_file.as_ref().map(|f| read_synergies(f).map(|s| s.0)).transpose()?;
+                let model = Model::new(run.config.clone(), synergies, run.seed, DType::F32, &device)?;
+                (model, None, TrainState::default())
+            }
+        };
+        let synergies = match (&run.synergy_file, run.spec.synergies) {
+            (Some(file), Some((n, k))) => Some(SynergyCard::of_file(file, n, k)?),
+            _ => None,
+        };
+        let card = PolicyCard::new(corpus, &self.source, &run.config, synergies, DEFAULT_UNITS)?;
         task.set(state.epochs_done as u64, "");
         let state = train(
             &model,
@@ -881,6 +867,7 @@ impl Prepared {
             &run.schedule,
             state,
             &run.dir,
+            &card.to_json(),
             cancel.flag(),
             |r| task.set(r.epoch as u64, &format!("loss {:.3}", r.loss)),
         )?;
@@ -889,7 +876,7 @@ impl Prepared {
         }
         let training_seconds = state.history.last().map_or(0.0, |r| r.seconds);
         let evaluation_started = Instant::now();
-        let generated = generate_from_every_start(&model, corpus)?;
+        let generated = generate_from_every_start(&model, &card, corpus)?;
         mcap_corpus::write_corpus(&generated, &run.dir.join("generated.mcap"))?;
         let outcomes = tvsyn_eval::score(&generated, corpus);
         let patterns = corpus.pattern_set();
@@ -1007,8 +994,8 @@ impl Prepared {
                     Some(r) => r,
                     None => {
                         let started = Instant::now();
-                        let loaded = load_checkpoint(&run.dir, DType::F32, &Device::Cpu)?;
-                        let (result, traces, inks) = arm::experiment(&loaded.model, &self.corpus, config, 1, None)?;
+                        let policy = load_policy(&run.dir)?;
+                        let (result, traces, inks) = arm::experiment(&policy, &self.corpus, config, 1, None)?;
                         if run.seed == 0 {
                             arm::experiment_figures(
                                 &self.out.join("figures"),

@@ -14,11 +14,13 @@
 
 mod atomic;
 pub mod mcap_json;
+mod temp;
 pub mod tensors;
 
 use std::path::{Path, PathBuf};
 
 pub use atomic::{write_atomically, write_bytes, AtomicFile};
+pub use temp::TempDir;
 
 /// Why a file could not be written or read.
 #[derive(Debug, thiserror::Error)]

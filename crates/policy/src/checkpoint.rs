@@ -1,8 +1,12 @@
 //! Checkpoints: one folder with `checkpoint.safetensors` (every parameter, the Adam
 //! moments, the kept lowest-loss weights when the run keeps them, and the proposed
 //! model's synergies, as f64) whose JSON document holds the model and training
-//! configuration and the training history (`tvsyn_files::tensors`' container). Written
-//! atomically: an interrupted save leaves the previous checkpoint.
+//! configuration, the training history and the policy's card (`tvsyn_files::tensors`'
+//! container). Written atomically: an interrupted save leaves the previous checkpoint.
+//!
+//! The card is what a consumer of the policy needs besides its weights (its task signal's
+//! vocabulary, its channels, its sample period, the safety envelope of its demonstrations):
+//! the caller writes it (`tvsyn_experiment::card`), this crate stores it as given.
 
 use std::path::{Path, PathBuf};
 
@@ -13,12 +17,14 @@ use tvsyn_synergy::Synergies;
 
 use crate::{Error, Model, ModelConfig, Result, Resume, TrainConfig, TrainState};
 
-pub const CHECKPOINT_FORMAT: &str = "tvsyn-checkpoint/1";
+/// Version 2 added the card; a version-1 checkpoint is refused ([`Error::OldCheckpoint`]).
+pub const CHECKPOINT_FORMAT: &str = "tvsyn-checkpoint/2";
 pub const CHECKPOINT_FILE: &str = "checkpoint.safetensors";
 
 #[derive(Serialize, Deserialize)]
 struct Metadata {
     format: String,
+    card: serde_json::Value,
     model: ModelConfig,
     train: TrainConfig,
     state: TrainState,
@@ -35,6 +41,8 @@ pub struct Checkpoint<'a> {
     pub kept: Option<&'a [Tensor]>,
     pub train: &'a TrainConfig,
     pub state: &'a TrainState,
+    /// The policy's card, stored as given.
+    pub card: &'a serde_json::Value,
 }
 
 /// A loaded checkpoint.
@@ -43,6 +51,7 @@ pub struct Loaded {
     pub train: TrainConfig,
     pub state: TrainState,
     pub resume: Resume,
+    pub card: serde_json::Value,
 }
 
 fn f64_values(t: &Tensor) -> Result<(Vec<usize>, Vec<f64>)> {
@@ -75,6 +84,7 @@ pub fn save_checkpoint(dir: &Path, c: &Checkpoint) -> Result<PathBuf> {
         named.iter().map(|(name, shape, values)| Named { name: name.clone(), shape: shape.clone(), values }).collect();
     let metadata = Metadata {
         format: CHECKPOINT_FORMAT.to_string(),
+        card: c.card.clone(),
         model: c.model.config.clone(),
         train: c.train.clone(),
         state: c.state.clone(),
@@ -85,7 +95,7 @@ pub fn save_checkpoint(dir: &Path, c: &Checkpoint) -> Result<PathBuf> {
     write_tensors(&path, &tensors, json).map_err(|e| file_error(&path, e.to_string()))?;
     // The same configuration beside it, for people and other tools (the checkpoint's own
     // copy is the one loading reads).
-    let config = serde_json::json!({"format": CHECKPOINT_FORMAT, "model": &metadata.model, "train": &metadata.train, "epochs_done": metadata.state.epochs_done});
+    let config = serde_json::json!({"format": CHECKPOINT_FORMAT, "card": &metadata.card, "model": &metadata.model, "train": &metadata.train, "epochs_done": metadata.state.epochs_done});
     let config_path = dir.join("config.json");
     let text = serde_json::to_string_pretty(&config).expect("config serialises") + "\n";
     tvsyn_files::write_bytes(&config_path, text.as_bytes()).map_err(|e| file_error(&config_path, e.to_string()))?;
@@ -101,13 +111,16 @@ pub fn load_checkpoint(path: &Path, dtype: DType, device: &Device) -> Result<Loa
         io => file_error(&file, io.to_string()),
     };
     let tensors = TensorFile::read(&file).map_err(container)?;
-    let meta: Metadata = serde_json::from_str(tensors.metadata()).map_err(|e| not_ours(e.to_string()))?;
-    if meta.format != CHECKPOINT_FORMAT {
-        return Err(file_error(
-            &file,
-            format!("checkpoint format {:?}, this version reads {CHECKPOINT_FORMAT}", meta.format),
-        ));
+    // The format first: an older document lacks fields of this one.
+    #[derive(Deserialize)]
+    struct Format {
+        format: String,
     }
+    let format = serde_json::from_str::<Format>(tensors.metadata()).map_err(|e| not_ours(e.to_string()))?.format;
+    if format != CHECKPOINT_FORMAT {
+        return Err(Error::OldCheckpoint { path: file, format });
+    }
+    let meta: Metadata = serde_json::from_str(tensors.metadata()).map_err(|e| not_ours(e.to_string()))?;
     let read = |name: &str| tensors.tensor(name).map_err(container);
     let synergies = if tensors.contains("synergies") {
         let (shape, values) = read("synergies")?;
@@ -138,5 +151,5 @@ pub fn load_checkpoint(path: &Path, dtype: DType, device: &Device) -> Result<Loa
     }
     let kept = meta.state.kept.is_some().then_some(kept);
     let resume = Resume { adam_step: meta.adam_step, adam_m: m, adam_v: v, kept };
-    Ok(Loaded { model, train: meta.train, state: meta.state, resume })
+    Ok(Loaded { model, train: meta.train, state: meta.state, resume, card: meta.card })
 }

@@ -63,6 +63,9 @@ pub enum Error {
     Candle(#[from] candle_core::Error),
     #[error("{path}: {message}")]
     File { path: std::path::PathBuf, message: String },
+    /// A checkpoint of another format version (an older tvsyn's).
+    #[error("{}: a checkpoint of format {format:?}; this version reads {} (its card records the vocabulary, channels and safety envelope the policy needs): train the model again with this version", path.display(), checkpoint::CHECKPOINT_FORMAT)]
+    OldCheckpoint { path: std::path::PathBuf, format: String },
 }
 
 /// Refuses `field` unless `ok`.

@@ -105,6 +105,11 @@ fn candle_decoder_matches_the_plain_decoder() {
     }
 }
 
+/// The card these tests' checkpoints carry (the policy crate stores it as given).
+fn card() -> serde_json::Value {
+    serde_json::json!({"written by": "the policy crate's tests"})
+}
+
 /// Trains a fresh model (no optimiser state, no history) into `dir`.
 fn train_fresh(
     model: &Model,
@@ -113,7 +118,7 @@ fn train_fresh(
     dir: &std::path::Path,
     stop: bool,
 ) -> Result<TrainState> {
-    train(model, None, set, None, config, TrainState::default(), dir, &AtomicBool::new(stop), |_| {})
+    train(model, None, set, None, config, TrainState::default(), dir, &card(), &AtomicBool::new(stop), |_| {})
 }
 
 fn train_run(kind: ModelKind, epochs: usize, dir: &std::path::Path, resume: bool) -> TrainState {
@@ -133,13 +138,14 @@ fn train_run(kind: ModelKind, epochs: usize, dir: &std::path::Path, resume: bool
     };
     let (model, adam, state) = if resume {
         let loaded = load_checkpoint(dir, DType::F32, &Device::Cpu).unwrap();
+        assert_eq!(loaded.card, card(), "the card comes back as it was stored");
         (loaded.model, Some(loaded.resume), loaded.state)
     } else {
         let syn = (kind == ModelKind::Proposed).then(synergies);
         (Model::new(tiny(kind, 1), syn, 11, DType::F32, &Device::Cpu).unwrap(), None, TrainState::default())
     };
     let set = TrainingSet::new(&seqs, model.config.position_scale, None).unwrap();
-    train(&model, adam, &set, None, &config, state, dir, &AtomicBool::new(false), |_| {}).unwrap()
+    train(&model, adam, &set, None, &config, state, dir, &card(), &AtomicBool::new(false), |_| {}).unwrap()
 }
 
 struct TempDir(std::path::PathBuf);
@@ -530,8 +536,17 @@ fn damaged_or_foreign_checkpoints_are_refused_with_the_file_and_the_reason() {
         assert!(e.contains(&path.display().to_string()), "the error names the file: {e}");
         e
     };
-    let e = refusal(&rewrite_checkpoint(&good, |meta, _| meta["format"] = "tvsyn-checkpoint/2".into()));
-    assert!(e.contains("tvsyn-checkpoint/2") && e.contains(CHECKPOINT_FORMAT), "{e}");
+    let e = refusal(&rewrite_checkpoint(&good, |meta, _| meta["format"] = "tvsyn-checkpoint/1".into()));
+    assert!(
+        e.contains("\"tvsyn-checkpoint/1\"") && e.contains(CHECKPOINT_FORMAT) && e.contains("train the model again"),
+        "{e}"
+    );
+    // A version-1 document (no card) is refused by its version, not by its missing field.
+    let e = refusal(&rewrite_checkpoint(&good, |meta, _| {
+        meta["format"] = "tvsyn-checkpoint/1".into();
+        meta.as_object_mut().unwrap().remove("card");
+    }));
+    assert!(e.contains("\"tvsyn-checkpoint/1\""), "{e}");
     let e = refusal(&rewrite_checkpoint(&good, |meta, _| meta["model"]["hidden"] = 6.into()));
     assert!(e.contains("param.lstm.0.w_ih has shape") && e.contains("the model needs"), "{e}");
     let e = refusal(&rewrite_checkpoint(&good, |_, tensors| tensors.retain(|t| t.0 != "adam_v.head.bias")));
@@ -580,7 +595,8 @@ fn a_run_stopped_and_resumed_on_a_decaying_rate_ends_as_the_uninterrupted_one() 
 fn resume_to_the_end(dir: &std::path::Path, set: &TrainingSet) -> TrainState {
     let loaded = load_checkpoint(dir, DType::F32, &Device::Cpu).unwrap();
     let never = AtomicBool::new(false);
-    train(&loaded.model, Some(loaded.resume), set, None, &loaded.train, loaded.state, dir, &never, |_| {}).unwrap()
+    train(&loaded.model, Some(loaded.resume), set, None, &loaded.train, loaded.state, dir, &loaded.card, &never, |_| {})
+        .unwrap()
 }
 
 /// The parameters of the checkpoint in `dir`.
@@ -625,12 +641,13 @@ fn a_run_keeping_its_lowest_loss_weights_ends_with_them_and_resumes_exactly() {
 
     // Stopped after epoch 7 (weights of epoch 6 or earlier kept), then resumed.
     let stop = AtomicBool::new(false);
-    let stopped = train(&fresh(), None, &set, None, &config, TrainState::default(), &stopped_dir.0, &stop, |r| {
-        if r.epoch == 7 {
-            stop.store(true, std::sync::atomic::Ordering::SeqCst);
-        }
-    })
-    .unwrap();
+    let stopped =
+        train(&fresh(), None, &set, None, &config, TrainState::default(), &stopped_dir.0, &card(), &stop, |r| {
+            if r.epoch == 7 {
+                stop.store(true, std::sync::atomic::Ordering::SeqCst);
+            }
+        })
+        .unwrap();
     assert_eq!(stopped.epochs_done, 7);
     assert!(stopped.kept.is_some());
     let resumed = resume_to_the_end(&stopped_dir.0, &set);

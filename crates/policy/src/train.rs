@@ -160,7 +160,7 @@ fn mean_loss(model: &Model, set: &TrainingSet, batch: usize, mask: bool, padding
 
 /// Trains `model` on `train_set` (validating on `validation`, when given) from `state`
 /// (and `resume`, a checkpoint's optimiser state and kept weights), writing checkpoints
-/// into `out`. `on_epoch` sees every epoch; `stop` ends the run at the end of the current
+/// into `out` with `card` (the policy's description, stored as given). `on_epoch` sees every epoch; `stop` ends the run at the end of the current
 /// epoch with a checkpoint (Ctrl-C). A non-finite loss stops the run with an error and
 /// leaves the last good checkpoint in place. When the last epoch is done, a run with
 /// [`TrainConfig::keep_lowest_every`] sets the model to its kept weights (so the final
@@ -174,6 +174,7 @@ pub fn train(
     config: &TrainConfig,
     mut state: TrainState,
     out: &Path,
+    card: &serde_json::Value,
     stop: &AtomicBool,
     mut on_epoch: impl FnMut(&EpochRecord),
 ) -> Result<TrainState> {
@@ -197,7 +198,16 @@ pub fn train(
     let save = |adam: &Adam, state: &TrainState, kept: Option<&[candle_core::Tensor]>| -> Result<PathBuf> {
         save_checkpoint(
             out,
-            &Checkpoint { model, adam_step: adam.steps, adam_m: &adam.m, adam_v: &adam.v, kept, train: config, state },
+            &Checkpoint {
+                model,
+                adam_step: adam.steps,
+                adam_m: &adam.m,
+                adam_v: &adam.v,
+                kept,
+                train: config,
+                state,
+                card,
+            },
         )
     };
     for epoch in state.epochs_done..config.epochs {

@@ -5,6 +5,7 @@
 use serde::{Deserialize, Serialize};
 
 use crate::kinematics::{damped_solve, Chain, DOF};
+use crate::oscillation::OscillationMonitor;
 use crate::plant::{Plant, PlantParams, TICK};
 use crate::{Error, Result};
 
@@ -135,31 +136,6 @@ pub fn task_velocity_command(
     damped_solve(&chain.jacobian(q), &error, loop_params.damping)
 }
 
-/// Counts direction reversals of the commanded tip velocity over a sliding window.
-struct OscillationMonitor {
-    reversals: std::collections::VecDeque<f64>,
-    last: Option<[f64; 2]>,
-}
-
-impl OscillationMonitor {
-    /// Feeds one policy tick's commanded displacement; returns the reversals in the window.
-    fn push(&mut self, time: f64, displacement: [f64; 2], window: f64) -> usize {
-        let norm = (displacement[0].powi(2) + displacement[1].powi(2)).sqrt();
-        if norm > 1e-5 {
-            if let Some(prev) = self.last {
-                if prev[0] * displacement[0] + prev[1] * displacement[1] < -0.5 * norm * (prev[0].hypot(prev[1])) {
-                    self.reversals.push_back(time);
-                }
-            }
-            self.last = Some(displacement);
-        }
-        while self.reversals.front().is_some_and(|&t| t < time - window) {
-            self.reversals.pop_front();
-        }
-        self.reversals.len()
-    }
-}
-
 /// The joint angles that rest the pen tip on the paper (height `paper_z`) at the base
 /// frame point `xy`, pen perpendicular, with the kit pose's wrist heading; and that heading.
 pub fn pen_down_pose(chain: &Chain, xy: [f64; 2], paper_z: f64) -> Result<([f64; DOF], f64)> {
@@ -192,7 +168,8 @@ pub fn run_trial(
             loop_params.policy_hz
         )));
     }
-    let mut monitor = OscillationMonitor { reversals: Default::default(), last: None };
+    // Commanded steps under 10 um are the pen at rest.
+    let mut monitor = OscillationMonitor::new(1e-5);
     let (mut records, mut trace, mut ink) = (Vec::new(), vec![start], vec![Some(start)]);
     let mut command = start;
     let mut stop = None;
@@ -201,7 +178,7 @@ pub fn run_trial(
         let measured = to_paper(chain.tip(&q_meas).translation);
         let next = policy.step(measured)?;
         let reversals =
-            monitor.push(plant.time, [next[0] - command[0], next[1] - command[1]], loop_params.safety.window);
+            monitor.push(plant.time, &[next[0] - command[0], next[1] - command[1]], loop_params.safety.window);
         if reversals > loop_params.safety.max_reversals {
             stop = Some(Stop::Oscillation { time: plant.time, reversals });
         }

@@ -12,7 +12,7 @@ use std::io::Write as _;
 use std::path::{Path, PathBuf};
 
 use crate::preprocess::resample;
-use crate::{Corpus, Demonstration, Error, Pattern, Positions, Provenance, Split, Vocabulary, PLANAR, SAMPLE_PERIOD};
+use crate::{Corpus, Demonstration, Error, Positions, Provenance, Split, Vocabulary, PLANAR, SAMPLE_PERIOD};
 use tvsyn_files::write_atomically;
 
 pub const INDEX: &str = "index.csv";
@@ -163,8 +163,7 @@ pub fn read_corpus(dir: &Path) -> Result<Corpus, Error> {
     for (line, fields) in &table.rows {
         let at = |message: String| Error::Parse { path: index.clone(), line: *line, message };
         let file = &fields[table.columns[0].unwrap()];
-        let pattern: Pattern = fields[table.columns[1].unwrap()].parse().map_err(|e: Error| at(e.to_string()))?;
-        vocabulary.check(&pattern).map_err(|e| at(e.to_string()))?;
+        let pattern = vocabulary.parse(&fields[table.columns[1].unwrap()]).map_err(|e| at(e.to_string()))?;
         let trial_text = &fields[table.columns[2].unwrap()];
         let trial: u32 =
             trial_text.parse().map_err(|_| at(format!("trial is {trial_text:?}, expected a whole number")))?;

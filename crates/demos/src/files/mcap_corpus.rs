@@ -114,6 +114,7 @@ pub fn read_corpus(path: &Path) -> Result<Corpus, Error> {
         if m.topic == VOCABULARY_TOPIC {
             vocabulary = serde_json::from_value(m.body)
                 .map_err(|e| Error::file(path, format!("{VOCABULARY_TOPIC}: not a vocabulary: {e}")))?;
+            vocabulary.validate().map_err(|e| e.in_file(path))?;
             continue;
         }
         if !by_topic.contains_key(&m.topic) {
@@ -152,7 +153,7 @@ pub fn read_corpus(path: &Path) -> Result<Corpus, Error> {
             None => None,
         };
         demos.push(Demonstration {
-            pattern: field("pattern")?.parse().map_err(|e: Error| bad("pattern", e.to_string()))?,
+            pattern: vocabulary.parse(field("pattern")?).map_err(|e| bad("pattern", e.to_string()))?,
             trial: field("trial")?.parse().map_err(|e: std::num::ParseIntError| bad("trial", e.to_string()))?,
             split: field("split")?.parse().map_err(|e: Error| bad("split", e.to_string()))?,
             dt: field("dt")?.parse().map_err(|e: std::num::ParseFloatError| bad("dt", e.to_string()))?,

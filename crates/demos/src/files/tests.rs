@@ -76,6 +76,32 @@ fn a_corpus_of_its_own_vocabulary_reads_back_in_both_forms() {
     assert!(!dir.path().join("paper").join(csv::VOCABULARY).exists());
 }
 
+/// Patterns of one symbol whose name has several letters (`reach`) beside a pattern of two.
+#[test]
+fn patterns_of_one_multi_letter_symbol_read_back_in_both_forms() {
+    let dir = TempDir::new("one-symbol-rt");
+    let vocabulary = crate::Vocabulary {
+        symbols: ["reach", "lift"].map(String::from).to_vec(),
+        encoding: crate::TaskEncoding::OneHot,
+    };
+    let demo = |symbols: &[&str], trial: u32| {
+        let mut d = small_corpus().demos()[0].clone();
+        d.pattern = Pattern::new(symbols.iter().map(|s| s.to_string()).collect()).unwrap();
+        d.trial = trial;
+        d
+    };
+    let demos = vec![demo(&["reach"], 1), demo(&["lift"], 1), demo(&["lift", "reach"], 1)];
+    let corpus = Corpus::with_vocabulary(demos, vocabulary).unwrap();
+    let path = dir.path().join("c.mcap");
+    mcap_corpus::write_corpus(&corpus, &path).unwrap();
+    assert_eq!(load(&path).unwrap(), corpus, "MCAP");
+    let folder = dir.path().join("csv");
+    csv::write_corpus(&corpus, &folder).unwrap();
+    let back = load(&folder).unwrap();
+    assert_eq!(back.patterns(), corpus.patterns(), "CSV");
+    assert_eq!(back.demos()[0].pattern.symbols(), ["reach"]);
+}
+
 #[test]
 fn a_bad_vocabulary_file_and_a_pattern_outside_it_are_refused_with_file_and_line() {
     let files = [("a.csv", GOOD)];
