@@ -381,8 +381,16 @@ fn a_second_client_while_one_is_served_is_refused_with_who_is_served() {
     let server = Server::new(&policy, short(&policy, 3)).unwrap();
     let shutdown = AtomicBool::new(false);
     let reports = std::sync::Mutex::new(Vec::new());
+    /// Stops the server however the test ends, so that a failure fails instead of hanging.
+    struct ShutdownOnDrop<'a>(&'a AtomicBool);
+    impl Drop for ShutdownOnDrop<'_> {
+        fn drop(&mut self) {
+            self.0.store(true, std::sync::atomic::Ordering::SeqCst);
+        }
+    }
     std::thread::scope(|scope| {
         scope.spawn(|| server.serve(&listener, false, &shutdown, &|line| reports.lock().unwrap().push(line)).unwrap());
+        let stop_server = ShutdownOnDrop(&shutdown);
         let mut first = Raw::new(&address);
         first.exchange(&request);
         let mut second = Raw::new(&address);
@@ -408,7 +416,7 @@ fn a_second_client_while_one_is_served_is_refused_with_who_is_served() {
         };
         assert_eq!(ready["ready"], true, "{ready}");
         // Shutting down ends the word being served, holding its last command.
-        shutdown.store(true, std::sync::atomic::Ordering::SeqCst);
+        drop(stop_server);
         let stop = third.reply();
         assert_eq!(stop["stop"], "shutdown", "{stop}");
         assert_eq!(stop["command"][0].as_f64(), Some(start[0]), "the start is held: {stop}");
