@@ -61,3 +61,31 @@ fn both_committed_forms_hold_the_same_corpus() {
         assert_eq!(a.positions, b.positions);
     }
 }
+
+/// The success rule's comparison between paths of different lengths, on the committed
+/// tool paths' own demonstrations (each ranked against all the others): truncated to the
+/// shorter path, as the paper compares, 3 of the 17 learned four-symbol demonstrations
+/// best match their own two-symbol prefix, a human-like word taken for half of itself;
+/// over the whole word, the shorter path held at its end, none does and every one best
+/// matches its own pattern. Words written by a policy drift more with time than a
+/// demonstration does, so the truncation favours the shorter reference more for them.
+#[test]
+fn the_papers_comparison_takes_long_demonstrations_for_their_prefix_and_the_whole_word_does_not() {
+    use tvsyn_demos::similarity::{rank_by, Comparison};
+    use tvsyn_demos::Split;
+    let corpus = tvsyn_demos::files::load(&root().join("datasets/tool-paths")).unwrap();
+    let refs: Vec<&tvsyn_demos::Positions> = corpus.demos().iter().map(|d| &d.positions).collect();
+    let best = |i: usize, comparison| &corpus.demos()[rank_by(refs[i], &refs, Some(i), comparison)[0].0].pattern;
+    let long: Vec<usize> = (0..corpus.len())
+        .filter(|&i| corpus.demos()[i].pattern.len() == 4 && corpus.demos()[i].split == Split::Learned)
+        .collect();
+    assert_eq!(long.len(), 17);
+    let prefix_of = |i: usize, comparison| {
+        let (own, nearest) = (corpus.demos()[i].pattern.symbols(), best(i, comparison).symbols());
+        nearest.len() < own.len() && own.starts_with(nearest)
+    };
+    let truncated = long.iter().filter(|&&i| prefix_of(i, Comparison::Truncated)).count();
+    let whole = long.iter().filter(|&&i| prefix_of(i, Comparison::HeldEnd)).count();
+    let own = long.iter().filter(|&&i| best(i, Comparison::HeldEnd) == &corpus.demos()[i].pattern).count();
+    assert_eq!((truncated, whole, own), (3, 0, 17));
+}

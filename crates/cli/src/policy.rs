@@ -370,6 +370,30 @@ fn generate_command(args: &GenerateArgs) -> Result<()> {
             r.n_learned + r.n_unlearned
         );
     }
+    let breakdown = tvsyn_eval::by_length(&outcomes);
+    if breakdown.lengths.iter().any(|r| r.symbols != breakdown.lengths[0].symbols) {
+        for r in &breakdown.lengths {
+            let percent = |count: usize| 100.0 * count as f64 / r.words.max(1) as f64;
+            println!(
+                "patterns of {} symbols, {}: {} words, success {:.1} %, best match its own pattern {:.1} % (the paper's comparison), {:.1} % (the whole word)",
+                r.symbols,
+                r.split,
+                r.words,
+                percent(r.successes),
+                percent(r.best_own),
+                percent(r.best_own_held)
+            );
+        }
+        for (split, paper, whole) in [
+            ("learned", &breakdown.learned, &breakdown.learned_held),
+            ("unlearned", &breakdown.unlearned, &breakdown.unlearned_held),
+        ] {
+            println!(
+                "{split} misses: {} ({} of them a prefix, {} a suffix of the commanded pattern) by the paper's comparison, {} ({}, {}) over the whole word",
+                paper.misses, paper.prefix, paper.suffix, whole.misses, whole.prefix, whole.suffix
+            );
+        }
+    }
     let title = format!("generated from {} (colour) over the demonstrations (grey)", args.checkpoint.display());
     let (png, svg) = figures::save(
         &CorpusFigure { corpus: &generated, background: Some(&corpus), title },

@@ -7,7 +7,9 @@ use std::time::Instant;
 
 use anyhow::Result;
 use clap::{Args, ValueEnum};
-use tvsyn_experiment::{tables_markdown, Cancel, Experiment, FolderState, Profile, ProposedTargets, Threads, Trained};
+use tvsyn_experiment::{
+    tables_markdown, Cancel, Experiment, FolderState, Profile, ProposedTargets, ScheduleChanges, Threads, Trained,
+};
 use tvsyn_policy::ThreadBudget;
 
 use crate::progress::Bars;
@@ -44,6 +46,17 @@ pub struct ReproduceArgs {
     /// out those whose K a corpus's shortest demonstration does not reach.
     #[arg(long, value_delimiter = ',', value_name = "MODEL,...")]
     pub models: Option<Vec<String>>,
+    /// Train every model for this many epochs instead of the profile's.
+    #[arg(long)]
+    pub epochs: Option<usize>,
+    /// Leave the padding of shorter training sequences out of the loss (the paper pads
+    /// every sequence to the longest with its last position and keeps it in).
+    #[arg(long)]
+    pub mask_padding: bool,
+    /// Evaluate each training's last-epoch weights (the authors' implementation) instead
+    /// of the lowest-loss ones the profile keeps.
+    #[arg(long)]
+    pub keep_last_epoch: bool,
     /// Output folder [default: results/<profile>].
     #[arg(long)]
     pub out: Option<PathBuf>,
@@ -93,6 +106,11 @@ impl ReproduceArgs {
             force: self.force,
             paper_task: !self.general,
             models: self.models.clone(),
+            schedule_changes: ScheduleChanges {
+                epochs: self.epochs,
+                mask_padding: self.mask_padding,
+                keep_last_epoch: self.keep_last_epoch,
+            },
         }
     }
 

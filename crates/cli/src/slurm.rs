@@ -126,11 +126,14 @@ fn shell_quote(s: &str) -> String {
 }
 
 /// The `reproduce-paper` command line of this run (profile, demos, seeds, synergy
-/// restarts, the proposed models' targets, the models, out), quoted.
+/// restarts, the proposed models' targets, the models, the schedule's changes, out), quoted.
 fn pipeline_command(args: &ReproduceArgs, out: &Path, seeds: usize) -> Result<String> {
     let exe = std::env::current_exe().context("finding the tvsyn binary")?;
     let profile = args.profile.name();
     let models = args.models.as_ref().map(|m| format!("--models {}", shell_quote(&m.join(","))));
+    let epochs = args.epochs.map(|e| format!("--epochs {e}"));
+    let mask = args.mask_padding.then(|| "--mask-padding".to_string());
+    let last = args.keep_last_epoch.then(|| "--keep-last-epoch".to_string());
     Ok([
         shell_quote(&exe.display().to_string()),
         if args.general { "experiment" } else { "reproduce-paper" }.to_string(),
@@ -143,6 +146,9 @@ fn pipeline_command(args: &ReproduceArgs, out: &Path, seeds: usize) -> Result<St
     ]
     .into_iter()
     .chain(models)
+    .chain(epochs)
+    .chain(mask)
+    .chain(last)
     .collect::<Vec<_>>()
     .join(" "))
 }

@@ -27,6 +27,39 @@ pub fn aligned_mse(g: &Positions, d: &Positions) -> f64 {
     sum / (g.dims() * n) as f64
 }
 
+/// The mean squared difference of [`aligned_mse`], over the longer of the two paths, the
+/// shorter one held at its last position: as training pads a shorter sequence, and as an
+/// arm holds the last command once a word ends. The paper's rule truncates instead
+/// ([`aligned_mse`]); between paths of different lengths the truncation favours the
+/// shorter reference (an autoregressive word's error grows with time, and a shorter
+/// reference averages over its early samples only) and never sees what a word does
+/// after the reference ended.
+pub fn held_end_mse(g: &Positions, d: &Positions) -> f64 {
+    assert_eq!(g.dims(), d.dims(), "held_end_mse: paths of different channels");
+    let n = g.len().max(d.len());
+    if g.is_empty() || d.is_empty() {
+        return f64::INFINITY;
+    }
+    let shift: Vec<f64> = d[0].iter().zip(&g[0]).map(|(d0, g0)| d0 - g0).collect();
+    let mut sum = 0.0;
+    for t in 0..n {
+        let (a, b) = (&g[t.min(g.len() - 1)], &d[t.min(d.len() - 1)]);
+        let row: f64 = a.iter().zip(b).zip(&shift).map(|((a, b), s)| (a + s - b) * (a + s - b)).sum();
+        sum += row;
+    }
+    sum / (g.dims() * n) as f64
+}
+
+/// How a path is compared with a demonstration of another length.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Comparison {
+    /// Over the shorter of the two ([`aligned_mse`]): the paper's rule.
+    Truncated,
+    /// Over the longer, the shorter held at its end ([`held_end_mse`]).
+    HeldEnd,
+}
+
 /// The two readings of "more than half of the top-two similarity demonstrations are correct".
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
@@ -40,12 +73,22 @@ pub enum TopTwoRule {
 
 /// Indices of `references` sorted by increasing [`aligned_mse`] from `g`, skipping `exclude`.
 pub fn rank(g: &Positions, references: &[&Positions], exclude: Option<usize>) -> Vec<(usize, f64)> {
-    let mut scores: Vec<(usize, f64)> = references
-        .iter()
-        .enumerate()
-        .filter(|(i, _)| Some(*i) != exclude)
-        .map(|(i, d)| (i, aligned_mse(g, d)))
-        .collect();
+    rank_by(g, references, exclude, Comparison::Truncated)
+}
+
+/// [`rank`] under either comparison.
+pub fn rank_by(
+    g: &Positions,
+    references: &[&Positions],
+    exclude: Option<usize>,
+    comparison: Comparison,
+) -> Vec<(usize, f64)> {
+    let distance = match comparison {
+        Comparison::Truncated => aligned_mse,
+        Comparison::HeldEnd => held_end_mse,
+    };
+    let mut scores: Vec<(usize, f64)> =
+        references.iter().enumerate().filter(|(i, _)| Some(*i) != exclude).map(|(i, d)| (i, distance(g, d))).collect();
     // Ties are broken by index so that the ranking is deterministic.
     scores.sort_by(|a, b| a.1.total_cmp(&b.1).then(a.0.cmp(&b.0)));
     scores
@@ -94,6 +137,23 @@ mod tests {
         // After shifting g by (-10, -10): differences 0, 0, (0, -1) over 3 samples.
         assert!((aligned_mse(&g, &d) - 1.0 / 6.0).abs() < 1e-15);
         assert_eq!(aligned_mse(&g, &g), 0.0);
+    }
+
+    #[test]
+    fn the_held_end_mse_holds_the_shorter_path_at_its_end_over_the_longer() {
+        let g = Positions::planar([[10.0, 10.0], [11.0, 10.0], [12.0, 10.0], [99.0, 99.0]]);
+        let d = Positions::planar([[0.0, 0.0], [1.0, 0.0], [2.0, 1.0]]);
+        // Shifted by (-10, -10): differences 0, 0, (0, -1), and (87, 89) - (2, 1) held:
+        // (0 + 0 + 1 + 87^2 + 88^2) over 4 samples x 2 channels.
+        let expected = (1.0 + 87.0f64.powi(2) + 88.0f64.powi(2)) / 8.0;
+        assert!((held_end_mse(&g, &d) - expected).abs() < 1e-12, "{}", held_end_mse(&g, &d));
+        assert_eq!(held_end_mse(&g, &d), held_end_mse(&d, &g), "symmetric but for the shift's sign");
+        // A path that stops where a longer one goes on is told apart from it; truncated, not.
+        let stops = Positions::planar([[0.0, 0.0], [1.0, 0.0], [1.0, 0.0], [1.0, 0.0]]);
+        let prefix = Positions::planar([[0.0, 0.0], [1.0, 0.0]]);
+        let goes_on = Positions::planar([[0.0, 0.0], [1.0, 0.0], [2.0, 0.0], [3.0, 0.0]]);
+        assert_eq!((aligned_mse(&goes_on, &prefix), held_end_mse(&stops, &prefix)), (0.0, 0.0));
+        assert!(held_end_mse(&goes_on, &prefix) > 0.5);
     }
 
     #[test]

@@ -18,6 +18,9 @@ pub enum TaskEncoding {
     /// One value per symbol and position: 1 for the position's symbol, 0 elsewhere; the
     /// positions past a shorter pattern's end are all zero.
     OneHot,
+    /// [`TaskEncoding::OneHot`] and one value more: the pattern's length over the longest
+    /// pattern's, the word's length stated outright rather than by its empty slots.
+    OneHotLength,
 }
 
 /// The symbols of a corpus and their task encoding.
@@ -110,10 +113,13 @@ impl Vocabulary {
                 signal.resize(positions, 0.0);
                 signal
             }
-            TaskEncoding::OneHot => {
+            TaskEncoding::OneHot | TaskEncoding::OneHotLength => {
                 let mut signal = vec![0.0; positions * self.symbols.len()];
                 for (position, s) in pattern.symbols().iter().enumerate() {
                     signal[position * self.symbols.len() + index(s)] = 1.0;
+                }
+                if self.encoding == TaskEncoding::OneHotLength {
+                    signal.push(pattern.len() as f64 / positions.max(1) as f64);
                 }
                 signal
             }
@@ -126,6 +132,7 @@ impl Vocabulary {
         match self.encoding {
             TaskEncoding::Scalar => width,
             TaskEncoding::OneHot => width / self.symbols.len(),
+            TaskEncoding::OneHotLength => width.saturating_sub(1) / self.symbols.len(),
         }
     }
 
@@ -134,6 +141,7 @@ impl Vocabulary {
         match self.encoding {
             TaskEncoding::Scalar => positions,
             TaskEncoding::OneHot => positions * self.symbols.len(),
+            TaskEncoding::OneHotLength => positions * self.symbols.len() + 1,
         }
     }
 }
@@ -162,6 +170,12 @@ mod tests {
         let signal = v.task_signal(&pattern("loop-up"), 3);
         assert_eq!(signal, vec![0.0, 0.0, 1.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0]);
         assert_eq!((v.task_width(3), v.positions(9)), (9, 3));
+        // With the length stated: the same slots and 2 of 3 symbols.
+        let with_length = Vocabulary { encoding: TaskEncoding::OneHotLength, ..v.clone() };
+        let signal = with_length.task_signal(&pattern("loop-up"), 3);
+        assert_eq!(signal[..9], [0.0, 0.0, 1.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0]);
+        assert!((signal[9] - 2.0 / 3.0).abs() < 1e-15);
+        assert_eq!((with_length.task_width(3), with_length.positions(10)), (10, 3));
         // Five symbols spread evenly under the scalar code.
         let five = Vocabulary {
             symbols: ["a", "b", "c", "d", "e"].map(String::from).to_vec(),

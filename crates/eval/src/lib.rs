@@ -10,7 +10,7 @@ pub mod paper;
 use serde::{Deserialize, Serialize};
 use tvsyn_decoder::SynergyDecoder;
 use tvsyn_demos::preprocess::from_nonnegative;
-use tvsyn_demos::similarity::{is_success, rank, TopTwoRule};
+use tvsyn_demos::similarity::{is_success, rank, rank_by, Comparison, TopTwoRule};
 use tvsyn_demos::stats::MeanSd;
 use tvsyn_demos::{Corpus, Demonstration, Pattern, Positions, Split};
 use tvsyn_synergy::{r2, Encoding, R2Definition, Signals, Synergies};
@@ -136,8 +136,12 @@ pub fn written_words(corpus: &Corpus, displacements: &[Vec<f64>]) -> Result<Corp
 pub struct Outcome {
     pub commanded: Pattern,
     pub split: Split,
-    /// The pattern of the closest demonstration.
+    /// The pattern of the closest demonstration (the paper's comparison, truncated to
+    /// the shorter path).
     pub nearest: Pattern,
+    /// The pattern of the closest demonstration over the whole word, the shorter path
+    /// held at its end (`tvsyn_demos::similarity::held_end_mse`).
+    pub nearest_held: Pattern,
     pub at_least_one: bool,
     pub both: bool,
 }
@@ -152,10 +156,12 @@ pub fn score(generated: &Corpus, demos: &Corpus) -> Vec<Outcome> {
         .iter()
         .map(|g| {
             let ranking = rank(&g.positions, &refs, None);
+            let held = rank_by(&g.positions, &refs, None, Comparison::HeldEnd);
             Outcome {
                 commanded: g.pattern.clone(),
                 split: g.split,
                 nearest: patterns[ranking[0].0].clone(),
+                nearest_held: patterns[held[0].0].clone(),
                 at_least_one: is_success(&g.pattern, &ranking, &patterns, TopTwoRule::AtLeastOne),
                 both: is_success(&g.pattern, &ranking, &patterns, TopTwoRule::Both),
             }
@@ -298,6 +304,89 @@ pub fn over_seeds(per_seed: &[SuccessRates]) -> OverSeeds {
     }
 }
 
+/// One pattern length and split of [`by_length`]: how many words of it were written,
+/// how many succeeded by the rule (at least one of the top two), and how many had their
+/// own pattern as the best match under each comparison.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct LengthCounts {
+    /// Symbols of the commanded patterns.
+    pub symbols: usize,
+    pub split: Split,
+    pub words: usize,
+    pub successes: usize,
+    pub best_own: usize,
+    pub best_own_held: usize,
+}
+
+/// The words whose best match is not their commanded pattern, and of those, how many
+/// best match a proper prefix of it (a word stopped early, or a comparison that favours
+/// the shorter reference) or a proper suffix.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct Misses {
+    pub misses: usize,
+    pub prefix: usize,
+    pub suffix: usize,
+}
+
+/// What the words of different lengths did: counts per commanded length and split, and
+/// the misses of each split under the paper's comparison and the held-end one.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct LengthBreakdown {
+    pub lengths: Vec<LengthCounts>,
+    pub learned: Misses,
+    pub unlearned: Misses,
+    pub learned_held: Misses,
+    pub unlearned_held: Misses,
+}
+
+/// Whether `part` is `whole`'s first (or last) symbols and shorter.
+fn proper_part(part: &Pattern, whole: &Pattern, at_start: bool) -> bool {
+    let (p, w) = (part.symbols(), whole.symbols());
+    p.len() < w.len() && if at_start { w.starts_with(p) } else { w.ends_with(p) }
+}
+
+pub fn by_length(outcomes: &[Outcome]) -> LengthBreakdown {
+    let mut lengths: Vec<LengthCounts> = Vec::new();
+    let (mut misses, mut misses_held) =
+        ([Misses::default(), Misses::default()], [Misses::default(), Misses::default()]);
+    for o in outcomes {
+        let symbols = o.commanded.len();
+        let row = match lengths.iter().position(|r| r.symbols == symbols && r.split == o.split) {
+            Some(i) => &mut lengths[i],
+            None => {
+                lengths.push(LengthCounts {
+                    symbols,
+                    split: o.split,
+                    words: 0,
+                    successes: 0,
+                    best_own: 0,
+                    best_own_held: 0,
+                });
+                lengths.last_mut().expect("just pushed")
+            }
+        };
+        row.words += 1;
+        row.successes += o.at_least_one as usize;
+        row.best_own += (o.nearest == o.commanded) as usize;
+        row.best_own_held += (o.nearest_held == o.commanded) as usize;
+        let split = (o.split == Split::Unlearned) as usize;
+        for (tally, nearest) in [(&mut misses[split], &o.nearest), (&mut misses_held[split], &o.nearest_held)] {
+            if *nearest != o.commanded {
+                tally.misses += 1;
+                if proper_part(nearest, &o.commanded, true) {
+                    tally.prefix += 1;
+                } else if proper_part(nearest, &o.commanded, false) {
+                    tally.suffix += 1;
+                }
+            }
+        }
+    }
+    lengths.sort_by_key(|r| (r.symbols, r.split == Split::Unlearned));
+    let [learned, unlearned] = misses;
+    let [learned_held, unlearned_held] = misses_held;
+    LengthBreakdown { lengths, learned, unlearned, learned_held, unlearned_held }
+}
+
 /// counts[commanded][nearest] over `patterns` (in their order).
 pub fn confusion(outcomes: &[Outcome], patterns: &[Pattern]) -> Vec<Vec<usize>> {
     let index = |p: &Pattern| patterns.iter().position(|q| q == p);
@@ -315,6 +404,44 @@ mod tests {
     use super::*;
     use tvsyn_demos::preprocess::DisplacementFilter;
     use tvsyn_demos::{Demonstration, SAMPLE_PERIOD};
+
+    #[test]
+    fn words_of_different_lengths_are_counted_per_length_with_their_prefix_and_suffix_misses() {
+        let p = |text: &str| text.parse::<Pattern>().unwrap();
+        let outcome = |commanded: &str, split, nearest: &str, nearest_held: &str, at_least_one| Outcome {
+            commanded: p(commanded),
+            split,
+            nearest: p(nearest),
+            nearest_held: p(nearest_held),
+            at_least_one,
+            both: false,
+        };
+        let outcomes = [
+            // A long learned word best matching its prefix, its own pattern over the held ends.
+            outcome("a-b-c-d", Split::Learned, "a-b", "a-b-c-d", true),
+            outcome("a-b-c-d", Split::Learned, "a-b-c-d", "a-b-c-d", true),
+            // Its suffix, and another word.
+            outcome("a-b-c-d", Split::Learned, "c-d", "b-b", false),
+            // A short word best matching a longer one (neither prefix nor suffix of it).
+            outcome("a-b", Split::Learned, "a-b-c-d", "a-b", true),
+            outcome("c-d", Split::Unlearned, "c-d", "a-b-c-d", false),
+        ];
+        let b = by_length(&outcomes);
+        let row = |symbols, split| b.lengths.iter().find(|r| r.symbols == symbols && r.split == split).unwrap().clone();
+        let long = row(4, Split::Learned);
+        assert_eq!((long.words, long.successes, long.best_own, long.best_own_held), (3, 2, 1, 2));
+        let short = row(2, Split::Learned);
+        assert_eq!((short.words, short.successes, short.best_own, short.best_own_held), (1, 1, 0, 1));
+        assert_eq!(
+            b.lengths.iter().map(|r| r.symbols).collect::<Vec<_>>(),
+            [2, 2, 4],
+            "sorted by length, learned first"
+        );
+        assert_eq!(b.learned, Misses { misses: 3, prefix: 1, suffix: 1 });
+        assert_eq!(b.learned_held, Misses { misses: 1, prefix: 0, suffix: 0 });
+        assert_eq!(b.unlearned, Misses::default());
+        assert_eq!(b.unlearned_held, Misses { misses: 1, prefix: 0, suffix: 0 }, "a longer best match is no prefix");
+    }
 
     fn demo(pattern: &str, trial: u32, offset: f64) -> Demonstration {
         let pattern: Pattern = pattern.parse().unwrap();

@@ -226,6 +226,7 @@ impl PolicyCard {
                 match self.vocabulary.encoding {
                     tvsyn_demos::TaskEncoding::Scalar => "scalar",
                     tvsyn_demos::TaskEncoding::OneHot => "one-hot",
+                    tvsyn_demos::TaskEncoding::OneHotLength => "one-hot with the length",
                 },
                 self.vocabulary.symbols.join(", "),
                 self.pattern_positions,

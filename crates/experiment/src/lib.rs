@@ -25,8 +25,8 @@ pub use card::{load_policy, LoadedPolicy, PolicyCard};
 pub use error::{Error, Result};
 pub use hash::corpus_hash;
 pub use pipeline::{
-    cpu_model, run, Experiment, FolderState, ModelSpec, Prepared, Profile, ProposedTargets, RunIdentity, Threads,
-    Trained, Training, MODELS,
+    cpu_model, run, Experiment, FolderState, ModelSpec, Prepared, Profile, ProposedTargets, RunIdentity,
+    ScheduleChanges, Threads, Trained, Training, MODELS,
 };
 pub use progress::{Cancel, Progress, Quiet, Task};
 pub use report::{tables_markdown, DemosJson, MeanSdJson, Report, RobotEntry, Table3Json, Table4Entry, Table4Json};

@@ -14,7 +14,7 @@ use serde::{Deserialize, Serialize};
 use tvsyn_demos::files::mcap_corpus;
 use tvsyn_demos::similarity::{corpus_chance_level, TopTwoRule};
 use tvsyn_demos::{Corpus, Demonstration, Pattern, Split};
-use tvsyn_eval::{over_seeds, SuccessRates};
+use tvsyn_eval::{over_seeds, LengthBreakdown, SuccessRates};
 use tvsyn_figures::{self as figures, CorpusFigure, SynergyFigure};
 use tvsyn_policy::{
     train, Kept, Model, ModelConfig, ModelKind, Padding, ThreadBudget, TrainConfig, TrainState, TrainingSet,
@@ -190,6 +190,33 @@ pub struct Experiment {
     /// `baseline_a`, ..., or `proposed_N<n>_K<k>` for other synergies); all five of
     /// Table 4 when `None`.
     pub models: Option<Vec<String>>,
+    /// Changes to every training's schedule (none by default: the profile's).
+    pub schedule_changes: ScheduleChanges,
+}
+
+/// Changes to the profile's training schedule, for every model: what a study of the
+/// schedule varies.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct ScheduleChanges {
+    /// Epochs instead of the profile's.
+    pub epochs: Option<usize>,
+    /// Leave the padding of shorter sequences out of the loss.
+    pub mask_padding: bool,
+    /// Evaluate the last epoch's weights instead of the lowest-loss ones kept.
+    pub keep_last_epoch: bool,
+}
+
+impl ScheduleChanges {
+    fn apply(&self, mut schedule: TrainConfig) -> TrainConfig {
+        if let Some(epochs) = self.epochs {
+            schedule.epochs = epochs;
+        }
+        schedule.mask_padding |= self.mask_padding;
+        if self.keep_last_epoch {
+            schedule.keep_lowest_every = None;
+        }
+        schedule
+    }
 }
 
 impl Experiment {
@@ -205,6 +232,7 @@ impl Experiment {
             force: false,
             paper_task: true,
             models: None,
+            schedule_changes: ScheduleChanges::default(),
         }
     }
 
@@ -242,6 +270,11 @@ impl Experiment {
         self.seeds.unwrap_or(self.profile.default_seeds())
     }
 
+    /// A model's schedule: the profile's with the experiment's changes.
+    pub fn schedule(&self, kind: ModelKind) -> TrainConfig {
+        self.schedule_changes.apply(self.profile.schedule(kind))
+    }
+
     pub fn targets(&self) -> ProposedTargets {
         self.proposed_targets.unwrap_or(self.profile.proposed_targets())
     }
@@ -259,7 +292,7 @@ impl Experiment {
             let key = &spec.key;
             let config_error = |what| move |source| Error::Config { model: key.to_string(), what, source };
             self.profile.model_config(spec.kind, n, k).validate().map_err(config_error("model"))?;
-            self.profile.schedule(spec.kind).validate().map_err(config_error("schedule"))?;
+            self.schedule(spec.kind).validate().map_err(config_error("schedule"))?;
         }
         Ok(())
     }
@@ -516,6 +549,10 @@ struct Evaluation {
     kept: Option<Kept>,
     training_seconds: f64,
     parameters: usize,
+    /// The words per commanded length (absent from records written before it was kept:
+    /// the report scores the run's generated words again).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    lengths: Option<LengthBreakdown>,
 }
 
 /// One training of one model with one seed.
@@ -639,7 +676,7 @@ impl Prepared {
             let synergy_file =
                 spec.synergies.map(|(n, k)| out.join("synergies").join(format!("{}.safetensors", synergy_key(n, k))));
             for seed in 0..seeds as u64 {
-                let schedule = TrainConfig { seed, ..profile.schedule(spec.kind) };
+                let schedule = TrainConfig { seed, ..experiment.schedule(spec.kind) };
                 let upstream = spec.synergies.map(|nk| synergy_hashes[&nk].clone()).unwrap_or_default();
                 let reachable = spec.synergies.is_some() && targets == ProposedTargets::Reachable;
                 let mut hash =
@@ -660,7 +697,7 @@ impl Prepared {
                     reachable,
                 });
             }
-            schedules.insert(spec.key.to_string(), profile.schedule(spec.kind));
+            schedules.insert(spec.key.to_string(), experiment.schedule(spec.kind));
         }
         let learned: Vec<&Demonstration> = corpus.with_split(Split::Learned).collect();
         let unlearned: Vec<&Demonstration> = corpus.with_split(Split::Unlearned).collect();
@@ -890,10 +927,17 @@ impl Prepared {
             kept: state.kept,
             training_seconds,
             parameters: model.parameter_count(),
+            lengths: Some(tvsyn_eval::by_length(&outcomes)),
         };
         // Training time as the run's history has it (resumed runs included), plus this evaluation.
         let seconds = training_seconds + evaluation_started.elapsed().as_secs_f64();
         write_json(&run.dir.join("stage.json"), &StageRecord { hash: run.hash.clone(), seconds, result: evaluation })
+    }
+
+    /// The words per length of a run whose stage record predates them, from its generated words.
+    fn score_generated(&self, run: &Run) -> Result<LengthBreakdown> {
+        let generated = tvsyn_demos::files::load(&run.dir.join("generated.mcap"))?;
+        Ok(tvsyn_eval::by_length(&tvsyn_eval::score(&generated, &self.corpus)))
     }
 
     /// The evaluations over seeds, the robot stage, and the report: `report.json`,
@@ -906,11 +950,16 @@ impl Prepared {
         let mut confusions = Vec::new();
         let mut training_seconds = 0.0;
         let mut evaluation_seconds = 0.0;
+        let mut symbol_counts: Vec<usize> = self.corpus.pattern_set().iter().map(Pattern::len).collect();
+        symbol_counts.sort();
+        symbol_counts.dedup();
+        let of_different_lengths = symbol_counts.len() > 1;
         for spec in &self.models {
             let mut at_least_one = Vec::new();
             let mut both = Vec::new();
             let mut losses = Vec::new();
             let mut kept = Vec::new();
+            let mut lengths = Vec::new();
             for run in self.runs.iter().filter(|r| r.spec.key == spec.key) {
                 let record = read_stage::<Evaluation>(&run.dir.join("stage.json"), &run.hash)
                     .ok_or_else(|| Error::MissingEvaluation { folder: run.dir.clone(), model: spec.key.to_string() })?;
@@ -922,6 +971,12 @@ impl Prepared {
                 training_seconds += result.training_seconds;
                 evaluation_seconds += record.seconds - result.training_seconds;
                 parameters.insert(spec.key.to_string(), result.parameters);
+                if of_different_lengths {
+                    lengths.push(match result.lengths {
+                        Some(l) => l,
+                        None => self.score_generated(run)?,
+                    });
+                }
                 if run.seed == 0 {
                     confusions.push((&*spec.key, result.confusion));
                 }
@@ -932,6 +987,7 @@ impl Prepared {
                 final_loss: losses,
                 kept_epoch: kept.iter().map(|k| k.epoch).collect(),
                 kept_loss: kept.iter().map(|k| k.loss).collect(),
+                lengths,
             };
             autoregressive.insert(spec.key.to_string(), entry);
         }

@@ -7,7 +7,7 @@ use std::collections::BTreeMap;
 use serde::{Deserialize, Serialize};
 use tvsyn_demos::Pattern;
 use tvsyn_eval::paper::{PaperSuccess, PaperTables};
-use tvsyn_eval::{OverSeeds, SuccessRates};
+use tvsyn_eval::{LengthBreakdown, Misses, OverSeeds, SuccessRates};
 use tvsyn_policy::{ModelKind, TrainConfig};
 
 use crate::pipeline::{synergy_key, ModelSpec, ProposedTargets, MODELS};
@@ -29,6 +29,9 @@ pub struct Table4Entry {
     pub kept_epoch: Vec<usize>,
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub kept_loss: Vec<f64>,
+    /// Each seed's words per commanded length, for a corpus whose patterns differ in length.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub lengths: Vec<LengthBreakdown>,
 }
 
 /// `report.json`.
@@ -287,6 +290,7 @@ pub(crate) fn report_markdown(report: &Report, patterns: &[Pattern], confusions:
     for (stage, secs) in &report.seconds {
         s += &format!("- {stage}: {secs:.0} s\n");
     }
+    s += &lengths_markdown(report);
     s += "\n### Confusion (seed 0): commanded pattern -> best-matching pattern, misses only\n\n";
     for (model, confusion) in confusions {
         let misses: Vec<String> = confusion
@@ -304,6 +308,83 @@ pub(crate) fn report_markdown(report: &Report, patterns: &[Pattern], confusions:
     s += "\nFigures: `figures/fig4-demonstrations.png`, `figures/fig8-synergies-*.png`, `figures/fig9-*.png` (autoregressive), `figures/fig11-*.png` and `figures/fig12-*.png` (the arm's traces and ink), PNG and SVG.\n";
     s += "\n### Reading\n\n";
     s += &reading(report);
+    s
+}
+
+/// "mean +- sd (each seed)" of percentages, or the one value.
+fn percent_over_seeds(values: &[f64]) -> String {
+    let n = values.len();
+    let mean = values.iter().sum::<f64>() / n.max(1) as f64;
+    if n <= 1 {
+        return format!("{mean:.1}");
+    }
+    let sd = (values.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / (n - 1) as f64).sqrt();
+    let each: Vec<String> = values.iter().map(|v| format!("{v:.1}")).collect();
+    format!("{mean:.1} +- {sd:.1} ({})", each.join(", "))
+}
+
+/// The section of a corpus whose patterns differ in length: per model and commanded
+/// length, the rule's success and how often the best match is the commanded pattern under
+/// the paper's comparison and over the whole word; then the misses whose best match is a
+/// prefix or a suffix of the commanded pattern. Empty for a corpus of one length.
+fn lengths_markdown(report: &Report) -> String {
+    let with_lengths: Vec<(&String, &Table4Entry)> =
+        report.table4.autoregressive.iter().filter(|(_, e)| !e.lengths.is_empty()).collect();
+    if with_lengths.is_empty() {
+        return String::new();
+    }
+    let mut s = String::from(
+        "\n### Words of different lengths\n\nPer commanded length (symbols), mean +- sd over seeds: the rule's success; how often the best-matching demonstration has the commanded pattern under the paper's comparison (truncated to the shorter path) and over the whole word (the shorter path held at its end, `held_end_mse`): a word that stops early best matches its prefix there too, a comparison's preference for the shorter reference does not.\n\n| model | symbols | split | words | success % | best match own % (paper's comparison) | best match own % (whole word) |\n|---|---|---|---|---|---|---|\n",
+    );
+    for (model, entry) in &with_lengths {
+        for row in &entry.lengths[0].lengths {
+            let rows: Vec<_> = entry
+                .lengths
+                .iter()
+                .filter_map(|b| b.lengths.iter().find(|r| r.symbols == row.symbols && r.split == row.split))
+                .collect();
+            let percent = |count: fn(&tvsyn_eval::LengthCounts) -> usize| {
+                let values: Vec<f64> = rows.iter().map(|r| 100.0 * count(r) as f64 / r.words.max(1) as f64).collect();
+                percent_over_seeds(&values)
+            };
+            s += &format!(
+                "| {model} | {} | {} | {} | {} | {} | {} |\n",
+                row.symbols,
+                row.split,
+                row.words,
+                percent(|r| r.successes),
+                percent(|r| r.best_own),
+                percent(|r| r.best_own_held)
+            );
+        }
+    }
+    s += "\nMisses (the best match is not the commanded pattern), summed over seeds (each seed's in brackets): how many best match a proper prefix or suffix of the commanded pattern.\n\n| model | split | comparison | misses | prefix | suffix |\n|---|---|---|---|---|---|\n";
+    for (model, entry) in &with_lengths {
+        type Pick = fn(&LengthBreakdown) -> &Misses;
+        let kinds: [(&str, &str, Pick); 4] = [
+            ("learned", "paper's", |b| &b.learned),
+            ("learned", "whole word", |b| &b.learned_held),
+            ("unlearned", "paper's", |b| &b.unlearned),
+            ("unlearned", "whole word", |b| &b.unlearned_held),
+        ];
+        for (split, comparison, misses) in kinds {
+            let count = |field: fn(&Misses) -> usize| {
+                let each: Vec<usize> = entry.lengths.iter().map(|b| field(misses(b))).collect();
+                let total: usize = each.iter().sum();
+                if each.len() > 1 {
+                    format!("{total} ({})", each.iter().map(usize::to_string).collect::<Vec<_>>().join(", "))
+                } else {
+                    total.to_string()
+                }
+            };
+            s += &format!(
+                "| {model} | {split} | {comparison} | {} | {} | {} |\n",
+                count(|m| m.misses),
+                count(|m| m.prefix),
+                count(|m| m.suffix)
+            );
+        }
+    }
     s
 }
 
