@@ -104,8 +104,10 @@ pub fn stop_signal() -> Option<i32> {
 
 #[cfg(unix)]
 extern "C" fn stop_on(signal: libc::c_int) {
-    // Only atomics and _exit: async-signal-safe.
-    if !STOP_POLLED.load(Ordering::SeqCst) {
+    // Only atomics and _exit: async-signal-safe. SIGUSR1 (a Slurm job's time-limit
+    // warning) is kept for the command to see once it polls, so that a job warned while
+    // it starts still requeues; SIGTERM ends a command that does not poll.
+    if !STOP_POLLED.load(Ordering::SeqCst) && signal != libc::SIGUSR1 {
         // SAFETY: _exit is async-signal-safe; nothing of a command that does not poll is lost.
         unsafe { libc::_exit(128 + signal) };
     }
@@ -116,7 +118,7 @@ extern "C" fn stop_on(signal: libc::c_int) {
 /// For a program's `main`, before it starts any thread: the first Ctrl-C asks the
 /// running command to stop after saving, a second ends the process at once; SIGTERM
 /// and SIGUSR1 ask for the same stop (what `scancel` and a Slurm time limit send) of a
-/// command that polls it, and end any other at once.
+/// command that polls it; SIGTERM ends any other at once, SIGUSR1 waits for it to poll.
 pub fn stop_on_signals() -> Result<()> {
     ctrlc::set_handler(|| {
         if STOP.swap(true, Ordering::SeqCst) {

@@ -189,6 +189,12 @@ fn train_command(args: &TrainArgs) -> Result<()> {
     }
     let device = Device::Cpu;
     let checkpoint = args.out.join(CHECKPOINT_FILE);
+    // One writer: another training into the same folder is refused (its holder named).
+    let lock = tvsyn_files::lock::Lock::acquire(&tvsyn_experiment::training_lock(&args.out), "tvsyn train", false)?;
+    if let Some(holder) = &lock.took_over {
+        println!("took over the lock of {holder}: it is no longer running");
+    }
+    tvsyn_files::remove_temporaries(&args.out)?;
     let (model, adam, state, train_config, card) = if args.resume {
         let loaded = load_policy(&args.out).with_context(|| format!("resuming from {}", args.out.display()))?;
         if loaded.model.config.kind != args.model.kind() {

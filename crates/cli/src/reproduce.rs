@@ -152,10 +152,17 @@ pub fn run(args: ReproduceArgs) -> Result<()> {
     }
     let prepared = experiment.prepare(&progress)?;
     if args.executor == Executor::Slurm {
-        return crate::slurm::run(&args, &out, &prepared.trainings());
+        // A stop asked for while the synergies were fitted: nothing is submitted.
+        if cancel.is_cancelled() {
+            return Err(tvsyn_experiment::Error::Stopped.into());
+        }
+        let trainings = prepared.trainings();
+        // The folder's lock goes with the preparation: the report job takes it.
+        drop(prepared);
+        return crate::slurm::run(&args, &out, &trainings);
     }
     prepared.train_all(&args.threads(), &progress, cancel)?;
-    let report = prepared.report(&progress)?;
+    let report = prepared.report(&progress, cancel)?;
     println!("{}", tables_markdown(&report));
     println!("wrote {0}/report.md, {0}/report.json and {0}/figures/", out.display());
     Ok(())

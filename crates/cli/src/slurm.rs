@@ -195,6 +195,15 @@ fn tail(path: &Path, n: usize) -> String {
     }
 }
 
+/// An sbatch `--output` value for the file `folder/name` followed by the Slurm pattern
+/// `pattern` (`%a`: the array task): a `%` of the path itself is doubled (Slurm's literal
+/// percent) and the whole is quoted, so that a path with spaces or percents names its
+/// own file.
+fn output_pattern(folder: &Path, name: &str, pattern: &str) -> String {
+    let literal = folder.join(name).display().to_string().replace('%', "%%");
+    format!("\"{}{pattern}\"", literal.replace('\\', "\\\\").replace('"', "\\\""))
+}
+
 fn log_path(dir: &Path, name: &str, seed: Option<u64>) -> PathBuf {
     match seed {
         Some(s) => dir.join("logs").join(format!("{name}-seed{s}.log")),
@@ -230,6 +239,7 @@ pub fn run(args: &ReproduceArgs, out: &Path, trainings: &[Training]) -> Result<(
     // Keep the training jobs of this folder that Slurm will still run; cancel an old
     // report job (a new one follows every job kept or submitted).
     let mut kept: Vec<Submitted> = Vec::new();
+    release_held(&previous, &states);
     for job in &previous {
         let active: Vec<u64> = job
             .seeds
@@ -277,7 +287,7 @@ pub fn run(args: &ReproduceArgs, out: &Path, trainings: &[Training]) -> Result<(
             format!("--array={}", seeds_of_model.iter().map(u64::to_string).collect::<Vec<_>>().join(",")),
             format!("--cpus-per-task={}", slurm.cpus_per_task),
             "--ntasks=1".to_string(),
-            format!("--output={}", dir.join("logs").join(format!("{model}-seed%a.log")).display()),
+            format!("--output={}", output_pattern(&dir.join("logs"), &format!("{model}-seed"), "%a.log")),
             "--open-mode=append".to_string(),
             "--requeue".to_string(),
             format!("--signal=B:USR1@{}", slurm.signal_seconds),
@@ -305,14 +315,16 @@ pub fn run(args: &ReproduceArgs, out: &Path, trainings: &[Training]) -> Result<(
         // A failed training makes the dependency unsatisfiable: end the report job rather
         // than leave it pending (a detached run has no watch to cancel it).
         "--kill-on-invalid-dep=yes".to_string(),
-        format!("--output={}", log_path(&dir, "report", None).display()),
+        format!("--output={}", output_pattern(&dir.join("logs"), "report.log", "")),
         "--open-mode=append".to_string(),
     ];
     header.extend(common);
     let script = dir.join("report.sh");
     tvsyn_files::write_bytes(&script, job_script("report", &header, &base)?.as_bytes())?;
     let dependency = (!after.is_empty()).then(|| format!("afterok:{}", after.join(":")));
-    let submitted_at = SystemTime::now();
+    // The report's own modification time now (the file server's clock, as the report job's
+    // write will be): a report is new when that changes, whatever this node's clock says.
+    let report_before = report_written(&out);
     let report_id = sbatch(&script, dependency)?;
     println!(
         "submitted the report: job {report_id} (after {})",
@@ -329,7 +341,26 @@ pub fn run(args: &ReproduceArgs, out: &Path, trainings: &[Training]) -> Result<(
         );
         return Ok(());
     }
-    watch(&out, &dir, trainings, &submitted, &report_id, submitted_at)
+    watch(&out, &dir, trainings, &submitted, &report_id, report_before)
+}
+
+/// Releases the training tasks Slurm holds after a requeue (state REQUEUE_HOLD): held,
+/// they would never run, and a watch would wait on them for ever.
+fn release_held(jobs: &[Submitted], states: &BTreeMap<String, String>) {
+    for job in jobs {
+        for &s in job.seeds.iter().filter(|&&s| task_state(states, &job.id, Some(s)) == Some("REQUEUE_HOLD")) {
+            let task = format!("{}_{s}", job.id);
+            match Command::new("scontrol").args(["release", &task]).status() {
+                Ok(status) if status.success() => println!("released job {task}, held after its requeue"),
+                _ => println!("could not release job {task}, held after its requeue: `scontrol release {task}`"),
+            }
+        }
+    }
+}
+
+/// When `out/report.json` was last modified, as its file system records it.
+fn report_written(out: &Path) -> Option<SystemTime> {
+    std::fs::metadata(out.join("report.json")).and_then(|m| m.modified()).ok()
 }
 
 /// Shows the trainings' progress until the report job has written the report; a failed
@@ -340,7 +371,7 @@ fn watch(
     trainings: &[Training],
     submitted: &[Submitted],
     report_id: &str,
-    submitted_at: SystemTime,
+    report_before: Option<SystemTime>,
 ) -> Result<()> {
     let bar = ProgressBar::new(trainings.len() as u64);
     bar.set_style(ProgressStyle::with_template("trainings {pos}/{len} {bar:30} {msg} [{elapsed}]").expect("template"));
@@ -362,6 +393,7 @@ fn watch(
             }
             Err(e) => return Err(e.context("the watch ends; the jobs keep running")),
         };
+        release_held(submitted, &states);
         let done = trainings.iter().filter(|t| t.done || t.dir.join("stage.json").exists()).count();
         bar.set_position(done as u64);
         let mut counts: BTreeMap<&str, usize> = BTreeMap::new();
@@ -398,7 +430,8 @@ fn watch(
         let report_state = task_state(&states, report_id, None).map(str::to_string);
         bar.set_message(counts.iter().map(|(s, n)| format!("{n} {}", s.to_lowercase())).collect::<Vec<_>>().join(", "));
         let report = out.join("report.json");
-        let fresh = std::fs::metadata(&report).and_then(|m| m.modified()).is_ok_and(|t| t >= submitted_at);
+        let written = report_written(out);
+        let fresh = written.is_some() && written != report_before;
         match report_state.as_deref() {
             Some("COMPLETED") | None if fresh => {
                 bar.finish_and_clear();
@@ -451,6 +484,14 @@ pub fn after_stop(run_dir: &Path) -> Result<()> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn an_output_path_with_spaces_and_percents_names_its_own_file() {
+        let value = output_pattern(Path::new("/scratch/my runs/100%"), "baseline_b-seed", "%a.log");
+        assert_eq!(value, "\"/scratch/my runs/100%%/baseline_b-seed%a.log\"");
+        let script = job_script("m", &[format!("--output={value}")], "tvsyn x").unwrap();
+        assert!(script.contains("#SBATCH --output=\"/scratch/my runs/100%%/baseline_b-seed%a.log\"\n"), "{script}");
+    }
 
     #[test]
     fn an_array_task_state_is_found_by_task_and_a_plain_job_by_its_id() {

@@ -64,6 +64,9 @@ pub enum Error {
     /// A pattern with more symbols than the policy's task signal has slots for.
     #[error("pattern {pattern} has {symbols} symbols, the policy takes at most {positions}")]
     PatternTooLong { pattern: String, symbols: usize, positions: usize },
+    /// Another process writes in the folder (its lock names it).
+    #[error(transparent)]
+    InUse(#[from] tvsyn_files::lock::LockError),
     /// A synergy file that is not one, or not of this format.
     #[error("{}: {message}", path.display())]
     SynergyFile { path: PathBuf, message: String },

@@ -25,7 +25,7 @@ pub use card::{load_policy, LoadedPolicy, PolicyCard};
 pub use error::{Error, Result};
 pub use hash::corpus_hash;
 pub use pipeline::{
-    cpu_model, run, Experiment, FolderState, ModelSpec, Prepared, Profile, ProposedTargets, RunIdentity,
+    cpu_model, run, training_lock, Experiment, FolderState, ModelSpec, Prepared, Profile, ProposedTargets, RunIdentity,
     ScheduleChanges, Threads, Trained, Training, MODELS,
 };
 pub use progress::{Cancel, Progress, Quiet, Task};

@@ -29,6 +29,7 @@ use crate::hash::{corpus_hash, Hash};
 use crate::report::{report_markdown, DemosJson, MeanSdJson, Report, RobotEntry, Table3Json, Table4Entry, Table4Json};
 use crate::synergy_file::{read_synergies, write_synergies};
 use crate::{Cancel, Error, Progress, Result, Task};
+use tvsyn_files::lock::Lock;
 
 /// A schedule of the experiment: how long each model trains, with how many seeds.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
@@ -315,7 +316,10 @@ impl Experiment {
     fn folder_holds(&self, identity: &RunIdentity) -> FolderState {
         let out = self.out();
         let existing = read_identity(&out);
-        let non_empty = std::fs::read_dir(&out).map(|mut d| d.next().is_some()).unwrap_or(false);
+        // The folder's lock and a killed writer's temporaries are not results.
+        let non_empty = std::fs::read_dir(&out).is_ok_and(|d| {
+            d.flatten().any(|e| e.file_name() != FOLDER_LOCK && !e.file_name().to_string_lossy().starts_with(".tmp-"))
+        });
         if !non_empty {
             FolderState::Empty
         } else if existing.as_ref().is_some_and(|e| e == identity || (self.seeds.is_some() && e.same_run(identity))) {
@@ -376,6 +380,8 @@ impl Experiment {
         let demos_hash = corpus_hash(&corpus);
         let identity = self.identity(&demos_hash);
         let out = self.out();
+        let doing = format!("the pipeline, profile {}", self.profile.name());
+        let lock = take_lock(&out.join(FOLDER_LOCK), &doing, self.force, progress)?;
         match self.folder_holds(&identity) {
             FolderState::Empty | FolderState::ThisRun => {}
             FolderState::Other(existing) => {
@@ -391,13 +397,17 @@ impl Experiment {
                 if !self.force {
                     return Err(Error::ForeignFolder { folder: out, holds });
                 }
+                wait_for_trainings(&out, progress)?;
                 progress.message(&format!("--force: deleting the contents of {}", out.display()));
-                std::fs::remove_dir_all(&out).map_err(Error::io(&out))?;
+                empty_folder(&out)?;
             }
         }
         std::fs::create_dir_all(&out).map_err(Error::io(&out))?;
+        for folder in [out.clone(), out.join("synergies"), out.join("figures")] {
+            tvsyn_files::remove_temporaries(&folder)?;
+        }
         write_json(&out.join("run.json"), &identity)?;
-        Prepared::new(self, corpus, demos_hash, progress, true)
+        Prepared::new(self, corpus, demos_hash, progress, true, Some(lock))
     }
 
     /// The folder another invocation prepared (a training job of a cluster): refused
@@ -410,7 +420,7 @@ impl Experiment {
         if !read_identity(&self.out()).is_some_and(|e| e.same_run(&self.identity(&demos_hash))) {
             return Err(Error::NotPrepared { folder: self.out() });
         }
-        Prepared::new(self, corpus, demos_hash, progress, false)
+        Prepared::new(self, corpus, demos_hash, progress, false, None)
     }
 }
 
@@ -423,6 +433,73 @@ pub enum FolderState {
     ThisRun,
     /// Another run's results (its identity), or files that are not a run (`None`).
     Other(Option<RunIdentity>),
+}
+
+/// The lock of a run folder: its one writer (the pipeline, the submitting command of a
+/// cluster's jobs, the report job) holds it.
+const FOLDER_LOCK: &str = "lock.json";
+
+/// The lock of one training, beside its folder (which a retraining deletes): the
+/// process that trains it holds it (the pipeline's, a cluster job, `tvsyn train`).
+pub fn training_lock(dir: &Path) -> PathBuf {
+    dir.with_extension("lock.json")
+}
+
+/// Takes the lock at `path` for `doing`; says so when it took over a gone process's.
+fn take_lock(path: &Path, doing: &str, force: bool, progress: &dyn Progress) -> Result<Lock> {
+    let lock = Lock::acquire(path, doing, force)?;
+    if let Some(holder) = &lock.took_over {
+        let why = if holder.is_gone() { "it is no longer running" } else { "forced" };
+        progress.message(&format!("{}: took over the lock of {holder}: {why}", path.display()));
+    }
+    Ok(lock)
+}
+
+/// Waits up to a minute for the trainings that still hold their locks in `out` (a
+/// cancelled cluster job writing its last checkpoint) to end, so that emptying the folder
+/// does not race them; refuses when one does not.
+fn wait_for_trainings(out: &Path, progress: &dyn Progress) -> Result<()> {
+    let runs = out.join("runs");
+    let held = || -> Vec<(PathBuf, tvsyn_files::lock::Holder)> {
+        let Ok(entries) = std::fs::read_dir(&runs) else { return Vec::new() };
+        entries
+            .flatten()
+            .map(|e| e.path())
+            .filter(|p| p.to_string_lossy().ends_with(".lock.json"))
+            .filter_map(|p| tvsyn_files::lock::Holder::of(&p).filter(|h| !h.is_gone()).map(|h| (p, h)))
+            .collect()
+    };
+    let deadline = Instant::now() + std::time::Duration::from_secs(60);
+    let mut told = false;
+    loop {
+        let holding = held();
+        let Some((path, holder)) = holding.first() else { return Ok(()) };
+        if Instant::now() > deadline {
+            return Err(Error::InUse(tvsyn_files::lock::LockError::Held {
+                folder: out.to_path_buf(),
+                path: path.clone(),
+                holder: Box::new(holder.clone()),
+            }));
+        }
+        if !told {
+            progress.message(&format!("waiting for {} training(s) still writing in {}", holding.len(), out.display()));
+            told = true;
+        }
+        std::thread::sleep(std::time::Duration::from_millis(200));
+    }
+}
+
+/// Deletes everything in `out` but its lock.
+fn empty_folder(out: &Path) -> Result<()> {
+    for entry in std::fs::read_dir(out).map_err(Error::io(out))?.flatten() {
+        let path = entry.path();
+        if entry.file_name() == FOLDER_LOCK {
+            continue;
+        }
+        let removed = if path.is_dir() { std::fs::remove_dir_all(&path) } else { std::fs::remove_file(&path) };
+        removed.map_err(Error::io(&path))?;
+    }
+    Ok(())
 }
 
 fn read_identity(out: &Path) -> Option<RunIdentity> {
@@ -529,6 +606,24 @@ fn read_stage<T: for<'de> Deserialize<'de>>(path: &Path, hash: &str) -> Option<S
     (record.hash == hash).then_some(record)
 }
 
+/// [`read_stage`], saying so through `progress` when the file exists but does not parse
+/// (a crash cannot leave one half-written; a disk that filled before the rename, an edit
+/// or another version can): the stage is then computed again.
+fn read_stage_checked<T: for<'de> Deserialize<'de>>(
+    path: &Path,
+    hash: &str,
+    progress: &dyn Progress,
+) -> Option<StageRecord<T>> {
+    let bytes = std::fs::read(path).ok()?;
+    match serde_json::from_slice::<StageRecord<T>>(&bytes) {
+        Ok(record) => (record.hash == hash).then_some(record),
+        Err(e) => {
+            progress.message(&format!("warning: {} does not parse ({e}): computing it again", path.display()));
+            None
+        }
+    }
+}
+
 fn write_json(path: &Path, value: &impl Serialize) -> Result<()> {
     let mut text = serde_json::to_string_pretty(value).map_err(|source| Error::Json { path: path.into(), source })?;
     text.push('\n');
@@ -616,6 +711,11 @@ pub struct Prepared {
     train_set: TrainingSet,
     validation: Option<TrainingSet>,
     started: Instant,
+    /// Break other hosts' training locks.
+    force: bool,
+    /// The folder's lock, for the invocation that claimed it (a cluster's training job
+    /// holds only its training's).
+    _lock: Option<Lock>,
 }
 
 impl Prepared {
@@ -626,6 +726,7 @@ impl Prepared {
         demos_hash: String,
         progress: &dyn Progress,
         compute: bool,
+        lock: Option<Lock>,
     ) -> Result<Self> {
         let started = Instant::now();
         let profile = experiment.profile;
@@ -653,7 +754,7 @@ impl Prepared {
             let dir = out.join("synergies");
             let file = dir.join(format!("{key}.safetensors"));
             let stage = dir.join(format!("{key}.stage.json"));
-            let record = match read_stage::<Table3Json>(&stage, &hash).filter(|_| file.exists()) {
+            let record = match read_stage_checked::<Table3Json>(&stage, &hash, progress).filter(|_| file.exists()) {
                 Some(r) => {
                     progress.message(&format!("synergies {key}: cached"));
                     r
@@ -723,6 +824,8 @@ impl Prepared {
             train_set,
             validation,
             started,
+            force: experiment.force,
+            _lock: lock,
         })
     }
 
@@ -853,6 +956,12 @@ impl Prepared {
     ) -> Result<()> {
         let device = Device::Cpu;
         let corpus = &self.corpus;
+        let doing = format!("training {} seed {}", run.spec.key, run.seed);
+        let _lock = take_lock(&training_lock(&run.dir), &doing, self.force, progress)?;
+        tvsyn_files::remove_temporaries(&run.dir)?;
+        // An evaluation that does not parse is said so and made again (the training resumes
+        // from its checkpoint, done or not).
+        read_stage_checked::<Evaluation>(&run.dir.join("stage.json"), &run.hash, progress);
         let hash_file = run.dir.join("hash.txt");
         let resumable = run.dir.join(CHECKPOINT_FILE).exists()
             && std::fs::read_to_string(&hash_file).is_ok_and(|h| h.trim() == run.hash);
@@ -908,8 +1017,8 @@ impl Prepared {
             cancel.flag(),
             |r| task.set(r.epoch as u64, &format!("loss {:.3}", r.loss)),
         )?;
-        if state.epochs_done < run.schedule.epochs {
-            return Ok(()); // stopped: resumed next time
+        if state.epochs_done < run.schedule.epochs || cancel.is_cancelled() {
+            return Ok(()); // stopped: resumed (or evaluated) next time
         }
         let training_seconds = state.history.last().map_or(0.0, |r| r.seconds);
         let evaluation_started = Instant::now();
@@ -942,7 +1051,7 @@ impl Prepared {
 
     /// The evaluations over seeds, the robot stage, and the report: `report.json`,
     /// `report.md` and the figures in the run folder. Every training must be done.
-    pub fn report(&self, progress: &dyn Progress) -> Result<Report> {
+    pub fn report(&self, progress: &dyn Progress, cancel: Cancel) -> Result<Report> {
         let mut seconds = BTreeMap::new();
         seconds.insert("synergies".to_string(), self.synergy_seconds);
         let mut autoregressive = BTreeMap::new();
@@ -1004,7 +1113,7 @@ impl Prepared {
                 progress.message(&format!("robot stage skipped: {why}"));
                 (BTreeMap::new(), 0.0)
             }
-            None => self.robot_stage(&self.profile.robot_config(), progress)?,
+            None => self.robot_stage(&self.profile.robot_config(), progress, cancel)?,
         };
         seconds.insert("robot".to_string(), robot_seconds);
         seconds.insert("wall_this_invocation".to_string(), self.started.elapsed().as_secs_f64());
@@ -1037,6 +1146,7 @@ impl Prepared {
         &self,
         config: &RobotConfig,
         progress: &dyn Progress,
+        cancel: Cancel,
     ) -> Result<(BTreeMap<String, RobotEntry>, f64)> {
         let mut table = BTreeMap::new();
         let mut seconds = 0.0;
@@ -1046,8 +1156,10 @@ impl Prepared {
             for run in self.runs.iter().filter(|r| r.spec.key == spec.key) {
                 let hash = Hash::new().bytes(run.hash.as_bytes()).json(config).hex();
                 let stage = run.dir.join("robot.json");
-                let record = match read_stage::<RobotResult>(&stage, &hash) {
+                let record = match read_stage_checked::<RobotResult>(&stage, &hash, progress) {
                     Some(r) => r,
+                    // A stop between trials: what is done is kept (each run's record).
+                    None if cancel.is_cancelled() => return Err(Error::Stopped),
                     None => {
                         let started = Instant::now();
                         let policy = load_policy(&run.dir)?;
@@ -1240,7 +1352,7 @@ pub fn cpu_model() -> String {
 pub fn run(experiment: &Experiment, threads: &Threads, progress: &dyn Progress, cancel: Cancel) -> Result<Report> {
     let prepared = experiment.prepare(progress)?;
     prepared.train_all(threads, progress, cancel)?;
-    prepared.report(progress)
+    prepared.report(progress, cancel)
 }
 
 #[cfg(test)]

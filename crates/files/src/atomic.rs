@@ -40,17 +40,41 @@ impl AtomicFile {
     /// failure the temporary is removed.
     pub fn finish(mut self) -> Result<(), Error> {
         let writer = self.writer.take().expect("finish is called once");
+        // Failures name the target: the temporary is ours, the file is what the caller wrote.
         let moved = (|| {
-            let file = writer.into_inner().map_err(|e| Error::at(&self.temporary)(e.into_error()))?;
-            file.sync_all().map_err(Error::at(&self.temporary))?;
+            let file = writer.into_inner().map_err(|e| Error::at(&self.path)(e.into_error()))?;
+            file.sync_all().map_err(Error::at(&self.path))?;
             drop(file);
-            std::fs::rename(&self.temporary, &self.path).map_err(Error::at(&self.path))
+            std::fs::rename(&self.temporary, &self.path).map_err(Error::at(&self.path))?;
+            // The rename itself on disk (where the file system lets a folder be synced).
+            if let Some(parent) = self.path.parent().filter(|p| !p.as_os_str().is_empty()) {
+                let _ = File::open(parent).and_then(|folder| folder.sync_all());
+            }
+            Ok(())
         })();
         if moved.is_err() {
             let _ = std::fs::remove_file(&self.temporary);
         }
         moved
     }
+}
+
+/// Removes the temporaries that writers killed before they finished left in `dir` (not
+/// its subfolders). Only for a folder nobody else writes in now: its lock's holder.
+pub fn remove_temporaries(dir: &Path) -> Result<usize, Error> {
+    let entries = match std::fs::read_dir(dir) {
+        Ok(entries) => entries,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(0),
+        Err(e) => return Err(Error::Io { path: dir.to_path_buf(), source: e }),
+    };
+    let mut removed = 0;
+    for entry in entries.flatten() {
+        if entry.file_name().to_string_lossy().starts_with(".tmp-") && entry.path().is_file() {
+            std::fs::remove_file(entry.path()).map_err(Error::at(&entry.path()))?;
+            removed += 1;
+        }
+    }
+    Ok(removed)
 }
 
 impl Write for AtomicFile {

@@ -13,13 +13,14 @@
 //! untouched; a failure or a drop removes the temporary.
 
 mod atomic;
+pub mod lock;
 pub mod mcap_json;
 mod temp;
 pub mod tensors;
 
 use std::path::{Path, PathBuf};
 
-pub use atomic::{write_atomically, write_bytes, AtomicFile};
+pub use atomic::{remove_temporaries, write_atomically, write_bytes, AtomicFile};
 pub use temp::TempDir;
 
 /// Why a file could not be written or read.

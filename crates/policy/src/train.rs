@@ -80,6 +80,8 @@ pub struct EpochRecord {
     /// on the epochs [`TrainConfig::keep_lowest_every`] measures).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub training_set_loss: Option<f64>,
+    /// Seconds of training from the run's start to this epoch's end, over every
+    /// invocation of a resumed run.
     pub seconds: f64,
 }
 
@@ -194,6 +196,8 @@ pub fn train(
     if state.kept.is_some() != kept_weights.is_some() {
         return Err(Error::KeptWeights);
     }
+    // Seconds of training over every invocation: a resumed run goes on from its history's.
+    let earlier_seconds = state.history.last().map_or(0.0, |r| r.seconds);
     let started = std::time::Instant::now();
     let save = |adam: &Adam, state: &TrainState, kept: Option<&[candle_core::Tensor]>| -> Result<PathBuf> {
         save_checkpoint(
@@ -252,7 +256,7 @@ pub fn train(
             loss: total / train_set.len() as f64,
             validation_loss,
             training_set_loss,
-            seconds: started.elapsed().as_secs_f64(),
+            seconds: earlier_seconds + started.elapsed().as_secs_f64(),
         };
         on_epoch(&record);
         state.history.push(record);
