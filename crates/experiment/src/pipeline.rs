@@ -15,7 +15,7 @@ use tvsyn_demos::files::mcap_corpus;
 use tvsyn_demos::similarity::{corpus_chance_level, TopTwoRule};
 use tvsyn_demos::{Corpus, Demonstration, Pattern, Split};
 use tvsyn_eval::{over_seeds, LengthBreakdown, SuccessRates};
-use tvsyn_figures::{self as figures, CorpusFigure, SynergyFigure};
+use tvsyn_figures::{self as figures, CorpusFigure, ProgressFigure, SynergyFigure};
 use tvsyn_policy::{
     train, Kept, Model, ModelConfig, ModelKind, Padding, ThreadBudget, TrainConfig, TrainState, TrainingSet,
     CHECKPOINT_FILE,
@@ -433,6 +433,12 @@ pub enum FolderState {
     ThisRun,
     /// Another run's results (its identity), or files that are not a run (`None`).
     Other(Option<RunIdentity>),
+}
+
+/// Whether the corpus's patterns have different numbers of symbols.
+fn of_different_lengths(corpus: &Corpus) -> bool {
+    let lengths: Vec<usize> = corpus.pattern_set().iter().map(Pattern::len).collect();
+    lengths.iter().any(|&l| l != lengths[0])
 }
 
 /// The lock of a run folder: its one writer (the pipeline, the submitting command of a
@@ -1059,10 +1065,7 @@ impl Prepared {
         let mut confusions = Vec::new();
         let mut training_seconds = 0.0;
         let mut evaluation_seconds = 0.0;
-        let mut symbol_counts: Vec<usize> = self.corpus.pattern_set().iter().map(Pattern::len).collect();
-        symbol_counts.sort();
-        symbol_counts.dedup();
-        let of_different_lengths = symbol_counts.len() > 1;
+        let of_different_lengths = of_different_lengths(&self.corpus);
         for spec in &self.models {
             let mut at_least_one = Vec::new();
             let mut both = Vec::new();
@@ -1212,6 +1215,16 @@ impl Prepared {
                 &CorpusFigure { corpus: &generated, background: Some(corpus), title },
                 &dir.join(format!("fig9-{}.png", run.spec.key)),
             )?;
+            if of_different_lengths(corpus) {
+                let title = format!(
+                    "{}: distance travelled over time (colour) over the demonstrations' (grey); dashed: where its prefixes end",
+                    run.spec.key
+                );
+                figures::save(
+                    &ProgressFigure { corpus: &generated, background: corpus, title },
+                    &dir.join(format!("fig10-{}.png", run.spec.key)),
+                )?;
+            }
         }
         Ok(())
     }

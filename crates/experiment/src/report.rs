@@ -358,6 +358,7 @@ fn lengths_markdown(report: &Report) -> String {
             );
         }
     }
+    s += "\n`figures/fig10-*.png` (seed 0): each word's distance travelled over time over its demonstrations', with where its prefixes end.\n";
     s += "\nMisses (the best match is not the commanded pattern), summed over seeds (each seed's in brackets): how many best match a proper prefix or suffix of the commanded pattern.\n\n| model | split | comparison | misses | prefix | suffix |\n|---|---|---|---|---|---|\n";
     for (model, entry) in &with_lengths {
         type Pick = fn(&LengthBreakdown) -> &Misses;

@@ -176,6 +176,107 @@ impl Figure for CorpusFigure<'_> {
     }
 }
 
+/// How far along its path a word is over time: one panel per pattern, the distance
+/// travelled (cm, over all channels) against time for each word (colour) over the
+/// demonstrations (grey), and a dashed line where the demonstrations of each of the
+/// pattern's proper prefixes end on average. A word that stops where its prefix ends goes
+/// flat at the line; one that goes on keeps climbing as its demonstrations do.
+pub struct ProgressFigure<'a> {
+    pub corpus: &'a Corpus,
+    pub background: &'a Corpus,
+    pub title: String,
+}
+
+/// The distance travelled along `d`'s path at each sample, in cm.
+fn travelled_cm(d: &Demonstration) -> Vec<(f64, f64)> {
+    let mut total = 0.0;
+    let mut previous: Option<&[f64]> = None;
+    d.positions
+        .iter()
+        .enumerate()
+        .map(|(t, p)| {
+            if let Some(q) = previous {
+                total += p.iter().zip(q).map(|(a, b)| (a - b) * (a - b)).sum::<f64>().sqrt() * 100.0;
+            }
+            previous = Some(p);
+            (t as f64 * d.dt, total)
+        })
+        .collect()
+}
+
+/// Each demonstration of a corpus with its [`travelled_cm`] curve.
+type Curves<'a> = Vec<(&'a Demonstration, Vec<(f64, f64)>)>;
+
+fn curves(corpus: &Corpus) -> Curves<'_> {
+    corpus.demos().iter().map(|d| (d, travelled_cm(d))).collect()
+}
+
+fn of_pattern<'a>(
+    set: &'a Curves<'a>,
+    pattern: &'a Pattern,
+) -> impl Iterator<Item = &'a (&'a Demonstration, Vec<(f64, f64)>)> {
+    set.iter().filter(move |(d, _)| &d.pattern == pattern)
+}
+
+impl Figure for ProgressFigure<'_> {
+    fn size(&self) -> (u32, u32) {
+        let rows = self.corpus.patterns().len().div_ceil(COLUMNS) as u32;
+        (PANEL.0 * COLUMNS as u32, PANEL.1 * rows + 40)
+    }
+
+    fn draw<DB: DrawingBackend>(&self, root: &DrawingArea<DB, Shift>) -> Result<()> {
+        let patterns = self.corpus.patterns();
+        let rows = patterns.len().div_ceil(COLUMNS);
+        let (words, demos) = (curves(self.corpus), curves(self.background));
+        let t_max = words.iter().chain(&demos).flat_map(|(_, c)| c.last()).map(|p| p.0).fold(1.0, f64::max);
+        let (title, body) = root.split_vertically(40);
+        title.titled(&self.title, ("sans-serif", 22)).map_err(plot_error)?;
+        for (pattern, panel) in patterns.iter().zip(body.split_evenly((rows, COLUMNS))) {
+            let own = |set| of_pattern(set, pattern);
+            let d_max = own(&words).chain(own(&demos)).flat_map(|(_, c)| c.last()).map(|p| p.1).fold(1e-3, f64::max);
+            let split = own(&words).next().map_or(Split::Learned, |(d, _)| d.split);
+            let mut chart = ChartBuilder::on(&panel)
+                .caption(format!("{pattern}  ({split})"), ("sans-serif", 15))
+                .margin(PANEL_MARGIN)
+                .x_label_area_size(PANEL_LABELS)
+                .y_label_area_size(PANEL_LABELS + 6)
+                .build_cartesian_2d(0.0..t_max, 0.0..d_max * 1.05)
+                .map_err(plot_error)?;
+            chart
+                .configure_mesh()
+                .disable_mesh()
+                .x_labels(4)
+                .y_labels(3)
+                .label_style(("sans-serif", 10))
+                .draw()
+                .map_err(plot_error)?;
+            // Where the demonstrations of each proper prefix end, on average.
+            let symbols = pattern.symbols();
+            for end in 1..symbols.len() {
+                let prefix: Vec<&Demonstration> =
+                    self.background.demos().iter().filter(|d| d.pattern.symbols() == &symbols[..end]).collect();
+                if prefix.is_empty() {
+                    continue;
+                }
+                let t = prefix.iter().map(|d| d.duration()).sum::<f64>() / prefix.len() as f64;
+                let line = DashedLineSeries::new([(t, 0.0), (t, d_max * 1.05)], 4, 3, BLACK.stroke_width(1));
+                chart.draw_series(line).map_err(plot_error)?;
+            }
+            let grey = RGBColor(180, 180, 180);
+            for (_, curve) in own(&demos) {
+                chart.draw_series(LineSeries::new(curve.iter().copied(), grey.stroke_width(1))).map_err(plot_error)?;
+            }
+            for (_, curve) in own(&words) {
+                let colour = split_colour(split);
+                chart
+                    .draw_series(LineSeries::new(curve.iter().copied(), colour.stroke_width(1)))
+                    .map_err(plot_error)?;
+            }
+        }
+        Ok(())
+    }
+}
+
 /// One synthetic word: its path on the paper, and its speed profile with the
 /// lognormal strokes that sum to it.
 pub struct StrokesFigure<'a> {
@@ -645,6 +746,39 @@ mod tests {
         }
         assert_eq!(std::fs::read_dir(&dir).unwrap().count(), 8);
         std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn the_distance_travelled_sums_the_steps_over_every_channel_in_centimetres() {
+        let positions = tvsyn_demos::Positions::new(
+            vec!["x".into(), "y".into(), "z".into()],
+            vec![0.0, 0.0, 0.0, 0.03, 0.04, 0.0, 0.03, 0.04, 0.0, 0.03, 0.04, 0.02, 0.03, 0.04, 0.02],
+        )
+        .unwrap();
+        let demo = Demonstration {
+            pattern: "jq".parse().unwrap(),
+            trial: 1,
+            split: Split::Learned,
+            dt: 0.05,
+            positions,
+            provenance: None,
+        };
+        let curve = travelled_cm(&demo);
+        let expected = [(0.0, 0.0), (0.05, 5.0), (0.1, 5.0), (0.15, 7.0), (0.2, 7.0)];
+        for ((t, d), (et, ed)) in curve.iter().zip(expected) {
+            assert!((t - et).abs() < 1e-12 && (d - ed).abs() < 1e-9, "{curve:?}");
+        }
+        // The figure draws words of two lengths, with the prefix's end marked.
+        let dir = tvsyn_files::TempDir::new("progress").unwrap();
+        let short = Demonstration { pattern: "j".parse().unwrap(), ..demo.clone() };
+        let vocabulary = tvsyn_demos::Vocabulary {
+            symbols: vec!["j".into(), "q".into()],
+            encoding: tvsyn_demos::TaskEncoding::OneHot,
+        };
+        let corpus = Corpus::with_vocabulary(vec![demo, short], vocabulary).unwrap();
+        let figure = ProgressFigure { corpus: &corpus, background: &corpus, title: String::new() };
+        let (png, _) = save(&figure, &dir.join("progress.png")).unwrap();
+        assert!(std::fs::read(&png).unwrap().starts_with(b"\x89PNG"));
     }
 
     #[test]

@@ -179,7 +179,11 @@ impl Lock {
                     return Err(LockError::Held { folder, path: path.to_path_buf(), holder: Box::new(holder.clone()) });
                 }
                 if !ours && !same_job && !force {
-                    return Err(LockError::OtherHost { folder, path: path.to_path_buf(), holder: Box::new(holder.clone()) });
+                    return Err(LockError::OtherHost {
+                        folder,
+                        path: path.to_path_buf(),
+                        holder: Box::new(holder.clone()),
+                    });
                 }
             }
             // Stale (or forced): remove it unless someone replaced it meanwhile.
