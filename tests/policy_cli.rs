@@ -138,3 +138,26 @@ fn a_corpus_of_its_own_vocabulary_trains_and_generates() {
     let err = tvsyn_error(&["generate", "--checkpoint", &run, "--demos", &corpus(), "--out", &generated]);
     assert!(err.contains("vocabulary j, q, k") && err.contains("card says up, loop, down"), "{err}");
 }
+
+/// Words of different lengths (docs/notes/2026-12-19-words-of-different-lengths.md): a
+/// small baseline-A trained on the committed tool paths writes its learned four-symbol
+/// words in full: over the whole word every one best matches its own pattern, while the
+/// paper's comparison, truncated to the shorter path, takes several for their two-symbol
+/// prefix. With the whole-word comparison turned into the truncated one, this fails.
+#[test]
+fn a_small_training_writes_its_long_learned_words_in_full() {
+    let dir = TempDir::new("long-words");
+    let run = dir.join("run");
+    let demos = root().join("datasets/tool-paths").display().to_string();
+    let train = ["train", "--model", "baseline-a", "--demos", &demos, "--hidden", "64", "--epochs", "150"];
+    tvsyn(&[&train[..], &["--lr", "1e-3", "--threads", "1", "--out", &run]].concat()).unwrap();
+    let policy = tvsyn_experiment::load_policy(std::path::Path::new(&run)).unwrap();
+    let corpus = tvsyn_demos::files::load(std::path::Path::new(&demos)).unwrap();
+    let words = tvsyn_experiment::generation::generate_from_every_start(&policy.model, &policy.card, &corpus).unwrap();
+    let breakdown = tvsyn_eval::by_length(&tvsyn_eval::score(&words, &corpus));
+    let long = breakdown.lengths.iter().find(|r| r.symbols == 4 && r.split == tvsyn_demos::Split::Learned).unwrap();
+    assert_eq!(long.words, 17);
+    assert!(long.best_own_held * 10 >= long.words * 9, "{} of 17 long words written in full", long.best_own_held);
+    assert!(breakdown.learned.prefix > 0, "the paper's comparison takes none for its prefix here: {breakdown:?}");
+    assert_eq!(breakdown.learned_held.prefix, 0);
+}
