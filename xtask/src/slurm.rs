@@ -7,13 +7,28 @@
 //! report (the local executor's): the regression profile through Slurm; and the same with
 //! one training sent its time-limit warning (SIGUSR1: it saves and requeues itself) and
 //! another cancelled mid-run (`scancel`), then resubmitted. The daemons this job
-//! started are stopped at the end, whatever happened.
+//! started are stopped at the end, whatever happened: an error, a panic, or Ctrl-C
+//! (the test ends at its next step and the cluster is taken down).
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::time::{Duration, Instant};
 
-use anyhow::{ensure, Context, Result};
+use std::sync::atomic::{AtomicBool, Ordering};
+
+use anyhow::{bail, ensure, Context, Result};
+
+/// Set by Ctrl-C: the test's next step fails, so that the cluster's drop
+/// stops the daemons.
+static INTERRUPTED: AtomicBool = AtomicBool::new(false);
+
+/// Fails once the test was interrupted.
+fn go_on() -> Result<()> {
+    if INTERRUPTED.load(Ordering::SeqCst) {
+        bail!("interrupted: stopping the cluster's daemons");
+    }
+    Ok(())
+}
 
 use crate::{compare_with_expected, root};
 
@@ -110,7 +125,9 @@ fn start_cluster(dir: &Path) -> Result<Cluster> {
 }
 
 fn tvsyn(args: &[&str]) -> Result<()> {
+    go_on()?;
     let status = Command::new(root().join("target/debug/tvsyn")).args(args).current_dir(root()).status()?;
+    go_on()?;
     ensure!(status.success(), "tvsyn {} failed: {status}", args.join(" "));
     Ok(())
 }
@@ -150,6 +167,7 @@ fn interrupt_at_midpoint(out: &Path, model: &str, interrupt: impl FnOnce(&str) -
 
 pub fn slurm_test() -> Result<()> {
     std::env::set_current_dir(root())?;
+    ctrlc::set_handler(|| INTERRUPTED.store(true, Ordering::SeqCst)).context("handling Ctrl-C")?;
     let build = Command::new(env!("CARGO")).args(["build", "--locked", "-p", "tvsyn-cli"]).status()?;
     ensure!(build.success(), "building tvsyn failed");
     let dir = root().join("target/slurm-test");
@@ -175,6 +193,7 @@ pub fn slurm_test() -> Result<()> {
     let (mut warned, mut cancelled) = (false, false);
     let polling = Instant::now();
     while !(warned && cancelled) {
+        go_on()?;
         ensure!(polling.elapsed() < Duration::from_secs(1800), "the trainings never reached epoch 100");
         if !warned {
             warned = interrupt_at_midpoint(&out, "baseline_b", |job| {
@@ -196,6 +215,7 @@ pub fn slurm_test() -> Result<()> {
     while sh(&format!("squeue --noheader --array --jobs={n3}_0 --format=%T"))
         .is_ok_and(|s| matches!(s.as_str(), "RUNNING" | "COMPLETING" | "PENDING"))
     {
+        go_on()?;
         ensure!(left.elapsed() < Duration::from_secs(120), "job {n3} did not end after scancel");
         std::thread::sleep(Duration::from_millis(500));
     }
