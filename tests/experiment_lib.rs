@@ -28,6 +28,9 @@ fn a_program_runs_cancels_resumes_and_reads_the_typed_report() {
     assert!(out.join("synergies/N4_K25.safetensors").exists(), "the synergies are kept");
     let prepared = experiment.prepare(&Quiet).unwrap();
     let trainings = prepared.trainings();
+    // A prepared folder is held: another run of it waits until it is let go.
+    assert!(matches!(run(&experiment, &threads, &Quiet, Cancel::never()), Err(Error::InUse(_))));
+    drop(prepared);
     assert_eq!(trainings.len(), 5, "five models, one seed");
     assert!(trainings.iter().all(|t| !t.done), "no training ran after the cancel");
 

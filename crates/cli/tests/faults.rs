@@ -301,3 +301,53 @@ fn a_stage_record_that_does_not_parse_is_computed_again_with_a_warning() {
     assert!(said.contains("warning") && said.contains("stage.json does not parse"), "{said}");
     assert_eq!(numbers(&out), before, "the evaluation made again is the same");
 }
+
+#[test]
+fn force_waits_for_a_training_that_still_holds_its_lock_before_emptying_the_folder() {
+    let dir = TempDir::new("force-waits").unwrap();
+    let demos = corpus(&dir);
+    let out = dir.join("run");
+    // Another run's folder, one of whose trainings is still writing (a cancelled cluster
+    // job saving its last checkpoint): a live process of this host holds its lock.
+    std::fs::create_dir_all(out.join("runs")).unwrap();
+    std::fs::write(out.join("notes.txt"), b"not a run").unwrap();
+    let mut writer = Command::new("sleep").arg("3").spawn().unwrap();
+    let mut holder = tvsyn_files::lock::this_process("training baseline_a seed 0");
+    holder.pid = writer.id();
+    holder.process_start = None;
+    let lock = out.join("runs/baseline_a-seed0.lock.json");
+    std::fs::write(&lock, serde_json::to_string(&holder).unwrap()).unwrap();
+    let started = Instant::now();
+    let mut command = pipeline(&demos, &out);
+    command.push("--force".into());
+    // The writer ends (and its lock goes) while the pipeline waits.
+    let remover = std::thread::spawn(move || {
+        writer.wait().unwrap();
+        std::fs::remove_file(lock).unwrap();
+    });
+    let forced = run(&args(&command));
+    remover.join().unwrap();
+    assert!(forced.status.success(), "{}", text(&forced));
+    let said = text(&forced);
+    assert!(said.contains("waiting for 1 training(s) still writing"), "{said}");
+    assert!(started.elapsed() >= Duration::from_secs(2), "it did not wait");
+    assert!(!out.join("notes.txt").exists(), "the folder was emptied");
+}
+
+#[test]
+fn a_time_limit_warning_before_the_training_polls_is_kept_and_stops_it_after_a_checkpoint() {
+    let dir = TempDir::new("early-usr1").unwrap();
+    let demos = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../datasets/jqk-synthetic").display().to_string();
+    let out = dir.join("run").display().to_string();
+    let child =
+        spawn(&["train", "--model", "baseline-a", "--demos", &demos, "--hidden", "8", "--epochs", "50", "--out", &out]);
+    // While it starts (its handlers installed, the corpus not yet loaded).
+    std::thread::sleep(Duration::from_millis(30));
+    // SAFETY: signalling our own child process.
+    unsafe { libc::kill(child.id() as libc::pid_t, libc::SIGUSR1) };
+    let output = child.wait_with_output().unwrap();
+    assert_ne!(output.status.code(), Some(138), "ended by the signal's default action: {}", text(&output));
+    assert!(text(&output).contains("stopped at epoch"), "{}", text(&output));
+    let loaded = tvsyn_experiment::load_policy(Path::new(&out)).unwrap();
+    assert!(loaded.state.epochs_done < 50, "a checkpoint of the stopped run");
+}

@@ -34,7 +34,8 @@ pub struct Holder {
 impl std::fmt::Display for Holder {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         let age = now().saturating_sub(self.since);
-        write!(f, "process {} on {} ({}) since {} s ago", self.pid, self.host, self.doing, age)
+        let me = if self.pid == std::process::id() && self.host == host_name() { ", this process" } else { "" };
+        write!(f, "process {}{me} on {} ({}) since {} s ago", self.pid, self.host, self.doing, age)
     }
 }
 

@@ -589,6 +589,25 @@ fn a_run_stopped_and_resumed_on_a_decaying_rate_ends_as_the_uninterrupted_one() 
     let losses = |s: &TrainState| s.history.iter().map(|r| (r.epoch, r.step, r.loss)).collect::<Vec<_>>();
     assert_eq!(losses(&straight), losses(&resumed));
     assert_eq!(checkpoint_params(&straight_dir.0), checkpoint_params(&stopped_dir.0));
+    // The seconds go on from the earlier invocations': a part that had trained 1000 s.
+    let mut loaded = load_checkpoint(&straight_dir.0, DType::F32, &Device::Cpu).unwrap();
+    loaded.state.history.last_mut().unwrap().seconds = 1000.0;
+    let more = TrainConfig { epochs: 6, ..loaded.train.clone() };
+    let never = AtomicBool::new(false);
+    let state = train(
+        &loaded.model,
+        Some(loaded.resume),
+        &set,
+        None,
+        &more,
+        loaded.state,
+        &straight_dir.0,
+        &card(),
+        &never,
+        |_| {},
+    )
+    .unwrap();
+    assert!(state.history.last().unwrap().seconds > 1000.0, "{:?}", state.history.last());
 }
 
 /// Resumes the run checkpointed in `dir` with its own configuration, to its last epoch.
