@@ -24,9 +24,9 @@ fn a_program_runs_cancels_resumes_and_reads_the_typed_report() {
     let cancelled = AtomicBool::new(true);
     let err = run(&experiment, &threads, &Quiet, Cancel::new(&cancelled)).unwrap_err();
     assert!(matches!(err, Error::Stopped), "{err}");
-    assert_eq!(experiment.folder_state(&corpus), FolderState::ThisRun);
+    assert_eq!(tvsyn_experiment::folder_state(&experiment, &corpus), FolderState::ThisRun);
     assert!(out.join("synergies/N4_K25.safetensors").exists(), "the synergies are kept");
-    let prepared = experiment.prepare(&Quiet).unwrap();
+    let prepared = tvsyn_experiment::prepare(&experiment, &Quiet).unwrap();
     let trainings = prepared.trainings();
     // A prepared folder is held: another run of it waits until it is let go.
     assert!(matches!(run(&experiment, &threads, &Quiet, Cancel::never()), Err(Error::InUse(_))));
@@ -50,19 +50,19 @@ fn a_program_runs_cancels_resumes_and_reads_the_typed_report() {
 
     let default_seeds = Experiment { seeds: None, ..experiment.clone() };
     assert!(
-        matches!(default_seeds.folder_state(&corpus), FolderState::Other(_)),
+        matches!(tvsyn_experiment::folder_state(&default_seeds, &corpus), FolderState::Other(_)),
         "the profile's default count (2) does not silently change a folder of 1 seed"
     );
     let more_seeds = Experiment { seeds: Some(2), ..experiment.clone() };
     assert_eq!(
-        more_seeds.folder_state(&corpus),
+        tvsyn_experiment::folder_state(&more_seeds, &corpus),
         FolderState::ThisRun,
         "another seed count, asked for, continues the run"
     );
-    let trainings = more_seeds.prepare(&Quiet).unwrap().trainings();
+    let trainings = tvsyn_experiment::prepare(&more_seeds, &Quiet).unwrap().trainings();
     let done: Vec<u64> = trainings.iter().filter(|t| t.done).map(|t| t.seed).collect();
     assert_eq!((trainings.len(), done), (10, vec![0; 5]), "seed 0's trainings are kept, seed 1's to do");
-    let job_of_one_seed = experiment.open_prepared(&Quiet).unwrap();
+    let job_of_one_seed = tvsyn_experiment::open_prepared(&experiment, &Quiet).unwrap();
     assert_eq!(job_of_one_seed.trainings().len(), 5, "a job submitted with the earlier count still opens the run");
 
     let other = Experiment { profile: Profile::Regression, ..experiment.clone() };

@@ -4,7 +4,8 @@
 use std::path::Path;
 
 use tvsyn_e2e::{tvsyn, tvsyn_error, TempDir};
-use tvsyn_experiment::{ProposedTargets, Report, MODELS};
+use tvsyn_experiment::{ProposedTargets, Report};
+use tvsyn_run::TABLE4;
 
 fn modified(path: &Path) -> std::time::SystemTime {
     std::fs::metadata(path).unwrap().modified().unwrap()
@@ -42,8 +43,8 @@ fn a_small_corpus_runs_through_and_a_rerun_reuses_every_stage() {
         assert_eq!(t.restarts, 2, "{set}");
         assert!(t.seed < 2, "{set}");
     }
-    for spec in MODELS {
-        let model = &*spec.key;
+    for key in TABLE4 {
+        let model = &key.to_string();
         let e = &report.table4.autoregressive[model].rates;
         assert_eq!((e.n_learned, e.n_unlearned, e.seeds), (16, 11, 1), "{model}");
         assert!(
@@ -175,9 +176,9 @@ fn the_general_experiment_runs_on_a_corpus_of_its_own_vocabulary() {
     let report: Report = serde_json::from_slice(&std::fs::read(Path::new(&out).join("report.json")).unwrap()).unwrap();
     assert!(!report.paper_task);
     let learned = movements.with_split(tvsyn_demos::Split::Learned).count();
-    for spec in MODELS {
-        let e = &report.table4.autoregressive[&*spec.key].rates;
-        assert_eq!((e.n_learned, e.n_unlearned), (learned, movements.len() - learned), "{}", spec.key);
+    for key in TABLE4 {
+        let e = &report.table4.autoregressive[&key.to_string()].rates;
+        assert_eq!((e.n_learned, e.n_unlearned), (learned, movements.len() - learned), "{key}");
     }
     let patterns = movements.pattern_set().len();
     let arm = &report.table4.robot["baseline_b"].rates;

@@ -127,7 +127,7 @@ fn bad_synergy_input_is_refused() {
         "--out",
         &dir.join("x.safetensors"),
     ]);
-    assert!(e.contains("--restarts must be at least 1"), "{e}");
+    assert!(e.contains("synergy restarts must be at least 1 (--restarts)"), "{e}");
     std::fs::write(dir.path().join("junk.safetensors"), b"not a safetensors file").unwrap();
     let e = tvsyn_error(&["synergy", "encode", "--synergies", &dir.join("junk.safetensors"), "--demos", &corpus()]);
     assert!(e.contains("junk.safetensors") && e.contains("not a tvsyn synergy file"), "{e}");

@@ -10,6 +10,7 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result};
 use clap::{Parser, Subcommand};
+use tvsyn_run::{ModelKey, ModelKind, Report};
 
 #[derive(Parser)]
 #[command(name = "cargo xtask", about = "tvsyn's build jobs")]
@@ -82,10 +83,8 @@ fn main() -> Result<()> {
         Job::TorchReference { fixture } => torch_reference(fixture),
         Job::SlurmTest => slurm::slurm_test(),
         Job::ReproducePaper { args } => {
-            // A release build: the dev profile's build gives the same numbers (measured: the
-            // quick profile's report.json equal but for the times) about 20 % slower (a
-            // training step of the proposed model at one thread: 31.6 against 25.4 ms; the
-            // quick profile 15.6 against 13.0 min).
+            // A release build: the dev profile's gives the same numbers, more slowly
+            // (docs/notes/2026-12-20-measurements-behind-the-code.md).
             let status = std::process::Command::new(env!("CARGO"))
                 .args(["run", "--release", "--quiet", "-p", "tvsyn-cli", "--", "reproduce-paper"])
                 .args(&args)
@@ -238,12 +237,16 @@ fn regression(bless: bool) -> Result<()> {
     if !bless {
         return compare_with_expected(&report_file);
     }
-    let report: serde_json::Value = serde_json::from_slice(&std::fs::read(&report_file)?)?;
+    let bytes = std::fs::read(&report_file)?;
+    let report: serde_json::Value = serde_json::from_slice(&bytes)?;
     let expected: Option<serde_json::Value> =
         std::fs::read(EXPECTED).ok().and_then(|bytes| serde_json::from_slice(&bytes).ok());
     {
-        // A report that differs from itself holds a null or a NaN: never the reference.
-        let unusable = report_differences(&report, &report);
+        // A report that differs from itself holds a null or a NaN: never the reference;
+        // nor one whose numbers could not catch a broken rule, model or monitor.
+        let typed: Report = serde_json::from_slice(&bytes).context("the report is not a tvsyn report")?;
+        let mut unusable = report_differences(&report, &report);
+        unusable.extend(too_weak_to_bless(&typed));
         if !unusable.is_empty() {
             anyhow::bail!("this run's report cannot be blessed:\n  {}", unusable.join("\n  "));
         }
@@ -261,11 +264,31 @@ fn regression(bless: bool) -> Result<()> {
     Ok(())
 }
 
-/// Compares a regression-profile report with the expected one, every field.
+/// Why a regression report cannot be the reference: a proposed model under three times
+/// the chance level (a broken model or rule would hide among chance-level numbers), or an
+/// arm that stopped no trial (a broken safety monitor would pass unseen).
+fn too_weak_to_bless(report: &Report) -> Vec<String> {
+    let mut why = Vec::new();
+    let floor = 3.0 * report.chance_percent;
+    for (key, entry) in &report.table4.autoregressive {
+        let proposed = key.parse::<ModelKey>().is_ok_and(|m| m.kind() == ModelKind::Proposed);
+        if proposed && entry.rates.total < floor {
+            why.push(format!("{key} writes {:.1} % in total, under 3 x chance ({floor:.1} %)", entry.rates.total));
+        }
+    }
+    if report.table4.robot.values().map(|r| r.stopped).sum::<usize>() == 0 {
+        why.push("the arm stopped no trial: its safety monitor is not shown to work".to_string());
+    }
+    why
+}
+
+/// Compares a regression-profile report with the expected one, every field; both must
+/// read as tvsyn reports.
 fn compare_with_expected(report_file: &Path) -> Result<()> {
-    let report: serde_json::Value = serde_json::from_slice(
-        &std::fs::read(report_file).with_context(|| format!("reading {}", report_file.display()))?,
-    )?;
+    let bytes = std::fs::read(report_file).with_context(|| format!("reading {}", report_file.display()))?;
+    serde_json::from_slice::<Report>(&bytes)
+        .with_context(|| format!("{}: not a tvsyn report", report_file.display()))?;
+    let report: serde_json::Value = serde_json::from_slice(&bytes)?;
     let expected: serde_json::Value = std::fs::read(root().join(EXPECTED))
         .ok()
         .and_then(|bytes| serde_json::from_slice(&bytes).ok())
@@ -399,6 +422,26 @@ mod tests {
         let mut r = report();
         *r.pointer_mut(&format!("/{path}")).expect("the path exists") = value;
         r
+    }
+
+    #[test]
+    fn a_report_at_chance_or_with_no_stopped_trial_cannot_be_blessed() {
+        let expected = std::fs::read(root().join(EXPECTED)).unwrap();
+        let report: Report = serde_json::from_slice(&expected).expect("the expected report reads as a Report");
+        assert_eq!(too_weak_to_bless(&report), Vec::<String>::new());
+        let mut at_chance = report.clone();
+        let n4 = at_chance.table4.autoregressive.get_mut("proposed_N4_K25").unwrap();
+        n4.rates.total = 2.9 * report.chance_percent;
+        let why = too_weak_to_bless(&at_chance);
+        assert!(why.len() == 1 && why[0].contains("proposed_N4_K25") && why[0].contains("3 x chance"), "{why:?}");
+        // A baseline may be weak: it is what the proposed models are compared with.
+        let mut weak_baseline = report.clone();
+        weak_baseline.table4.autoregressive.get_mut("baseline_a").unwrap().rates.total = 0.0;
+        assert!(too_weak_to_bless(&weak_baseline).is_empty());
+        let mut never_stopped = report;
+        never_stopped.table4.robot.values_mut().for_each(|r| r.stopped = 0);
+        let why = too_weak_to_bless(&never_stopped);
+        assert!(why.len() == 1 && why[0].contains("stopped no trial"), "{why:?}");
     }
 
     #[test]

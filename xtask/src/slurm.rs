@@ -30,7 +30,12 @@ fn go_on() -> Result<()> {
     Ok(())
 }
 
+use tvsyn_run::{CheckpointSummary, ModelKey, RunFolder, SynergySet};
+
 use crate::{compare_with_expected, root};
+
+/// The model the test cancels.
+const N3_K80: ModelKey = ModelKey::Proposed(SynergySet { n: 3, k: 80 });
 
 fn sh(command: &str) -> Result<String> {
     let output = Command::new("bash").args(["-c", command]).output().with_context(|| format!("running {command}"))?;
@@ -132,30 +137,23 @@ fn tvsyn(args: &[&str]) -> Result<()> {
     Ok(())
 }
 
-/// The epochs a run's last checkpoint holds.
-fn epochs_done(run: &Path) -> usize {
-    std::fs::read(run.join("config.json"))
-        .ok()
-        .and_then(|b| serde_json::from_slice::<serde_json::Value>(&b).ok())
-        .and_then(|v| v["epochs_done"].as_u64())
-        .map_or(0, |e| e as usize)
+/// The epochs the last checkpoint of `model`'s seed 0 holds.
+fn epochs_done(out: &Path, model: ModelKey) -> usize {
+    CheckpointSummary::read(RunFolder::new(out).run(model, 0).dir()).map_or(0, |s| s.epochs_done)
 }
 
-/// The Slurm job id of `model` in a run folder's `slurm/jobs.json`.
-fn job_of(out: &Path, model: &str) -> Result<String> {
-    let jobs: serde_json::Value = serde_json::from_slice(&std::fs::read(out.join("slurm/jobs.json"))?)?;
-    jobs.as_array()
-        .and_then(|a| a.iter().find(|j| j["name"] == model))
-        .and_then(|j| j["id"].as_str())
-        .map(String::from)
-        .with_context(|| format!("no job of {model} in {}", out.display()))
+/// The Slurm job id of `model` in a run folder's record of its jobs.
+fn job_of(out: &Path, model: ModelKey) -> Result<String> {
+    let folder = RunFolder::new(out);
+    let job = folder.read_jobs().into_iter().find(|j| j.name == model.to_string());
+    job.map(|j| j.id).with_context(|| format!("no job of {model} in {}", folder.jobs().display()))
 }
 
 /// Interrupts `model`'s seed-0 training (by `interrupt`, given its job id) once its run
 /// has the checkpoint of epoch 100 of its 200; true once done. A run that completed first
 /// is an error: the test would show nothing.
-fn interrupt_at_midpoint(out: &Path, model: &str, interrupt: impl FnOnce(&str) -> Result<String>) -> Result<bool> {
-    let epochs = epochs_done(&out.join(format!("runs/{model}-seed0")));
+fn interrupt_at_midpoint(out: &Path, model: ModelKey, interrupt: impl FnOnce(&str) -> Result<String>) -> Result<bool> {
+    let epochs = epochs_done(out, model);
     ensure!(epochs < 200, "{model} finished its 200 epochs before it could be interrupted at epoch 100");
     if epochs < 100 {
         return Ok(false);
@@ -196,20 +194,20 @@ pub fn slurm_test() -> Result<()> {
         go_on()?;
         ensure!(polling.elapsed() < Duration::from_secs(1800), "the trainings never reached epoch 100");
         if !warned {
-            warned = interrupt_at_midpoint(&out, "baseline_b", |job| {
+            warned = interrupt_at_midpoint(&out, ModelKey::BaselineB, |job| {
                 sh(&format!("scancel --batch --signal=USR1 {job}_0"))?;
                 Ok(format!("sent the time-limit warning to baseline_b (job {job})"))
             })?;
         }
         if !cancelled {
-            cancelled = interrupt_at_midpoint(&out, "proposed_N3_K80", |job| {
+            cancelled = interrupt_at_midpoint(&out, N3_K80, |job| {
                 sh(&format!("scancel {job}"))?;
                 Ok(format!("cancelled proposed_N3_K80 (job {job})"))
             })?;
         }
         std::thread::sleep(Duration::from_millis(500));
     }
-    let n3 = job_of(&out, "proposed_N3_K80")?;
+    let n3 = job_of(&out, N3_K80)?;
     // Wait until the cancelled job has left, then resubmit and watch to the end.
     let left = Instant::now();
     while sh(&format!("squeue --noheader --array --jobs={n3}_0 --format=%T"))
@@ -221,13 +219,13 @@ pub fn slurm_test() -> Result<()> {
     }
     tvsyn(&["reproduce-paper", "--profile", "regression", "--executor", "slurm", "--out", &out_arg])?;
     compare_with_expected(&out.join("report.json"))?;
-    let log = |model: &str| std::fs::read_to_string(out.join(format!("slurm/logs/{model}-seed0.log")));
-    let log_b = log("baseline_b")?;
+    let log = |model: ModelKey| std::fs::read_to_string(RunFolder::new(&out).job_log(&model.to_string(), Some(0)));
+    let log_b = log(ModelKey::BaselineB)?;
     ensure!(
         log_b.contains("requeueing") && log_b.contains("resuming from epoch"),
         "baseline_b's log shows no requeue and resume:\n{log_b}"
     );
-    let log_n3 = log("proposed_N3_K80")?;
+    let log_n3 = log(N3_K80)?;
     ensure!(log_n3.contains("resuming from epoch"), "proposed_N3_K80's log shows no resume:\n{log_n3}");
     let seconds = started.elapsed().as_secs_f64();
     println!(

@@ -5,7 +5,7 @@ use std::path::{Path, PathBuf};
 use anyhow::{bail, Context, Result};
 use clap::{Args, Subcommand, ValueEnum};
 use tvsyn_demos::files::{self, csv, mcap_corpus};
-use tvsyn_demos::stats::{CorpusStats, MeanSd};
+use tvsyn_demos::stats::{CorpusStats, Spread};
 use tvsyn_demos::synth::tool::ToolConfig;
 use tvsyn_demos::synth::{self, SynthConfig};
 use tvsyn_demos::{Corpus, Pattern};
@@ -196,11 +196,11 @@ fn write_corpus_folder(corpus: Corpus, config: &impl serde::Serialize, dir: &Pat
     Ok(corpus)
 }
 
-fn row(name: &str, m: &MeanSd, scale: f64, unit: &str) -> String {
+fn row(name: &str, m: &Spread, scale: f64, unit: &str) -> String {
     format!(
         "{name:<24} {:>9.2} {:>9.2} {:>9.2} {:>9.2}  {unit}\n",
-        m.mean * scale,
-        m.sd * scale,
+        m.mean_sd.mean * scale,
+        m.mean_sd.sd * scale,
         m.min * scale,
         m.max * scale
     )

@@ -142,7 +142,8 @@ where
     T: Into<OsString> + Clone,
 {
     let cli = Cli::try_parse_from(args)?;
-    match cli.command {
+    let restarts_flag = if matches!(cli.command, Command::Synergy(_)) { "--restarts" } else { "--synergy-restarts" };
+    let result = match cli.command {
         Command::Demos(c) => demos::run(c),
         Command::Synergy(c) => synergy::run(c),
         Command::Train(a) => policy::run_train(a),
@@ -152,5 +153,32 @@ where
         Command::Experiment(a) => reproduce::run(reproduce::ReproduceArgs { general: true, ..a }),
         Command::Robot(c) => robot::run(c),
         Command::Serve(a) => serve::run(a),
-    }
+    };
+    result.map_err(|e| with_flags(e, restarts_flag))
+}
+
+/// The library's errors name concepts; this says which flag sets each.
+fn with_flags(e: anyhow::Error, restarts_flag: &str) -> anyhow::Error {
+    use tvsyn_experiment::Error;
+    let hint = match e.downcast_ref::<Error>() {
+        Some(Error::ForeignFolder { .. }) => "pass --force to delete them, or choose another --out",
+        Some(Error::DemoTooShort { .. }) => "--models names the models to train",
+        Some(Error::Zero { what: "seeds" }) => "--seeds",
+        Some(Error::Zero { what: "synergy restarts" }) => restarts_flag,
+        Some(Error::Zero { what: "models" }) => "--models",
+        Some(Error::Zero { what: "trainings side by side" }) => "--jobs",
+        _ => return e,
+    };
+    anyhow::anyhow!("{e:#} ({hint})")
+}
+
+/// A clap parser of a value named one of `names` (its `FromStr` reads them), which
+/// `--help` lists.
+pub(crate) fn named<T>(names: impl IntoIterator<Item = &'static str>) -> impl clap::builder::TypedValueParser<Value = T>
+where
+    T: std::str::FromStr + Clone + Send + Sync + 'static,
+{
+    use clap::builder::TypedValueParser;
+    clap::builder::PossibleValuesParser::new(names)
+        .map(|name| name.parse::<T>().unwrap_or_else(|_| unreachable!("{name} is one of the names")))
 }

@@ -17,10 +17,11 @@ use tvsyn_policy::{
     train, EpochRecord, Model, ModelConfig, ModelKind, Padding, TrainConfig, TrainState, TrainingSet, CHECKPOINT_FILE,
 };
 
-use tvsyn_experiment::generation::{generate_from_every_start, paper_schedule, sequences};
+use tvsyn_experiment::generation::{generate_from_every_start, sequences};
+use tvsyn_run::{paper_schedule, RunDir};
 
 use crate::demos::DemosArg;
-use tvsyn_figures::{self as figures, CorpusFigure, EpochLosses, LossFigure};
+use tvsyn_figures::{self as figures, CorpusFigure, LossFigure};
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
 pub enum ModelArg {
@@ -59,12 +60,6 @@ impl From<PaddingArg> for Padding {
     }
 }
 
-#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
-pub enum Profile {
-    /// The paper's Table 2: 100 000 epochs, batch 4, Adam at 5e-5 (proposed), 1e-4 (A), 1e-3 (B).
-    Paper,
-}
-
 /// How many threads the fused LSTM uses.
 #[derive(Args, Debug)]
 pub struct ThreadsArg {
@@ -93,8 +88,6 @@ pub struct TrainArgs {
     /// Synergy file from `tvsyn synergy extract` (the proposed model).
     #[arg(long)]
     pub synergies: Option<PathBuf>,
-    #[arg(long, value_enum, default_value_t = Profile::Paper)]
-    pub profile: Profile,
     /// Override the profile's epochs.
     #[arg(long)]
     pub epochs: Option<usize>,
@@ -190,7 +183,7 @@ fn train_command(args: &TrainArgs) -> Result<()> {
     let device = Device::Cpu;
     let checkpoint = args.out.join(CHECKPOINT_FILE);
     // One writer: another training into the same folder is refused (its holder named).
-    let lock = tvsyn_files::lock::Lock::acquire(&tvsyn_experiment::training_lock(&args.out), "tvsyn train", false)?;
+    let lock = tvsyn_files::lock::Lock::acquire(&RunDir::at(&args.out).lock(), "tvsyn train", false)?;
     if let Some(holder) = &lock.took_over {
         println!("took over the lock of {holder}: it is no longer running");
     }
@@ -317,18 +310,8 @@ fn train_command(args: &TrainArgs) -> Result<()> {
             kept.epoch, kept.loss
         );
     }
-    let history: Vec<EpochLosses> = state
-        .history
-        .iter()
-        .map(|r| EpochLosses {
-            epoch: r.epoch,
-            loss: r.loss,
-            validation_loss: r.validation_loss,
-            training_set_loss: r.training_set_loss,
-        })
-        .collect();
     let kept = state.kept.map(|k| (k.epoch, k.loss));
-    let (png, _) = figures::save(&LossFigure { history: &history, kept }, &args.out.join("loss.png"))?;
+    let (png, _) = figures::save(&LossFigure { history: &state.history, kept }, &args.out.join("loss.png"))?;
     println!("wrote {} and {}", log.display(), png.display());
     Ok(())
 }

@@ -5,18 +5,18 @@
 use std::path::PathBuf;
 use std::time::Instant;
 
-use anyhow::Result;
+use anyhow::{Context, Result};
 use clap::{Args, ValueEnum};
-use tvsyn_experiment::{
-    tables_markdown, Cancel, Experiment, FolderState, Profile, ProposedTargets, ScheduleChanges, Threads, Trained,
-};
+use tvsyn_experiment::{tables_markdown, Cancel, FolderState, Threads, Trained};
 use tvsyn_policy::ThreadBudget;
+use tvsyn_run::{Experiment, ModelKey, Profile, ProposedTargets, ScheduleChanges};
 
+use crate::named;
 use crate::progress::Bars;
 
 #[derive(Args, Debug)]
 pub struct ReproduceArgs {
-    #[arg(long, value_enum, default_value_t = Profile::Quick)]
+    #[arg(long, value_parser = named::<Profile>(Profile::ALL.map(Profile::name)), default_value = "quick")]
     pub profile: Profile,
     /// Demonstrations (either form); the committed synthetic corpus by default.
     #[arg(long, value_name = "PATH", default_value = "datasets/jqk-synthetic")]
@@ -29,7 +29,7 @@ pub struct ReproduceArgs {
     /// Synergy extractions per (N, K), from seeds 0, 1, ...; the one kept writes the learned
     /// demonstrations closest in position. 1, the paper's single extraction, by default:
     /// 8 raised N3 K80 and lowered N4 K25 (docs/synergies.md, "Restarts").
-    #[arg(long, default_value_t = tvsyn_experiment::extraction::DEFAULT_RESTARTS)]
+    #[arg(long, default_value_t = tvsyn_run::DEFAULT_RESTARTS)]
     pub synergy_restarts: u64,
     /// What the proposed models are trained to write: `reachable`, the learned
     /// demonstrations projected onto what each model's synergies can write (the words the
@@ -37,7 +37,7 @@ pub struct ReproduceArgs {
     /// the synergies can write"), or the `demonstrations` themselves, as the paper trains.
     /// Validation, evaluation and the baselines always use the demonstrations. Default:
     /// the paper profile's are the demonstrations, every other profile's reachable.
-    #[arg(long, value_enum)]
+    #[arg(long, value_parser = named::<ProposedTargets>(ProposedTargets::ALL.map(ProposedTargets::name)))]
     pub proposed_targets: Option<ProposedTargets>,
     /// The models to train, by their keys in report.json, comma-separated (e.g.
     /// `proposed_N4_K25,baseline_a,baseline_b`) [default: all five of Table 4];
@@ -45,7 +45,7 @@ pub struct ReproduceArgs {
     /// choice (e.g. `proposed_N8_K15`). A proposed model's synergies span K samples: leave
     /// out those whose K a corpus's shortest demonstration does not reach.
     #[arg(long, value_delimiter = ',', value_name = "MODEL,...")]
-    pub models: Option<Vec<String>>,
+    pub models: Option<Vec<ModelKey>>,
     /// Train every model for this many epochs instead of the profile's.
     #[arg(long)]
     pub epochs: Option<usize>,
@@ -79,10 +79,14 @@ pub struct ReproduceArgs {
     /// Train and evaluate only this model (its key in report.json, e.g. proposed_N4_K25)
     /// in a folder the same command prepared, then exit: what each Slurm job runs.
     #[arg(long, value_name = "MODEL", requires = "only_seed", hide_short_help = true)]
-    pub only_model: Option<String>,
+    pub only_model: Option<ModelKey>,
     /// The seed of --only-model (a job array's task id).
     #[arg(long, value_name = "SEED", requires = "only_model", hide_short_help = true)]
     pub only_seed: Option<u64>,
+    /// The experiment as JSON (what a Slurm job runs: the submitting command writes it to
+    /// `<out>/slurm/experiment.json`), instead of the flags above.
+    #[arg(long, value_name = "FILE", hide_short_help = true)]
+    pub experiment_file: Option<PathBuf>,
     /// The general experiment (`tvsyn experiment`), not the paper's task.
     #[arg(skip)]
     pub general: bool,
@@ -95,8 +99,13 @@ pub enum Executor {
 }
 
 impl ReproduceArgs {
-    pub fn experiment(&self) -> Experiment {
-        Experiment {
+    /// The experiment of `--experiment-file`, or of the flags.
+    pub fn experiment(&self) -> Result<Experiment> {
+        if let Some(file) = &self.experiment_file {
+            let bytes = std::fs::read(file).with_context(|| format!("reading {}", file.display()))?;
+            return serde_json::from_slice(&bytes).with_context(|| format!("{}: not an experiment", file.display()));
+        }
+        Ok(Experiment {
             profile: self.profile,
             demos: self.demos.clone(),
             seeds: self.seeds,
@@ -111,7 +120,7 @@ impl ReproduceArgs {
                 mask_padding: self.mask_padding,
                 keep_last_epoch: self.keep_last_epoch,
             },
-        }
+        })
     }
 
     /// `--jobs` on every core, unless TVSYN_THREADS fixes the threads per training.
@@ -122,13 +131,13 @@ impl ReproduceArgs {
 }
 
 pub fn run(args: ReproduceArgs) -> Result<()> {
-    let experiment = args.experiment();
+    let experiment = args.experiment()?;
     let out = experiment.out();
     let progress = Bars::new();
     let cancel = Cancel::new(crate::stop_flag());
-    if let Some((model, seed)) = args.only_model.as_deref().zip(args.only_seed) {
+    if let Some((model, seed)) = args.only_model.zip(args.only_seed) {
         // A job of a prepared folder: never claim it (other jobs are using it).
-        let prepared = experiment.open_prepared(&progress)?;
+        let prepared = tvsyn_experiment::open_prepared(&experiment, &progress)?;
         // The job's own cores (Slurm's allocation, or every core).
         let cores = std::env::var("SLURM_CPUS_PER_TASK").ok().and_then(|c| c.parse().ok());
         let budget =
@@ -145,12 +154,12 @@ pub fn run(args: ReproduceArgs) -> Result<()> {
     }
     if args.executor == Executor::Slurm && args.force {
         // The jobs of the run the folder holds would write into the new one.
-        let corpus = experiment.load_corpus()?;
-        if matches!(experiment.folder_state(&corpus), FolderState::Other(_)) {
+        let corpus = tvsyn_experiment::load_corpus(&experiment)?;
+        if matches!(tvsyn_experiment::folder_state(&experiment, &corpus), FolderState::Other(_)) {
             crate::slurm::cancel_previous(&out)?;
         }
     }
-    let prepared = experiment.prepare(&progress)?;
+    let prepared = tvsyn_experiment::prepare(&experiment, &progress)?;
     if args.executor == Executor::Slurm {
         // A stop asked for while the synergies were fitted: nothing is submitted.
         if cancel.is_cancelled() {
@@ -159,7 +168,7 @@ pub fn run(args: ReproduceArgs) -> Result<()> {
         let trainings = prepared.trainings();
         // The folder's lock goes with the preparation: the report job takes it.
         drop(prepared);
-        return crate::slurm::run(&args, &out, &trainings);
+        return crate::slurm::run(&args, &experiment, &trainings);
     }
     prepared.train_all(&args.threads(), &progress, cancel)?;
     let report = prepared.report(&progress, cancel)?;

@@ -1,11 +1,12 @@
 //! `reproduce-paper --executor slurm`: the pipeline's trainings as Slurm jobs.
 //!
 //! The submitting command prepares the run folder as the local one does (the identity,
-//! the synergies), then writes one job script per model into `<out>/slurm/` (its seeds
-//! a job array; each task runs `reproduce-paper ... --only-model M --only-seed S`, which
-//! trains and evaluates that one run) and one report job that depends on them
-//! (`afterok`) and runs the same command with the local executor: every stage is then
-//! cached and it only writes the arm's trials and the report. It watches the jobs
+//! the synergies), writes the experiment as JSON (`RunFolder::experiment_json`), then one
+//! job script per model into `<out>/slurm/` (its seeds a job array; each task runs
+//! `reproduce-paper --experiment-file F --only-model M --only-seed S`, which trains and
+//! evaluates that one run) and one report job that depends on them (`afterok`) and runs
+//! the same experiment with the local executor: every stage is then cached and it only
+//! writes the arm's trials and the report. It watches the jobs
 //! (`squeue`) until the report is written, or leaves them with `--detach`.
 //!
 //! Idempotent: a resubmission skips the runs that are done (their `stage.json`), keeps
@@ -15,7 +16,7 @@
 //! checkpoint after its epoch and requeues itself; SIGTERM (`scancel`) saves and ends.
 
 use std::collections::BTreeMap;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::Command;
 use std::sync::atomic::Ordering;
 use std::time::{Duration, Instant, SystemTime};
@@ -23,9 +24,9 @@ use std::time::{Duration, Instant, SystemTime};
 use anyhow::{bail, Context, Result};
 use clap::Args;
 use indicatif::{ProgressBar, ProgressStyle};
-use serde::{Deserialize, Serialize};
-
 use tvsyn_experiment::Training;
+use tvsyn_run::folder::REPORT_JOB;
+use tvsyn_run::{Experiment, RunFolder, SubmittedJob};
 
 use crate::reproduce::ReproduceArgs;
 
@@ -56,16 +57,6 @@ pub struct SlurmArgs {
     /// the report once the jobs are done (or resubmits what is missing with --executor slurm).
     #[arg(long)]
     pub detach: bool,
-}
-
-/// A submitted job, as `slurm/jobs.json` keeps it.
-#[derive(Clone, Debug, Serialize, Deserialize)]
-struct Submitted {
-    id: String,
-    /// The model key, or "report".
-    name: String,
-    seeds: Vec<u64>,
-    script: PathBuf,
 }
 
 /// Job states in which Slurm will still run the job (or is running it).
@@ -125,32 +116,25 @@ fn shell_quote(s: &str) -> String {
     format!("'{}'", s.replace('\'', r"'\''"))
 }
 
-/// The `reproduce-paper` command line of this run (profile, demos, seeds, synergy
-/// restarts, the proposed models' targets, the models, the schedule's changes, out), quoted.
-fn pipeline_command(args: &ReproduceArgs, out: &Path, seeds: usize) -> Result<String> {
+/// The command every job runs: the experiment `file` holds, by the subcommand that
+/// submitted it, quoted.
+fn pipeline_command(experiment: &Experiment, file: &Path) -> Result<String> {
     let exe = std::env::current_exe().context("finding the tvsyn binary")?;
-    let profile = args.profile.name();
-    let models = args.models.as_ref().map(|m| format!("--models {}", shell_quote(&m.join(","))));
-    let epochs = args.epochs.map(|e| format!("--epochs {e}"));
-    let mask = args.mask_padding.then(|| "--mask-padding".to_string());
-    let last = args.keep_last_epoch.then(|| "--keep-last-epoch".to_string());
-    Ok([
-        shell_quote(&exe.display().to_string()),
-        if args.general { "experiment" } else { "reproduce-paper" }.to_string(),
-        format!("--profile {profile}"),
-        format!("--demos {}", shell_quote(&args.demos.display().to_string())),
-        format!("--seeds {seeds}"),
-        format!("--synergy-restarts {}", args.synergy_restarts),
-        format!("--proposed-targets {}", args.proposed_targets.unwrap_or(args.profile.proposed_targets()).name()),
-        format!("--out {}", shell_quote(&out.display().to_string())),
-    ]
-    .into_iter()
-    .chain(models)
-    .chain(epochs)
-    .chain(mask)
-    .chain(last)
-    .collect::<Vec<_>>()
-    .join(" "))
+    let subcommand = if experiment.paper_task { "reproduce-paper" } else { "experiment" };
+    let (exe, file) = (shell_quote(&exe.display().to_string()), shell_quote(&file.display().to_string()));
+    Ok(format!("{exe} {subcommand} --experiment-file {file}"))
+}
+
+/// The experiment as every job runs it: the seeds, targets and folder fixed (a job never
+/// falls back to a default another version might change), never forcing.
+fn job_experiment(experiment: &Experiment, out: &Path) -> Experiment {
+    Experiment {
+        seeds: Some(experiment.seeds()),
+        proposed_targets: Some(experiment.targets()),
+        out: Some(out.to_path_buf()),
+        force: false,
+        ..experiment.clone()
+    }
 }
 
 /// A job script: the `#SBATCH` header, then `exec` of the command, so the job's signals
@@ -204,19 +188,10 @@ fn output_pattern(folder: &Path, name: &str, pattern: &str) -> String {
     format!("\"{}{pattern}\"", literal.replace('\\', "\\\\").replace('"', "\\\""))
 }
 
-fn log_path(dir: &Path, name: &str, seed: Option<u64>) -> PathBuf {
-    match seed {
-        Some(s) => dir.join("logs").join(format!("{name}-seed{s}.log")),
-        None => dir.join("logs").join(format!("{name}.log")),
-    }
-}
-
 /// Cancels the jobs a folder's `slurm/jobs.json` names (before `--force` empties it, so
 /// that no old job writes into the new run).
 pub fn cancel_previous(out: &Path) -> Result<()> {
-    let Ok(bytes) = std::fs::read(out.join("slurm/jobs.json")) else { return Ok(()) };
-    let previous: Vec<Submitted> = serde_json::from_slice(&bytes).unwrap_or_default();
-    let ids: Vec<String> = previous.iter().map(|j| j.id.clone()).collect();
+    let ids: Vec<String> = RunFolder::new(out).read_jobs().into_iter().map(|j| j.id).collect();
     if !ids.is_empty() && Command::new("scancel").args(&ids).status().is_ok() {
         println!("--force: cancelled this folder's earlier jobs {}", ids.join(", "));
     }
@@ -224,21 +199,20 @@ pub fn cancel_previous(out: &Path) -> Result<()> {
 }
 
 /// Submits what is missing and watches the jobs until the report is written.
-pub fn run(args: &ReproduceArgs, out: &Path, trainings: &[Training]) -> Result<()> {
+pub fn run(args: &ReproduceArgs, experiment: &Experiment, trainings: &[Training]) -> Result<()> {
     let slurm = &args.slurm;
-    let out = std::path::absolute(out).with_context(|| format!("resolving {}", out.display()))?;
-    let dir = out.join("slurm");
-    std::fs::create_dir_all(dir.join("logs")).with_context(|| format!("creating {}", dir.display()))?;
-    let jobs_file = dir.join("jobs.json");
-    let previous: Vec<Submitted> =
-        std::fs::read(&jobs_file).ok().and_then(|b| serde_json::from_slice(&b).ok()).unwrap_or_default();
+    let out = experiment.out();
+    let out = std::path::absolute(&out).with_context(|| format!("resolving {}", out.display()))?;
+    let folder = RunFolder::new(&out);
+    let logs = folder.job_logs();
+    std::fs::create_dir_all(&logs).with_context(|| format!("creating {}", logs.display()))?;
+    let previous = folder.read_jobs();
     let previous_ids: Vec<String> = previous.iter().map(|j| j.id.clone()).collect();
     let states = job_states(&previous_ids)?;
-    let seeds = trainings.iter().map(|t| t.seed as usize + 1).max().unwrap_or(1);
 
     // Keep the training jobs of this folder that Slurm will still run; cancel an old
     // report job (a new one follows every job kept or submitted).
-    let mut kept: Vec<Submitted> = Vec::new();
+    let mut kept: Vec<SubmittedJob> = Vec::new();
     release_held(&previous, &states);
     for job in &previous {
         let active: Vec<u64> = job
@@ -247,29 +221,32 @@ pub fn run(args: &ReproduceArgs, out: &Path, trainings: &[Training]) -> Result<(
             .copied()
             .filter(|&s| task_state(&states, &job.id, Some(s)).is_some_and(is_active))
             .collect();
-        if job.name == "report" {
+        if job.name == REPORT_JOB {
             if task_state(&states, &job.id, None).is_some_and(is_active) {
                 let _ = Command::new("scancel").arg(&job.id).status();
             }
         } else {
             // A task of a seed the run no longer has (a lower --seeds) is cancelled.
-            let wanted = |s: &u64| trainings.iter().any(|t| t.model == job.name && t.seed == *s);
+            let wanted = |s: &u64| trainings.iter().any(|t| t.model.to_string() == job.name && t.seed == *s);
             for s in active.iter().filter(|s| !wanted(s)) {
                 let _ = Command::new("scancel").arg(format!("{}_{s}", job.id)).status();
             }
             let active: Vec<u64> = active.into_iter().filter(|s| wanted(s)).collect();
             if !active.is_empty() {
-                kept.push(Submitted { seeds: active, ..job.clone() });
+                kept.push(SubmittedJob { seeds: active, ..job.clone() });
             }
         }
     }
     let waiting_on = |model: &str, seed: u64| kept.iter().any(|j| j.name == model && j.seeds.contains(&seed));
-    let mut to_submit: BTreeMap<&str, Vec<u64>> = BTreeMap::new();
-    for t in trainings.iter().filter(|t| !t.done && !waiting_on(&t.model, t.seed)) {
-        to_submit.entry(&t.model).or_default().push(t.seed);
+    let mut to_submit: BTreeMap<String, Vec<u64>> = BTreeMap::new();
+    for t in trainings.iter().filter(|t| !t.done && !waiting_on(&t.model.to_string(), t.seed)) {
+        to_submit.entry(t.model.to_string()).or_default().push(t.seed);
     }
 
-    let base = pipeline_command(args, &out, seeds)?;
+    let experiment_file = folder.experiment_json();
+    let experiment_json = serde_json::to_string_pretty(&job_experiment(experiment, &out))? + "\n";
+    tvsyn_files::write_bytes(&experiment_file, experiment_json.as_bytes())?;
+    let base = pipeline_command(experiment, &experiment_file)?;
     let mut common = Vec::new();
     if let Some(p) = &slurm.partition {
         common.push(format!("--partition={p}"));
@@ -278,8 +255,8 @@ pub fn run(args: &ReproduceArgs, out: &Path, trainings: &[Training]) -> Result<(
         common.push(format!("--account={a}"));
     }
     common.extend(slurm.sbatch_arg.iter().cloned());
-    let record = |jobs: &[Submitted]| -> Result<()> {
-        Ok(tvsyn_files::write_bytes(&jobs_file, (serde_json::to_string_pretty(jobs)? + "\n").as_bytes())?)
+    let record = |jobs: &[SubmittedJob]| -> Result<()> {
+        Ok(tvsyn_files::write_bytes(&folder.jobs(), (serde_json::to_string_pretty(jobs)? + "\n").as_bytes())?)
     };
     let mut submitted = kept.clone();
     for (model, seeds_of_model) in &to_submit {
@@ -287,7 +264,7 @@ pub fn run(args: &ReproduceArgs, out: &Path, trainings: &[Training]) -> Result<(
             format!("--array={}", seeds_of_model.iter().map(u64::to_string).collect::<Vec<_>>().join(",")),
             format!("--cpus-per-task={}", slurm.cpus_per_task),
             "--ntasks=1".to_string(),
-            format!("--output={}", output_pattern(&dir.join("logs"), &format!("{model}-seed"), "%a.log")),
+            format!("--output={}", output_pattern(&logs, &RunFolder::job_log_prefix(model), "%a.log")),
             "--open-mode=append".to_string(),
             "--requeue".to_string(),
             format!("--signal=B:USR1@{}", slurm.signal_seconds),
@@ -297,11 +274,11 @@ pub fn run(args: &ReproduceArgs, out: &Path, trainings: &[Training]) -> Result<(
         }
         header.extend(common.iter().cloned());
         let command = format!("{base} --only-model {model} --only-seed \"$SLURM_ARRAY_TASK_ID\"");
-        let script = dir.join(format!("{model}.sh"));
+        let script = folder.job_script(model);
         tvsyn_files::write_bytes(&script, job_script(model, &header, &command)?.as_bytes())?;
         let id = sbatch(&script, None)?;
         println!("submitted {model} seeds {seeds_of_model:?}: job {id}");
-        submitted.push(Submitted { id, name: model.to_string(), seeds: seeds_of_model.clone(), script });
+        submitted.push(SubmittedJob { id, name: model.to_string(), seeds: seeds_of_model.clone(), script });
         // Recorded at once: if a later sbatch fails, a resubmission still knows this job.
         record(&submitted)?;
     }
@@ -315,24 +292,24 @@ pub fn run(args: &ReproduceArgs, out: &Path, trainings: &[Training]) -> Result<(
         // A failed training makes the dependency unsatisfiable: end the report job rather
         // than leave it pending (a detached run has no watch to cancel it).
         "--kill-on-invalid-dep=yes".to_string(),
-        format!("--output={}", output_pattern(&dir.join("logs"), "report.log", "")),
+        format!("--output={}", output_pattern(&logs, &format!("{REPORT_JOB}.log"), "")),
         "--open-mode=append".to_string(),
     ];
     header.extend(common);
-    let script = dir.join("report.sh");
-    tvsyn_files::write_bytes(&script, job_script("report", &header, &base)?.as_bytes())?;
+    let script = folder.job_script(REPORT_JOB);
+    tvsyn_files::write_bytes(&script, job_script(REPORT_JOB, &header, &base)?.as_bytes())?;
     let dependency = (!after.is_empty()).then(|| format!("afterok:{}", after.join(":")));
     // The report's own modification time now (the file server's clock, as the report job's
     // write will be): a report is new when that changes, whatever this node's clock says.
-    let report_before = report_written(&out);
+    let report_before = report_written(&folder);
     let report_id = sbatch(&script, dependency)?;
     println!(
         "submitted the report: job {report_id} (after {})",
         if after.is_empty() { "nothing" } else { "the trainings" }
     );
-    submitted.push(Submitted { id: report_id.clone(), name: "report".into(), seeds: Vec::new(), script });
+    submitted.push(SubmittedJob { id: report_id.clone(), name: REPORT_JOB.into(), seeds: Vec::new(), script });
     record(&submitted)?;
-    println!("job scripts and logs: {}", dir.display());
+    println!("job scripts and logs: {}", folder.slurm().display());
 
     if slurm.detach {
         println!(
@@ -341,12 +318,12 @@ pub fn run(args: &ReproduceArgs, out: &Path, trainings: &[Training]) -> Result<(
         );
         return Ok(());
     }
-    watch(&out, &dir, trainings, &submitted, &report_id, report_before)
+    watch(&folder, trainings, &submitted, &report_id, report_before)
 }
 
 /// Releases the training tasks Slurm holds after a requeue (state REQUEUE_HOLD): held,
 /// they would never run, and a watch would wait on them for ever.
-fn release_held(jobs: &[Submitted], states: &BTreeMap<String, String>) {
+fn release_held(jobs: &[SubmittedJob], states: &BTreeMap<String, String>) {
     for job in jobs {
         for &s in job.seeds.iter().filter(|&&s| task_state(states, &job.id, Some(s)) == Some("REQUEUE_HOLD")) {
             let task = format!("{}_{s}", job.id);
@@ -358,18 +335,17 @@ fn release_held(jobs: &[Submitted], states: &BTreeMap<String, String>) {
     }
 }
 
-/// When `out/report.json` was last modified, as its file system records it.
-fn report_written(out: &Path) -> Option<SystemTime> {
-    std::fs::metadata(out.join("report.json")).and_then(|m| m.modified()).ok()
+/// When the folder's report.json was last modified, as its file system records it.
+fn report_written(folder: &RunFolder) -> Option<SystemTime> {
+    std::fs::metadata(folder.report_json()).and_then(|m| m.modified()).ok()
 }
 
 /// Shows the trainings' progress until the report job has written the report; a failed
 /// job's log ends the watch with an error.
 fn watch(
-    out: &Path,
-    dir: &Path,
+    folder: &RunFolder,
     trainings: &[Training],
-    submitted: &[Submitted],
+    submitted: &[SubmittedJob],
     report_id: &str,
     report_before: Option<SystemTime>,
 ) -> Result<()> {
@@ -394,21 +370,21 @@ fn watch(
             Err(e) => return Err(e.context("the watch ends; the jobs keep running")),
         };
         release_held(submitted, &states);
-        let done = trainings.iter().filter(|t| t.done || t.dir.join("stage.json").exists()).count();
+        let evaluated = |t: &Training| tvsyn_run::RunDir::at(&t.dir).stage().exists();
+        let done = trainings.iter().filter(|t| t.done || evaluated(t)).count();
         bar.set_position(done as u64);
         let mut counts: BTreeMap<&str, usize> = BTreeMap::new();
         let mut failed = Vec::new();
         let mut running = false;
-        for job in submitted.iter().filter(|j| j.name != "report") {
+        for job in submitted.iter().filter(|j| j.name != REPORT_JOB) {
             for &seed in &job.seeds {
-                let run_done = trainings
-                    .iter()
-                    .any(|t| t.model == job.name && t.seed == seed && t.dir.join("stage.json").exists());
+                let run_done =
+                    trainings.iter().any(|t| t.model.to_string() == job.name && t.seed == seed && evaluated(t));
                 let state = task_state(&states, &job.id, Some(seed));
                 *counts.entry(state.unwrap_or("GONE")).or_default() += 1;
                 running |= state.is_some_and(is_active);
                 if let Some(s) = state.filter(|s| !run_done && !is_active(s) && *s != "COMPLETED") {
-                    let log = log_path(dir, &job.name, Some(seed));
+                    let log = folder.job_log(&job.name, Some(seed));
                     failed.push(format!(
                         "job {}_{seed} ({} seed {seed}) ended {s}; its log {}:\n{}",
                         job.id,
@@ -429,8 +405,8 @@ fn watch(
         }
         let report_state = task_state(&states, report_id, None).map(str::to_string);
         bar.set_message(counts.iter().map(|(s, n)| format!("{n} {}", s.to_lowercase())).collect::<Vec<_>>().join(", "));
-        let report = out.join("report.json");
-        let written = report_written(out);
+        let report = folder.report_json();
+        let written = report_written(folder);
         let fresh = written.is_some() && written != report_before;
         match report_state.as_deref() {
             Some("COMPLETED") | None if fresh => {
@@ -441,13 +417,13 @@ fn watch(
                 println!(
                     "all jobs done in {:.0} s; wrote {out}/report.md, {out}/report.json and {out}/figures/",
                     started.elapsed().as_secs_f64(),
-                    out = out.display()
+                    out = folder.root().display()
                 );
                 return Ok(());
             }
             Some(s) if !is_active(s) && !running => {
                 bar.finish_and_clear();
-                let log = log_path(dir, "report", None);
+                let log = folder.job_log(REPORT_JOB, None);
                 bail!("the report job {report_id} ended {s}; its log {}:\n{}", log.display(), tail(&log, 15));
             }
             None if done == trainings.len() && started.elapsed() > Duration::from_secs(60) => {
@@ -457,7 +433,7 @@ fn watch(
         }
         if stop.load(Ordering::SeqCst) {
             bar.finish_and_clear();
-            bail!("stopped watching; the jobs keep running (their ids in {})", dir.join("jobs.json").display());
+            bail!("stopped watching; the jobs keep running (their ids in {})", folder.jobs().display());
         }
         std::thread::sleep(Duration::from_secs(2));
     }

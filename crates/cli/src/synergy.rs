@@ -9,15 +9,16 @@ use clap::Subcommand;
 use indicatif::{ProgressBar, ProgressStyle};
 use serde::Serialize;
 use tvsyn_demos::similarity::TopTwoRule;
-use tvsyn_demos::stats::MeanSd;
 use tvsyn_demos::{Corpus, Demonstration, Split};
 use tvsyn_eval::{score, success_rates, table3, written_words, Table3};
 use tvsyn_experiment::extraction::{
     best_activity, config_from_metadata, fit, signals_of, used_and_random, AlgorithmOptions, ExtractOptions, Fit,
     Update, STILL_RANDOM, USED_SHARE,
 };
-use tvsyn_experiment::synergy_file::{self, BestActivityJson, SynergyMetadata, SynergyUseJson};
+use tvsyn_experiment::synergy_file::{self, SynergyMetadata, SynergyUseJson};
 use tvsyn_experiment::Quiet;
+use tvsyn_run::report::BestActivityJson;
+use tvsyn_run::MeanSd;
 use tvsyn_synergy::{encode, r2, Encoding, R2Definition, Signals, Synergies};
 
 use crate::demos::DemosArg;
@@ -399,7 +400,7 @@ fn compare(demos: &DemosArg, seeds: u64, out: Option<&Path>) -> Result<()> {
         ProgressStyle::with_template("compare [{bar:30}] {pos}/{len} {msg} [{elapsed}<{eta}]").expect("valid template"),
     );
     let mut rows = Vec::new();
-    for (n, k) in tvsyn_eval::paper::SYNERGY_SETS {
+    for (n, k) in tvsyn_run::paper::SYNERGY_SETS {
         for (update, refit) in algorithms {
             let mut row = CompareRow {
                 n,

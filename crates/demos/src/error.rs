@@ -40,8 +40,8 @@ pub enum Error {
     /// Demonstrations of one corpus with different position channels.
     #[error("{demo} has channels {channels} but {first} has {first_channels}: a corpus has one set")]
     MixedChannels { demo: String, channels: String, first: String, first_channels: String },
-    #[error("unknown split {0:?} (expected learned or unlearned)")]
-    UnknownSplit(String),
+    #[error(transparent)]
+    UnknownSplit(#[from] tvsyn_run::UnknownSplit),
     /// Samples that cannot be resampled or a raw capture that cannot be read as positions.
     #[error("{0}")]
     Samples(String),

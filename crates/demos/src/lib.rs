@@ -20,6 +20,7 @@ mod vocabulary;
 
 pub use demo::{Corpus, Demonstration, Provenance, MIN_SAMPLES, SAMPLE_PERIOD};
 pub use error::Error;
-pub use pattern::{Letter, Pattern, Split, UNLEARNED};
+pub use pattern::{Letter, Pattern, UNLEARNED};
 pub use positions::{check_channels, Positions, PLANAR};
+pub use tvsyn_run::Split;
 pub use vocabulary::{TaskEncoding, Vocabulary};

@@ -6,7 +6,7 @@ use std::str::FromStr;
 
 use serde::{Deserialize, Serialize};
 
-use crate::Error;
+use crate::{Error, Split};
 
 /// One of the three cursive letters of the paper's task (the synthetic handwriting writes them).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
@@ -136,35 +136,6 @@ impl<'de> Deserialize<'de> for Pattern {
     fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
         let s = String::deserialize(d)?;
         s.parse().map_err(serde::de::Error::custom)
-    }
-}
-
-/// Whether a demonstration is used for synergy extraction and training (`Learned`)
-/// or held out to test generalisation (`Unlearned`).
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum Split {
-    Learned,
-    Unlearned,
-}
-
-impl fmt::Display for Split {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        f.write_str(match self {
-            Split::Learned => "learned",
-            Split::Unlearned => "unlearned",
-        })
-    }
-}
-
-impl FromStr for Split {
-    type Err = Error;
-    fn from_str(s: &str) -> Result<Self, Error> {
-        match s.trim() {
-            "learned" => Ok(Split::Learned),
-            "unlearned" => Ok(Split::Unlearned),
-            other => Err(Error::UnknownSplit(other.to_string())),
-        }
     }
 }
 

@@ -178,6 +178,23 @@ mod tests {
     }
 
     #[test]
+    fn the_rule_looks_at_the_second_nearest_and_no_further() {
+        let (a, b): (Pattern, Pattern) = ("jjj".parse().unwrap(), "kkk".parse().unwrap());
+        // The commanded pattern second: a success by the authors' reading (top two, not top one).
+        let patterns = [&b, &a, &a];
+        let ranking = vec![(0, 0.1), (1, 0.2), (2, 0.3)];
+        assert!(is_success(&a, &ranking, &patterns, TopTwoRule::AtLeastOne));
+        assert!(!is_success(&a, &ranking, &patterns, TopTwoRule::Both));
+        // Both of the two nearest: a success by both readings.
+        let patterns = [&a, &a, &b];
+        assert!(is_success(&a, &ranking, &patterns, TopTwoRule::Both));
+        assert!(is_success(&a, &ranking, &patterns, TopTwoRule::AtLeastOne));
+        // Third is too far.
+        let patterns = [&b, &b, &a];
+        assert!(!is_success(&a, &ranking, &patterns, TopTwoRule::AtLeastOne));
+    }
+
+    #[test]
     fn ranking_excludes_and_sorts() {
         let d0 = Positions::planar([[0.0, 0.0], [1.0, 0.0]]);
         let d1 = Positions::planar([[0.0, 0.0], [3.0, 0.0]]);

@@ -3,34 +3,25 @@
 
 use serde::{Deserialize, Serialize};
 
+use tvsyn_run::MeanSd;
+
 use crate::similarity::{is_success, rank, TopTwoRule};
 use crate::{Corpus, Demonstration, Pattern, Positions, Split};
 
+/// A figure over demonstrations: its mean and sample sd, smallest and largest.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct MeanSd {
-    pub mean: f64,
-    pub sd: f64,
+pub struct Spread {
+    #[serde(flatten)]
+    pub mean_sd: MeanSd,
     pub min: f64,
     pub max: f64,
 }
 
-impl MeanSd {
-    /// Sample statistics (sd with n - 1); `values` must not be empty.
-    pub fn of(values: &[f64]) -> MeanSd {
-        Self::with_divisor(values, values.len().saturating_sub(1).max(1) as f64)
-    }
-
-    /// Population statistics (sd with n: numpy's default, which the paper's tables used).
-    pub fn of_population(values: &[f64]) -> MeanSd {
-        Self::with_divisor(values, values.len() as f64)
-    }
-
-    fn with_divisor(values: &[f64], divisor: f64) -> MeanSd {
-        let mean = values.iter().sum::<f64>() / values.len() as f64;
-        let var = values.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / divisor;
-        MeanSd {
-            mean,
-            sd: var.sqrt(),
+impl Spread {
+    /// `values` must not be empty.
+    pub fn of(values: &[f64]) -> Spread {
+        Spread {
+            mean_sd: MeanSd::of_sample(values),
             min: values.iter().copied().fold(f64::INFINITY, f64::min),
             max: values.iter().copied().fold(f64::NEG_INFINITY, f64::max),
         }
@@ -52,14 +43,14 @@ pub struct CorpusStats {
     pub learned: usize,
     pub unlearned: usize,
     pub sample_hz: f64,
-    pub samples: MeanSd,
-    pub duration_s: MeanSd,
+    pub samples: Spread,
+    pub duration_s: Spread,
     /// Per channel, in the corpus's order, the extent of a demo (its largest value less
     /// its smallest): for a pen on paper the word width (x) and the letter height (y,
     /// ascender to descender), metres.
     pub extents: Vec<ChannelExtent>,
     /// Peak speed per demo (over all channels; for a pen, metres per second).
-    pub peak_speed_m_s: MeanSd,
+    pub peak_speed_m_s: Spread,
     /// Root-mean-square distance between two trials of one pattern (start-aligned),
     /// and between demos of different patterns, metres: trials must differ visibly
     /// but less than words do.
@@ -74,7 +65,7 @@ pub struct CorpusStats {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct ChannelExtent {
     pub channel: String,
-    pub extent: MeanSd,
+    pub extent: Spread,
 }
 
 fn extent(d: &Demonstration, axis: usize) -> f64 {
@@ -152,7 +143,7 @@ fn readability(corpus: &Corpus, leave_one_out: bool) -> Readability {
 impl CorpusStats {
     pub fn of(corpus: &Corpus) -> CorpusStats {
         let demos = corpus.demos();
-        let collect = |f: &dyn Fn(&Demonstration) -> f64| MeanSd::of(&demos.iter().map(f).collect::<Vec<_>>());
+        let collect = |f: &dyn Fn(&Demonstration) -> f64| Spread::of(&demos.iter().map(f).collect::<Vec<_>>());
         let (mut same, mut same_n, mut other, mut other_n) = (0.0, 0usize, 0.0, 0usize);
         for (i, a) in demos.iter().enumerate() {
             for b in &demos[i + 1..] {

@@ -5,14 +5,13 @@
 //! Boundary: scores what others produced. Knows demonstrations and synergy encodings;
 //! never trains, never plots, never reads files.
 
-pub mod paper;
-
-use serde::{Deserialize, Serialize};
+use serde::Serialize;
 use tvsyn_decoder::SynergyDecoder;
 use tvsyn_demos::preprocess::from_nonnegative;
 use tvsyn_demos::similarity::{is_success, rank, rank_by, Comparison, TopTwoRule};
-use tvsyn_demos::stats::MeanSd;
 use tvsyn_demos::{Corpus, Demonstration, Pattern, Positions, Split};
+pub use tvsyn_run::report::{over_seeds, LengthBreakdown, LengthCounts, Misses, OverSeeds, SuccessRates};
+use tvsyn_run::MeanSd;
 use tvsyn_synergy::{r2, Encoding, R2Definition, Signals, Synergies};
 
 #[derive(Clone, Debug, Serialize)]
@@ -58,7 +57,7 @@ pub fn table3(corpus: &Corpus, signals: &Signals, encodings: &[Encoding], synerg
             .map(|p| if paper { p.r2_paper } else { p.r2_grand_mean })
             .collect();
         if v.is_empty() {
-            MeanSd { mean: f64::NAN, sd: f64::NAN, min: f64::NAN, max: f64::NAN }
+            MeanSd { mean: f64::NAN, sd: f64::NAN }
         } else {
             MeanSd::of_population(&v)
         }
@@ -237,16 +236,6 @@ pub fn best_written_words(
     Ok((demos.derived(words)?, errors))
 }
 
-/// Success rates in percent, with the counts they are out of.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct SuccessRates {
-    pub learned: f64,
-    pub unlearned: f64,
-    pub total: f64,
-    pub n_learned: usize,
-    pub n_unlearned: usize,
-}
-
 pub fn success_rates(outcomes: &[Outcome], rule: TopTwoRule) -> SuccessRates {
     let hit = |o: &Outcome| match rule {
         TopTwoRule::AtLeastOne => o.at_least_one,
@@ -260,83 +249,6 @@ pub fn success_rates(outcomes: &[Outcome], rule: TopTwoRule) -> SuccessRates {
     let ((learned, n_learned), (unlearned, n_unlearned), (total, _)) =
         (rate(Some(Split::Learned)), rate(Some(Split::Unlearned)), rate(None));
     SuccessRates { learned, unlearned, total, n_learned, n_unlearned }
-}
-
-/// Success rates over training seeds: the mean of each rate and the sample standard
-/// deviation of each (0 for one seed).
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct OverSeeds {
-    pub learned: f64,
-    pub unlearned: f64,
-    pub total: f64,
-    pub sd_learned: f64,
-    pub sd_unlearned: f64,
-    pub sd_total: f64,
-    pub n_learned: usize,
-    pub n_unlearned: usize,
-    pub seeds: usize,
-    /// Each seed's rates, in seed order.
-    #[serde(default)]
-    pub per_seed: Vec<SuccessRates>,
-}
-
-pub fn over_seeds(per_seed: &[SuccessRates]) -> OverSeeds {
-    let n = per_seed.len();
-    let mean_sd = |f: fn(&SuccessRates) -> f64| {
-        let mean = per_seed.iter().map(f).sum::<f64>() / n.max(1) as f64;
-        let var = per_seed.iter().map(|r| (f(r) - mean).powi(2)).sum::<f64>() / (n.max(2) - 1) as f64;
-        (mean, var.sqrt())
-    };
-    let ((learned, sd_learned), (unlearned, sd_unlearned), (total, sd_total)) =
-        (mean_sd(|r| r.learned), mean_sd(|r| r.unlearned), mean_sd(|r| r.total));
-    let first = per_seed.first();
-    OverSeeds {
-        learned,
-        unlearned,
-        total,
-        sd_learned,
-        sd_unlearned,
-        sd_total,
-        n_learned: first.map_or(0, |r| r.n_learned),
-        n_unlearned: first.map_or(0, |r| r.n_unlearned),
-        seeds: n,
-        per_seed: per_seed.to_vec(),
-    }
-}
-
-/// One pattern length and split of [`by_length`]: how many words of it were written,
-/// how many succeeded by the rule (at least one of the top two), and how many had their
-/// own pattern as the best match under each comparison.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct LengthCounts {
-    /// Symbols of the commanded patterns.
-    pub symbols: usize,
-    pub split: Split,
-    pub words: usize,
-    pub successes: usize,
-    pub best_own: usize,
-    pub best_own_held: usize,
-}
-
-/// The words whose best match is not their commanded pattern, and of those, how many
-/// best match a proper prefix of it (a word stopped early, or a comparison that favours
-/// the shorter reference) or a proper suffix.
-#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
-pub struct Misses {
-    pub misses: usize,
-    pub prefix: usize,
-    pub suffix: usize,
-}
-
-/// What the words of different lengths did: counts per commanded length and split, and
-/// the misses of each split under the paper's comparison and the held-end one.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct LengthBreakdown {
-    pub lengths: Vec<LengthCounts>,
-    pub learned: Misses,
-    pub unlearned: Misses,
-    pub learned_held: Misses,
-    pub unlearned_held: Misses,
 }
 
 /// Whether `part` is `whole`'s first (or last) symbols and shorter.

@@ -10,15 +10,18 @@ use std::time::Instant;
 use serde::{Deserialize, Serialize};
 use tvsyn_demos::similarity::TopTwoRule;
 use tvsyn_demos::{Corpus, Demonstration, Pattern, Positions, MIN_SAMPLES};
-use tvsyn_eval::SuccessRates;
 use tvsyn_figures::{self as figures, CorpusFigure};
 use tvsyn_files::mcap_json::JsonMcapWriter;
 use tvsyn_policy::Stepper;
 use tvsyn_robot::control::{run_trial, LoopParams, Policy, Stop, Trial};
 use tvsyn_robot::kinematics::Chain;
 use tvsyn_robot::plant::PlantParams;
+use tvsyn_run::report::{over_seeds, RobotEntry, RobotResult};
+use tvsyn_run::{ModelKind, Profile, StageRecord};
 
-use crate::{Error, LoadedPolicy, Result};
+use crate::claim::{read_stage_checked, write_json};
+use crate::hash::Hash;
+use crate::{load_policy, Cancel, Error, LoadedPolicy, Prepared, Progress, Result};
 
 /// The trained policy behind the robot crate's trait.
 struct OnArm<'a>(Stepper<'a>);
@@ -43,17 +46,16 @@ pub struct RobotConfig {
     pub control: LoopParams,
 }
 
-/// The result of one model's robot experiment.
-#[derive(Clone, Debug, Serialize, Deserialize)]
-pub struct RobotResult {
-    #[serde(flatten)]
-    pub rates: SuccessRates,
-    pub seeds: u64,
-    /// Trials the safety monitor stopped (counted as failures), and why.
-    pub stopped: usize,
-    pub stops: Vec<String>,
-    /// Simulated seconds per wall-clock second.
-    pub real_time_factor: f64,
+impl RobotConfig {
+    /// The profile's arm: the defaults (docs/robot.md), in a narrower workspace where the
+    /// profile asks for one ([`Profile::robot_workspace`]).
+    pub fn of_profile(profile: Profile) -> Self {
+        let mut config = RobotConfig::default();
+        if let Some(radius) = profile.robot_workspace() {
+            config.control.safety.workspace_radius = radius;
+        }
+        config
+    }
 }
 
 /// One trial of `demo`'s pattern from its start with the trained `policy` in the loop
@@ -212,6 +214,60 @@ pub fn experiment_figures(dir: &Path, name: &str, corpus: &Corpus, traces: &Corp
         &dir.join(format!("fig12-{name}.png")),
     )?;
     Ok(())
+}
+
+impl Prepared {
+    /// The robot half of Table 4: each trained proposed and baseline-B run writes every
+    /// pattern once on the simulated arm (the profile's arm, [`RobotConfig::of_profile`];
+    /// the arm's noise seeds are the experiment's own, the same for every run); cached per
+    /// run, and a stop between two runs keeps what is done.
+    pub(crate) fn robot_stage(
+        &self,
+        config: &RobotConfig,
+        progress: &dyn Progress,
+        cancel: Cancel,
+    ) -> Result<(BTreeMap<String, RobotEntry>, f64)> {
+        let mut table = BTreeMap::new();
+        let mut seconds = 0.0;
+        for &model in self.models.iter().filter(|m| m.kind() != ModelKind::BaselineA) {
+            let mut rates = Vec::new();
+            let (mut stopped, mut factor, mut stops) = (0, 0.0, Vec::new());
+            for run in self.runs.iter().filter(|r| r.model == model) {
+                let hash = Hash::new().bytes(run.hash.as_bytes()).json(config).hex();
+                let stage = run.dir.robot();
+                let record = match read_stage_checked::<RobotResult>(&stage, &hash, progress) {
+                    Some(r) => r,
+                    None if cancel.is_cancelled() => return Err(Error::Stopped),
+                    None => {
+                        let started = Instant::now();
+                        let policy = load_policy(run.dir.dir())?;
+                        let (result, traces, inks) = experiment(&policy, &self.corpus, config, 1, None)?;
+                        if run.seed == 0 {
+                            let figures = self.folder.figures();
+                            experiment_figures(&figures, &model.to_string(), &self.corpus, &traces, &inks)?;
+                        }
+                        let record = StageRecord { hash, seconds: started.elapsed().as_secs_f64(), result };
+                        write_json(&stage, &record)?;
+                        let (total, stopped) = (record.result.rates.total, record.result.stopped);
+                        progress.message(&format!(
+                            "robot {model} seed {}: total {total:.1} %, {stopped} stopped",
+                            run.seed
+                        ));
+                        record
+                    }
+                };
+                seconds += record.seconds;
+                stopped += record.result.stopped;
+                stops.extend(record.result.stops.iter().map(|s| format!("seed {}: {s}", run.seed)));
+                factor += record.result.real_time_factor;
+                rates.push(record.result.rates);
+            }
+            let real_time_factor = factor / rates.len().max(1) as f64;
+            let entry = RobotEntry { rates: over_seeds(&rates), stopped, stops, real_time_factor };
+            table.insert(model.to_string(), entry);
+        }
+        Ok((table, seconds))
+    }
 }
 
 #[cfg(test)]

@@ -5,10 +5,7 @@ use std::path::PathBuf;
 #[derive(Debug, thiserror::Error)]
 pub enum Error {
     /// The run folder holds another run's results, or files that are not a run.
-    #[error(
-        "{} holds {holds}; pass --force to delete them and start afresh, or choose another --out",
-        folder.display()
-    )]
+    #[error("{} holds {holds}: force the experiment to delete them and start afresh, or choose another folder", folder.display())]
     ForeignFolder { folder: PathBuf, holds: String },
     /// A training job's folder was not prepared by the same experiment.
     #[error("{} was not prepared for this run (its run.json differs or is missing)", folder.display())]
@@ -26,7 +23,7 @@ pub enum Error {
     #[error("{} is written in the symbols {symbols}: the paper's experiment needs its letters j, q, k", demos.display())]
     NotPaperVocabulary { demos: PathBuf, symbols: String },
     /// A demonstration too short for synergies of K samples.
-    #[error("{demos}: {demo} gives {samples} samples of displacement, too few for a synergy of K = {k} samples (choose a smaller K, or name the models to train without it: --models)")]
+    #[error("{demos}: {demo} gives {samples} samples of displacement, too few for a synergy of K = {k} samples (choose a smaller K, or name the models to train without it)")]
     DemoTooShort { demos: String, demo: String, samples: usize, k: usize },
     /// Nothing to fit synergies on.
     #[error("{demos} has no learned demonstrations to fit synergies on")]
@@ -34,15 +31,15 @@ pub enum Error {
     /// The simulated arm writes pen paths (x, y) on paper; other positions cannot go on it.
     #[error("the simulated arm writes pen paths (channels x,y), and these positions have channels {channels}")]
     NotPenPaths { channels: String },
-    /// A count that must be positive (seeds, jobs, restarts).
+    /// A count that must be positive (seeds, trainings side by side, restarts, models).
     #[error("{what} must be at least 1")]
     Zero { what: &'static str },
     /// A model's configuration or schedule cannot work (checked before any work starts).
     #[error("{model} {what}: {source}")]
-    Config { model: String, what: &'static str, source: tvsyn_policy::Error },
+    Config { model: String, what: &'static str, source: tvsyn_run::ConfigError },
     /// A model name that is neither one of Table 4's nor `proposed_N<n>_K<k>`.
-    #[error("unknown model {name:?} (the models are {known}, or proposed_N<n>_K<k> for the proposed model on N synergies of K samples)")]
-    UnknownModel { name: String, known: String },
+    #[error(transparent)]
+    UnknownModel(#[from] tvsyn_run::UnknownModel),
     /// No training of this model and seed in the experiment.
     #[error("no run {model} seed {seed} in this profile with {seeds} seed(s)")]
     UnknownTraining { model: String, seed: u64, seeds: usize },

@@ -15,8 +15,10 @@ use tvsyn_synergy::{
     DEFAULT_AMPLITUDE_THRESHOLD, DEFAULT_GRADIENT_STEP, DEFAULT_STEP_FRACTION,
 };
 
-use crate::synergy_file::{BestActivityJson, RestartJson, SynergyMetadata, SynergyUseJson, FORMAT};
+use crate::synergy_file::{RestartJson, SynergyMetadata, SynergyUseJson, FORMAT};
 use crate::{Error, Progress, Result};
+use tvsyn_run::report::BestActivityJson;
+pub use tvsyn_run::DEFAULT_RESTARTS;
 
 /// The synergy update.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
@@ -91,10 +93,6 @@ pub struct ExtractOptions {
     #[cfg_attr(feature = "clap", command(flatten))]
     pub algorithm: AlgorithmOptions,
 }
-
-/// One extraction, as the paper: the restarts' criterion ranks what the extraction's own
-/// encodings write, which did not rank the policies in every (N, K).
-pub const DEFAULT_RESTARTS: u64 = 1;
 
 /// How to extract: the options shared by every command that extracts.
 #[derive(Debug, Clone, Serialize)]
@@ -226,7 +224,7 @@ pub fn fit(corpus: &Corpus, source: &str, options: &ExtractOptions, progress: &d
         return Err(Error::NoLearnedDemos { demos: source.to_string() });
     }
     if options.restarts == 0 {
-        return Err(Error::Zero { what: "--restarts" });
+        return Err(Error::Zero { what: "synergy restarts" });
     }
     let filter = options.algorithm.filter.filter();
     let fit_signals = signals_of(&learned, filter)?;

@@ -1,22 +1,10 @@
-//! The policies' side of the experiment: Table 2's schedules, the demonstrations as
-//! training sequences, and the autoregressive evaluation's words.
+//! The policies' side of the experiment: the demonstrations as training sequences, and
+//! the autoregressive evaluation's words.
 
 use tvsyn_demos::{Corpus, Demonstration};
-use tvsyn_eval::paper::{PaperSchedule, PaperTables};
-use tvsyn_policy::{rollout, Model, ModelKind, Sequence};
+use tvsyn_policy::{rollout, Model, Sequence};
 
 use crate::{PolicyCard, Result};
-
-/// A model's row of the paper's Table 2, from the eval crate's transcription (the one
-/// place the schedule is written).
-pub fn paper_schedule(kind: ModelKind) -> PaperSchedule {
-    let key = match kind {
-        ModelKind::Proposed => "proposed",
-        ModelKind::BaselineA => "baseline_a",
-        ModelKind::BaselineB => "baseline_b",
-    };
-    PaperTables::get().schedule(key).clone()
-}
 
 /// The policy's view of demonstrations of `corpus`: positions and task signal.
 pub fn sequences(corpus: &Corpus, demos: &[&Demonstration]) -> Vec<Sequence> {

@@ -5,28 +5,33 @@
 //! The `tvsyn` command line, `cargo xtask` and the end-to-end tests drive it; so can any
 //! program (`examples/small_experiment.rs`).
 //!
-//! Boundary: the library crates composed into the paper's pipeline, their files
-//! ([`synergy_file`]) and the run folder. It prints nothing, installs no signal handler
-//! and changes no process-wide setting: the caller passes a [`Progress`], a [`Cancel`]
-//! token and a [`Threads`] budget.
+//! Boundary: the stages (synergies, trainings, the robot stage, the report's rendering)
+//! composed from the library crates, their files ([`synergy_file`]) and the run folder's
+//! writer. What a run is as data (the experiment, its folder's layout, the report) is
+//! `tvsyn-run`'s. It prints nothing, installs no signal handler and changes no
+//! process-wide setting: the caller passes a [`Progress`], a [`Cancel`] token and a
+//! [`Threads`] budget.
 
 pub mod arm;
 pub mod card;
+mod claim;
 mod error;
 pub mod extraction;
 pub mod generation;
 mod hash;
-mod pipeline;
+mod prepare;
 mod progress;
 mod report;
 pub mod synergy_file;
+mod training;
 
 pub use card::{load_policy, LoadedPolicy, PolicyCard};
+pub use claim::FolderState;
 pub use error::{Error, Result};
 pub use hash::corpus_hash;
-pub use pipeline::{
-    cpu_model, run, training_lock, Experiment, FolderState, ModelSpec, Prepared, Profile, ProposedTargets, RunIdentity,
-    ScheduleChanges, Threads, Trained, Training, MODELS,
-};
+pub use prepare::{folder_state, load_corpus, open_prepared, prepare, run, validate, Prepared};
 pub use progress::{Cancel, Progress, Quiet, Task};
-pub use report::{tables_markdown, DemosJson, MeanSdJson, Report, RobotEntry, Table3Json, Table4Entry, Table4Json};
+pub use report::{cpu_model, tables_markdown};
+pub use training::{Threads, Trained, Training};
+pub use tvsyn_run::report::Report;
+pub use tvsyn_run::{Experiment, ModelKey, Profile, ProposedTargets, ScheduleChanges};

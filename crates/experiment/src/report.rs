@@ -4,129 +4,21 @@
 
 use std::collections::BTreeMap;
 
-use serde::{Deserialize, Serialize};
-use tvsyn_demos::Pattern;
-use tvsyn_eval::paper::{PaperSuccess, PaperTables};
-use tvsyn_eval::{LengthBreakdown, Misses, OverSeeds, SuccessRates};
-use tvsyn_policy::{ModelKind, TrainConfig};
+use tvsyn_demos::files::mcap_corpus;
+use tvsyn_demos::similarity::{corpus_chance_level, TopTwoRule};
+use tvsyn_demos::{Corpus, Pattern};
+use tvsyn_figures::{self as figures, CorpusFigure, ProgressFigure};
+use tvsyn_run::paper::{PaperMeanSd, PaperSuccess, PaperTables};
+use tvsyn_run::report::{
+    over_seeds, DemosJson, Evaluation, LengthBreakdown, Misses, OverSeeds, Report, SuccessRates, Table4Entry,
+    Table4Json,
+};
+use tvsyn_run::{MeanSd, ModelKey, ModelKind, ProposedTargets, TABLE4};
 
-use crate::pipeline::{synergy_key, ModelSpec, ProposedTargets, MODELS};
-use crate::synergy_file::BestActivityJson;
-
-/// One row of `table4.autoregressive` in report.json: the rates over seeds (learned,
-/// unlearned, total, counts, seeds, sds), the paper's stricter reading beside them.
-#[derive(Clone, Debug, Serialize, Deserialize)]
-pub struct Table4Entry {
-    #[serde(flatten)]
-    pub rates: OverSeeds,
-    /// The same under the paper's stricter reading (both of the two nearest).
-    pub both_rule: OverSeeds,
-    /// Final training loss of each seed (cm^2; a regression check).
-    pub final_loss: Vec<f64>,
-    /// Each seed's evaluated weights, where the schedule keeps the lowest-loss ones: the
-    /// epoch they end and their loss on the whole training set (cm^2).
-    #[serde(default, skip_serializing_if = "Vec::is_empty")]
-    pub kept_epoch: Vec<usize>,
-    #[serde(default, skip_serializing_if = "Vec::is_empty")]
-    pub kept_loss: Vec<f64>,
-    /// Each seed's words per commanded length, for a corpus whose patterns differ in length.
-    #[serde(default, skip_serializing_if = "Vec::is_empty")]
-    pub lengths: Vec<LengthBreakdown>,
-}
-
-/// `report.json`.
-#[derive(Clone, Debug, Serialize, Deserialize)]
-pub struct Report {
-    pub profile: String,
-    /// The CPU the run was made on (its model name as Linux reports it).
-    #[serde(default)]
-    pub cpu: String,
-    pub demos: DemosJson,
-    pub table3: BTreeMap<String, Table3Json>,
-    pub table4: Table4Json,
-    pub parameters: BTreeMap<String, usize>,
-    /// Compute seconds of each stage as it ran (cached stages keep their first time), and
-    /// the wall time of this invocation.
-    pub seconds: BTreeMap<String, f64>,
-    /// The success rule's chance level for this corpus (its trials per pattern), percent.
-    pub chance_percent: f64,
-    pub schedules: BTreeMap<String, TrainConfig>,
-    /// What the proposed models were trained to write (`--proposed-targets`).
-    #[serde(default)]
-    pub proposed_targets: ProposedTargets,
-    /// Whether the corpus is the paper's task (its numbers beside ours); false for the
-    /// general experiment on a corpus of one's own (absent from the paper's reports).
-    #[serde(default = "paper_task", skip_serializing_if = "is_paper_task")]
-    pub paper_task: bool,
-}
-
-fn paper_task() -> bool {
-    true
-}
-
-fn is_paper_task(paper_task: &bool) -> bool {
-    *paper_task
-}
-
-#[derive(Clone, Debug, Serialize, Deserialize)]
-pub struct DemosJson {
-    pub source: String,
-    pub count: usize,
-}
-
-/// One row of `table3`: R2 (eq. 17) over learned and unlearned patterns.
-#[derive(Clone, Debug, Serialize, Deserialize)]
-pub struct Table3Json {
-    pub learned: MeanSdJson,
-    pub unlearned: MeanSdJson,
-    pub iterations: usize,
-    pub seconds: f64,
-    /// The synergy update, and how many synergies the fit uses (at least 1 % of the
-    /// reconstruction energy) and leaves at their random start.
-    #[serde(default)]
-    pub algorithm: String,
-    #[serde(default)]
-    pub used: usize,
-    #[serde(default)]
-    pub still_random: usize,
-    /// The seed of the kept extraction, and how many were run (docs/synergies.md, "Restarts").
-    #[serde(default)]
-    pub seed: u64,
-    #[serde(default)]
-    pub restarts: usize,
-    /// What the best non-negative activity through the synergies writes, and the floor of
-    /// the proposed model's training loss (docs/synergies.md, "What the synergies can write").
-    #[serde(default)]
-    pub best_activity: Option<BestActivityJson>,
-}
-
-#[derive(Clone, Debug, Serialize, Deserialize)]
-pub struct MeanSdJson {
-    pub mean: f64,
-    pub sd: f64,
-}
-
-#[derive(Clone, Debug, Serialize, Deserialize)]
-pub struct Table4Json {
-    pub autoregressive: BTreeMap<String, Table4Entry>,
-    /// The simulated arm (proposed x 3 and baseline-B, as the paper): one trial per pattern.
-    pub robot: BTreeMap<String, RobotEntry>,
-    /// Why the robot stage did not run (the arm writes pen paths only); absent when it ran.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub robot_skipped: Option<String>,
-}
-
-/// One row of `table4.robot`.
-#[derive(Clone, Debug, Serialize, Deserialize)]
-pub struct RobotEntry {
-    #[serde(flatten)]
-    pub rates: OverSeeds,
-    /// Trials the safety monitor stopped, over all seeds, and why ("seed S: ...").
-    pub stopped: usize,
-    #[serde(default)]
-    pub stops: Vec<String>,
-    pub real_time_factor: f64,
-}
+use crate::arm::RobotConfig;
+use crate::claim::{read_stage, write_json};
+use crate::training::Run;
+use crate::{Cancel, Error, Prepared, Progress, Result};
 
 fn fmt_paper(v: Option<f64>) -> String {
     v.map_or("-".to_string(), |v| format!("{v:.1}"))
@@ -170,9 +62,9 @@ fn header(first: &str, rates: &[&str], last: &[&str], paper: bool) -> String {
 
 /// The models the report holds (an experiment may name fewer than Table 4's five, or
 /// others), Table 4's in its order first.
-fn models_in(report: &Report) -> Vec<ModelSpec> {
-    let mut models: Vec<ModelSpec> = report.table4.autoregressive.keys().filter_map(|k| ModelSpec::parse(k)).collect();
-    models.sort_by_key(ModelSpec::rank);
+fn models_in(report: &Report) -> Vec<ModelKey> {
+    let mut models: Vec<ModelKey> = report.table4.autoregressive.keys().filter_map(|k| k.parse().ok()).collect();
+    models.sort_by_key(|m| m.rank());
     models
 }
 
@@ -191,12 +83,12 @@ pub fn tables_markdown(report: &Report) -> String {
         "seconds",
     ];
     s += &header("N, K", &["learned", "unlearned"], &extraction, report.paper_task);
-    for (n, k) in models_in(report).iter().filter_map(|m| m.synergies) {
-        let key = synergy_key(n, k);
+    for set in models_in(report).iter().filter_map(|m| m.synergies()) {
+        let (n, k, key) = (set.n, set.k, set.to_string());
         let Some(ours) = report.table3.get(&key) else { continue };
         let theirs = paper.as_ref().and_then(|p| p.table3_r2.get(&key));
         // Ours, then the paper's where the task is the paper's.
-        let cell = |ours: &MeanSdJson, theirs: Option<&tvsyn_eval::paper::PaperMeanSd>| {
+        let cell = |ours: &MeanSd, theirs: Option<&PaperMeanSd>| {
             let ours = format!("{:.3} +- {:.3}", ours.mean, ours.sd);
             match (report.paper_task, theirs) {
                 (false, _) => ours,
@@ -225,13 +117,13 @@ pub fn tables_markdown(report: &Report) -> String {
     s += &format!("\n### Table 4 (autoregressive): success %{per_seed}; at least one of the two nearest demonstrations has the commanded pattern\n\n");
     let rates = ["learned", "unlearned", "total"];
     s += &header("model", &rates, &["both-rule total"], report.paper_task);
-    for spec in models_in(report) {
-        let (e, both) =
-            (&report.table4.autoregressive[&*spec.key].rates, &report.table4.autoregressive[&*spec.key].both_rule);
-        let theirs = paper.as_ref().map(|p| p.table4_success_percent.autoregressive.get(&*spec.key));
+    for model in models_in(report) {
+        let key = model.to_string();
+        let (e, both) = (&report.table4.autoregressive[&key].rates, &report.table4.autoregressive[&key].both_rule);
+        let theirs = paper.as_ref().map(|p| p.table4_success_percent.autoregressive.get(&key));
         s += &format!(
             "| {} | {} | {} |\n",
-            spec.key,
+            key,
             rates_beside_paper(e, theirs),
             over_seeds_text(both, |r| r.total, both.total, both.sd_total),
         );
@@ -241,8 +133,9 @@ pub fn tables_markdown(report: &Report) -> String {
     }
     s += &format!("\n### Table 4 (robot, simulated arm): success %{per_seed}; one trial per pattern and seed\n\n");
     s += &header("model", &rates, &["stopped"], report.paper_task);
-    for spec in models_in(report) {
-        let (key, Some(entry)) = (&*spec.key, report.table4.robot.get(&*spec.key)) else { continue };
+    for model in models_in(report) {
+        let key = &model.to_string();
+        let Some(entry) = report.table4.robot.get(key) else { continue };
         let (e, stopped) = (&entry.rates, entry.stopped);
         let theirs = paper.as_ref().map(|p| p.table4_success_percent.robot.get(key));
         s += &format!(
@@ -257,7 +150,7 @@ pub fn tables_markdown(report: &Report) -> String {
 
 /// `report.md`: the tables, schedules and times, the seed-0 confusions (`confusions`:
 /// each model's counts[commanded][nearest], in the order of `patterns`) and the reading.
-pub(crate) fn report_markdown(report: &Report, patterns: &[Pattern], confusions: &[(&str, &[Vec<usize>])]) -> String {
+fn report_markdown(report: &Report, patterns: &[Pattern], confusions: &[(&str, &[Vec<usize>])]) -> String {
     let mut s = format!(
         "# tvsyn {}: profile {}\n\n{} demonstrations from `{}`; chance level of the success rule {:.1} %. Made on: {}.\n\n",
         if report.paper_task { "reproduce-paper" } else { "experiment" },
@@ -282,9 +175,10 @@ pub(crate) fn report_markdown(report: &Report, patterns: &[Pattern], confusions:
                 "reachable targets: the learned demonstrations projected onto what each one's synergies write (`--proposed-targets reachable`)",
         }
     );
-    for spec in models_in(report) {
-        let c = &report.schedules[&*spec.key];
-        s += &format!("| {} | {} | {} | {} | {} |\n", spec.key, c.epochs, c.batch, c.lr, report.parameters[&*spec.key]);
+    for model in models_in(report) {
+        let key = model.to_string();
+        let c = &report.schedules[&key];
+        s += &format!("| {key} | {} | {} | {} | {} |\n", c.epochs, c.batch, c.lr, report.parameters[&key]);
     }
     s += "\n### Time (compute seconds per stage)\n\n";
     for (stage, secs) in &report.seconds {
@@ -407,17 +301,19 @@ fn reading(report: &Report) -> String {
     let t4 = &report.table4.autoregressive;
     let rates = |key: &str| &t4[key].rates;
     let models = models_in(report);
-    let proposed: Vec<&ModelSpec> = models.iter().filter(|m| m.kind == ModelKind::Proposed).collect();
-    let baselines: Vec<&str> = models.iter().filter(|m| m.kind != ModelKind::Proposed).map(|m| &*m.key).collect();
-    let seeds = models.iter().map(|m| rates(&m.key).per_seed.len()).min().unwrap_or(0);
+    let proposed: Vec<String> =
+        models.iter().filter(|m| m.kind() == ModelKind::Proposed).map(ModelKey::to_string).collect();
+    let baselines: Vec<String> =
+        models.iter().filter(|m| m.kind() != ModelKind::Proposed).map(ModelKey::to_string).collect();
+    let seeds = models.iter().map(|m| rates(&m.to_string()).per_seed.len()).min().unwrap_or(0);
     let total = |key: &str, seed: usize| rates(key).per_seed[seed].total;
     let mut s = String::new();
     let paper = |text: &str| if report.paper_task { format!(" ({text})") } else { String::new() };
     // Beside the paper's figure, only the proposed models the paper has.
-    let compared: Vec<&&ModelSpec> =
-        proposed.iter().filter(|m| !report.paper_task || MODELS.iter().any(|p| p.key == m.key)).collect();
+    let compared: Vec<&String> =
+        proposed.iter().filter(|m| !report.paper_task || TABLE4.iter().any(|p| p.to_string() == **m)).collect();
     if !compared.is_empty() {
-        let min_learned = compared.iter().map(|m| rates(&m.key).learned).fold(f64::INFINITY, f64::min);
+        let min_learned = compared.iter().map(|m| rates(m).learned).fold(f64::INFINITY, f64::min);
         s += &format!(
             "- Learned patterns{}: the lowest {}proposed model's mean here is {min_learned:.1} %.\n",
             paper("the paper: 100 % for every proposed model"),
@@ -430,33 +326,36 @@ fn reading(report: &Report) -> String {
     };
     for m in proposed.iter().filter(|_| !baselines.is_empty()) {
         let best_baseline = |i: usize| baselines.iter().map(|b| total(b, i)).fold(f64::NEG_INFINITY, f64::max);
-        let (_, text) = in_seeds(seeds, |i| total(&m.key, i) > best_baseline(i));
-        s += &format!("- {} writes more words in total than {than} in {text}.\n", m.key);
+        let (_, text) = in_seeds(seeds, |i| total(m, i) > best_baseline(i));
+        s += &format!("- {m} writes more words in total than {than} in {text}.\n");
     }
-    if baselines.contains(&"baseline_a") && models.len() > 1 {
+    let (baseline_a, baseline_b) = (ModelKey::BaselineA.to_string(), ModelKey::BaselineB.to_string());
+    if baselines.contains(&baseline_a) && models.len() > 1 {
         let (_, a_worst) = in_seeds(seeds, |i| {
-            models.iter().filter(|m| m.key != "baseline_a").all(|m| total(&m.key, i) > total("baseline_a", i))
+            models
+                .iter()
+                .filter(|m| **m != ModelKey::BaselineA)
+                .all(|m| total(&m.to_string(), i) > total(&baseline_a, i))
         });
         s += &format!("- Baseline-A is the worst model in {a_worst}.\n");
     }
     let robot = &report.table4.robot;
-    if let Some(b) = robot.get("baseline_b") {
+    if let Some(b) = robot.get(&baseline_b) {
         let (_, drops) =
-            in_seeds(seeds.min(b.rates.per_seed.len()), |i| b.rates.per_seed[i].total < total("baseline_b", i));
+            in_seeds(seeds.min(b.rates.per_seed.len()), |i| b.rates.per_seed[i].total < total(&baseline_b, i));
         s += &format!(
             "- Baseline-B on the simulated arm: {:.1} % against {:.1} % autoregressive{}; lower on the arm in {drops}.\n",
             b.rates.total,
-            rates("baseline_b").total,
+            rates(&baseline_b).total,
             paper("the paper: 65.4 -> 11.1 %")
         );
     }
     for m in &proposed {
-        if let Some(r) = robot.get(&*m.key) {
+        if let Some(r) = robot.get(m) {
             s += &format!(
-                "- {} on the arm: {:.1} % total against {:.1} % autoregressive.\n",
-                m.key,
+                "- {m} on the arm: {:.1} % total against {:.1} % autoregressive.\n",
                 r.rates.total,
-                rates(&m.key).total
+                rates(m).total
             );
         }
     }
@@ -470,4 +369,156 @@ fn reading(report: &Report) -> String {
         s += "- Table 3: our synergies come from the synthetic corpus (the paper's recordings were never published); docs/synergies.md compares the updates.\n";
     }
     s
+}
+
+/// One model's autoregressive row over its seeds, and its seed 0's confusion.
+struct ModelRows {
+    entry: Table4Entry,
+    confusion: Option<Vec<Vec<usize>>>,
+    parameters: usize,
+    training_seconds: f64,
+    evaluation_seconds: f64,
+}
+
+impl Prepared {
+    /// The evaluations over seeds, the robot stage, and the report: `report.json`,
+    /// `report.md` and the figures in the run folder. Every training must be done.
+    pub fn report(&self, progress: &dyn Progress, cancel: Cancel) -> Result<Report> {
+        let mut seconds = BTreeMap::new();
+        seconds.insert("synergies".to_string(), self.synergy_seconds);
+        let (mut autoregressive, mut parameters, mut confusions) = (BTreeMap::new(), BTreeMap::new(), Vec::new());
+        let (mut training_seconds, mut evaluation_seconds) = (0.0, 0.0);
+        for &model in &self.models {
+            let rows = self.model_rows(model)?;
+            training_seconds += rows.training_seconds;
+            evaluation_seconds += rows.evaluation_seconds;
+            parameters.insert(model.to_string(), rows.parameters);
+            confusions.extend(rows.confusion.map(|c| (model.to_string(), c)));
+            autoregressive.insert(model.to_string(), rows.entry);
+        }
+        seconds.insert("training".to_string(), training_seconds);
+        seconds.insert("evaluation".to_string(), evaluation_seconds);
+        let corpus = &self.corpus;
+        let robot_skipped = (!corpus.is_planar()).then(|| {
+            let channels = corpus.channels().join(",");
+            format!(
+                "The simulated arm writes pen paths (channels x,y); this corpus's positions have channels {channels}."
+            )
+        });
+        let (robot, robot_seconds) = match &robot_skipped {
+            Some(why) => {
+                progress.message(&format!("robot stage skipped: {why}"));
+                (BTreeMap::new(), 0.0)
+            }
+            None => self.robot_stage(&RobotConfig::of_profile(self.profile), progress, cancel)?,
+        };
+        seconds.insert("robot".to_string(), robot_seconds);
+        seconds.insert("wall_this_invocation".to_string(), self.started.elapsed().as_secs_f64());
+        let report = Report {
+            profile: self.profile.name().to_string(),
+            cpu: cpu_model(),
+            demos: DemosJson { source: self.source.clone(), count: corpus.len() },
+            table3: self.table3.clone(),
+            table4: Table4Json { autoregressive, robot, robot_skipped },
+            parameters,
+            seconds,
+            chance_percent: 100.0 * corpus_chance_level(corpus, TopTwoRule::AtLeastOne),
+            schedules: self.schedules.clone(),
+            proposed_targets: self.targets,
+            paper_task: self.paper_task,
+        };
+        write_json(&self.folder.report_json(), &report)?;
+        self.write_figures()?;
+        let confusions: Vec<(&str, &[Vec<usize>])> =
+            confusions.iter().map(|(k, c)| (k.as_str(), c.as_slice())).collect();
+        let markdown = report_markdown(&report, &corpus.pattern_set(), &confusions);
+        tvsyn_files::write_bytes(&self.folder.report_md(), markdown.as_bytes())?;
+        Ok(report)
+    }
+
+    /// A model's evaluations over its seeds.
+    fn model_rows(&self, model: ModelKey) -> Result<ModelRows> {
+        let (mut at_least_one, mut both, mut losses, mut kept, mut lengths) =
+            (Vec::new(), Vec::new(), Vec::new(), Vec::new(), Vec::new());
+        let (mut confusion, mut parameters, mut training_seconds, mut evaluation_seconds) = (None, 0, 0.0, 0.0);
+        for run in self.runs.iter().filter(|r| r.model == model) {
+            let missing = || Error::MissingEvaluation { folder: run.dir.dir().to_path_buf(), model: model.to_string() };
+            let record = read_stage::<Evaluation>(&run.dir.stage(), &run.hash).ok_or_else(missing)?;
+            let result = record.result;
+            at_least_one.push(result.at_least_one);
+            both.push(result.both);
+            losses.push(result.final_loss);
+            kept.extend(result.kept);
+            training_seconds += result.training_seconds;
+            evaluation_seconds += record.seconds - result.training_seconds;
+            parameters = result.parameters;
+            if of_different_lengths(&self.corpus) {
+                lengths.push(match result.lengths {
+                    Some(l) => l,
+                    None => self.score_generated(run)?,
+                });
+            }
+            if run.seed == 0 {
+                confusion = Some(result.confusion);
+            }
+        }
+        let entry = Table4Entry {
+            rates: over_seeds(&at_least_one),
+            both_rule: over_seeds(&both),
+            final_loss: losses,
+            kept_epoch: kept.iter().map(|k| k.epoch).collect(),
+            kept_loss: kept.iter().map(|k| k.loss).collect(),
+            lengths,
+        };
+        Ok(ModelRows { entry, confusion, parameters, training_seconds, evaluation_seconds })
+    }
+
+    /// The words per length of a run whose stage record predates them, from its generated words.
+    fn score_generated(&self, run: &Run) -> Result<LengthBreakdown> {
+        let generated = tvsyn_demos::files::load(&run.dir.generated())?;
+        Ok(tvsyn_eval::by_length(&tvsyn_eval::score(&generated, &self.corpus)))
+    }
+
+    /// Fig. 4 (the demonstrations), each model's Fig. 9 (its seed 0's words over them) and,
+    /// for a corpus of several pattern lengths, Fig. 10 (distance travelled over time).
+    fn write_figures(&self) -> Result<()> {
+        let dir = self.folder.figures();
+        let corpus = &self.corpus;
+        let title = "Fig. 4 analogue: the demonstrations".to_string();
+        figures::save(&CorpusFigure { corpus, background: None, title }, &dir.join("fig4-demonstrations.png"))?;
+        for run in self.runs.iter().filter(|r| r.seed == 0) {
+            let generated = mcap_corpus::read_corpus(&run.dir.generated())?;
+            let model = run.model;
+            let title = format!("Fig. 9 analogue: {model} (colour, autoregressive) over the demonstrations (grey)");
+            let figure = CorpusFigure { corpus: &generated, background: Some(corpus), title };
+            figures::save(&figure, &dir.join(format!("fig9-{model}.png")))?;
+            if of_different_lengths(corpus) {
+                let title = format!(
+                    "{model}: distance travelled over time (colour) over the demonstrations' (grey); dashed: where its prefixes end"
+                );
+                let figure = ProgressFigure { corpus: &generated, background: corpus, title };
+                figures::save(&figure, &dir.join(format!("fig10-{model}.png")))?;
+            }
+        }
+        Ok(())
+    }
+}
+
+/// Whether the corpus's patterns have different numbers of symbols.
+fn of_different_lengths(corpus: &Corpus) -> bool {
+    let lengths: Vec<usize> = corpus.pattern_set().iter().map(Pattern::len).collect();
+    lengths.iter().any(|&l| l != lengths[0])
+}
+
+/// The CPU's model name as Linux reports it ("unknown CPU" elsewhere): reports name the
+/// machine their figures come from.
+pub fn cpu_model() -> String {
+    std::fs::read_to_string("/proc/cpuinfo")
+        .ok()
+        .and_then(|info| {
+            info.lines().find_map(|l| {
+                l.strip_prefix("model name").and_then(|r| r.split(':').nth(1)).map(str::trim).map(String::from)
+            })
+        })
+        .unwrap_or_else(|| "unknown CPU".to_string())
 }

@@ -10,6 +10,7 @@ use tvsyn_demos::preprocess::DisplacementFilter;
 use tvsyn_demos::Demonstration;
 use tvsyn_files::mcap_json::JsonMcapWriter;
 use tvsyn_files::tensors::{write_tensors, Named, TensorFile};
+use tvsyn_run::report::BestActivityJson;
 use tvsyn_synergy::{Encoding, OnsetRange, Synergies};
 
 use crate::{Error, Result};
@@ -84,20 +85,6 @@ pub struct SynergyMetadata {
     /// files written before it was recorded).
     #[serde(default)]
     pub best_activity: Option<BestActivityJson>,
-}
-
-/// The words the best non-negative activity through the synergies writes
-/// (`tvsyn_eval::best_written_words`), scored by the paper's rule, and the floor of the
-/// proposed model's training loss they give.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct BestActivityJson {
-    /// Mean squared position error per coordinate over the learned demonstrations,
-    /// padded as training pads them (cm^2): no policy's position loss goes below it.
-    pub position_floor: f64,
-    /// Success % of those words (at least one of the two nearest demonstrations).
-    pub learned: f64,
-    pub unlearned: f64,
-    pub total: f64,
 }
 
 /// One extraction among the restarts.

@@ -12,6 +12,7 @@ use plotters::coord::Shift;
 use plotters::prelude::*;
 use tvsyn_demos::synth::WordPlan;
 use tvsyn_demos::{Corpus, Demonstration, Pattern, Split};
+use tvsyn_run::EpochRecord;
 
 /// Why a figure was not saved.
 #[derive(Debug, thiserror::Error)]
@@ -539,20 +540,10 @@ impl Figure for SweepFigure<'_> {
 
 /// Training and validation loss against epoch, log scale.
 pub struct LossFigure<'a> {
-    pub history: &'a [EpochLosses],
+    pub history: &'a [EpochRecord],
     /// The epoch and whole-training-set loss of the kept lowest-loss weights, marked
     /// where the run keeps them.
     pub kept: Option<(usize, f64)>,
-}
-
-/// One epoch's losses: the mean over its batches, and where measured, the validation
-/// loss and the whole training set's.
-#[derive(Clone, Copy, Debug)]
-pub struct EpochLosses {
-    pub epoch: usize,
-    pub loss: f64,
-    pub validation_loss: Option<f64>,
-    pub training_set_loss: Option<f64>,
 }
 
 impl Figure for LossFigure<'_> {
@@ -785,12 +776,14 @@ mod tests {
     fn a_saved_figure_is_a_png_and_an_svg() {
         let dir = std::env::temp_dir().join(format!("tvsyn-figures-{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
-        let history: Vec<EpochLosses> = (1..=3)
-            .map(|e| EpochLosses {
+        let history: Vec<EpochRecord> = (1..=3)
+            .map(|e| EpochRecord {
                 epoch: e,
+                step: e as u64,
                 loss: 1.0 / e as f64,
                 validation_loss: (e == 3).then_some(0.5),
                 training_set_loss: None,
+                seconds: e as f64,
             })
             .collect();
         let (png, svg) = save(&LossFigure { history: &history, kept: Some((3, 0.3)) }, &dir.join("loss.png")).unwrap();

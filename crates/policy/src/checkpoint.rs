@@ -19,7 +19,7 @@ use crate::{Error, Model, ModelConfig, Result, Resume, TrainConfig, TrainState};
 
 /// Version 2 added the card; a version-1 checkpoint is refused ([`Error::OldCheckpoint`]).
 pub const CHECKPOINT_FORMAT: &str = "tvsyn-checkpoint/2";
-pub const CHECKPOINT_FILE: &str = "checkpoint.safetensors";
+pub use tvsyn_run::folder::{CHECKPOINT_FILE, CHECKPOINT_SUMMARY};
 
 #[derive(Serialize, Deserialize)]
 struct Metadata {
@@ -95,9 +95,15 @@ pub fn save_checkpoint(dir: &Path, c: &Checkpoint) -> Result<PathBuf> {
     write_tensors(&path, &tensors, json).map_err(|e| file_error(&path, e.to_string()))?;
     // The same configuration beside it, for people and other tools (the checkpoint's own
     // copy is the one loading reads).
-    let config = serde_json::json!({"format": CHECKPOINT_FORMAT, "card": &metadata.card, "model": &metadata.model, "train": &metadata.train, "epochs_done": metadata.state.epochs_done});
-    let config_path = dir.join("config.json");
-    let text = serde_json::to_string_pretty(&config).expect("config serialises") + "\n";
+    let summary = tvsyn_run::CheckpointSummary {
+        format: metadata.format,
+        card: metadata.card,
+        model: metadata.model,
+        train: metadata.train,
+        epochs_done: metadata.state.epochs_done,
+    };
+    let config_path = dir.join(CHECKPOINT_SUMMARY);
+    let text = serde_json::to_string_pretty(&summary).expect("config serialises") + "\n";
     tvsyn_files::write_bytes(&config_path, text.as_bytes()).map_err(|e| file_error(&config_path, e.to_string()))?;
     Ok(path)
 }

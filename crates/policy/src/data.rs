@@ -4,23 +4,8 @@
 //! paper's rule) or to its own longest ([`Padding`]).
 
 use candle_core::{DType, Device, Tensor};
-use serde::{Deserialize, Serialize};
 
-use crate::{Error, Result};
-
-/// How far the sequences of a batch are padded.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "kebab-case")]
-pub enum Padding {
-    /// Every batch to the longest training sequence: the paper's (and its
-    /// implementation's) rule, and what the loss of `method.md` means.
-    #[default]
-    Longest,
-    /// Each batch to its own longest sequence, the batches drawn from buckets of
-    /// sequences of similar length: a step costs about the mean length instead of the
-    /// longest. The loss then sees less padding (the repeated last position).
-    Batch,
-}
+use crate::{Error, Padding, Result};
 
 /// One demonstration as the policy sees it: positions (M channels; metres for a pen)
 /// and the task signal.

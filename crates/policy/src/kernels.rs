@@ -108,7 +108,7 @@ pub enum Lhs<'a, T> {
     /// one after the other, so a row block reads one run of memory. The weight gradients
     /// take their (steps x units) inputs this way: read transposed in place, each step
     /// of a row block was a new cache line 1 KiB from the last, and the product ran at a
-    /// third of the others' rate (measured, 256 x 760 x 1024: 36 against 81 GFLOP/s).
+    /// fraction of the others' rate.
     RowGroups(&'a [T]),
 }
 
@@ -137,8 +137,7 @@ pub fn pack_row_groups<T: Real>(src: &[T], ld: usize, rows: usize, inner: usize)
 /// Where element (k, j) of a packed matrix of `inner` rows lies: column tiles of
 /// `TILE`, the last padded with zeros, each `inner` rows of `TILE` contiguous (one tile
 /// is one run of memory, which the hardware prefetches and the TLB covers: a column
-/// tile of a row-major 4H-wide matrix touches a new page every row; measured, packing
-/// took the recurrent product from 24 to 14 microseconds a step).
+/// tile of a row-major 4H-wide matrix touches a new page every row).
 #[inline(always)]
 pub fn packed_index<const TILE: usize>(inner: usize, k: usize, j: usize) -> usize {
     (j / TILE) * inner * TILE + k * TILE + j % TILE
@@ -284,9 +283,8 @@ fn block_product<T: Real, const TILE: usize>(
 /// The rows of [`gemm_acc`]'s tallest block for a column tile of `tile` f32: its
 /// `rows x tile` accumulators must stay in the vector registers with a row of `w` and a
 /// broadcast beside them. Eight rows of 32 are 16 of AVX-512's 32 registers; eight rows
-/// of AVX2's 16 were all of its 16 registers, spilled, and ran at a third of the rate
-/// of four rows (measured on a Zen 3 EPYC: 30.5 against 87.6 GFLOP/s for 1056 x 256 by
-/// 256 x 1008), so narrower tiles take blocks of four.
+/// of AVX2's 16 were all of its 16 registers and spilled, so narrower tiles take blocks
+/// of four.
 pub const fn tall_block(tile: usize) -> usize {
     if tile >= 32 {
         8
@@ -312,7 +310,7 @@ fn tile<T: Real, const R: usize, const TILE: usize>(
         return;
     }
     // Checked once here, not per multiply-add: an index check per row and step was a
-    // third of the hot loop's instructions (measured in its assembly).
+    // large share of the hot loop's instructions.
     assert!(
         (R - 1) * ars + (inner - 1) * acs < a.len() && (inner - 1) * ldw + TILE <= w.len(),
         "gemm tile: operands too short"
@@ -320,8 +318,8 @@ fn tile<T: Real, const R: usize, const TILE: usize>(
     let (a, w) = (a.as_ptr(), w.as_ptr());
     for k in 0..inner {
         // A recurrent step's product (the batch's four rows or fewer) uses each line of
-        // w once per time step, read from L2: asking for it ahead hides the wait
-        // (6-10 % faster, measured); taller blocks reuse each line and gained nothing.
+        // w once per time step, read from L2: asking for it ahead hides the wait; taller
+        // blocks reuse each line and do not need it.
         #[cfg(target_arch = "x86_64")]
         if R <= 4 {
             let ahead = w.wrapping_add((k + PREFETCH_K) * ldw) as *const i8;
@@ -355,8 +353,8 @@ fn tile<T: Real, const R: usize, const TILE: usize>(
 /// this CPU has ([`dispatch_with`]). `run` must be `#[inline(always)]`, and so must what it
 /// calls in its hot loops: inlined, they are compiled with the target features of
 /// `dispatch_with`'s wrappers. (A closure would do as well only when the compiler chooses
-/// to inline it; measured, it did not for the team members, which then ran scalar
-/// code calling libm's fmaf: 70 times slower.)
+/// to inline it; it did not for the team members, which then ran scalar code calling
+/// libm's fmaf.)
 pub(crate) trait Simd {
     type Output;
     /// Runs with `TILE`, the column tile of [`gemm_acc`] for the instruction set.
@@ -417,8 +415,7 @@ pub struct SimdChoice {
 /// recurrent step's (4 x 256 by 256 x 512, bound by the cache's bandwidth: it counts
 /// twice, as the forward and backward passes each have one per time step) and a
 /// projection's (64 rows, bound by the multiply-adds). A narrower set must be 5 %
-/// cheaper to be chosen: one calibration product is noisy on a shared machine (measured:
-/// 10.2 against 11.1 us in one run, 12.4 against 11.2 in the next). The widest is not
+/// cheaper to be chosen: one calibration product is noisy on a shared machine. The widest is not
 /// always the fastest (some CPUs slow down or split 512-bit work), and every path
 /// computes the same bits, so the choice changes speed, never a number.
 pub fn simd() -> &'static SimdChoice {

@@ -23,12 +23,13 @@ mod train;
 
 pub use adam::{Adam, AdamConfig};
 pub use checkpoint::{load_checkpoint, save_checkpoint, Checkpoint, Loaded, CHECKPOINT_FILE, CHECKPOINT_FORMAT};
-pub use data::{Batch, Padding, Sequence, TrainingSet};
+pub use data::{Batch, Sequence, TrainingSet};
 pub use generate::{rollout, Stepper};
 pub use kernels::{simd, Isa, SimdChoice};
-pub use model::{Forward, Model, ModelConfig, ModelKind};
+pub use model::{Forward, Model};
 pub use team::{threads, ThreadBudget};
-pub use train::{train, EpochRecord, Kept, Resume, TrainConfig, TrainState};
+pub use train::{train, Resume};
+pub use tvsyn_run::{ConfigError, EpochRecord, Kept, ModelConfig, ModelKind, Padding, TrainConfig, TrainState};
 
 /// Errors of the policy crate; candle's are wrapped.
 #[derive(Debug, thiserror::Error)]
@@ -56,9 +57,9 @@ pub enum Error {
     NonFiniteLoss { loss: f64, epoch: usize, step: u64, checkpoint_dir: std::path::PathBuf },
     #[error("the run's state and its kept weights disagree (one is missing)")]
     KeptWeights,
-    /// A configuration's `field` cannot work (checked before any work starts).
-    #[error("{field}: {message}")]
-    Config { field: &'static str, message: String },
+    /// A configuration's field cannot work (checked before any work starts).
+    #[error(transparent)]
+    Config(#[from] ConfigError),
     #[error("candle: {0}")]
     Candle(#[from] candle_core::Error),
     #[error("{path}: {message}")]
@@ -66,15 +67,6 @@ pub enum Error {
     /// A checkpoint of another format version (an older tvsyn's).
     #[error("{}: a checkpoint of format {format:?}; this version reads {} (its card records the vocabulary, channels and safety envelope the policy needs): train the model again with this version", path.display(), checkpoint::CHECKPOINT_FORMAT)]
     OldCheckpoint { path: std::path::PathBuf, format: String },
-}
-
-/// Refuses `field` unless `ok`.
-pub(crate) fn require(ok: bool, field: &'static str, message: &str) -> Result<()> {
-    if ok {
-        Ok(())
-    } else {
-        Err(Error::Config { field, message: message.to_string() })
-    }
 }
 
 pub type Result<T> = std::result::Result<T, Error>;
@@ -105,8 +97,8 @@ pub(crate) fn contiguous_mut<'a, T: candle_core::WithDType>(
 /// Keeps freed memory in the process instead of returning it to the system (glibc's
 /// mmap and trim thresholds raised to 256 MiB and 1 GiB). candle allocates every
 /// tensor afresh; with glibc's defaults each training step maps and unmaps megabytes,
-/// and the page faults and TLB flushes took half of a step's time (55 ms -> 27 ms per
-/// step of the proposed model, `cargo xtask bench`). The cost: the process keeps its
+/// and the page faults and TLB flushes took a large share of a step's time. The cost:
+/// the process keeps its
 /// peak memory. Call once, before training; programs, not libraries, should decide this.
 pub fn keep_freed_memory() {
     #[cfg(all(target_os = "linux", target_env = "gnu"))]

@@ -2,7 +2,6 @@
 //! softplus activities through the fixed synergies, the baselines emit displacements.
 
 use candle_core::{DType, Device, Tensor, Var};
-use serde::{Deserialize, Serialize};
 use tvsyn_rng::Rng;
 use tvsyn_synergy::Synergies;
 
@@ -10,92 +9,7 @@ use crate::integral::CausalIntegral;
 use crate::lstm::{uniform_var, LstmLayer};
 use crate::product::ordered_matmul;
 use crate::softplus::softplus;
-use crate::{require, Error, Result};
-
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "kebab-case")]
-pub enum ModelKind {
-    /// LSTM -> Linear(N) -> softplus(. + offset) = synergy activity -> fixed decoder.
-    Proposed,
-    /// LSTM (1 x 256 in the paper) -> Linear(M) = displacement.
-    BaselineA,
-    /// LSTM (3 x 256 in the paper) -> Linear(M) = displacement.
-    BaselineB,
-}
-
-/// Everything that fixes a model's shape and loss.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct ModelConfig {
-    pub kind: ModelKind,
-    pub layers: usize,
-    pub hidden: usize,
-    /// Task-signal length (letters per word).
-    pub task: usize,
-    /// Position dimensions.
-    pub m: usize,
-    /// Synergy count and length (proposed only).
-    pub n: usize,
-    pub k: usize,
-    /// softplus(linear + offset): -6 starts the activities near zero.
-    pub offset: f64,
-    /// Weight of the mean activity in the loss (proposed only).
-    pub alpha: f64,
-    /// Learnable initial LSTM state (h0, c0 parameters broadcast over the batch).
-    pub learnable_state: bool,
-    /// Positions are multiplied by this before the model sees them (100: centimetres).
-    pub position_scale: f64,
-}
-
-impl ModelConfig {
-    /// The paper's sizes: proposed 1 x 256 (learnable state, offset -6, alpha 0.1),
-    /// baseline-A 1 x 256, baseline-B 3 x 256.
-    pub fn paper(kind: ModelKind, n: usize, k: usize) -> Self {
-        let layers = if kind == ModelKind::BaselineB { 3 } else { 1 };
-        ModelConfig {
-            kind,
-            layers,
-            hidden: 256,
-            task: 3,
-            m: 2,
-            n,
-            k,
-            offset: -6.0,
-            alpha: if kind == ModelKind::Proposed { 0.1 } else { 0.0 },
-            learnable_state: kind == ModelKind::Proposed,
-            position_scale: 100.0,
-        }
-    }
-
-    /// Refuses sizes and constants that cannot make a model ([`Error::Config`](crate::Error::Config)
-    /// names the field); [`Model::new`] checks it.
-    pub fn validate(&self) -> Result<()> {
-        require(self.layers >= 1, "layers", "at least one layer")?;
-        require(self.hidden >= 1, "hidden", "at least one unit")?;
-        require(self.m >= 1, "m", "at least one position dimension")?;
-        if self.kind == ModelKind::Proposed {
-            require(self.n >= 1, "n", "at least one synergy")?;
-            require(self.k >= 1, "k", "synergies of at least one sample")?;
-            require(self.alpha.is_finite() && self.alpha >= 0.0, "alpha", "a finite weight of 0 or more")?;
-            require(self.offset.is_finite(), "offset", "a finite offset")?;
-        }
-        require(
-            self.position_scale.is_finite() && self.position_scale > 0.0,
-            "position_scale",
-            "a finite scale above 0",
-        )
-    }
-
-    pub fn input_size(&self) -> usize {
-        self.m + self.task
-    }
-
-    pub fn output_size(&self) -> usize {
-        match self.kind {
-            ModelKind::Proposed => self.n,
-            _ => self.m,
-        }
-    }
-}
+use crate::{Error, ModelConfig, ModelKind, Result};
 
 /// A model's parameters (and, for the proposed one, its fixed synergies).
 pub struct Model {

@@ -148,35 +148,25 @@ fn train_run(kind: ModelKind, epochs: usize, dir: &std::path::Path, resume: bool
     train(&model, adam, &set, None, &config, state, dir, &card(), &AtomicBool::new(false), |_| {}).unwrap()
 }
 
-struct TempDir(std::path::PathBuf);
-impl TempDir {
-    fn new(name: &str) -> Self {
-        let d = std::env::temp_dir().join(format!("tvsyn-policy-{name}-{}", std::process::id()));
-        let _ = std::fs::remove_dir_all(&d);
-        std::fs::create_dir_all(&d).unwrap();
-        TempDir(d)
-    }
-}
-impl Drop for TempDir {
-    fn drop(&mut self) {
-        let _ = std::fs::remove_dir_all(&self.0);
-    }
+/// A scratch folder removed on drop.
+fn temp_dir(name: &str) -> tvsyn_files::TempDir {
+    tvsyn_files::TempDir::new(&format!("policy-{name}")).expect("a temporary folder")
 }
 
 #[test]
 fn training_is_deterministic_and_resumes_exactly() {
     for kind in [ModelKind::Proposed, ModelKind::BaselineA] {
-        let (a, b, c) = (TempDir::new("a"), TempDir::new("b"), TempDir::new("c"));
-        let straight = train_run(kind, 4, &a.0, false);
-        let again = train_run(kind, 4, &b.0, false);
+        let (a, b, c) = (temp_dir("a"), temp_dir("b"), temp_dir("c"));
+        let straight = train_run(kind, 4, a.path(), false);
+        let again = train_run(kind, 4, b.path(), false);
         let losses = |s: &TrainState| s.history.iter().map(|r| (r.epoch, r.step, r.loss)).collect::<Vec<_>>();
         assert_eq!(losses(&straight), losses(&again), "{kind:?}: same seed, same losses");
-        train_run(kind, 2, &c.0, false);
-        let resumed = train_run(kind, 4, &c.0, true);
+        train_run(kind, 2, c.path(), false);
+        let resumed = train_run(kind, 4, c.path(), true);
         assert_eq!(losses(&straight), losses(&resumed), "{kind:?}: resumed run differs");
-        let pa = std::fs::read(a.0.join(CHECKPOINT_FILE)).unwrap();
+        let pa = std::fs::read(a.path().join(CHECKPOINT_FILE)).unwrap();
         let load = |d: &std::path::Path| load_checkpoint(d, DType::F32, &Device::Cpu).unwrap();
-        let (ma, mc) = (load(&a.0).model, load(&c.0).model);
+        let (ma, mc) = (load(a.path()).model, load(c.path()).model);
         for ((_, x), (_, y)) in ma.named_vars().iter().zip(mc.named_vars().iter()) {
             let (x, y): (Vec<f32>, Vec<f32>) = (
                 x.as_tensor().flatten_all().unwrap().to_vec1().unwrap(),
@@ -211,8 +201,8 @@ fn training_does_not_depend_on_the_thread_count() {
             Model::new(ModelConfig { hidden: 64, ..tiny(ModelKind::BaselineB, 2) }, None, 4, DType::F32, &Device::Cpu)
                 .unwrap();
         let set = TrainingSet::new(&seqs, model.config.position_scale, None).unwrap();
-        let dir = TempDir::new(&format!("threads{threads}"));
-        ThreadBudget::new(threads).enter(|| train_fresh(&model, &set, &config, &dir.0, false)).unwrap();
+        let dir = temp_dir(&format!("threads{threads}"));
+        ThreadBudget::new(threads).enter(|| train_fresh(&model, &set, &config, dir.path(), false)).unwrap();
         let values: Vec<Vec<f32>> =
             model.named_vars().iter().map(|(_, v)| v.as_tensor().flatten_all().unwrap().to_vec1().unwrap()).collect();
         values
@@ -238,7 +228,7 @@ fn each_model_overfits_one_demonstration() {
         let syn = (kind == ModelKind::Proposed).then(|| Synergies::new(4, 3, 4, cardinal.clone()).unwrap());
         let model = Model::new(config, syn, 1, DType::F32, &Device::Cpu).unwrap();
         let set = TrainingSet::new(&seq, model.config.position_scale, None).unwrap();
-        let dir = TempDir::new("overfit");
+        let dir = temp_dir("overfit");
         let train_config = TrainConfig {
             epochs: 400,
             batch: 1,
@@ -251,7 +241,7 @@ fn each_model_overfits_one_demonstration() {
             lr_final: None,
             keep_lowest_every: None,
         };
-        let state = train_fresh(&model, &set, &train_config, &dir.0, false).unwrap();
+        let state = train_fresh(&model, &set, &train_config, dir.path(), false).unwrap();
         let first = state.history[0].loss;
         let last = state.history.last().unwrap().loss;
         // Positions are in centimetres: the word is 10 cm long, so an rms error of 1 mm is 0.01.
@@ -331,9 +321,9 @@ fn bad_input_is_refused() {
     ));
     let e = TrainingSet::new(&[], 100.0, None).err().unwrap();
     assert!(matches!(e, Error::NoSequences) && e.to_string().contains("no sequences"), "{e}");
-    let dir = TempDir::new("bad");
-    std::fs::write(dir.0.join(CHECKPOINT_FILE), b"garbage").unwrap();
-    let e = load_checkpoint(&dir.0, DType::F32, &Device::Cpu).err().unwrap().to_string();
+    let dir = temp_dir("bad");
+    std::fs::write(dir.path().join(CHECKPOINT_FILE), b"garbage").unwrap();
+    let e = load_checkpoint(dir.path(), DType::F32, &Device::Cpu).err().unwrap().to_string();
     assert!(e.contains("not a tvsyn checkpoint"), "{e}");
     // A NaN in the data stops training with a clear error and writes nothing.
     let mut rng = Rng::new(1);
@@ -353,12 +343,12 @@ fn bad_input_is_refused() {
         lr_final: None,
         keep_lowest_every: None,
     };
-    let out = TempDir::new("nan");
-    let e = train_fresh(&model, &set, &config, &out.0, false).err().unwrap();
+    let out = temp_dir("nan");
+    let e = train_fresh(&model, &set, &config, out.path(), false).err().unwrap();
     assert!(matches!(e, Error::NonFiniteLoss { epoch: 1, step: 1, .. }), "{e}");
     let e = e.to_string();
     assert!(e.contains("NaN") && e.contains("last good checkpoint"), "{e}");
-    assert!(!out.0.join(CHECKPOINT_FILE).exists());
+    assert!(!out.path().join(CHECKPOINT_FILE).exists());
 }
 
 #[test]
@@ -379,13 +369,14 @@ fn a_stop_request_ends_the_run_with_a_checkpoint_after_the_epoch() {
         lr_final: None,
         keep_lowest_every: None,
     };
-    let dir = TempDir::new("stop");
-    let state = train_fresh(&model, &set, &config, &dir.0, true).unwrap();
+    let dir = temp_dir("stop");
+    let state = train_fresh(&model, &set, &config, dir.path(), true).unwrap();
     assert_eq!(state.epochs_done, 1);
-    let loaded = load_checkpoint(&dir.0, DType::F32, &Device::Cpu).unwrap();
+    let loaded = load_checkpoint(dir.path(), DType::F32, &Device::Cpu).unwrap();
     assert_eq!(loaded.state.epochs_done, 1);
     assert_eq!(loaded.resume.adam_step, 2, "two steps of batch 2 over three sequences");
-    let config: serde_json::Value = serde_json::from_slice(&std::fs::read(dir.0.join("config.json")).unwrap()).unwrap();
+    let config: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(dir.path().join("config.json")).unwrap()).unwrap();
     assert_eq!(config["model"]["kind"], "baseline-a");
     assert_eq!(config["epochs_done"], 1);
 }
@@ -527,12 +518,12 @@ fn rewrite_checkpoint(
 
 #[test]
 fn damaged_or_foreign_checkpoints_are_refused_with_the_file_and_the_reason() {
-    let dir = TempDir::new("refused");
-    let good = one_epoch_checkpoint(&dir.0);
-    let path = dir.0.join(CHECKPOINT_FILE);
+    let dir = temp_dir("refused");
+    let good = one_epoch_checkpoint(dir.path());
+    let path = dir.path().join(CHECKPOINT_FILE);
     let refusal = |bytes: &[u8]| {
         std::fs::write(&path, bytes).unwrap();
-        let e = load_checkpoint(&dir.0, DType::F32, &Device::Cpu).err().expect("refused").to_string();
+        let e = load_checkpoint(dir.path(), DType::F32, &Device::Cpu).err().expect("refused").to_string();
         assert!(e.contains(&path.display().to_string()), "the error names the file: {e}");
         e
     };
@@ -559,7 +550,7 @@ fn damaged_or_foreign_checkpoints_are_refused_with_the_file_and_the_reason() {
     assert!(e.contains("train"), "{e}");
     // And the untouched file still loads.
     std::fs::write(&path, &good).unwrap();
-    assert!(load_checkpoint(&dir.0, DType::F32, &Device::Cpu).is_ok());
+    assert!(load_checkpoint(dir.path(), DType::F32, &Device::Cpu).is_ok());
 }
 
 #[test]
@@ -580,17 +571,17 @@ fn a_run_stopped_and_resumed_on_a_decaying_rate_ends_as_the_uninterrupted_one() 
     };
     let fresh = || model(ModelKind::Proposed, 1, DType::F32);
     let set = TrainingSet::new(&seqs, 100.0, None).unwrap();
-    let (straight_dir, stopped_dir) = (TempDir::new("straight"), TempDir::new("stopped"));
-    let straight = train_fresh(&fresh(), &set, &config, &straight_dir.0, false).unwrap();
+    let (straight_dir, stopped_dir) = (temp_dir("straight"), temp_dir("stopped"));
+    let straight = train_fresh(&fresh(), &set, &config, straight_dir.path(), false).unwrap();
     // Stopped (as Ctrl-C does) after its first epoch, then resumed from the checkpoint.
-    let first = train_fresh(&fresh(), &set, &config, &stopped_dir.0, true).unwrap();
+    let first = train_fresh(&fresh(), &set, &config, stopped_dir.path(), true).unwrap();
     assert_eq!(first.epochs_done, 1);
-    let resumed = resume_to_the_end(&stopped_dir.0, &set);
+    let resumed = resume_to_the_end(stopped_dir.path(), &set);
     let losses = |s: &TrainState| s.history.iter().map(|r| (r.epoch, r.step, r.loss)).collect::<Vec<_>>();
     assert_eq!(losses(&straight), losses(&resumed));
-    assert_eq!(checkpoint_params(&straight_dir.0), checkpoint_params(&stopped_dir.0));
+    assert_eq!(checkpoint_params(straight_dir.path()), checkpoint_params(stopped_dir.path()));
     // The seconds go on from the earlier invocations': a part that had trained 1000 s.
-    let mut loaded = load_checkpoint(&straight_dir.0, DType::F32, &Device::Cpu).unwrap();
+    let mut loaded = load_checkpoint(straight_dir.path(), DType::F32, &Device::Cpu).unwrap();
     loaded.state.history.last_mut().unwrap().seconds = 1000.0;
     let more = TrainConfig { epochs: 6, ..loaded.train.clone() };
     let never = AtomicBool::new(false);
@@ -601,7 +592,7 @@ fn a_run_stopped_and_resumed_on_a_decaying_rate_ends_as_the_uninterrupted_one() 
         None,
         &more,
         loaded.state,
-        &straight_dir.0,
+        straight_dir.path(),
         &card(),
         &never,
         |_| {},
@@ -643,9 +634,9 @@ fn a_run_keeping_its_lowest_loss_weights_ends_with_them_and_resumes_exactly() {
         keep_lowest_every: Some(2),
     };
     let set = TrainingSet::new(&seqs, 100.0, None).unwrap();
-    let (straight_dir, stopped_dir) = (TempDir::new("kept-straight"), TempDir::new("kept-stopped"));
+    let (straight_dir, stopped_dir) = (temp_dir("kept-straight"), temp_dir("kept-stopped"));
     let fresh = || model(ModelKind::BaselineA, 1, DType::F32);
-    let straight = train_fresh(&fresh(), &set, &config, &straight_dir.0, false).unwrap();
+    let straight = train_fresh(&fresh(), &set, &config, straight_dir.path(), false).unwrap();
     let measured: Vec<(usize, f64)> =
         straight.history.iter().filter_map(|r| r.training_set_loss.map(|l| (r.epoch, l))).collect();
     assert_eq!(measured.iter().map(|m| m.0).collect::<Vec<_>>(), [2, 4, 6, 8, 10, 12]);
@@ -654,14 +645,14 @@ fn a_run_keeping_its_lowest_loss_weights_ends_with_them_and_resumes_exactly() {
     assert_eq!((kept.epoch, kept.loss), lowest);
     assert!(kept.epoch < 12 && kept.loss < measured[5].1 / 2.0, "the case needs a late rise: {measured:?}");
     // The checkpoint holds the kept weights: their loss is the one measured at that epoch.
-    let loaded = load_checkpoint(&straight_dir.0, DType::F32, &Device::Cpu).unwrap();
+    let loaded = load_checkpoint(straight_dir.path(), DType::F32, &Device::Cpu).unwrap();
     let b = set.batch(&(0..set.len()).collect::<Vec<_>>(), Padding::Longest, DType::F32, &Device::Cpu).unwrap();
     assert!((loss_value(&loaded.model, &b, false) - kept.loss).abs() <= 1e-6 * kept.loss);
 
     // Stopped after epoch 7 (weights of epoch 6 or earlier kept), then resumed.
     let stop = AtomicBool::new(false);
     let stopped =
-        train(&fresh(), None, &set, None, &config, TrainState::default(), &stopped_dir.0, &card(), &stop, |r| {
+        train(&fresh(), None, &set, None, &config, TrainState::default(), stopped_dir.path(), &card(), &stop, |r| {
             if r.epoch == 7 {
                 stop.store(true, std::sync::atomic::Ordering::SeqCst);
             }
@@ -669,12 +660,12 @@ fn a_run_keeping_its_lowest_loss_weights_ends_with_them_and_resumes_exactly() {
         .unwrap();
     assert_eq!(stopped.epochs_done, 7);
     assert!(stopped.kept.is_some());
-    let resumed = resume_to_the_end(&stopped_dir.0, &set);
+    let resumed = resume_to_the_end(stopped_dir.path(), &set);
     let losses =
         |s: &TrainState| s.history.iter().map(|r| (r.epoch, r.step, r.loss, r.training_set_loss)).collect::<Vec<_>>();
     assert_eq!(losses(&resumed), losses(&straight));
     assert_eq!(resumed.kept, straight.kept);
-    assert_eq!(checkpoint_params(&straight_dir.0), checkpoint_params(&stopped_dir.0));
+    assert_eq!(checkpoint_params(straight_dir.path()), checkpoint_params(stopped_dir.path()));
 }
 
 #[test]
@@ -699,10 +690,10 @@ fn candle_users_get_a_module_a_var_map_and_the_checkpoints_weights_through_a_var
         assert!(model.b_out.as_tensor().to_vec1::<f64>().unwrap().iter().all(|&v| v == 1.0));
     }
     // A checkpoint's weights, read the candle way, are the model's.
-    let dir = TempDir::new("var-builder");
-    train_run(ModelKind::Proposed, 1, &dir.0, false);
-    let loaded = load_checkpoint(&dir.0, DType::F64, &Device::Cpu).unwrap();
-    let bytes = std::fs::read(dir.0.join(CHECKPOINT_FILE)).unwrap();
+    let dir = temp_dir("var-builder");
+    train_run(ModelKind::Proposed, 1, dir.path(), false);
+    let loaded = load_checkpoint(dir.path(), DType::F64, &Device::Cpu).unwrap();
+    let bytes = std::fs::read(dir.path().join(CHECKPOINT_FILE)).unwrap();
     let vb = candle_nn::VarBuilder::from_buffered_safetensors(bytes, DType::F64, &Device::Cpu).unwrap();
     for (name, var) in loaded.model.named_vars() {
         let read = vb.pp("param").get(var.as_tensor().shape(), &name).unwrap();
@@ -719,7 +710,7 @@ fn configurations_that_cannot_work_are_refused_by_field_before_any_work() {
     let schedule = cosine_schedule();
     schedule.validate().unwrap();
     let field_of = |e: Error| match e {
-        Error::Config { field, .. } => field,
+        Error::Config(ConfigError { field, .. }) => field,
         other => panic!("not a configuration error: {other}"),
     };
     for (bad, field) in [
@@ -729,7 +720,7 @@ fn configurations_that_cannot_work_are_refused_by_field_before_any_work() {
         (TrainConfig { lr: f64::NAN, ..schedule.clone() }, "lr"),
         (TrainConfig { lr_final: Some(-1.0), ..schedule.clone() }, "lr_final"),
     ] {
-        assert_eq!(field_of(bad.validate().unwrap_err()), field);
+        assert_eq!(bad.validate().unwrap_err().field, field);
     }
     for kind in [ModelKind::Proposed, ModelKind::BaselineA, ModelKind::BaselineB] {
         ModelConfig::paper(kind, 4, 25).validate().unwrap();
@@ -742,7 +733,7 @@ fn configurations_that_cannot_work_are_refused_by_field_before_any_work() {
         (ModelConfig { alpha: -0.1, ..paper.clone() }, "alpha"),
         (ModelConfig { position_scale: 0.0, ..paper.clone() }, "position_scale"),
     ] {
-        assert_eq!(field_of(bad.validate().unwrap_err()), field);
+        assert_eq!(bad.validate().unwrap_err().field, field);
     }
     // The model refuses them too, and training refuses a bad schedule before its first
     // step: nothing is written.
@@ -751,14 +742,36 @@ fn configurations_that_cannot_work_are_refused_by_field_before_any_work() {
     assert_eq!(field_of(bad_model.err().unwrap()), "hidden");
     let mut rng = Rng::new(1);
     let set = TrainingSet::new(&[sequence(&mut rng, 10, vec![0.0, 0.0, 0.0])], 100.0, None).unwrap();
-    let out = TempDir::new("bad-schedule");
+    let out = temp_dir("bad-schedule");
     let e = train_fresh(
         &model(ModelKind::BaselineA, 1, DType::F32),
         &set,
         &TrainConfig { batch: 0, ..schedule },
-        &out.0,
+        out.path(),
         false,
     );
     assert_eq!(field_of(e.err().unwrap()), "batch");
-    assert!(!out.0.join(CHECKPOINT_FILE).exists());
+    assert!(!out.path().join(CHECKPOINT_FILE).exists());
+}
+
+#[test]
+fn the_position_loss_and_the_activity_penalty_are_means_over_the_masked_entries_only() {
+    // One sequence of three steps, M = 2, N = 3; the third step is padding (mask 0).
+    let model = model(ModelKind::Proposed, 1, DType::F64);
+    let tensor = |values: Vec<f64>, shape: &[usize]| Tensor::from_vec(values, shape, &Device::Cpu).unwrap();
+    let forward = Forward {
+        positions: tensor(vec![1.0, 0.0, 2.0, 0.0, 9.0, 9.0], &[1, 3, 2]),
+        output: tensor(vec![1.0, 1.0, 1.0, 3.0, 3.0, 3.0, 100.0, 100.0, 100.0], &[1, 3, 3]),
+    };
+    let targets = tensor(vec![0.0; 6], &[1, 3, 2]);
+    let mask = tensor(vec![1.0, 1.0, 0.0], &[1, 3]);
+    let value = |mask: Option<&Tensor>| {
+        model.loss(&forward, &targets, mask).unwrap().to_dtype(DType::F64).unwrap().to_scalar::<f64>().unwrap()
+    };
+    // Masked: squared errors 1 + 4 over 2 steps x 2 channels = 1.25; activity (3 x 1 + 3 x 3)
+    // over 2 steps x 3 synergies = 2; alpha 0.1.
+    assert!((value(Some(&mask)) - (1.25 + 0.1 * 2.0)).abs() < 1e-12, "{}", value(Some(&mask)));
+    // Unmasked, the padding counts: (1 + 4 + 81 + 81) / 6 and (3 + 9 + 300) / 9.
+    let whole = 167.0 / 6.0 + 0.1 * 312.0 / 9.0;
+    assert!((value(None) - whole).abs() < 1e-12, "{}", value(None));
 }

@@ -3,104 +3,12 @@
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
 
-use serde::{Deserialize, Serialize};
 use tvsyn_rng::Rng;
 
 use crate::adam::{Adam, AdamConfig};
 use crate::checkpoint::{save_checkpoint, Checkpoint};
-use crate::{require, Error, Model, Padding, Result, TrainingSet};
+use crate::{EpochRecord, Error, Kept, Model, Padding, Result, TrainConfig, TrainState, TrainingSet};
 use candle_nn::Optimizer;
-
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct TrainConfig {
-    pub epochs: usize,
-    pub batch: usize,
-    pub lr: f64,
-    pub seed: u64,
-    /// Leave the padding out of the loss (the paper does not).
-    pub mask_padding: bool,
-    /// How far each batch is padded (the paper: to the longest training sequence).
-    #[serde(default)]
-    pub padding: Padding,
-    /// Save a checkpoint every this many epochs (and at the end).
-    pub checkpoint_every: usize,
-    /// Compute the validation loss every this many epochs (and at the end).
-    #[serde(default = "every_epoch")]
-    pub validation_every: usize,
-    /// When set, the learning rate falls from `lr` to this along a half cosine over the
-    /// run's epochs (set per epoch, so a resumed run follows the same schedule).
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub lr_final: Option<f64>,
-    /// When set, the loss of the current weights on the whole training set is measured
-    /// every this many epochs (and at the last), and the run ends with the weights that
-    /// measured lowest. Adam at a constant rate spikes now and then (the loss jumps 3 to
-    /// 10 times and recovers within tens of epochs); a run whose last epochs fall in a
-    /// spike writes far worse than it did a few epochs before (docs/policy.md). Only the
-    /// training sequences are seen. Unset: the last epoch's weights (the authors'
-    /// implementation).
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub keep_lowest_every: Option<usize>,
-}
-
-impl TrainConfig {
-    /// Refuses a schedule that cannot run ([`Error::Config`] names the field); `train`
-    /// checks it before the first step, a program can before it loads anything.
-    pub fn validate(&self) -> Result<()> {
-        require(self.epochs >= 1, "epochs", "at least 1")?;
-        require(self.batch >= 1, "batch", "the batch size must be at least 1")?;
-        require(self.lr.is_finite() && self.lr > 0.0, "lr", "a finite rate above 0")?;
-        let final_ok = self.lr_final.is_none_or(|l| l.is_finite() && l >= 0.0);
-        require(final_ok, "lr_final", "a finite rate of 0 or more")
-    }
-
-    /// The learning rate of `epoch` (0-based).
-    pub fn lr_at(&self, epoch: usize) -> f64 {
-        match self.lr_final {
-            None => self.lr,
-            Some(last) => {
-                let progress = epoch as f64 / (self.epochs.max(2) - 1) as f64;
-                last + (self.lr - last) * 0.5 * (1.0 + (std::f64::consts::PI * progress.min(1.0)).cos())
-            }
-        }
-    }
-}
-
-fn every_epoch() -> usize {
-    1
-}
-
-/// One epoch's figures, as written to the log.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct EpochRecord {
-    pub epoch: usize,
-    pub step: u64,
-    pub loss: f64,
-    pub validation_loss: Option<f64>,
-    /// The loss of the weights at the end of the epoch on the whole training set (only
-    /// on the epochs [`TrainConfig::keep_lowest_every`] measures).
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub training_set_loss: Option<f64>,
-    /// Seconds of training from the run's start to this epoch's end, over every
-    /// invocation of a resumed run.
-    pub seconds: f64,
-}
-
-/// The weights kept by [`TrainConfig::keep_lowest_every`]: the epoch they end and their loss.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
-pub struct Kept {
-    pub epoch: usize,
-    pub loss: f64,
-}
-
-/// Where a run stands: what a checkpoint restores.
-#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
-pub struct TrainState {
-    pub epochs_done: usize,
-    pub history: Vec<EpochRecord>,
-    /// The lowest-loss weights so far (their values travel in the checkpoint).
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub kept: Option<Kept>,
-}
 
 /// Adam's state and the kept weights: what a run needs besides the model to go on
 /// exactly where it stopped (a checkpoint holds both).

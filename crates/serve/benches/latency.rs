@@ -109,8 +109,16 @@ fn main() {
         let address = listener.local_addr().unwrap().to_string();
         let server = Server::new(&policy, Settings::defaults(&policy)).expect("the default limits");
         let shutdown = AtomicBool::new(false);
+        /// Stops the server however the client side ends (a panic would leave it serving).
+        struct ShutdownOnDrop<'a>(&'a AtomicBool);
+        impl Drop for ShutdownOnDrop<'_> {
+            fn drop(&mut self) {
+                self.0.store(true, Ordering::SeqCst);
+            }
+        }
         std::thread::scope(|scope| {
             scope.spawn(|| server.serve(&listener, false, &shutdown, &|_| {}).expect("serving"));
+            let _stop_server = ShutdownOnDrop(&shutdown);
             let mut round_trips = Vec::new();
             let mut words = 0;
             let mut early = None;
@@ -124,7 +132,6 @@ fn main() {
             }
             let seconds = started.elapsed().as_secs_f64();
             let late = memory();
-            shutdown.store(true, Ordering::SeqCst);
             round_trips.sort();
             let (early_peak, early_rss) = early.expect("10 words");
             println!(

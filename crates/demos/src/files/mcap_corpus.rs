@@ -155,7 +155,7 @@ pub fn read_corpus(path: &Path) -> Result<Corpus, Error> {
         demos.push(Demonstration {
             pattern: vocabulary.parse(field("pattern")?).map_err(|e| bad("pattern", e.to_string()))?,
             trial: field("trial")?.parse().map_err(|e: std::num::ParseIntError| bad("trial", e.to_string()))?,
-            split: field("split")?.parse().map_err(|e: Error| bad("split", e.to_string()))?,
+            split: field("split")?.parse().map_err(|e: tvsyn_run::UnknownSplit| bad("split", e.to_string()))?,
             dt: field("dt")?.parse().map_err(|e: std::num::ParseFloatError| bad("dt", e.to_string()))?,
             positions,
             provenance,

@@ -1,29 +1,14 @@
 //! Round trips and bad input for both file forms.
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 use super::*;
 use crate::synth::{generate_demo, SynthConfig};
 use crate::{Demonstration, Pattern, Split};
 
-struct TempDir(PathBuf);
-
-impl TempDir {
-    fn new(name: &str) -> Self {
-        let dir = std::env::temp_dir().join(format!("tvsyn-files-{name}-{}", std::process::id()));
-        let _ = std::fs::remove_dir_all(&dir);
-        std::fs::create_dir_all(&dir).unwrap();
-        TempDir(dir)
-    }
-    fn path(&self) -> &Path {
-        &self.0
-    }
-}
-
-impl Drop for TempDir {
-    fn drop(&mut self) {
-        let _ = std::fs::remove_dir_all(&self.0);
-    }
+/// A scratch folder removed on drop.
+fn temp_dir(name: &str) -> tvsyn_files::TempDir {
+    tvsyn_files::TempDir::new(&format!("files-{name}")).expect("a temporary folder")
 }
 
 fn small_corpus() -> Corpus {
@@ -60,7 +45,7 @@ fn own_vocabulary_corpus() -> Corpus {
 
 #[test]
 fn a_corpus_of_its_own_vocabulary_reads_back_in_both_forms() {
-    let dir = TempDir::new("vocabulary-rt");
+    let dir = temp_dir("vocabulary-rt");
     let corpus = own_vocabulary_corpus();
     assert_eq!(corpus.task_width(), 9, "one-hot: 3 symbols x 3 positions");
     let path = dir.path().join("c.mcap");
@@ -79,7 +64,7 @@ fn a_corpus_of_its_own_vocabulary_reads_back_in_both_forms() {
 /// Patterns of one symbol whose name has several letters (`reach`) beside a pattern of two.
 #[test]
 fn patterns_of_one_multi_letter_symbol_read_back_in_both_forms() {
-    let dir = TempDir::new("one-symbol-rt");
+    let dir = temp_dir("one-symbol-rt");
     let vocabulary = crate::Vocabulary {
         symbols: ["reach", "lift"].map(String::from).to_vec(),
         encoding: crate::TaskEncoding::OneHot,
@@ -131,7 +116,7 @@ fn a_bad_vocabulary_file_and_a_pattern_outside_it_are_refused_with_file_and_line
 
 #[test]
 fn mcap_round_trip_is_exact() {
-    let dir = TempDir::new("mcap-rt");
+    let dir = temp_dir("mcap-rt");
     let corpus = small_corpus();
     let path = dir.path().join("c.mcap");
     mcap_corpus::write_corpus(&corpus, &path).unwrap();
@@ -142,7 +127,7 @@ fn mcap_round_trip_is_exact() {
 
 #[test]
 fn csv_round_trip_is_exact_up_to_provenance() {
-    let dir = TempDir::new("csv-rt");
+    let dir = temp_dir("csv-rt");
     let corpus = small_corpus();
     csv::write_corpus(&corpus, dir.path()).unwrap();
     let back = load(dir.path()).unwrap();
@@ -182,7 +167,7 @@ fn three_channel_corpus() -> Corpus {
 #[test]
 fn positions_of_three_channels_round_trip_through_both_forms() {
     let corpus = three_channel_corpus();
-    let dir = TempDir::new("three-channels");
+    let dir = temp_dir("three-channels");
     let path = dir.path().join("c.mcap");
     mcap_corpus::write_corpus(&corpus, &path).unwrap();
     assert_eq!(load(&path).unwrap(), corpus);
@@ -200,7 +185,7 @@ fn positions_of_three_channels_round_trip_through_both_forms() {
 fn a_folders_files_share_their_channels_in_any_column_order() {
     let index = "file,pattern,trial\na.csv,jqk,1\nb.csv,jqk,2\n";
     let rows = |header: &str| format!("{header}\n0,1,2,3\n0.05,1,2,3\n0.1,1,2,3\n0.15,1,2,3\n0.2,1,2,3\n");
-    let dir = TempDir::new("column-order");
+    let dir = temp_dir("column-order");
     std::fs::write(dir.path().join("index.csv"), index).unwrap();
     std::fs::write(dir.path().join("a.csv"), rows("t,q1,q2,q3")).unwrap();
     std::fs::write(dir.path().join("b.csv"), rows("t,q3,q1,q2")).unwrap();
@@ -213,7 +198,7 @@ fn a_folders_files_share_their_channels_in_any_column_order() {
     assert!(e.contains("b.csv:1") && e.contains("x,y,z differ from") && e.contains("q1,q2,q3"), "{e}");
     // One channel is a path too.
     let one = "t,x\n0,0\n0.05,1\n0.1,2\n0.15,3\n0.2,4\n";
-    let dir = TempDir::new("one-channel");
+    let dir = temp_dir("one-channel");
     std::fs::write(dir.path().join("index.csv"), "file,pattern,trial\na.csv,jqk,1\n").unwrap();
     std::fs::write(dir.path().join("a.csv"), one).unwrap();
     assert_eq!(load(dir.path()).unwrap().dims(), 1);
@@ -221,7 +206,7 @@ fn a_folders_files_share_their_channels_in_any_column_order() {
 
 #[test]
 fn csv_import_resamples_any_rate_and_defaults_the_split() {
-    let dir = TempDir::new("csv-rate");
+    let dir = temp_dir("csv-rate");
     // 100 Hz samples of a straight line, columns in another order, a comment line.
     let mut text = String::from("# my capture\ny,t,x\n");
     for i in 0..=100 {
@@ -242,8 +227,8 @@ fn csv_import_resamples_any_rate_and_defaults_the_split() {
     assert!((rate - 100.0).abs() < 1e-9);
 }
 
-fn csv_case(name: &str, index: &str, files: &[(&str, &str)]) -> (TempDir, String) {
-    let dir = TempDir::new(name);
+fn csv_case(name: &str, index: &str, files: &[(&str, &str)]) -> (tvsyn_files::TempDir, String) {
+    let dir = temp_dir(name);
     std::fs::write(dir.path().join("index.csv"), index).unwrap();
     for (file, text) in files {
         std::fs::write(dir.path().join(file), text).unwrap();
@@ -301,7 +286,7 @@ fn too_short_unknown_symbol_and_duplicates_are_rejected() {
 
 #[test]
 fn truncated_and_corrupt_mcap_are_errors() {
-    let dir = TempDir::new("mcap-bad");
+    let dir = temp_dir("mcap-bad");
     let path = dir.path().join("c.mcap");
     mcap_corpus::write_corpus(&small_corpus(), &path).unwrap();
     let bytes = std::fs::read(&path).unwrap();
@@ -329,7 +314,7 @@ fn truncated_and_corrupt_mcap_are_errors() {
 
 #[test]
 fn unfinished_mcap_writer_leaves_nothing() {
-    let dir = TempDir::new("mcap-unfinished");
+    let dir = temp_dir("mcap-unfinished");
     let path = dir.path().join("x.mcap");
     {
         let mut w = tvsyn_files::mcap_json::JsonMcapWriter::create(&path).unwrap();
@@ -353,7 +338,7 @@ fn mcap_with(path: &Path, metadata: &[(&str, &str)], samples: usize) {
 
 #[test]
 fn a_valid_mcap_file_that_is_not_a_corpus_is_refused() {
-    let dir = TempDir::new("mcap-foreign");
+    let dir = temp_dir("mcap-foreign");
     let full = [
         ("format", "tvsyn-corpus/1"),
         ("pattern", "jqk"),

@@ -374,12 +374,12 @@ mod tests {
         let corpus = generate_corpus(&SynthConfig::default()).unwrap();
         let s = CorpusStats::of(&corpus);
         assert_eq!((s.demos, s.patterns, s.learned, s.unlearned), (81, 27, 48, 33));
-        assert!((s.duration_s.mean - 9.57).abs() < 0.3, "duration mean {}", s.duration_s.mean);
-        assert!((s.duration_s.sd - 1.69).abs() < 0.4, "duration sd {}", s.duration_s.sd);
+        assert!((s.duration_s.mean_sd.mean - 9.57).abs() < 0.3, "duration mean {}", s.duration_s.mean_sd.mean);
+        assert!((s.duration_s.mean_sd.sd - 1.69).abs() < 0.4, "duration sd {}", s.duration_s.mean_sd.sd);
         let width = &s.extents[0].extent;
         assert!(width.min >= 0.10 && width.max <= 0.15, "widths {width:?}");
         // Human peak speeds: tens of mm/s (70-100 typical).
-        assert!(s.peak_speed_m_s.mean > 0.04 && s.peak_speed_m_s.max < 0.2, "{:?}", s.peak_speed_m_s);
+        assert!(s.peak_speed_m_s.mean_sd.mean > 0.04 && s.peak_speed_m_s.max < 0.2, "{:?}", s.peak_speed_m_s);
         assert!(s.ceiling.at_least_one >= 0.98, "ceiling {:?}", s.ceiling);
         assert!(s.leave_one_out.at_least_one >= 0.75, "leave-one-out {:?}", s.leave_one_out);
         // Trials differ visibly (millimetres, not copies) yet less than words do.
