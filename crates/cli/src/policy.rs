@@ -6,7 +6,7 @@ use std::sync::atomic::Ordering;
 
 use anyhow::{bail, Context, Result};
 use candle_core::{DType, Device};
-use clap::{Args, ValueEnum};
+use clap::Args;
 use indicatif::{ProgressBar, ProgressStyle};
 use tvsyn_demos::files::{csv, mcap_corpus};
 use tvsyn_demos::similarity::TopTwoRule;
@@ -14,51 +14,16 @@ use tvsyn_demos::{Demonstration, Split};
 use tvsyn_experiment::card::{PolicyCard, SynergyCard};
 use tvsyn_experiment::load_policy;
 use tvsyn_policy::{
-    train, EpochRecord, Model, ModelConfig, ModelKind, Padding, TrainConfig, TrainState, TrainingSet, CHECKPOINT_FILE,
+    train, EpochRecord, Model, ModelConfig, ModelKind, Padding, Resume, TrainConfig, TrainState, TrainingSet,
+    CHECKPOINT_FILE,
 };
 
 use tvsyn_experiment::generation::{generate_from_every_start, sequences};
 use tvsyn_run::{paper_schedule, RunDir};
 
 use crate::demos::DemosArg;
+use crate::named;
 use tvsyn_figures::{self as figures, CorpusFigure, LossFigure};
-
-#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
-pub enum ModelArg {
-    /// LSTM emitting synergy activities, decoded by fixed synergies (needs --synergies).
-    Proposed,
-    /// 1 x 256 LSTM emitting displacements.
-    BaselineA,
-    /// 3 x 256 LSTM emitting displacements.
-    BaselineB,
-}
-
-impl ModelArg {
-    fn kind(self) -> ModelKind {
-        match self {
-            ModelArg::Proposed => ModelKind::Proposed,
-            ModelArg::BaselineA => ModelKind::BaselineA,
-            ModelArg::BaselineB => ModelKind::BaselineB,
-        }
-    }
-}
-
-#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
-pub enum PaddingArg {
-    /// Every batch to the longest training sequence (the paper).
-    Longest,
-    /// Each batch to its own longest, batches from length buckets.
-    Batch,
-}
-
-impl From<PaddingArg> for Padding {
-    fn from(arg: PaddingArg) -> Self {
-        match arg {
-            PaddingArg::Longest => Padding::Longest,
-            PaddingArg::Batch => Padding::Batch,
-        }
-    }
-}
 
 /// How many threads the fused LSTM uses.
 #[derive(Args, Debug)]
@@ -81,8 +46,10 @@ impl ThreadsArg {
 
 #[derive(Args, Debug)]
 pub struct TrainArgs {
-    #[arg(long, value_enum)]
-    pub model: ModelArg,
+    /// `proposed`: an LSTM emitting synergy activities, decoded by fixed synergies (needs
+    /// --synergies); `baseline-a`: a 1 x 256 LSTM emitting displacements; `baseline-b`: 3 x 256.
+    #[arg(long, value_parser = named::<ModelKind>(ModelKind::ALL.map(ModelKind::name)))]
+    pub model: ModelKind,
     #[command(flatten)]
     pub demos: DemosArg,
     /// Synergy file from `tvsyn synergy extract` (the proposed model).
@@ -114,8 +81,8 @@ pub struct TrainArgs {
     /// How far each batch is padded: `longest` (the paper: to the longest training
     /// sequence) or `batch` (to the batch's own longest, batches drawn from length buckets:
     /// a step costs about the mean length).
-    #[arg(long, value_enum, default_value_t = PaddingArg::Longest)]
-    pub padding: PaddingArg,
+    #[arg(long, value_parser = named::<Padding>(Padding::ALL.map(Padding::name)), default_value = "longest")]
+    pub padding: Padding,
     #[arg(long, default_value_t = 100)]
     pub checkpoint_every: usize,
     /// Let the learning rate fall to this along a half cosine over the run (constant when absent).
@@ -173,6 +140,16 @@ pub fn run_train(args: TrainArgs) -> Result<()> {
     args.threads.enter(|| train_command(&args))
 }
 
+/// Where a training starts: the model, Adam's state when resumed, where the run stands,
+/// its schedule and the policy's card.
+struct Start {
+    model: Model,
+    adam: Option<Resume>,
+    state: TrainState,
+    schedule: TrainConfig,
+    card: PolicyCard,
+}
+
 fn train_command(args: &TrainArgs) -> Result<()> {
     let corpus = args.demos.load()?;
     let learned: Vec<&Demonstration> = corpus.with_split(Split::Learned).collect();
@@ -180,76 +157,20 @@ fn train_command(args: &TrainArgs) -> Result<()> {
     if learned.is_empty() {
         bail!("{} has no learned demonstrations: the training split is empty", args.demos.path.display());
     }
-    let device = Device::Cpu;
-    let checkpoint = args.out.join(CHECKPOINT_FILE);
     // One writer: another training into the same folder is refused (its holder named).
     let lock = tvsyn_files::lock::Lock::acquire(&RunDir::at(&args.out).lock(), "tvsyn train", false)?;
     if let Some(holder) = &lock.took_over {
         println!("took over the lock of {holder}: it is no longer running");
     }
     tvsyn_files::remove_temporaries(&args.out)?;
-    let (model, adam, state, train_config, card) = if args.resume {
-        let loaded = load_policy(&args.out).with_context(|| format!("resuming from {}", args.out.display()))?;
-        if loaded.model.config.kind != args.model.kind() {
-            bail!("{} holds a {:?} model, not {:?}", checkpoint.display(), loaded.model.config.kind, args.model.kind());
-        }
-        loaded.card.check_corpus(&corpus, &args.demos.path.display().to_string())?;
-        let mut config = loaded.train;
-        if let Some(e) = args.epochs {
-            config.epochs = e;
-        }
-        (loaded.model, Some(loaded.resume), loaded.state, config, loaded.card)
-    } else {
-        if checkpoint.exists() {
-            bail!("{} already holds a run; pass --resume to continue it or choose another --out", args.out.display());
-        }
-        let kind = args.model.kind();
-        let (synergies, synergy_card) = match (kind, &args.synergies) {
-            (ModelKind::Proposed, None) => {
-                bail!("the proposed model needs --synergies FILE (from `tvsyn synergy extract`)")
-            }
-            (ModelKind::Proposed, Some(path)) => {
-                let synergies = tvsyn_experiment::synergy_file::read_synergies(path)?.0;
-                let card = SynergyCard::of_file(path, synergies.n(), synergies.k())?;
-                (Some(synergies), Some(card))
-            }
-            (_, _) => (None, None),
-        };
-        let (n, k) = synergies.as_ref().map_or((0, 0), |s| (s.n(), s.k()));
-        let mut config = ModelConfig::paper(kind, n, k);
-        // The task signal's width is the corpus's (3 for the paper's words).
-        config.task = corpus.task_width();
-        config.m = corpus.dims();
-        config.layers = args.layers.unwrap_or(config.layers);
-        config.hidden = args.hidden.unwrap_or(config.hidden);
-        if kind == ModelKind::Proposed {
-            config.offset = args.offset;
-            config.alpha = args.alpha;
-        }
-        let card =
-            PolicyCard::new(&corpus, &args.demos.path.display().to_string(), &config, synergy_card, &args.units)?;
-        let model = Model::new(config, synergies, args.seed, DType::F32, &device)?;
-        let paper = paper_schedule(kind);
-        let train_config = TrainConfig {
-            epochs: args.epochs.unwrap_or(paper.epochs),
-            batch: args.batch.unwrap_or(paper.batch),
-            lr: args.lr.unwrap_or(paper.lr),
-            seed: args.seed,
-            mask_padding: args.mask_padding,
-            padding: args.padding.into(),
-            checkpoint_every: args.checkpoint_every,
-            validation_every: args.validation_every,
-            lr_final: args.lr_final,
-            keep_lowest_every: (args.keep_lowest_every > 0).then_some(args.keep_lowest_every),
-        };
-        (model, None, TrainState::default(), train_config, card)
+    let start = if args.resume { resumed(args, &corpus)? } else { fresh(args, &corpus)? };
+    let scale = start.model.config.position_scale;
+    let train_set = TrainingSet::new(&sequences(&corpus, &learned), scale, None)?;
+    let validation = match unlearned.is_empty() {
+        true => None,
+        false => Some(TrainingSet::new(&sequences(&corpus, &unlearned), scale, None)?),
     };
-    let train_set = TrainingSet::new(&sequences(&corpus, &learned), model.config.position_scale, None)?;
-    let validation = if unlearned.is_empty() {
-        None
-    } else {
-        Some(TrainingSet::new(&sequences(&corpus, &unlearned), model.config.position_scale, None)?)
-    };
+    let (model, schedule) = (&start.model, &start.schedule);
     println!(
         "{:?} model, {} x {} LSTM, {} parameters; {} training sequences of {} steps, {} validation; {} epochs of batch {} at lr {}",
         model.config.kind,
@@ -259,34 +180,112 @@ fn train_command(args: &TrainArgs) -> Result<()> {
         train_set.len(),
         train_set.steps,
         validation.as_ref().map_or(0, |v| v.len()),
-        train_config.epochs,
-        train_config.batch,
-        train_config.lr
+        schedule.epochs,
+        schedule.batch,
+        schedule.lr
     );
+    run_training(args, start, &train_set, validation.as_ref())
+}
+
+/// The run in `--out`, to go on with (the same model kind, a corpus its card accepts).
+fn resumed(args: &TrainArgs, corpus: &tvsyn_demos::Corpus) -> Result<Start> {
+    let loaded = load_policy(&args.out).with_context(|| format!("resuming from {}", args.out.display()))?;
+    if loaded.model.config.kind != args.model {
+        let checkpoint = args.out.join(CHECKPOINT_FILE);
+        bail!("{} holds a {:?} model, not {:?}", checkpoint.display(), loaded.model.config.kind, args.model);
+    }
+    loaded.card.check_corpus(corpus, &args.demos.path.display().to_string())?;
+    let mut schedule = loaded.train;
+    if let Some(e) = args.epochs {
+        schedule.epochs = e;
+    }
+    Ok(Start { model: loaded.model, adam: Some(loaded.resume), state: loaded.state, schedule, card: loaded.card })
+}
+
+/// A new model of the flags' configuration on the corpus's task signal and channels.
+fn fresh(args: &TrainArgs, corpus: &tvsyn_demos::Corpus) -> Result<Start> {
+    if args.out.join(CHECKPOINT_FILE).exists() {
+        bail!("{} already holds a run; pass --resume to continue it or choose another --out", args.out.display());
+    }
+    let kind = args.model;
+    let (synergies, synergy_card) = match (kind, &args.synergies) {
+        (ModelKind::Proposed, None) => {
+            bail!("the proposed model needs --synergies FILE (from `tvsyn synergy extract`)")
+        }
+        (ModelKind::Proposed, Some(path)) => {
+            let synergies = tvsyn_experiment::synergy_file::read_synergies(path)?.0;
+            let card = SynergyCard::of_file(path, synergies.n(), synergies.k())?;
+            (Some(synergies), Some(card))
+        }
+        (_, _) => (None, None),
+    };
+    let (n, k) = synergies.as_ref().map_or((0, 0), |s| (s.n(), s.k()));
+    let paper = ModelConfig::paper(kind, n, k);
+    let proposed = kind == ModelKind::Proposed;
+    let config = ModelConfig {
+        // The task signal's width is the corpus's (3 for the paper's words).
+        task: corpus.task_width(),
+        m: corpus.dims(),
+        layers: args.layers.unwrap_or(paper.layers),
+        hidden: args.hidden.unwrap_or(paper.hidden),
+        offset: if proposed { args.offset } else { paper.offset },
+        alpha: if proposed { args.alpha } else { paper.alpha },
+        ..paper
+    };
+    let source = args.demos.path.display().to_string();
+    let card = PolicyCard::new(corpus, &source, &config, synergy_card, &args.units)?;
+    let model = Model::new(config, synergies, args.seed, DType::F32, &Device::Cpu)?;
+    Ok(Start { model, adam: None, state: TrainState::default(), schedule: schedule(args, kind), card })
+}
+
+/// The flags' schedule: the paper's Table 2 where they leave a value out.
+fn schedule(args: &TrainArgs, kind: ModelKind) -> TrainConfig {
+    let paper = paper_schedule(kind);
+    TrainConfig {
+        epochs: args.epochs.unwrap_or(paper.epochs),
+        batch: args.batch.unwrap_or(paper.batch),
+        lr: args.lr.unwrap_or(paper.lr),
+        seed: args.seed,
+        mask_padding: args.mask_padding,
+        padding: args.padding,
+        checkpoint_every: args.checkpoint_every,
+        validation_every: args.validation_every,
+        lr_final: args.lr_final,
+        keep_lowest_every: (args.keep_lowest_every > 0).then_some(args.keep_lowest_every),
+    }
+}
+
+/// Trains from `start` with a progress bar and log.csv, then says where it ended and draws the losses.
+fn run_training(
+    args: &TrainArgs,
+    start: Start,
+    train_set: &TrainingSet,
+    validation: Option<&TrainingSet>,
+) -> Result<()> {
+    let Start { model, adam, state, schedule, card } = start;
     std::fs::create_dir_all(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
     let log = args.out.join("log.csv");
     write_log(&log, &state.history)?;
     let stop = crate::stop_flag();
-    let bar = ProgressBar::new(train_config.epochs as u64);
+    let bar = ProgressBar::new(schedule.epochs as u64);
     bar.set_style(
         ProgressStyle::with_template("{bar:30} epoch {pos}/{len} {msg} [{elapsed}<{eta}]").expect("valid template"),
     );
     bar.set_position(state.epochs_done as u64);
-    let steps_per_epoch = train_set.len().div_ceil(train_config.batch);
+    let steps_per_epoch = train_set.len().div_ceil(schedule.batch);
     let started = std::time::Instant::now();
     let first_epoch = state.epochs_done;
     let mut log_file =
         std::fs::OpenOptions::new().append(true).open(&log).with_context(|| format!("opening {}", log.display()))?;
     let card = card.to_json();
-    let result =
-        train(&model, adam, &train_set, validation.as_ref(), &train_config, state, &args.out, &card, stop, |r| {
-            let done = (r.epoch - first_epoch) as f64;
-            let rate = done * steps_per_epoch as f64 / started.elapsed().as_secs_f64();
-            let val = r.validation_loss.map_or("-".into(), |v| format!("{v:.4e}"));
-            bar.set_message(format!("loss {:.4e} validation {val} {rate:.1} steps/s", r.loss));
-            bar.set_position(r.epoch as u64);
-            let _ = writeln!(log_file, "{}", log_row(r));
-        });
+    let result = train(&model, adam, train_set, validation, &schedule, state, &args.out, &card, stop, |r| {
+        let done = (r.epoch - first_epoch) as f64;
+        let rate = done * steps_per_epoch as f64 / started.elapsed().as_secs_f64();
+        let val = r.validation_loss.map_or("-".into(), |v| format!("{v:.4e}"));
+        bar.set_message(format!("loss {:.4e} validation {val} {rate:.1} steps/s", r.loss));
+        bar.set_position(r.epoch as u64);
+        let _ = writeln!(log_file, "{}", log_row(r));
+    });
     bar.finish_and_clear();
     let state = result.with_context(|| format!("training into {}", args.out.display()))?;
     let seconds = started.elapsed().as_secs_f64();
@@ -301,10 +300,10 @@ fn train_command(args: &TrainArgs) -> Result<()> {
             last.loss,
             last.validation_loss.map_or("-".into(), |v| format!("{v:.4e}")),
             if steps > 0 { 1000.0 * seconds / steps as f64 } else { 0.0 },
-            checkpoint.display()
+            args.out.join(CHECKPOINT_FILE).display()
         );
     }
-    if let (Some(kept), true) = (state.kept, state.epochs_done == train_config.epochs) {
+    if let (Some(kept), true) = (state.kept, state.epochs_done == schedule.epochs) {
         println!(
             "the checkpoint holds the weights of epoch {} (the lowest loss on the whole training set, {:.4e})",
             kept.epoch, kept.loss

@@ -90,29 +90,7 @@ pub enum RobotCommand {
     /// start (or --start), its controller sending the measured pen position each tick and
     /// following the server's commands, holding the last one when the server stops the
     /// word; the trial is logged to MCAP and scored like `robot run`.
-    Client {
-        /// The server's address.
-        #[arg(long, default_value = "127.0.0.1:7878")]
-        connect: String,
-        #[arg(long)]
-        pattern: String,
-        /// The pen's start, `x,y` in the demonstrations' frame [default: the pattern's
-        /// first demonstration's start].
-        #[arg(long, value_parser = parse_start, allow_hyphen_values = true)]
-        start: Option<[f64; 2]>,
-        #[arg(long, default_value_t = 0)]
-        seed: u64,
-        /// Seconds to wait for each reply.
-        #[arg(long, default_value_t = 5.0)]
-        timeout: f64,
-        #[command(flatten)]
-        demos: DemosArg,
-        #[command(flatten)]
-        arm: ArmArgs,
-        /// The trial's MCAP log (figures beside it).
-        #[arg(long)]
-        out: PathBuf,
-    },
+    Client(ClientArgs),
     /// Beyond the paper: success against pen-paper friction (x 0, 0.5, 1, 2 of the
     /// default coefficients) and controller gain (Kp x 0.5, 1, 2) for each checkpoint
     /// given, as a table (sensitivity.md, .json) and a figure.
@@ -226,87 +204,124 @@ fn report_trial(t: &Trial, corpus: &Corpus, demo: &Demonstration, wall: f64, wha
     Ok(())
 }
 
+/// The flags of `tvsyn robot client`.
+#[derive(Args, Debug)]
+pub struct ClientArgs {
+    /// The server's address.
+    #[arg(long, default_value = "127.0.0.1:7878")]
+    pub connect: String,
+    #[arg(long)]
+    pub pattern: String,
+    /// The pen's start, `x,y` in the demonstrations' frame [default: the pattern's
+    /// first demonstration's start].
+    #[arg(long, value_parser = parse_start, allow_hyphen_values = true)]
+    pub start: Option<[f64; 2]>,
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Seconds to wait for each reply.
+    #[arg(long, default_value_t = 5.0)]
+    pub timeout: f64,
+    #[command(flatten)]
+    pub demos: DemosArg,
+    #[command(flatten)]
+    pub arm: ArmArgs,
+    /// The trial's MCAP log (figures beside it).
+    #[arg(long)]
+    pub out: PathBuf,
+}
+
 pub fn run(command: RobotCommand) -> Result<()> {
     match command {
-        RobotCommand::Run { pattern, seed, on_arm: OnArmArgs { checkpoint, demos, arm, out } } => {
-            let policy = load_policy(&checkpoint)?;
-            let corpus = demos.load()?;
-            policy.card.check_corpus(&corpus, &demos.path.display().to_string())?;
-            let pattern = policy.card.pattern(&pattern).with_context(|| format!("--pattern {pattern}"))?;
-            let demo = first_demo(&corpus, &pattern, &demos)?;
-            let started = Instant::now();
-            let t = trial(&policy, &arm.config()?, &corpus, demo, corpus.max_len() - 1, seed, Some(&out))?;
-            let what = if policy.model.config.kind == tvsyn_policy::ModelKind::Proposed {
-                "synergy activities"
-            } else {
-                "displacements (model units)"
-            };
-            report_trial(&t, &corpus, demo, started.elapsed().as_secs_f64(), what, &out)?;
-            println!("{}", t.stop.as_ref().map_or("not stopped".to_string(), describe));
-            Ok(())
-        }
-        RobotCommand::Client { connect, pattern, start, seed, timeout, demos, arm, out } => {
-            let corpus = demos.load()?;
-            let pattern_read = corpus.vocabulary().parse(&pattern).with_context(|| format!("--pattern {pattern}"))?;
-            let demo = first_demo(&corpus, &pattern_read, &demos)?;
-            let start = start.unwrap_or([demo.positions[0][0], demo.positions[0][1]]);
-            let mut client =
-                Client::connect(&connect, &start, &pattern_read.to_string(), Duration::from_secs_f64(timeout))
-                    .with_context(|| format!("asking {connect} for {pattern_read}"))?;
-            if client.ready.channels != ["x", "y"] {
-                bail!(
-                    "{connect} serves a policy of channels {}: the simulated arm writes pen paths (x, y)",
-                    client.ready.channels.join(",")
-                );
-            }
-            let mut config = arm.config()?;
-            config.control.policy_hz = client.ready.policy_hz;
-            println!(
-                "{connect}: {} steps at {} Hz, safety guard {}",
-                client.ready.steps,
-                client.ready.policy_hz,
-                if client.ready.guard { "on" } else { "OFF" }
-            );
-            let started = Instant::now();
-            let steps = client.ready.steps;
-            let t = drive(&mut client, &config, start, &pattern_read, steps, seed, Some(&out))?;
-            let wall = started.elapsed().as_secs_f64();
-            let answered = client.answered();
-            let ending = client.finish()?;
-            let demo = Demonstration { positions: Positions::planar([start]), ..demo.clone() };
-            report_trial(&t, &corpus, &demo, wall, "the served policy's output", &out)?;
-            println!("the server answered {answered} of {steps} steps and ended the word: {ending}");
-            if let Some(stop) = &t.stop {
-                println!("the arm's own monitor: {}", describe(stop));
-            }
-            Ok(())
-        }
-        RobotCommand::Experiment { seeds, on_arm: OnArmArgs { checkpoint, demos, arm, out } } => {
-            let policy = load_policy(&checkpoint)?;
-            let corpus = demos.load()?;
-            policy.card.check_corpus(&corpus, &demos.path.display().to_string())?;
-            std::fs::create_dir_all(&out)?;
-            let (result, traces, inks) = experiment(&policy, &corpus, &arm.config()?, seeds, Some(&out))?;
-            experiment_figures(&out, "policy", &corpus, &traces, &inks)?;
-            let text = serde_json::to_string_pretty(&result)? + "\n";
-            tvsyn_files::write_bytes(&out.join("robot.json"), text.as_bytes())?;
-            println!(
-                "robot: learned {:.1} % of {}, unlearned {:.1} % of {}, total {:.1} %; {} of {} trials stopped; {:.0} x real time",
-                result.rates.learned,
-                result.rates.n_learned,
-                result.rates.unlearned,
-                result.rates.n_unlearned,
-                result.rates.total,
-                result.stopped,
-                corpus.pattern_set().len() as u64 * seeds,
-                result.real_time_factor
-            );
-            for s in &result.stops {
-                println!("  stopped: {s}");
-            }
-            println!("wrote {0}/robot.json, {0}/logs/, {0}/fig11-policy.png and {0}/fig12-policy.png", out.display());
-            Ok(())
-        }
+        RobotCommand::Run { pattern, seed, on_arm } => one_trial(&pattern, seed, on_arm),
+        RobotCommand::Client(args) => client(args),
+        RobotCommand::Experiment { seeds, on_arm } => robot_experiment(seeds, on_arm),
         RobotCommand::Sensitivity { models, demos, out } => sensitivity(&models, &demos.load()?, &out),
     }
+}
+
+/// `tvsyn robot run`: one trial of the policy on the simulated arm.
+fn one_trial(pattern: &str, seed: u64, on_arm: OnArmArgs) -> Result<()> {
+    let OnArmArgs { checkpoint, demos, arm, out } = on_arm;
+    let policy = load_policy(&checkpoint)?;
+    let corpus = demos.load()?;
+    policy.card.check_corpus(&corpus, &demos.path.display().to_string())?;
+    let pattern = policy.card.pattern(pattern).with_context(|| format!("--pattern {pattern}"))?;
+    let demo = first_demo(&corpus, &pattern, &demos)?;
+    let started = Instant::now();
+    let t = trial(&policy, &arm.config()?, &corpus, demo, corpus.max_len() - 1, seed, Some(&out))?;
+    let what = if policy.model.config.kind == tvsyn_policy::ModelKind::Proposed {
+        "synergy activities"
+    } else {
+        "displacements (model units)"
+    };
+    report_trial(&t, &corpus, demo, started.elapsed().as_secs_f64(), what, &out)?;
+    println!("{}", t.stop.as_ref().map_or("not stopped".to_string(), describe));
+    Ok(())
+}
+
+/// `tvsyn robot client`: the simulated arm driven by a policy server.
+fn client(args: ClientArgs) -> Result<()> {
+    let ClientArgs { connect, pattern, start, seed, timeout, demos, arm, out } = args;
+    let corpus = demos.load()?;
+    let pattern_read = corpus.vocabulary().parse(&pattern).with_context(|| format!("--pattern {pattern}"))?;
+    let demo = first_demo(&corpus, &pattern_read, &demos)?;
+    let start = start.unwrap_or([demo.positions[0][0], demo.positions[0][1]]);
+    let mut client = Client::connect(&connect, &start, &pattern_read.to_string(), Duration::from_secs_f64(timeout))
+        .with_context(|| format!("asking {connect} for {pattern_read}"))?;
+    if client.ready.channels != ["x", "y"] {
+        bail!(
+            "{connect} serves a policy of channels {}: the simulated arm writes pen paths (x, y)",
+            client.ready.channels.join(",")
+        );
+    }
+    let mut config = arm.config()?;
+    config.control.policy_hz = client.ready.policy_hz;
+    println!(
+        "{connect}: {} steps at {} Hz, safety guard {}",
+        client.ready.steps,
+        client.ready.policy_hz,
+        if client.ready.guard { "on" } else { "OFF" }
+    );
+    let started = Instant::now();
+    let steps = client.ready.steps;
+    let t = drive(&mut client, &config, start, &pattern_read, steps, seed, Some(&out))?;
+    let wall = started.elapsed().as_secs_f64();
+    let answered = client.answered();
+    let ending = client.finish()?;
+    let demo = Demonstration { positions: Positions::planar([start]), ..demo.clone() };
+    report_trial(&t, &corpus, &demo, wall, "the served policy's output", &out)?;
+    println!("the server answered {answered} of {steps} steps and ended the word: {ending}");
+    if let Some(stop) = &t.stop {
+        println!("the arm's own monitor: {}", describe(stop));
+    }
+    Ok(())
+}
+
+/// `tvsyn robot experiment`: the paper's robot experiment for one policy.
+fn robot_experiment(seeds: u64, on_arm: OnArmArgs) -> Result<()> {
+    let OnArmArgs { checkpoint, demos, arm, out } = on_arm;
+    let policy = load_policy(&checkpoint)?;
+    let corpus = demos.load()?;
+    policy.card.check_corpus(&corpus, &demos.path.display().to_string())?;
+    std::fs::create_dir_all(&out)?;
+    let (result, traces, inks) = experiment(&policy, &corpus, &arm.config()?, seeds, Some(&out))?;
+    experiment_figures(&out, "policy", &corpus, &traces, &inks)?;
+    let text = serde_json::to_string_pretty(&result)? + "\n";
+    tvsyn_files::write_bytes(&out.join("robot.json"), text.as_bytes())?;
+    println!(
+        "robot: learned {:.1} % of {}, unlearned {:.1} % of {}, total {:.1} %; {} of {} trials stopped; {:.0} x real time",
+        result.rates.learned,
+        result.rates.n_learned,
+        result.rates.unlearned,
+        result.rates.n_unlearned,
+        result.rates.total,
+        result.stopped,
+        corpus.pattern_set().len() as u64 * seeds,
+        result.real_time_factor
+    );
+    for s in &result.stops {
+        println!("  stopped: {s}");
+    }
+    println!("wrote {0}/robot.json, {0}/logs/, {0}/fig11-policy.png and {0}/fig12-policy.png", out.display());
+    Ok(())
 }

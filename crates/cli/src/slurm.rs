@@ -206,111 +206,39 @@ pub fn run(args: &ReproduceArgs, experiment: &Experiment, trainings: &[Training]
     let folder = RunFolder::new(&out);
     let logs = folder.job_logs();
     std::fs::create_dir_all(&logs).with_context(|| format!("creating {}", logs.display()))?;
-    let previous = folder.read_jobs();
-    let previous_ids: Vec<String> = previous.iter().map(|j| j.id.clone()).collect();
-    let states = job_states(&previous_ids)?;
-
-    // Keep the training jobs of this folder that Slurm will still run; cancel an old
-    // report job (a new one follows every job kept or submitted).
-    let mut kept: Vec<SubmittedJob> = Vec::new();
-    release_held(&previous, &states);
-    for job in &previous {
-        let active: Vec<u64> = job
-            .seeds
-            .iter()
-            .copied()
-            .filter(|&s| task_state(&states, &job.id, Some(s)).is_some_and(is_active))
-            .collect();
-        if job.name == REPORT_JOB {
-            if task_state(&states, &job.id, None).is_some_and(is_active) {
-                let _ = Command::new("scancel").arg(&job.id).status();
-            }
-        } else {
-            // A task of a seed the run no longer has (a lower --seeds) is cancelled.
-            let wanted = |s: &u64| trainings.iter().any(|t| t.model.to_string() == job.name && t.seed == *s);
-            for s in active.iter().filter(|s| !wanted(s)) {
-                let _ = Command::new("scancel").arg(format!("{}_{s}", job.id)).status();
-            }
-            let active: Vec<u64> = active.into_iter().filter(|s| wanted(s)).collect();
-            if !active.is_empty() {
-                kept.push(SubmittedJob { seeds: active, ..job.clone() });
-            }
-        }
-    }
+    let kept = keep_running_jobs(&folder, trainings)?;
     let waiting_on = |model: &str, seed: u64| kept.iter().any(|j| j.name == model && j.seeds.contains(&seed));
     let mut to_submit: BTreeMap<String, Vec<u64>> = BTreeMap::new();
     for t in trainings.iter().filter(|t| !t.done && !waiting_on(&t.model.to_string(), t.seed)) {
         to_submit.entry(t.model.to_string()).or_default().push(t.seed);
     }
-
     let experiment_file = folder.experiment_json();
     let experiment_json = serde_json::to_string_pretty(&job_experiment(experiment, &out))? + "\n";
     tvsyn_files::write_bytes(&experiment_file, experiment_json.as_bytes())?;
     let base = pipeline_command(experiment, &experiment_file)?;
     let mut common = Vec::new();
-    if let Some(p) = &slurm.partition {
-        common.push(format!("--partition={p}"));
-    }
-    if let Some(a) = &slurm.account {
-        common.push(format!("--account={a}"));
-    }
+    common.extend(slurm.partition.iter().map(|p| format!("--partition={p}")));
+    common.extend(slurm.account.iter().map(|a| format!("--account={a}")));
     common.extend(slurm.sbatch_arg.iter().cloned());
-    let record = |jobs: &[SubmittedJob]| -> Result<()> {
-        Ok(tvsyn_files::write_bytes(&folder.jobs(), (serde_json::to_string_pretty(jobs)? + "\n").as_bytes())?)
-    };
     let mut submitted = kept.clone();
     for (model, seeds_of_model) in &to_submit {
-        let mut header = vec![
-            format!("--array={}", seeds_of_model.iter().map(u64::to_string).collect::<Vec<_>>().join(",")),
-            format!("--cpus-per-task={}", slurm.cpus_per_task),
-            "--ntasks=1".to_string(),
-            format!("--output={}", output_pattern(&logs, &RunFolder::job_log_prefix(model), "%a.log")),
-            "--open-mode=append".to_string(),
-            "--requeue".to_string(),
-            format!("--signal=B:USR1@{}", slurm.signal_seconds),
-        ];
-        if let Some(t) = &slurm.time {
-            header.push(format!("--time={t}"));
-        }
-        header.extend(common.iter().cloned());
-        let command = format!("{base} --only-model {model} --only-seed \"$SLURM_ARRAY_TASK_ID\"");
-        let script = folder.job_script(model);
-        tvsyn_files::write_bytes(&script, job_script(model, &header, &command)?.as_bytes())?;
-        let id = sbatch(&script, None)?;
-        println!("submitted {model} seeds {seeds_of_model:?}: job {id}");
-        submitted.push(SubmittedJob { id, name: model.to_string(), seeds: seeds_of_model.clone(), script });
+        let job = submit_training(&folder, slurm, &common, &base, model, seeds_of_model)?;
+        submitted.push(job);
         // Recorded at once: if a later sbatch fails, a resubmission still knows this job.
-        record(&submitted)?;
+        record_jobs(&folder, &submitted)?;
     }
     // Kept jobs by their tasks still to run (another of their tasks may have failed and
     // been resubmitted above), new ones as a whole.
     let mut after: Vec<String> = kept.iter().flat_map(|j| j.seeds.iter().map(|s| format!("{}_{s}", j.id))).collect();
     after.extend(submitted[kept.len()..].iter().map(|j| j.id.clone()));
-    let mut header = vec![
-        "--cpus-per-task=2".to_string(),
-        "--ntasks=1".to_string(),
-        // A failed training makes the dependency unsatisfiable: end the report job rather
-        // than leave it pending (a detached run has no watch to cancel it).
-        "--kill-on-invalid-dep=yes".to_string(),
-        format!("--output={}", output_pattern(&logs, &format!("{REPORT_JOB}.log"), "")),
-        "--open-mode=append".to_string(),
-    ];
-    header.extend(common);
-    let script = folder.job_script(REPORT_JOB);
-    tvsyn_files::write_bytes(&script, job_script(REPORT_JOB, &header, &base)?.as_bytes())?;
-    let dependency = (!after.is_empty()).then(|| format!("afterok:{}", after.join(":")));
     // The report's own modification time now (the file server's clock, as the report job's
     // write will be): a report is new when that changes, whatever this node's clock says.
     let report_before = report_written(&folder);
-    let report_id = sbatch(&script, dependency)?;
-    println!(
-        "submitted the report: job {report_id} (after {})",
-        if after.is_empty() { "nothing" } else { "the trainings" }
-    );
-    submitted.push(SubmittedJob { id: report_id.clone(), name: REPORT_JOB.into(), seeds: Vec::new(), script });
-    record(&submitted)?;
+    let report = submit_report(&folder, common, &base, &after)?;
+    let report_id = report.id.clone();
+    submitted.push(report);
+    record_jobs(&folder, &submitted)?;
     println!("job scripts and logs: {}", folder.slurm().display());
-
     if slurm.detach {
         println!(
             "detached; when the jobs are done, `tvsyn reproduce-paper --out {}` (same options) prints the report",
@@ -319,6 +247,89 @@ pub fn run(args: &ReproduceArgs, experiment: &Experiment, trainings: &[Training]
         return Ok(());
     }
     watch(&folder, trainings, &submitted, &report_id, report_before)
+}
+
+/// The training jobs of the folder's record that Slurm will still run (their tasks of
+/// seeds the run still has); an old report job and tasks of seeds the run no longer has
+/// (a lower --seeds) are cancelled, held tasks released.
+fn keep_running_jobs(folder: &RunFolder, trainings: &[Training]) -> Result<Vec<SubmittedJob>> {
+    let previous = folder.read_jobs();
+    let previous_ids: Vec<String> = previous.iter().map(|j| j.id.clone()).collect();
+    let states = job_states(&previous_ids)?;
+    release_held(&previous, &states);
+    let mut kept: Vec<SubmittedJob> = Vec::new();
+    for job in &previous {
+        let active = |s: &u64| task_state(&states, &job.id, Some(*s)).is_some_and(is_active);
+        let active: Vec<u64> = job.seeds.iter().copied().filter(active).collect();
+        if job.name == REPORT_JOB {
+            if task_state(&states, &job.id, None).is_some_and(is_active) {
+                let _ = Command::new("scancel").arg(&job.id).status();
+            }
+            continue;
+        }
+        let wanted = |s: &u64| trainings.iter().any(|t| t.model.to_string() == job.name && t.seed == *s);
+        for s in active.iter().filter(|s| !wanted(s)) {
+            let _ = Command::new("scancel").arg(format!("{}_{s}", job.id)).status();
+        }
+        let active: Vec<u64> = active.into_iter().filter(|s| wanted(s)).collect();
+        if !active.is_empty() {
+            kept.push(SubmittedJob { seeds: active, ..job.clone() });
+        }
+    }
+    Ok(kept)
+}
+
+/// Writes the folder's record of its jobs.
+fn record_jobs(folder: &RunFolder, jobs: &[SubmittedJob]) -> Result<()> {
+    Ok(tvsyn_files::write_bytes(&folder.jobs(), (serde_json::to_string_pretty(jobs)? + "\n").as_bytes())?)
+}
+
+/// Writes and submits one model's training job, its seeds an array.
+fn submit_training(
+    folder: &RunFolder,
+    slurm: &SlurmArgs,
+    common: &[String],
+    base: &str,
+    model: &str,
+    seeds: &[u64],
+) -> Result<SubmittedJob> {
+    let mut header = vec![
+        format!("--array={}", seeds.iter().map(u64::to_string).collect::<Vec<_>>().join(",")),
+        format!("--cpus-per-task={}", slurm.cpus_per_task),
+        "--ntasks=1".to_string(),
+        format!("--output={}", output_pattern(&folder.job_logs(), &RunFolder::job_log_prefix(model), "%a.log")),
+        "--open-mode=append".to_string(),
+        "--requeue".to_string(),
+        format!("--signal=B:USR1@{}", slurm.signal_seconds),
+    ];
+    header.extend(slurm.time.iter().map(|t| format!("--time={t}")));
+    header.extend(common.iter().cloned());
+    let command = format!("{base} --only-model {model} --only-seed \"$SLURM_ARRAY_TASK_ID\"");
+    let script = folder.job_script(model);
+    tvsyn_files::write_bytes(&script, job_script(model, &header, &command)?.as_bytes())?;
+    let id = sbatch(&script, None)?;
+    println!("submitted {model} seeds {seeds:?}: job {id}");
+    Ok(SubmittedJob { id, name: model.to_string(), seeds: seeds.to_vec(), script })
+}
+
+/// Writes and submits the report job, after the tasks `after`.
+fn submit_report(folder: &RunFolder, common: Vec<String>, base: &str, after: &[String]) -> Result<SubmittedJob> {
+    let mut header = vec![
+        "--cpus-per-task=2".to_string(),
+        "--ntasks=1".to_string(),
+        // A failed training makes the dependency unsatisfiable: end the report job rather
+        // than leave it pending (a detached run has no watch to cancel it).
+        "--kill-on-invalid-dep=yes".to_string(),
+        format!("--output={}", output_pattern(&folder.job_logs(), &format!("{REPORT_JOB}.log"), "")),
+        "--open-mode=append".to_string(),
+    ];
+    header.extend(common);
+    let script = folder.job_script(REPORT_JOB);
+    tvsyn_files::write_bytes(&script, job_script(REPORT_JOB, &header, base)?.as_bytes())?;
+    let dependency = (!after.is_empty()).then(|| format!("afterok:{}", after.join(":")));
+    let id = sbatch(&script, dependency)?;
+    println!("submitted the report: job {id} (after {})", if after.is_empty() { "nothing" } else { "the trainings" });
+    Ok(SubmittedJob { id, name: REPORT_JOB.into(), seeds: Vec::new(), script })
 }
 
 /// Releases the training tasks Slurm holds after a requeue (state REQUEUE_HOLD): held,
@@ -338,6 +349,43 @@ fn release_held(jobs: &[SubmittedJob], states: &BTreeMap<String, String>) {
 /// When the folder's report.json was last modified, as its file system records it.
 fn report_written(folder: &RunFolder) -> Option<SystemTime> {
     std::fs::metadata(folder.report_json()).and_then(|m| m.modified()).ok()
+}
+
+/// Whether a training's evaluation is written.
+fn evaluated(t: &Training) -> bool {
+    tvsyn_run::RunDir::at(&t.dir).stage().exists()
+}
+
+/// Where the training tasks stand: how many in each state, the failures (with their
+/// logs' tails), whether any will still run.
+struct TrainingStates<'a> {
+    counts: BTreeMap<&'a str, usize>,
+    failed: Vec<String>,
+    running: bool,
+}
+
+fn training_states<'a>(
+    folder: &RunFolder,
+    trainings: &[Training],
+    submitted: &[SubmittedJob],
+    states: &'a BTreeMap<String, String>,
+) -> TrainingStates<'a> {
+    let mut seen = TrainingStates { counts: BTreeMap::new(), failed: Vec::new(), running: false };
+    for job in submitted.iter().filter(|j| j.name != REPORT_JOB) {
+        for &seed in &job.seeds {
+            let run_done = trainings.iter().any(|t| t.model.to_string() == job.name && t.seed == seed && evaluated(t));
+            let state = task_state(states, &job.id, Some(seed));
+            *seen.counts.entry(state.unwrap_or("GONE")).or_default() += 1;
+            seen.running |= state.is_some_and(is_active);
+            if let Some(s) = state.filter(|s| !run_done && !is_active(s) && *s != "COMPLETED") {
+                let log = folder.job_log(&job.name, Some(seed));
+                let (id, name, path) = (&job.id, &job.name, log.display());
+                let tail = tail(&log, 10);
+                seen.failed.push(format!("job {id}_{seed} ({name} seed {seed}) ended {s}; its log {path}:\n{tail}"));
+            }
+        }
+    }
+    seen
 }
 
 /// Shows the trainings' progress until the report job has written the report; a failed
@@ -370,31 +418,9 @@ fn watch(
             Err(e) => return Err(e.context("the watch ends; the jobs keep running")),
         };
         release_held(submitted, &states);
-        let evaluated = |t: &Training| tvsyn_run::RunDir::at(&t.dir).stage().exists();
         let done = trainings.iter().filter(|t| t.done || evaluated(t)).count();
         bar.set_position(done as u64);
-        let mut counts: BTreeMap<&str, usize> = BTreeMap::new();
-        let mut failed = Vec::new();
-        let mut running = false;
-        for job in submitted.iter().filter(|j| j.name != REPORT_JOB) {
-            for &seed in &job.seeds {
-                let run_done =
-                    trainings.iter().any(|t| t.model.to_string() == job.name && t.seed == seed && evaluated(t));
-                let state = task_state(&states, &job.id, Some(seed));
-                *counts.entry(state.unwrap_or("GONE")).or_default() += 1;
-                running |= state.is_some_and(is_active);
-                if let Some(s) = state.filter(|s| !run_done && !is_active(s) && *s != "COMPLETED") {
-                    let log = folder.job_log(&job.name, Some(seed));
-                    failed.push(format!(
-                        "job {}_{seed} ({} seed {seed}) ended {s}; its log {}:\n{}",
-                        job.id,
-                        job.name,
-                        log.display(),
-                        tail(&log, 10)
-                    ));
-                }
-            }
-        }
+        let TrainingStates { counts, failed, running } = training_states(folder, trainings, submitted, &states);
         if !failed.is_empty() {
             bar.finish_and_clear();
             let _ = Command::new("scancel").arg(report_id).status();

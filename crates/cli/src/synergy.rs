@@ -5,25 +5,114 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use anyhow::{bail, Context, Result};
-use clap::Subcommand;
+use clap::{Args, Subcommand};
 use indicatif::{ProgressBar, ProgressStyle};
 use serde::Serialize;
 use tvsyn_demos::similarity::TopTwoRule;
 use tvsyn_demos::{Corpus, Demonstration, Split};
 use tvsyn_eval::{score, success_rates, table3, written_words, Table3};
 use tvsyn_experiment::extraction::{
-    best_activity, config_from_metadata, fit, signals_of, used_and_random, AlgorithmOptions, ExtractOptions, Fit,
-    Update, STILL_RANDOM, USED_SHARE,
+    best_activity, config_from_metadata, fit, signals_of, used_and_random, AlgorithmOptions, ExtractOptions, Filter,
+    Fit, Update, DEFAULT_EXTRACTION_THREADS, DEFAULT_MAX_ITERATIONS, STILL_RANDOM, USED_SHARE,
 };
 use tvsyn_experiment::synergy_file::{self, SynergyMetadata, SynergyUseJson};
 use tvsyn_experiment::Quiet;
 use tvsyn_run::report::BestActivityJson;
 use tvsyn_run::MeanSd;
+use tvsyn_run::DEFAULT_RESTARTS;
 use tvsyn_synergy::{encode, r2, Encoding, R2Definition, Signals, Synergies};
+use tvsyn_synergy::{OnsetRange, DEFAULT_AMPLITUDE_THRESHOLD, DEFAULT_GRADIENT_STEP, DEFAULT_STEP_FRACTION};
 
 use crate::demos::DemosArg;
+use crate::named;
 use crate::progress::Bars;
 use tvsyn_figures::{self as figures, SweepFigure, SweepPoint, SynergyFigure};
+
+/// What to extract: N, K, the seed and the restarts, and how (the flags of [`ExtractOptions`]).
+#[derive(Args, Debug, Clone)]
+pub struct ExtractArgs {
+    /// Number of synergies.
+    #[arg(long, default_value_t = 4)]
+    pub n: usize,
+    /// Synergy length in samples (20 Hz).
+    #[arg(long, default_value_t = 25)]
+    pub k: usize,
+    /// Seed of the uniform initialisation (of the first restart).
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Extractions from seeds SEED, SEED+1, ...: the one kept is the one whose encodings
+    /// write the learned demonstrations closest in position. The default, 1, is the
+    /// paper's single extraction (docs/synergies.md, "Restarts").
+    #[arg(long, default_value_t = DEFAULT_RESTARTS)]
+    pub restarts: u64,
+    #[command(flatten)]
+    pub algorithm: AlgorithmArgs,
+}
+
+impl ExtractArgs {
+    fn options(&self) -> ExtractOptions {
+        let (n, k, seed, restarts) = (self.n, self.k, self.seed, self.restarts);
+        ExtractOptions { n, k, seed, restarts, algorithm: self.algorithm.options() }
+    }
+}
+
+/// How to extract: the flags of [`AlgorithmOptions`], shared by every command that extracts.
+#[derive(Args, Debug, Clone)]
+pub struct AlgorithmArgs {
+    /// The synergy update. The default, `scaled-gradient`, is the paper's projected
+    /// gradient with a step per synergy; `gradient` is the paper's exactly, which can leave
+    /// a synergy at its random start (docs/synergies.md); also `multiplicative`, `least-squares`.
+    #[arg(long, value_parser = named::<Update>(Update::ALL.map(Update::name)), default_value = "scaled-gradient")]
+    pub update: Update,
+    /// Gradient step relative to the data: eta = step / rms^2 (the default equals the
+    /// implementation's 1e-3 on this corpus in centimetres).
+    #[arg(long, default_value_t = DEFAULT_GRADIENT_STEP)]
+    pub step: f64,
+    /// The scaled gradient's step as a fraction of the Newton step of each synergy.
+    #[arg(long, default_value_t = DEFAULT_STEP_FRACTION)]
+    pub fraction: f64,
+    /// Amplitude threshold relative to the data's rms (the default equals the
+    /// implementation's 1e-3 on this corpus in centimetres).
+    #[arg(long, default_value_t = DEFAULT_AMPLITUDE_THRESHOLD)]
+    pub threshold: f64,
+    /// Re-fit amplitudes by non-negative least squares after each matching pursuit.
+    #[arg(long)]
+    pub refit: bool,
+    /// Which onsets matching pursuit may pick: `implementation`, [0, T-K) as the authors'
+    /// implementation, or `full`, [0, T-K].
+    #[arg(long, default_value = "implementation", value_name = "RANGE")]
+    pub onsets: OnsetRange,
+    /// Onsets blocked on each side of a pick of the same synergy (default floor(K/2),
+    /// the implementation's).
+    #[arg(long)]
+    pub refractory: Option<usize>,
+    /// Displacement filter before the non-negative form: `iir` (tau 0.5, the authors'
+    /// implementation), `lowpass` (1.1 Hz zero-phase, the paper's text) or `none`.
+    #[arg(long, value_parser = named::<Filter>(Filter::ALL.map(Filter::name)), default_value = "iir")]
+    pub filter: Filter,
+    #[arg(long, default_value_t = DEFAULT_MAX_ITERATIONS)]
+    pub max_iterations: usize,
+    /// Worker threads (results do not depend on it).
+    #[arg(long, default_value_t = DEFAULT_EXTRACTION_THREADS)]
+    pub threads: usize,
+}
+
+impl AlgorithmArgs {
+    fn options(&self) -> AlgorithmOptions {
+        AlgorithmOptions {
+            update: self.update,
+            step: self.step,
+            fraction: self.fraction,
+            threshold: self.threshold,
+            refit: self.refit,
+            onsets: self.onsets,
+            refractory: self.refractory,
+            filter: self.filter,
+            max_iterations: self.max_iterations,
+            threads: self.threads,
+        }
+    }
+}
 
 #[derive(Subcommand, Debug)]
 pub enum SynergyCommand {
@@ -34,7 +123,7 @@ pub enum SynergyCommand {
         #[command(flatten)]
         demos: DemosArg,
         #[command(flatten)]
-        options: ExtractOptions,
+        options: ExtractArgs,
         /// Output file, e.g. synergies.safetensors.
         #[arg(long)]
         out: PathBuf,
@@ -67,7 +156,7 @@ pub enum SynergyCommand {
         #[arg(long, default_value_t = 3)]
         seeds: u64,
         #[command(flatten)]
-        algorithm: AlgorithmOptions,
+        algorithm: AlgorithmArgs,
         /// Folder for sweep.json, sweep.md and sweep.png/svg.
         #[arg(long)]
         out: PathBuf,
@@ -186,6 +275,7 @@ pub fn table3_text(t: &Table3) -> String {
 pub fn run(command: SynergyCommand) -> Result<()> {
     match command {
         SynergyCommand::Extract { demos, options, out } => {
+            let options = options.options();
             let corpus = demos.load()?;
             let source = demos.path.display().to_string();
             let mut fit = fit(&corpus, &source, &options, &Bars::new())?;
@@ -236,7 +326,9 @@ pub fn run(command: SynergyCommand) -> Result<()> {
             }
             Ok(())
         }
-        SynergyCommand::Sweep { demos, n, k, seeds, algorithm, out } => sweep(&demos, &n, &k, seeds, &algorithm, &out),
+        SynergyCommand::Sweep { demos, n, k, seeds, algorithm, out } => {
+            sweep(&demos, &n, &k, seeds, &algorithm.options(), &out)
+        }
         SynergyCommand::Compare { demos, seeds, out } => compare(&demos, seeds, out.as_deref()),
         SynergyCommand::Plot { synergies, demos, patterns, out } => {
             let (syn, meta) = synergy_file::read_synergies(&synergies)?;
@@ -437,6 +529,19 @@ fn compare(demos: &DemosArg, seeds: u64, out: Option<&Path>) -> Result<()> {
         }
     }
     bar.finish_and_clear();
+    let table = compare_table(&rows, seeds);
+    print!("{table}");
+    if let Some(out) = out {
+        tvsyn_files::write_bytes(out, table.as_bytes())?;
+        let json = out.with_extension("json");
+        tvsyn_files::write_bytes(&json, serde_json::to_string_pretty(&rows)?.as_bytes())?;
+        println!("wrote {} and {}", out.display(), json.display());
+    }
+    Ok(())
+}
+
+/// The comparison's table in markdown.
+fn compare_table(rows: &[CompareRow], seeds: u64) -> String {
     let stat = |v: &[f64]| {
         let m = MeanSd::of_population(v);
         format!("{:.3} +- {:.3}", m.mean, m.sd)
@@ -450,7 +555,7 @@ fn compare(demos: &DemosArg, seeds: u64, out: Option<&Path>) -> Result<()> {
         list(&(0..seeds as usize).collect::<Vec<_>>()),
         100.0 * USED_SHARE
     );
-    for r in &rows {
+    for r in rows {
         table += &format!(
             "| {}, {} | {}{} | {} | {:.2} | {} | {} | {} | {} | {} |\n",
             r.n,
@@ -466,12 +571,5 @@ fn compare(demos: &DemosArg, seeds: u64, out: Option<&Path>) -> Result<()> {
             list(&r.still_random),
         );
     }
-    print!("{table}");
-    if let Some(out) = out {
-        tvsyn_files::write_bytes(out, table.as_bytes())?;
-        let json = out.with_extension("json");
-        tvsyn_files::write_bytes(&json, serde_json::to_string_pretty(&rows)?.as_bytes())?;
-        println!("wrote {} and {}", out.display(), json.display());
-    }
-    Ok(())
+    table
 }

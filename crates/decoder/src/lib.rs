@@ -208,4 +208,18 @@ mod tests {
         let p = decoder.decode(&[1.0, 0.0, 0.0], &[0.0, 0.0]);
         assert_eq!(p, vec![1.0, 0.0, 1.0, -2.0, 1.0, -2.0]);
     }
+
+    #[test]
+    fn three_position_channels_decode_each_from_its_own_pair() {
+        // M = 3 (C = 6: x, y, z positive, then negative). One synergy of K = 2: +x at lag 0,
+        // +3 z and -2 y at lag 1; activity 2 at t = 0 from (1, 1, 1).
+        let w = vec![1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 3.0, 0.0, 2.0, 0.0];
+        let decoder = SynergyDecoder::new(Synergies::new(1, 2, 6, w).unwrap()).unwrap();
+        assert_eq!(decoder.m(), 3);
+        let p = decoder.decode(&[2.0, 0.0, 0.0], &[1.0, 1.0, 1.0]);
+        assert_eq!(p, vec![3.0, 1.0, 1.0, 3.0, -3.0, 7.0, 3.0, -3.0, 7.0]);
+        let mut streaming = StreamingDecoder::new(decoder, &[1.0, 1.0, 1.0]);
+        let stepped: Vec<f64> = [2.0, 0.0, 0.0].iter().flat_map(|&g| streaming.step(&[g]).to_vec()).collect();
+        assert_eq!(stepped, p, "the streaming decoder writes the same three channels");
+    }
 }

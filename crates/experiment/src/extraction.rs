@@ -22,7 +22,6 @@ pub use tvsyn_run::DEFAULT_RESTARTS;
 
 /// The synergy update.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
-#[cfg_attr(feature = "clap", derive(clap::ValueEnum))]
 #[serde(rename_all = "kebab-case")]
 pub enum Update {
     /// The paper's projected gradient step.
@@ -36,20 +35,8 @@ pub enum Update {
     LeastSquares,
 }
 
-/// Which onsets matching pursuit may pick.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
-#[cfg_attr(feature = "clap", derive(clap::ValueEnum))]
-#[serde(rename_all = "kebab-case")]
-pub enum Onsets {
-    /// [0, T-K), the authors' implementation (default).
-    Implementation,
-    /// [0, T-K].
-    Full,
-}
-
 /// The displacement filter before the non-negative form.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
-#[cfg_attr(feature = "clap", derive(clap::ValueEnum))]
 #[serde(rename_all = "kebab-case")]
 pub enum Filter {
     /// First-order IIR, tau = 0.5 (the authors' implementation; default).
@@ -60,7 +47,40 @@ pub enum Filter {
     None,
 }
 
+impl Update {
+    pub const ALL: [Update; 4] =
+        [Update::Gradient, Update::ScaledGradient, Update::Multiplicative, Update::LeastSquares];
+
+    /// Its name in files and on the command line.
+    pub fn name(self) -> &'static str {
+        match self {
+            Update::Gradient => "gradient",
+            Update::ScaledGradient => "scaled-gradient",
+            Update::Multiplicative => "multiplicative",
+            Update::LeastSquares => "least-squares",
+        }
+    }
+}
+
+impl std::str::FromStr for Update {
+    type Err = tvsyn_run::UnknownName;
+    fn from_str(name: &str) -> std::result::Result<Self, tvsyn_run::UnknownName> {
+        tvsyn_run::by_name("synergy update", name, &Update::ALL, Update::name)
+    }
+}
+
 impl Filter {
+    pub const ALL: [Filter; 3] = [Filter::Iir, Filter::Lowpass, Filter::None];
+
+    /// Its name in files and on the command line.
+    pub fn name(self) -> &'static str {
+        match self {
+            Filter::Iir => "iir",
+            Filter::Lowpass => "lowpass",
+            Filter::None => "none",
+        }
+    }
+
     pub fn filter(self) -> DisplacementFilter {
         match self {
             Filter::Iir => DisplacementFilter::default(),
@@ -73,69 +93,54 @@ impl Filter {
 /// What to extract: N, K and the seed, and how. Serialised (all but the thread count,
 /// which changes no number) as the key of the pipeline's synergy stage.
 #[derive(Debug, Clone, Serialize)]
-#[cfg_attr(feature = "clap", derive(clap::Args))]
 pub struct ExtractOptions {
     /// Number of synergies.
-    #[cfg_attr(feature = "clap", arg(long, default_value_t = 4))]
     pub n: usize,
     /// Synergy length in samples (20 Hz).
-    #[cfg_attr(feature = "clap", arg(long, default_value_t = 25))]
     pub k: usize,
     /// Seed of the uniform initialisation (of the first restart).
-    #[cfg_attr(feature = "clap", arg(long, default_value_t = 0))]
     pub seed: u64,
     /// Extractions from seeds SEED, SEED+1, ...: the one kept is the one whose encodings
     /// write the learned demonstrations closest in position. The default, 1, is the
     /// paper's single extraction: 8 restarts raised N3 K80's policies at 1200 epochs but
     /// lowered N4 K25's at 600 (docs/synergies.md, "Restarts").
-    #[cfg_attr(feature = "clap", arg(long, default_value_t = DEFAULT_RESTARTS))]
     pub restarts: u64,
-    #[cfg_attr(feature = "clap", command(flatten))]
     pub algorithm: AlgorithmOptions,
 }
 
 /// How to extract: the options shared by every command that extracts.
 #[derive(Debug, Clone, Serialize)]
-#[cfg_attr(feature = "clap", derive(clap::Args))]
 pub struct AlgorithmOptions {
     /// The synergy update. The default, the scaled gradient, is the paper's projected
     /// gradient with a step per synergy; `gradient` is the paper's exactly, which can leave
     /// a synergy at its random start (docs/synergies.md).
-    #[cfg_attr(feature = "clap", arg(long, value_enum, default_value_t = Update::ScaledGradient))]
     pub update: Update,
     /// Gradient step relative to the data: eta = step / rms^2 (the default equals the
     /// implementation's 1e-3 on this corpus in centimetres).
-    #[cfg_attr(feature = "clap", arg(long, default_value_t = DEFAULT_GRADIENT_STEP))]
     pub step: f64,
     /// The scaled gradient's step as a fraction of the Newton step of each synergy.
-    #[cfg_attr(feature = "clap", arg(long, default_value_t = DEFAULT_STEP_FRACTION))]
     pub fraction: f64,
     /// Amplitude threshold relative to the data's rms (the default equals the
     /// implementation's 1e-3 on this corpus in centimetres).
-    #[cfg_attr(feature = "clap", arg(long, default_value_t = DEFAULT_AMPLITUDE_THRESHOLD))]
     pub threshold: f64,
     /// Re-fit amplitudes by non-negative least squares after each matching pursuit.
-    #[cfg_attr(feature = "clap", arg(long))]
     pub refit: bool,
-    #[cfg_attr(feature = "clap", arg(long, value_enum, default_value_t = Onsets::Implementation))]
-    pub onsets: Onsets,
+    /// Which onsets matching pursuit may pick: `implementation`, [0, T-K) as the authors'
+    /// implementation, or `full`, [0, T-K].
+    pub onsets: OnsetRange,
     /// Onsets blocked on each side of a pick of the same synergy (default floor(K/2),
     /// the implementation's).
-    #[cfg_attr(feature = "clap", arg(long))]
     pub refractory: Option<usize>,
     /// Displacement filter before the non-negative form.
-    #[cfg_attr(feature = "clap", arg(long, value_enum, default_value_t = Filter::Iir))]
     pub filter: Filter,
-    #[cfg_attr(feature = "clap", arg(long, default_value_t = DEFAULT_MAX_ITERATIONS))]
     pub max_iterations: usize,
     /// Worker threads (results do not depend on it).
-    #[cfg_attr(feature = "clap", arg(long, default_value_t = DEFAULT_EXTRACTION_THREADS))]
     #[serde(skip)]
     pub threads: usize,
 }
 
-const DEFAULT_MAX_ITERATIONS: usize = 2000;
-const DEFAULT_EXTRACTION_THREADS: usize = 2;
+pub const DEFAULT_MAX_ITERATIONS: usize = 2000;
+pub const DEFAULT_EXTRACTION_THREADS: usize = 2;
 
 impl Default for AlgorithmOptions {
     fn default() -> Self {
@@ -145,12 +150,19 @@ impl Default for AlgorithmOptions {
             fraction: DEFAULT_STEP_FRACTION,
             threshold: DEFAULT_AMPLITUDE_THRESHOLD,
             refit: false,
-            onsets: Onsets::Implementation,
+            onsets: OnsetRange::Implementation,
             refractory: None,
             filter: Filter::Iir,
             max_iterations: DEFAULT_MAX_ITERATIONS,
             threads: DEFAULT_EXTRACTION_THREADS,
         }
+    }
+}
+
+impl std::str::FromStr for Filter {
+    type Err = tvsyn_run::UnknownName;
+    fn from_str(name: &str) -> std::result::Result<Self, tvsyn_run::UnknownName> {
+        tvsyn_run::by_name("filter", name, &Filter::ALL, Filter::name)
     }
 }
 
@@ -166,10 +178,7 @@ impl ExtractOptions {
         ExtractionConfig {
             seed: self.seed,
             amplitude_threshold: a.threshold,
-            onset_range: match a.onsets {
-                Onsets::Implementation => OnsetRange::Implementation,
-                Onsets::Full => OnsetRange::Full,
-            },
+            onset_range: a.onsets,
             update: match a.update {
                 Update::Gradient => SynergyUpdate::Gradient { step: a.step },
                 Update::ScaledGradient => SynergyUpdate::ScaledGradient { fraction: a.fraction },
@@ -234,33 +243,16 @@ pub fn fit(corpus: &Corpus, source: &str, options: &ExtractOptions, progress: &d
     let mut kept: Option<(f64, ExtractionConfig, Extraction)> = None;
     for seed in options.seed..options.seed + options.restarts {
         let config = ExtractionConfig { seed, ..options.config() };
-        let task = progress.task(
-            &format!(
-                "extracting N={} K={}, seed {seed} ({} of {})",
-                options.n,
-                options.k,
-                restarts.len() + 1,
-                options.restarts
-            ),
-            None,
+        let what = format!(
+            "extracting N={} K={}, seed {seed} ({} of {})",
+            options.n,
+            options.k,
+            restarts.len() + 1,
+            options.restarts
         );
-        let too_short = |e: tvsyn_synergy::Error| match e {
-            tvsyn_synergy::Error::TooShort { signal, samples, k } => {
-                Error::DemoTooShort { demos: source.to_string(), demo: learned[signal].label(), samples, k }
-            }
-            other => Error::Synergy(other),
-        };
-        let extraction = extract(&fit_signals, &config, |r| {
-            let delta = r.delta_r2.map_or("-".to_string(), |d| format!("{d:+.2e}"));
-            task.set(
-                r.iteration as u64,
-                &format!("iteration {}: R2 {:.4} (grand mean), dR2 {delta}", r.iteration, r.r2_grand_mean),
-            );
-        })
-        .map_err(too_short)?;
+        let task = progress.task(&what, None);
+        let (extraction, error) = extract_once(&fit_signals, &config, &learned_corpus, source, &*task)?;
         drop(task);
-        let series: Vec<Vec<f64>> = extraction.encodings.iter().map(|e| e.reconstruct(&extraction.synergies)).collect();
-        let error = position_error(&written_words(&learned_corpus, &series)?, &learned_corpus)?;
         restarts.push(RestartJson {
             seed,
             iterations: extraction.history.len(),
@@ -288,7 +280,7 @@ pub fn fit(corpus: &Corpus, source: &str, options: &ExtractOptions, progress: &d
         seed: config.seed,
         restarts,
         algorithm: algorithm_name(&config),
-        onset_range: config.onset_range.into(),
+        onset_range: config.onset_range,
         refractory: config.refractory.unwrap_or(config.k / 2),
         max_events: config.max_events,
         amplitude_threshold: config.amplitude_threshold,
@@ -301,18 +293,47 @@ pub fn fit(corpus: &Corpus, source: &str, options: &ExtractOptions, progress: &d
         seconds,
         r2_grand_mean_history: extraction.history.iter().map(|r| r.r2_grand_mean).collect(),
         r2_paper_history: extraction.history.iter().map(|r| r.r2_paper).collect(),
-        usage: tvsyn_synergy::usage(&extraction.encodings, options.n)
-            .iter()
-            .enumerate()
-            .map(|(i, u)| SynergyUseJson {
-                events: u.events,
-                share: u.share,
-                cosine_to_start: extraction.synergies.cosine(&extraction.start, i),
-            })
-            .collect(),
+        usage: usage_of(&extraction, options.n),
         best_activity: None, // costly: the callers that record it fill it in
     };
     Ok(Fit { synergies: extraction.synergies, metadata, signals, encodings, table3 })
+}
+
+/// One extraction from `config`'s seed on the learned demonstrations' signals, and the
+/// position error of the words its encodings write (the restarts' criterion).
+fn extract_once(
+    signals: &Signals,
+    config: &ExtractionConfig,
+    learned: &Corpus,
+    source: &str,
+    task: &dyn crate::Task,
+) -> Result<(Extraction, f64)> {
+    let too_short = |e: tvsyn_synergy::Error| match e {
+        tvsyn_synergy::Error::TooShort { signal, samples, k } => {
+            Error::DemoTooShort { demos: source.to_string(), demo: learned.demos()[signal].label(), samples, k }
+        }
+        other => Error::Synergy(other),
+    };
+    let extraction = extract(signals, config, |r| {
+        let delta = r.delta_r2.map_or("-".to_string(), |d| format!("{d:+.2e}"));
+        let message = format!("iteration {}: R2 {:.4} (grand mean), dR2 {delta}", r.iteration, r.r2_grand_mean);
+        task.set(r.iteration as u64, &message);
+    })
+    .map_err(too_short)?;
+    let series: Vec<Vec<f64>> = extraction.encodings.iter().map(|e| e.reconstruct(&extraction.synergies)).collect();
+    let error = position_error(&written_words(learned, &series)?, learned)?;
+    Ok((extraction, error))
+}
+
+/// How much the fit uses each synergy, and how far each moved from its random start.
+fn usage_of(extraction: &Extraction, n: usize) -> Vec<SynergyUseJson> {
+    let usage = tvsyn_synergy::usage(&extraction.encodings, n);
+    let of = |(i, u): (usize, &tvsyn_synergy::SynergyUse)| SynergyUseJson {
+        events: u.events,
+        share: u.share,
+        cosine_to_start: extraction.synergies.cosine(&extraction.start, i),
+    };
+    usage.iter().enumerate().map(of).collect()
 }
 
 /// The encoding options a synergy file was made with.
@@ -320,7 +341,7 @@ pub fn config_from_metadata(synergies: &Synergies, meta: &SynergyMetadata) -> Ex
     ExtractionConfig {
         max_events: meta.max_events,
         refractory: Some(meta.refractory),
-        onset_range: meta.onset_range.into(),
+        onset_range: meta.onset_range,
         refit_amplitudes: meta.algorithm.ends_with("+refit"),
         ..ExtractionConfig::new(synergies.n(), synergies.k())
     }

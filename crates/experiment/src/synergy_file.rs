@@ -18,33 +18,6 @@ use crate::{Error, Result};
 pub const FORMAT: &str = "tvsyn-synergies/1";
 
 /// Everything needed to use the synergies again and to know where they came from.
-/// Which onsets matching pursuit used ([`OnsetRange`]), as a synergy file names it
-/// ("implementation" or "full"; any other value is refused when the file is read).
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum OnsetRangeJson {
-    Implementation,
-    Full,
-}
-
-impl From<OnsetRange> for OnsetRangeJson {
-    fn from(range: OnsetRange) -> Self {
-        match range {
-            OnsetRange::Implementation => OnsetRangeJson::Implementation,
-            OnsetRange::Full => OnsetRangeJson::Full,
-        }
-    }
-}
-
-impl From<OnsetRangeJson> for OnsetRange {
-    fn from(range: OnsetRangeJson) -> Self {
-        match range {
-            OnsetRangeJson::Implementation => OnsetRange::Implementation,
-            OnsetRangeJson::Full => OnsetRange::Full,
-        }
-    }
-}
-
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct SynergyMetadata {
     pub format: String,
@@ -62,7 +35,9 @@ pub struct SynergyMetadata {
     pub restarts: Vec<RestartJson>,
     /// The synergy update, "+refit" when amplitudes were refitted.
     pub algorithm: String,
-    pub onset_range: OnsetRangeJson,
+    /// Which onsets matching pursuit used ("implementation" or "full"; any other value is
+    /// refused when the file is read).
+    pub onset_range: OnsetRange,
     pub refractory: usize,
     pub max_events: usize,
     /// The relative threshold and the absolute one it became on the fitted data.
@@ -192,11 +167,10 @@ mod tests {
     #[test]
     fn the_onset_range_is_named_as_files_name_it_and_an_unknown_name_is_refused() {
         for (range, name) in [(OnsetRange::Implementation, "\"implementation\""), (OnsetRange::Full, "\"full\"")] {
-            let json = serde_json::to_string(&OnsetRangeJson::from(range)).unwrap();
+            let json = serde_json::to_string(&range).unwrap();
             assert_eq!(json, name);
-            let back: OnsetRangeJson = serde_json::from_str(&json).unwrap();
-            assert_eq!(OnsetRange::from(back), range);
+            assert_eq!(serde_json::from_str::<OnsetRange>(&json).unwrap(), range);
         }
-        assert!(serde_json::from_str::<OnsetRangeJson>("\"everywhere\"").is_err());
+        assert!(serde_json::from_str::<OnsetRange>("\"everywhere\"").is_err());
     }
 }

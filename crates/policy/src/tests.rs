@@ -89,18 +89,25 @@ fn every_gradient_matches_finite_differences() {
 }
 
 #[test]
-fn candle_decoder_matches_the_plain_decoder() {
-    let model = model(ModelKind::Proposed, 1, DType::F64);
-    let mut rng = Rng::new(4);
-    let (b, t, n) = (2, 30, 3);
-    let gamma: Vec<f64> = (0..b * t * n).map(|_| if rng.uniform() < 0.2 { rng.uniform() } else { 0.0 }).collect();
-    let positions = model.integrate(&Tensor::from_vec(gamma.clone(), (b, t, n), &Device::Cpu).unwrap()).unwrap();
-    let positions: Vec<Vec<Vec<f64>>> = positions.to_vec3().unwrap();
-    let plain = SynergyDecoder::new(synergies()).unwrap();
-    for (i, ours) in positions.iter().enumerate() {
-        let p = plain.decode(&gamma[i * t * n..(i + 1) * t * n], &[0.0, 0.0]);
-        for (s, q) in ours.iter().enumerate() {
-            assert!((q[0] - p[2 * s]).abs() < 1e-12 && (q[1] - p[2 * s + 1]).abs() < 1e-12, "batch {i} step {s}");
+fn candle_decoder_matches_the_plain_decoder_for_two_and_three_position_channels() {
+    for m in [2, 3] {
+        let synergies = Synergies::random(3, 4, 2 * m, 5).unwrap();
+        let config = ModelConfig { m, ..tiny(ModelKind::Proposed, 1) };
+        let model = Model::new(config, Some(synergies.clone()), 3, DType::F64, &Device::Cpu).unwrap();
+        let mut rng = Rng::new(4);
+        let (b, t, n) = (2, 30, 3);
+        let gamma: Vec<f64> = (0..b * t * n).map(|_| if rng.uniform() < 0.2 { rng.uniform() } else { 0.0 }).collect();
+        let positions = model.integrate(&Tensor::from_vec(gamma.clone(), (b, t, n), &Device::Cpu).unwrap()).unwrap();
+        let positions: Vec<Vec<Vec<f64>>> = positions.to_vec3().unwrap();
+        let plain = SynergyDecoder::new(synergies).unwrap();
+        for (i, ours) in positions.iter().enumerate() {
+            let p = plain.decode(&gamma[i * t * n..(i + 1) * t * n], &vec![0.0; m]);
+            for (s, q) in ours.iter().enumerate() {
+                assert_eq!(q.len(), m);
+                for d in 0..m {
+                    assert!((q[d] - p[m * s + d]).abs() < 1e-12, "M {m}: batch {i} step {s} channel {d}");
+                }
+            }
         }
     }
 }

@@ -32,6 +32,26 @@ pub enum ModelKind {
     BaselineB,
 }
 
+impl ModelKind {
+    pub const ALL: [ModelKind; 3] = [ModelKind::Proposed, ModelKind::BaselineA, ModelKind::BaselineB];
+
+    /// Its name in configurations and on the command line.
+    pub fn name(self) -> &'static str {
+        match self {
+            ModelKind::Proposed => "proposed",
+            ModelKind::BaselineA => "baseline-a",
+            ModelKind::BaselineB => "baseline-b",
+        }
+    }
+}
+
+impl std::str::FromStr for ModelKind {
+    type Err = crate::UnknownName;
+    fn from_str(name: &str) -> Result<Self, crate::UnknownName> {
+        crate::profile::by_name("model kind", name, &ModelKind::ALL, ModelKind::name)
+    }
+}
+
 /// Everything that fixes a model's shape and loss.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct ModelConfig {
@@ -118,6 +138,24 @@ pub enum Padding {
     /// sequences of similar length: a step costs about the mean length instead of the
     /// longest. The loss then sees less padding (the repeated last position).
     Batch,
+}
+
+impl Padding {
+    pub const ALL: [Padding; 2] = [Padding::Longest, Padding::Batch];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Padding::Longest => "longest",
+            Padding::Batch => "batch",
+        }
+    }
+}
+
+impl std::str::FromStr for Padding {
+    type Err = crate::UnknownName;
+    fn from_str(name: &str) -> Result<Self, crate::UnknownName> {
+        crate::profile::by_name("padding", name, &Padding::ALL, Padding::name)
+    }
 }
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]

@@ -27,7 +27,7 @@ pub use folder::{
     CheckpointSummary, RunDir, RunFolder, RunIdentity, SubmittedJob, CHECKPOINT_FILE, CHECKPOINT_SUMMARY,
 };
 pub use key::{ModelKey, SynergySet, UnknownModel, TABLE4};
-pub use profile::{paper_schedule, Profile, ProposedTargets, UnknownName};
+pub use profile::{by_name, paper_schedule, Profile, ProposedTargets, UnknownName};
 pub use report::{MeanSd, OverSeeds, Report, StageRecord, SuccessRates};
 
 /// A split name that is neither `learned` nor `unlearned`.

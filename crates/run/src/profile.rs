@@ -159,8 +159,8 @@ pub struct UnknownName {
     pub known: Vec<&'static str>,
 }
 
-/// The one of `all` named `name`.
-fn by_name<T: Copy>(
+/// The one of `all` named `name` (`name_of` names each).
+pub fn by_name<T: Copy>(
     what: &'static str,
     name: &str,
     all: &[T],
@@ -200,6 +200,14 @@ mod tests {
         }
         for targets in ProposedTargets::ALL {
             assert_eq!(targets.name().parse::<ProposedTargets>(), Ok(targets));
+        }
+        for kind in ModelKind::ALL {
+            assert_eq!(kind.name().parse::<ModelKind>(), Ok(kind));
+            assert_eq!(serde_json::to_string(&kind).unwrap(), format!("\"{}\"", kind.name()));
+        }
+        for padding in Padding::ALL {
+            assert_eq!(padding.name().parse::<Padding>(), Ok(padding));
+            assert_eq!(serde_json::to_string(&padding).unwrap(), format!("\"{}\"", padding.name()));
         }
         let e = "fast".parse::<Profile>().unwrap_err().to_string();
         assert!(e.contains("\"fast\"") && e.contains("smoke, regression, quick, long, paper"), "{e}");

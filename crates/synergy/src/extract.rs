@@ -6,14 +6,27 @@ use std::time::Instant;
 use crate::matching_pursuit::{MatchingPursuit, Workspace};
 use crate::{refit, update, Encoding, Error, Event, Signals, Synergies};
 
-/// Which onsets matching pursuit may use in a signal of T samples.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+/// Which onsets matching pursuit may use in a signal of T samples; named `implementation`
+/// and `full` in files and on the command line.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
 pub enum OnsetRange {
     /// [0, T - K): the authors' implementation, which skips the last onset that fits
     /// (an off-by-one). The default, to match their numbers.
     Implementation,
     /// [0, T - K]: every onset at which the synergy fits.
     Full,
+}
+
+impl std::str::FromStr for OnsetRange {
+    type Err = String;
+    fn from_str(name: &str) -> std::result::Result<Self, String> {
+        match name {
+            "implementation" => Ok(OnsetRange::Implementation),
+            "full" => Ok(OnsetRange::Full),
+            other => Err(format!("unknown onset range {other:?} (implementation or full)")),
+        }
+    }
 }
 
 impl OnsetRange {
