@@ -409,29 +409,45 @@ impl Figure for SynergyFigure<'_> {
                     .draw_series(AreaSeries::new(negative, 0.0, NEGATIVE.mix(0.5)).border_style(NEGATIVE))
                     .map_err(plot_error)?;
             }
-            // The path the synergy draws at unit amplitude: the running sum of phi^-1(W), in
-            // its first two channels (one channel: against time).
-            let mut p = (0.0, 0.0);
-            let mut path = vec![p];
-            for t in 0..k {
-                let step = |d: usize| w[t * c + d] - w[t * c + m + d];
-                p = if m >= 2 { (p.0 + step(0), p.1 + step(1)) } else { (t as f64 + 1.0, p.1 + step(0)) };
-                path.push(p);
-            }
-            let bounds = path.iter().fold((0.0f64, 0.0f64, 0.0f64, 0.0f64), |(a, b, cc, d), q| {
-                (a.min(q.0), b.max(q.0), cc.min(q.1), d.max(q.1))
-            });
-            let span = (bounds.1 - bounds.0).max(bounds.3 - bounds.2).max(1e-9) * 0.6;
-            let (cx, cy) = ((bounds.0 + bounds.1) / 2.0, (bounds.2 + bounds.3) / 2.0);
-            let mut chart = ChartBuilder::on(&columns[2 * n + i])
-                .caption(format!("path of synergy {}", i + 1), ("sans-serif", 14))
-                .margin(6)
-                .build_cartesian_2d(cx - span..cx + span, cy - span..cy + span)
-                .map_err(plot_error)?;
-            chart.configure_mesh().disable_mesh().disable_x_axis().disable_y_axis().draw().map_err(plot_error)?;
-            chart.draw_series(LineSeries::new(path.iter().copied(), BLACK.stroke_width(2))).map_err(plot_error)?;
-            chart.draw_series(std::iter::once(Circle::new(path[0], 4, BLACK.filled()))).map_err(plot_error)?;
+            self.draw_path(&columns[2 * n + i], i)?;
         }
+        self.draw_activities(&right)
+    }
+}
+
+impl SynergyFigure<'_> {
+    /// The path synergy `i` draws at unit amplitude.
+    fn draw_path<DB: DrawingBackend>(&self, area: &DrawingArea<DB, Shift>, i: usize) -> Result<()> {
+        let (k, c) = (self.synergies.k(), self.synergies.channels());
+        let (m, w) = (c / 2, self.synergies.get(i));
+        // The path the synergy draws at unit amplitude: the running sum of phi^-1(W), in
+        // its first two channels (one channel: against time).
+        let mut p = (0.0, 0.0);
+        let mut path = vec![p];
+        for t in 0..k {
+            let step = |d: usize| w[t * c + d] - w[t * c + m + d];
+            p = if m >= 2 { (p.0 + step(0), p.1 + step(1)) } else { (t as f64 + 1.0, p.1 + step(0)) };
+            path.push(p);
+        }
+        let bounds = path.iter().fold((0.0f64, 0.0f64, 0.0f64, 0.0f64), |(a, b, cc, d), q| {
+            (a.min(q.0), b.max(q.0), cc.min(q.1), d.max(q.1))
+        });
+        let span = (bounds.1 - bounds.0).max(bounds.3 - bounds.2).max(1e-9) * 0.6;
+        let (cx, cy) = ((bounds.0 + bounds.1) / 2.0, (bounds.2 + bounds.3) / 2.0);
+        let mut chart = ChartBuilder::on(area)
+            .caption(format!("path of synergy {}", i + 1), ("sans-serif", 14))
+            .margin(6)
+            .build_cartesian_2d(cx - span..cx + span, cy - span..cy + span)
+            .map_err(plot_error)?;
+        chart.configure_mesh().disable_mesh().disable_x_axis().disable_y_axis().draw().map_err(plot_error)?;
+        chart.draw_series(LineSeries::new(path.iter().copied(), BLACK.stroke_width(2))).map_err(plot_error)?;
+        chart.draw_series(std::iter::once(Circle::new(path[0], 4, BLACK.filled()))).map_err(plot_error)?;
+        Ok(())
+    }
+
+    /// Each raster's activities: one row per synergy, a dot per event sized by its amplitude.
+    fn draw_activities<DB: DrawingBackend>(&self, right: &DrawingArea<DB, Shift>) -> Result<()> {
+        let n = self.synergies.n();
         let panels = right.split_evenly((self.rasters.len().max(1), 1));
         let largest =
             self.rasters.iter().flatten().flat_map(|(_, e)| e.events.iter().map(|ev| ev.amplitude)).fold(0.0, f64::max);

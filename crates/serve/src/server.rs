@@ -128,6 +128,14 @@ impl LineReader<'_> {
 }
 
 /// One word's connection: its writer and the command the arm holds on a stop.
+/// A word the handshake opened: its start, its guard (unless the server runs without one)
+/// and the policy's stepper.
+struct Opened<'a> {
+    start: Vec<f64>,
+    guard: Option<Guard>,
+    stepper: Stepper<'a>,
+}
+
 struct Word {
     writer: TcpStream,
     /// The last command that passed (the start once the word began).
@@ -198,41 +206,11 @@ impl<'a> Server<'a> {
         stream.set_nodelay(true)?;
         let mut word = Word { writer: stream.try_clone()?, held: None, steps: 0 };
         let mut reader = LineReader { stream, pending: Vec::new(), timeout: self.settings.timeout, shutdown };
+        let Opened { start, mut guard, mut stepper } = match self.handshake(&mut reader, &mut word)? {
+            Ok(opened) => opened,
+            Err(end) => return Ok(end),
+        };
         let card = &self.policy.card;
-        let example = format!("[{}]", card.channels.join(", "));
-        let line = match reader.next_line()? {
-            Line::Text(line) => line,
-            other => return Ok(self.unread(&mut word, other)),
-        };
-        let (start, pattern) = match parse_request(&line) {
-            Ok(Request::Start { start, pattern }) => (values(&start), pattern),
-            _ => {
-                return Ok(word.error(format!(
-                    "expected {{\"start\": {example}, \"pattern\": \"...\"}} first, got {}",
-                    line.trim()
-                )))
-            }
-        };
-        let mut guard = match &self.settings.limits {
-            Some(limits) => match Guard::new(limits.clone(), card.dt, &start) {
-                Ok(guard) => Some(guard),
-                Err(stopped) => return Ok(word.safety(stopped)),
-            },
-            None => {
-                if let Err(reason) = self.plain_check("start", &start) {
-                    return Ok(word.error(reason));
-                }
-                None
-            }
-        };
-        let pattern = match card.pattern(&pattern) {
-            Ok(p) => p,
-            Err(e) => return Ok(word.error(format!("pattern {pattern:?}: {e}"))),
-        };
-        let mut stepper = match Stepper::new(&self.policy.model, &start, card.task_signal(&pattern)) {
-            Ok(s) => s,
-            Err(e) => return Ok(word.error(e.to_string())),
-        };
         word.held = Some(start);
         let ready = Reply::Ready {
             ready: true,
@@ -245,17 +223,72 @@ impl<'a> Server<'a> {
         if !word.send(&ready) {
             return Ok(SessionEnd { kind: StopKind::Client, steps: 0, check: None, reason: None });
         }
+        self.follow(&mut reader, &mut word, guard.as_mut(), &mut stepper)
+    }
+
+    /// The word's first line: its start and pattern, checked, and the policy ready to
+    /// write it from there (or how the word ended instead).
+    fn handshake(
+        &self,
+        reader: &mut LineReader,
+        word: &mut Word,
+    ) -> std::io::Result<std::result::Result<Opened<'_>, SessionEnd>> {
+        let card = &self.policy.card;
+        let line = match reader.next_line()? {
+            Line::Text(line) => line,
+            other => return Ok(Err(self.unread(word, other))),
+        };
+        let (start, pattern) = match parse_request(&line) {
+            Ok(Request::Start { start, pattern }) => (values(&start), pattern),
+            _ => {
+                let example = format!("[{}]", card.channels.join(", "));
+                let expected = format!("expected {{\"start\": {example}, \"pattern\": \"...\"}} first");
+                return Ok(Err(word.error(format!("{expected}, got {}", line.trim()))));
+            }
+        };
+        let guard = match &self.settings.limits {
+            Some(limits) => match Guard::new(limits.clone(), card.dt, &start) {
+                Ok(guard) => Some(guard),
+                Err(stopped) => return Ok(Err(word.safety(stopped))),
+            },
+            None => {
+                if let Err(reason) = self.plain_check("start", &start) {
+                    return Ok(Err(word.error(reason)));
+                }
+                None
+            }
+        };
+        let pattern = match card.pattern(&pattern) {
+            Ok(p) => p,
+            Err(e) => return Ok(Err(word.error(format!("pattern {pattern:?}: {e}")))),
+        };
+        match Stepper::new(&self.policy.model, &start, card.task_signal(&pattern)) {
+            Ok(stepper) => Ok(Ok(Opened { start, guard, stepper })),
+            Err(e) => Ok(Err(word.error(e.to_string()))),
+        }
+    }
+
+    /// The word's steps: each measured position through the guard, the policy's step, the
+    /// command through the guard, until the word's steps are done or it stops.
+    fn follow(
+        &self,
+        reader: &mut LineReader,
+        word: &mut Word,
+        mut guard: Option<&mut Guard>,
+        stepper: &mut Stepper,
+    ) -> std::io::Result<SessionEnd> {
+        let example = format!("[{}]", self.policy.card.channels.join(", "));
         while word.steps < self.settings.steps {
             let line = match reader.next_line()? {
                 Line::Text(line) => line,
-                other => return Ok(self.unread(&mut word, other)),
+                other => return Ok(self.unread(word, other)),
             };
             let measured = match parse_request(&line) {
                 Ok(Request::Measured { measured }) => values(&measured),
                 Ok(Request::Stop { stop: true }) => return Ok(word.end(StopKind::Client, None, None)),
                 _ => return Ok(word.error(format!("expected {{\"measured\": {example}}}, got {}", line.trim()))),
             };
-            if let Some(g) = guard.as_mut() {
+            if let Some(g) = guard.as_deref_mut() {
                 if let Err(stopped) = g.check_measured(&measured) {
                     return Ok(word.safety(stopped));
                 }
@@ -266,7 +299,7 @@ impl<'a> Server<'a> {
                 Ok(c) => c,
                 Err(e) => return Ok(word.error(format!("the policy: {e}"))),
             };
-            if let Some(g) = guard.as_mut() {
+            if let Some(g) = guard.as_deref_mut() {
                 if let Err(stopped) = g.check_command(&command) {
                     return Ok(word.safety(stopped));
                 }
