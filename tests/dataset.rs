@@ -1,5 +1,6 @@
 //! The committed canonical corpus is exactly what `cargo xtask gen-dataset` makes.
 
+use tvsyn_demos::files::write_generated;
 use tvsyn_demos::synth::tool::ToolConfig;
 use tvsyn_demos::synth::SynthConfig;
 use tvsyn_e2e::{root, TempDir};
@@ -21,7 +22,8 @@ fn files_under(dir: &std::path::Path) -> Vec<std::path::PathBuf> {
 #[test]
 fn committed_corpus_regenerates_byte_for_byte() {
     let fresh = TempDir::new("dataset");
-    tvsyn_cli::demos::write_synthetic_corpus(&SynthConfig::default(), fresh.path(), false).unwrap();
+    let config = SynthConfig::default();
+    write_generated(&tvsyn_demos::synth::generate_corpus(&config).unwrap(), &config, fresh.path(), false).unwrap();
     let made = files_under(fresh.path());
     assert!(made.len() > 80, "expected corpus.mcap, synth.json and 82 CSV files, got {}", made.len());
     same_as_committed(fresh.path(), made, "datasets/jqk-synthetic");
@@ -30,7 +32,9 @@ fn committed_corpus_regenerates_byte_for_byte() {
 #[test]
 fn committed_tool_path_corpus_regenerates_byte_for_byte() {
     let fresh = TempDir::new("tool-dataset");
-    tvsyn_cli::demos::write_tool_corpus(&ToolConfig::default(), fresh.path(), false).unwrap();
+    let config = ToolConfig::default();
+    write_generated(&tvsyn_demos::synth::tool::generate_corpus(&config).unwrap(), &config, fresh.path(), false)
+        .unwrap();
     let made = files_under(fresh.path());
     assert!(made.len() > 40, "expected corpus.mcap, synth.json, vocabulary.json and the CSV files, got {}", made.len());
     same_as_committed(fresh.path(), made, "datasets/tool-paths");

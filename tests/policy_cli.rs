@@ -89,7 +89,7 @@ fn the_thread_count_does_not_change_the_training() {
 fn bad_policy_input_is_refused() {
     let dir = TempDir::new("policy-bad");
     let e = tvsyn_error(&["train", "--model", "proposed", "--demos", &corpus(), "--out", &dir.join("x")]);
-    assert!(e.contains("needs --synergies"), "{e}");
+    assert!(e.contains("needs a synergy file") && e.contains("--synergies FILE"), "{e}");
     std::fs::create_dir_all(dir.path().join("broken")).unwrap();
     std::fs::write(dir.path().join("broken/checkpoint.safetensors"), b"\x08\x00\x00\x00\x00\x00\x00\x00{}").unwrap();
     let e =

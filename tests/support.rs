@@ -7,29 +7,21 @@ pub fn root() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).parent().expect("tests/ is inside the workspace").to_path_buf()
 }
 
-/// A folder removed when dropped.
-pub struct TempDir(PathBuf);
+/// A scratch folder (`tvsyn_files::TempDir`, removed when dropped) whose paths come as
+/// the strings the CLI's arguments are.
+pub struct TempDir(tvsyn_files::TempDir);
 
 impl TempDir {
     pub fn new(name: &str) -> Self {
-        let dir = std::env::temp_dir().join(format!("tvsyn-e2e-{name}-{}", std::process::id()));
-        let _ = std::fs::remove_dir_all(&dir);
-        std::fs::create_dir_all(&dir).expect("creating a temporary folder");
-        TempDir(dir)
+        TempDir(tvsyn_files::TempDir::new(&format!("e2e-{name}")).expect("creating a temporary folder"))
     }
 
     pub fn path(&self) -> &Path {
-        &self.0
+        self.0.path()
     }
 
     pub fn join(&self, p: &str) -> String {
         self.0.join(p).display().to_string()
-    }
-}
-
-impl Drop for TempDir {
-    fn drop(&mut self) {
-        let _ = std::fs::remove_dir_all(&self.0);
     }
 }
 

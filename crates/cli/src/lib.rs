@@ -64,21 +64,6 @@ pub enum Command {
     Serve(serve::ServeArgs),
 }
 
-/// For a program's `main`, before it starts any thread: candle's own thread pool gets
-/// one thread unless the user chose otherwise. The heavy work runs in the fused LSTM's
-/// team of threads (`tvsyn_policy::threads`, every core by default, `TVSYN_THREADS` to
-/// change), and candle's pool at two threads only spins beside it on the small ops
-/// (measured: 12.8 against 14.5 ms per training step). The environment is the only way
-/// to tell candle, and changing it is sound only while no other thread runs: libraries
-/// and tests never call this.
-pub fn one_thread_for_candle() {
-    for var in ["CANDLE_NUM_THREADS", "RAYON_NUM_THREADS"] {
-        if std::env::var_os(var).is_none() {
-            std::env::set_var(var, "1");
-        }
-    }
-}
-
 /// Set by the program's signal handlers ([`stop_on_signals`]): long commands (training,
 /// the pipeline) end their current epochs, save, and return.
 static STOP: AtomicBool = AtomicBool::new(false);
@@ -160,9 +145,15 @@ where
 /// The library's errors name concepts; this says which flag sets each.
 fn with_flags(e: anyhow::Error, restarts_flag: &str) -> anyhow::Error {
     use tvsyn_experiment::Error;
+    if let Some(tvsyn_demos::Error::CorpusExists { .. }) = e.downcast_ref() {
+        return anyhow::anyhow!("{e:#} (pass --force to replace it)");
+    }
     let hint = match e.downcast_ref::<Error>() {
         Some(Error::ForeignFolder { .. }) => "pass --force to delete them, or choose another --out",
         Some(Error::DemoTooShort { .. }) => "--models names the models to train",
+        Some(Error::HoldsARun { .. }) => "pass --resume to continue it, or choose another --out",
+        Some(Error::NoSynergies) => "pass --synergies FILE",
+        Some(Error::OtherModel { .. }) => "--model names the model to resume",
         Some(Error::Zero { what: "seeds" }) => "--seeds",
         Some(Error::Zero { what: "synergy restarts" }) => restarts_flag,
         Some(Error::Zero { what: "models" }) => "--models",

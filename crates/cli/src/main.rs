@@ -1,6 +1,6 @@
 fn main() {
     restore_default_sigpipe();
-    tvsyn_cli::one_thread_for_candle();
+    tvsyn_policy::one_thread_for_candle();
     // Training and generation allocate megabytes per step through candle (see its doc).
     tvsyn_policy::keep_freed_memory();
     if let Err(e) = tvsyn_cli::stop_on_signals() {

@@ -8,7 +8,6 @@ use std::time::Instant;
 use anyhow::{Context, Result};
 use clap::{Args, ValueEnum};
 use tvsyn_experiment::{tables_markdown, Cancel, FolderState, Threads, Trained};
-use tvsyn_policy::ThreadBudget;
 use tvsyn_run::{Experiment, ModelKey, Profile, ProposedTargets, ScheduleChanges};
 
 use crate::named;
@@ -122,12 +121,6 @@ impl ReproduceArgs {
             },
         })
     }
-
-    /// `--jobs` on every core, unless TVSYN_THREADS fixes the threads per training.
-    fn threads(&self) -> Threads {
-        let per_training = std::env::var("TVSYN_THREADS").ok().and_then(|v| v.parse().ok()).map(|n: usize| n.max(1));
-        Threads { jobs: self.jobs, per_training, ..Threads::all_cores() }
-    }
 }
 
 pub fn run(args: ReproduceArgs) -> Result<()> {
@@ -136,14 +129,10 @@ pub fn run(args: ReproduceArgs) -> Result<()> {
     let progress = Bars::new();
     let cancel = Cancel::new(crate::stop_flag());
     if let Some((model, seed)) = args.only_model.zip(args.only_seed) {
-        // A job of a prepared folder: never claim it (other jobs are using it).
-        let prepared = tvsyn_experiment::open_prepared(&experiment, &progress)?;
         // The job's own cores (Slurm's allocation, or every core).
         let cores = std::env::var("SLURM_CPUS_PER_TASK").ok().and_then(|c| c.parse().ok());
-        let budget =
-            ThreadBudget::new(cores.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get())));
         let started = Instant::now();
-        match prepared.train_one(model, seed, &budget, &progress, cancel)? {
+        match tvsyn_experiment::train_job(&experiment, (model, seed), cores, &progress, cancel)? {
             Trained::AlreadyDone => println!("{model} seed {seed}: already done"),
             Trained::Now => {
                 println!("{model} seed {seed}: trained and evaluated in {:.0} s", started.elapsed().as_secs_f64())
@@ -156,7 +145,7 @@ pub fn run(args: ReproduceArgs) -> Result<()> {
         // The jobs of the run the folder holds would write into the new one.
         let corpus = tvsyn_experiment::load_corpus(&experiment)?;
         if matches!(tvsyn_experiment::folder_state(&experiment, &corpus), FolderState::Other(_)) {
-            crate::slurm::cancel_previous(&out)?;
+            crate::slurm::cancel_previous(&out);
         }
     }
     let prepared = tvsyn_experiment::prepare(&experiment, &progress)?;
@@ -168,9 +157,9 @@ pub fn run(args: ReproduceArgs) -> Result<()> {
         let trainings = prepared.trainings();
         // The folder's lock goes with the preparation: the report job takes it.
         drop(prepared);
-        return crate::slurm::run(&args, &experiment, &trainings);
+        return crate::slurm::run(&args.slurm, &experiment, &trainings);
     }
-    prepared.train_all(&args.threads(), &progress, cancel)?;
+    prepared.train_all(&Threads::from_env(args.jobs), &progress, cancel)?;
     let report = prepared.report(&progress, cancel)?;
     println!("{}", tables_markdown(&report));
     println!("wrote {0}/report.md, {0}/report.json and {0}/figures/", out.display());

@@ -6,16 +6,16 @@ use std::time::Instant;
 
 use std::time::Duration;
 
-use anyhow::{bail, Context, Result};
+use anyhow::{Context, Result};
 use clap::{Args, Subcommand};
 use tvsyn_demos::{Corpus, Demonstration, Pattern, Positions};
-use tvsyn_experiment::arm::{describe, drive, experiment, experiment_figures, trial, RobotConfig};
+use tvsyn_experiment::arm::{describe, experiment, experiment_figures, sensitivity, trial, trial_figures, RobotConfig};
 use tvsyn_experiment::load_policy;
 use tvsyn_robot::control::Trial;
-use tvsyn_serve::Client;
+use tvsyn_serve::dry_run;
 
 use crate::demos::DemosArg;
-use tvsyn_figures::{self as figures, ActivityFigure, CorpusFigure, SensitivityFigure};
+use crate::progress::Bars;
 
 #[derive(Args, Debug, Clone)]
 pub struct ArmArgs {
@@ -33,10 +33,7 @@ pub struct ArmArgs {
 impl ArmArgs {
     pub fn config(&self) -> Result<RobotConfig> {
         let mut config = match &self.config {
-            Some(path) => {
-                serde_json::from_slice(&std::fs::read(path).with_context(|| format!("reading {}", path.display()))?)
-                    .with_context(|| format!("{}: not a robot configuration (fields: plant, loop)", path.display()))?
-            }
+            Some(path) => RobotConfig::read(path)?,
             None => RobotConfig::default(),
         };
         if let Some(hz) = self.policy_hz {
@@ -106,12 +103,8 @@ pub enum RobotCommand {
 }
 
 fn parse_start(text: &str) -> std::result::Result<[f64; 2], String> {
-    let values: Vec<f64> = text
-        .split(',')
-        .map(|v| v.trim().parse::<f64>())
-        .collect::<std::result::Result<_, _>>()
-        .map_err(|e| format!("expected x,y, got {text}: {e}"))?;
-    match values[..] {
+    let values: std::result::Result<Vec<f64>, _> = text.split(',').map(|v| v.trim().parse::<f64>()).collect();
+    match values.map_err(|e| format!("expected x,y, got {text}: {e}"))?[..] {
         [x, y] if x.is_finite() && y.is_finite() => Ok([x, y]),
         _ => Err(format!("expected two finite numbers x,y, got {text}")),
     }
@@ -122,85 +115,25 @@ fn parse_named(text: &str) -> std::result::Result<(String, PathBuf), String> {
     Ok((name.to_string(), PathBuf::from(dir)))
 }
 
-/// Friction and gain multipliers of the sensitivity grid.
-const FRICTION_SCALES: [f64; 4] = [0.0, 0.5, 1.0, 2.0];
-const GAIN_SCALES: [f64; 3] = [0.5, 1.0, 2.0];
-
-fn sensitivity(models: &[(String, PathBuf)], corpus: &Corpus, out: &Path) -> Result<()> {
-    std::fs::create_dir_all(out)?;
-    let mut cells = Vec::new();
-    let mut table = String::from(
-        "| model | Kp x | friction x | learned % | unlearned % | total % | stopped |\n|---|---|---|---|---|---|---|\n",
-    );
-    for (name, dir) in models {
-        let policy = load_policy(dir)?;
-        for gain in GAIN_SCALES {
-            for friction in FRICTION_SCALES {
-                let mut config = RobotConfig::default();
-                config.control.kp = config.control.kp.map(|k| k * gain);
-                let contact = &mut config.plant.contact;
-                contact.friction = friction > 0.0;
-                contact.mu_static *= friction;
-                contact.mu_kinetic *= friction;
-                let (r, _, _) = experiment(&policy, corpus, &config, 1, None)?;
-                let (rates, stopped) = (&r.rates, r.stopped);
-                println!("{name} Kp x {gain} friction x {friction}: total {:.1} %, {stopped} stopped", rates.total);
-                table += &format!(
-                    "| {name} | {gain} | {friction} | {:.1} | {:.1} | {:.1} | {} |\n",
-                    rates.learned, rates.unlearned, rates.total, stopped
-                );
-                cells.push((name.clone(), gain, friction, rates.total));
-            }
-        }
-    }
-    tvsyn_files::write_bytes(&out.join("sensitivity.md"), table.as_bytes())?;
-    let json = serde_json::to_string_pretty(&cells)? + "\n";
-    tvsyn_files::write_bytes(&out.join("sensitivity.json"), json.as_bytes())?;
-    figures::save(&SensitivityFigure { cells: &cells }, &out.join("sensitivity.png"))?;
-    println!("{table}wrote {0}/sensitivity.md, .json and {0}/sensitivity.png", out.display());
-    Ok(())
-}
-
 /// The first demonstration of `pattern`, where a trial starts.
 fn first_demo<'a>(corpus: &'a Corpus, pattern: &Pattern, demos: &DemosArg) -> Result<&'a Demonstration> {
-    match corpus.demos().iter().find(|d| &d.pattern == pattern) {
-        Some(demo) => Ok(demo),
-        None => bail!("{} has no demonstration of {pattern} to start from", demos.path.display()),
-    }
+    let first = corpus.demos().iter().find(|d| &d.pattern == pattern);
+    first.with_context(|| format!("{} has no demonstration of {pattern} to start from", demos.path.display()))
 }
 
-/// Scores one trial's trace against the corpus, draws it (the trace over the
-/// demonstrations, the policy's output over time) and prints the outcome.
+/// Scores one trial's trace against the corpus, draws it and prints the outcome.
 fn report_trial(t: &Trial, corpus: &Corpus, demo: &Demonstration, wall: f64, what: &str, out: &Path) -> Result<()> {
     let simulated = t.records.last().map_or(0.0, |r| r.time);
-    let traced = corpus.derived(vec![Demonstration {
-        positions: Positions::planar(t.trace.clone()),
-        provenance: None,
-        ..demo.clone()
-    }])?;
-    let outcome = &tvsyn_eval::score(&traced, corpus)[0];
-    let pattern = &demo.pattern;
-    let series: Vec<(f64, Vec<f64>)> = t.records.iter().map(|r| (r.time, r.policy_output.clone())).collect();
-    let (png, _) = figures::save(
-        &ActivityFigure { series: &series, title: format!("Fig. 14 analogue: {pattern} on the arm, {what}") },
-        &out.with_extension("activity.png"),
-    )?;
-    figures::save(
-        &CorpusFigure {
-            corpus: &traced,
-            background: Some(corpus),
-            title: format!("{pattern} on the arm (colour) over the demonstrations (grey)"),
-        },
-        &out.with_extension("trace.png"),
-    )?;
+    let (outcome, [activity, trace]) = trial_figures(t, corpus, demo, what, out)?;
     println!(
-        "{pattern}: {} (nearest demonstration {}); {simulated:.1} s simulated in {wall:.2} s ({:.0} x real time); wrote {}",
+        "{}: {} (nearest demonstration {}); {simulated:.1} s simulated in {wall:.2} s ({:.0} x real time); wrote {}",
+        demo.pattern,
         if outcome.at_least_one && t.stop.is_none() { "success" } else { "failure" },
         outcome.nearest,
         simulated / wall.max(1e-9),
         out.display()
     );
-    println!("figures: {} and {}", png.display(), out.with_extension("trace.png").display());
+    println!("figures: {} and {}", activity.display(), trace.display());
     Ok(())
 }
 
@@ -235,7 +168,11 @@ pub fn run(command: RobotCommand) -> Result<()> {
         RobotCommand::Run { pattern, seed, on_arm } => one_trial(&pattern, seed, on_arm),
         RobotCommand::Client(args) => client(args),
         RobotCommand::Experiment { seeds, on_arm } => robot_experiment(seeds, on_arm),
-        RobotCommand::Sensitivity { models, demos, out } => sensitivity(&models, &demos.load()?, &out),
+        RobotCommand::Sensitivity { models, demos, out } => {
+            let table = sensitivity(&models, &demos.load()?, &out, &Bars::new())?;
+            println!("{table}wrote {0}/sensitivity.md, .json and {0}/sensitivity.png", out.display());
+            Ok(())
+        }
     }
 }
 
@@ -249,11 +186,8 @@ fn one_trial(pattern: &str, seed: u64, on_arm: OnArmArgs) -> Result<()> {
     let demo = first_demo(&corpus, &pattern, &demos)?;
     let started = Instant::now();
     let t = trial(&policy, &arm.config()?, &corpus, demo, corpus.max_len() - 1, seed, Some(&out))?;
-    let what = if policy.model.config.kind == tvsyn_policy::ModelKind::Proposed {
-        "synergy activities"
-    } else {
-        "displacements (model units)"
-    };
+    let proposed = policy.model.config.kind == tvsyn_policy::ModelKind::Proposed;
+    let what = if proposed { "synergy activities" } else { "displacements (model units)" };
     report_trial(&t, &corpus, demo, started.elapsed().as_secs_f64(), what, &out)?;
     println!("{}", t.stop.as_ref().map_or("not stopped".to_string(), describe));
     Ok(())
@@ -266,31 +200,15 @@ fn client(args: ClientArgs) -> Result<()> {
     let pattern_read = corpus.vocabulary().parse(&pattern).with_context(|| format!("--pattern {pattern}"))?;
     let demo = first_demo(&corpus, &pattern_read, &demos)?;
     let start = start.unwrap_or([demo.positions[0][0], demo.positions[0][1]]);
-    let mut client = Client::connect(&connect, &start, &pattern_read.to_string(), Duration::from_secs_f64(timeout))
+    let config = arm.config()?;
+    let run = dry_run(&connect, start, &pattern_read, Duration::from_secs_f64(timeout), config, (seed, Some(&out)))
         .with_context(|| format!("asking {connect} for {pattern_read}"))?;
-    if client.ready.channels != ["x", "y"] {
-        bail!(
-            "{connect} serves a policy of channels {}: the simulated arm writes pen paths (x, y)",
-            client.ready.channels.join(",")
-        );
-    }
-    let mut config = arm.config()?;
-    config.control.policy_hz = client.ready.policy_hz;
-    println!(
-        "{connect}: {} steps at {} Hz, safety guard {}",
-        client.ready.steps,
-        client.ready.policy_hz,
-        if client.ready.guard { "on" } else { "OFF" }
-    );
-    let started = Instant::now();
-    let steps = client.ready.steps;
-    let t = drive(&mut client, &config, start, &pattern_read, steps, seed, Some(&out))?;
-    let wall = started.elapsed().as_secs_f64();
-    let answered = client.answered();
-    let ending = client.finish()?;
+    let (ready, t) = (&run.ready, &run.trial);
+    let guard = if ready.guard { "on" } else { "OFF" };
+    println!("{connect}: {} steps at {} Hz, safety guard {guard}", ready.steps, ready.policy_hz);
     let demo = Demonstration { positions: Positions::planar([start]), ..demo.clone() };
-    report_trial(&t, &corpus, &demo, wall, "the served policy's output", &out)?;
-    println!("the server answered {answered} of {steps} steps and ended the word: {ending}");
+    report_trial(t, &corpus, &demo, run.wall_seconds, "the served policy's output", &out)?;
+    println!("the server answered {} of {} steps and ended the word: {}", run.answered, ready.steps, run.ending);
     if let Some(stop) = &t.stop {
         println!("the arm's own monitor: {}", describe(stop));
     }
@@ -308,20 +226,7 @@ fn robot_experiment(seeds: u64, on_arm: OnArmArgs) -> Result<()> {
     experiment_figures(&out, "policy", &corpus, &traces, &inks)?;
     let text = serde_json::to_string_pretty(&result)? + "\n";
     tvsyn_files::write_bytes(&out.join("robot.json"), text.as_bytes())?;
-    println!(
-        "robot: learned {:.1} % of {}, unlearned {:.1} % of {}, total {:.1} %; {} of {} trials stopped; {:.0} x real time",
-        result.rates.learned,
-        result.rates.n_learned,
-        result.rates.unlearned,
-        result.rates.n_unlearned,
-        result.rates.total,
-        result.stopped,
-        corpus.pattern_set().len() as u64 * seeds,
-        result.real_time_factor
-    );
-    for s in &result.stops {
-        println!("  stopped: {s}");
-    }
+    print!("{}", tvsyn_experiment::summary::robot_text(&result, corpus.pattern_set().len() as u64 * seeds));
     println!("wrote {0}/robot.json, {0}/logs/, {0}/fig11-policy.png and {0}/fig12-policy.png", out.display());
     Ok(())
 }

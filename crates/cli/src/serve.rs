@@ -8,7 +8,6 @@ use std::time::Duration;
 use anyhow::{bail, Context, Result};
 use clap::Args;
 use tvsyn_experiment::load_policy;
-use tvsyn_robot::guard::SafetyLimits;
 use tvsyn_serve::{Server, Settings};
 
 #[derive(Args, Debug)]
@@ -40,13 +39,6 @@ pub struct ServeArgs {
     pub once: bool,
 }
 
-/// Reads a limits file written for this policy's channels.
-pub fn read_limits(path: &std::path::Path) -> Result<SafetyLimits> {
-    let text = std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
-    serde_json::from_str(&text)
-        .with_context(|| format!("{}: not safety limits (`tvsyn policy limits` writes the defaults)", path.display()))
-}
-
 pub fn run(args: ServeArgs) -> Result<()> {
     let policy = load_policy(&args.checkpoint)?;
     let card = &policy.card;
@@ -62,7 +54,7 @@ pub fn run(args: ServeArgs) -> Result<()> {
     }
     settings.timeout = Duration::from_secs_f64(args.timeout);
     if let Some(path) = &args.safety {
-        settings.limits = Some(read_limits(path)?);
+        settings.limits = Some(tvsyn_serve::read_limits(path)?);
     }
     if args.no_guard {
         settings.limits = None;

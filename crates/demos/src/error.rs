@@ -17,6 +17,9 @@ pub enum Error {
     /// A demonstration that breaks an invariant every consumer relies on.
     #[error("{demo}: {problem}")]
     Demonstration { demo: String, problem: String },
+    /// A folder that holds a corpus, asked to take a new one.
+    #[error("{} already holds a corpus", dir.display())]
+    CorpusExists { dir: PathBuf },
     #[error("the corpus has no demonstrations")]
     EmptyCorpus,
     #[error("duplicate demonstration {demo} (pattern and trial must be unique)")]

@@ -4,13 +4,13 @@
 //! paper: it takes corpora of pen positions (x, y) only.
 
 use std::collections::BTreeMap;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use serde::{Deserialize, Serialize};
 use tvsyn_demos::similarity::TopTwoRule;
 use tvsyn_demos::{Corpus, Demonstration, Pattern, Positions, MIN_SAMPLES};
-use tvsyn_figures::{self as figures, CorpusFigure};
+use tvsyn_figures::{self as figures, ActivityFigure, CorpusFigure, SensitivityFigure};
 use tvsyn_files::mcap_json::JsonMcapWriter;
 use tvsyn_policy::Stepper;
 use tvsyn_robot::control::{run_trial, LoopParams, Policy, Stop, Trial};
@@ -47,6 +47,12 @@ pub struct RobotConfig {
 }
 
 impl RobotConfig {
+    /// A configuration file (JSON; absent fields keep their defaults).
+    pub fn read(path: &Path) -> Result<Self> {
+        let bytes = std::fs::read(path).map_err(Error::io(path))?;
+        serde_json::from_slice(&bytes).map_err(|source| Error::RobotConfig { path: path.into(), source })
+    }
+
     /// The profile's arm: the defaults (docs/robot.md), in a narrower workspace where the
     /// profile asks for one ([`Profile::robot_workspace`]).
     pub fn of_profile(profile: Profile) -> Self {
@@ -214,6 +220,79 @@ pub fn experiment_figures(dir: &Path, name: &str, corpus: &Corpus, traces: &Corp
         &dir.join(format!("fig12-{name}.png")),
     )?;
     Ok(())
+}
+
+/// Friction and gain multipliers of the sensitivity grid.
+const FRICTION_SCALES: [f64; 4] = [0.0, 0.5, 1.0, 2.0];
+const GAIN_SCALES: [f64; 3] = [0.5, 1.0, 2.0];
+
+/// How the arm's success depends on its controller's gains and the pen's friction: each
+/// named policy runs the robot experiment (one seed) on the default arm with its gains
+/// and friction scaled over a grid; writes `sensitivity.md`, `.json` and `.png` to `out`
+/// and returns the table.
+pub fn sensitivity(
+    models: &[(String, PathBuf)],
+    corpus: &Corpus,
+    out: &Path,
+    progress: &dyn Progress,
+) -> Result<String> {
+    std::fs::create_dir_all(out).map_err(Error::io(out))?;
+    let mut cells = Vec::new();
+    let mut table = String::from(
+        "| model | Kp x | friction x | learned % | unlearned % | total % | stopped |\n|---|---|---|---|---|---|---|\n",
+    );
+    for (name, dir) in models {
+        let policy = load_policy(dir)?;
+        for (gain, friction) in GAIN_SCALES.into_iter().flat_map(|g| FRICTION_SCALES.map(|f| (g, f))) {
+            let mut config = RobotConfig::default();
+            config.control.kp = config.control.kp.map(|k| k * gain);
+            let contact = &mut config.plant.contact;
+            contact.friction = friction > 0.0;
+            contact.mu_static *= friction;
+            contact.mu_kinetic *= friction;
+            let (r, _, _) = experiment(&policy, corpus, &config, 1, None)?;
+            let (rates, stopped) = (&r.rates, r.stopped);
+            progress.message(&format!(
+                "{name} Kp x {gain} friction x {friction}: total {:.1} %, {stopped} stopped",
+                rates.total
+            ));
+            table += &format!(
+                "| {name} | {gain} | {friction} | {:.1} | {:.1} | {:.1} | {} |\n",
+                rates.learned, rates.unlearned, rates.total, stopped
+            );
+            cells.push((name.clone(), gain, friction, rates.total));
+        }
+    }
+    tvsyn_files::write_bytes(&out.join("sensitivity.md"), table.as_bytes())?;
+    write_json(&out.join("sensitivity.json"), &cells)?;
+    figures::save(&SensitivityFigure { cells: &cells }, &out.join("sensitivity.png"))?;
+    Ok(table)
+}
+
+/// One trial's trace scored against the corpus (from `demo`'s start and pattern), and
+/// drawn beside `log`: the trace over the demonstrations (`.trace.png`) and the policy's
+/// output over time (`.activity.png`, `what` it emits).
+pub fn trial_figures(
+    t: &Trial,
+    corpus: &Corpus,
+    demo: &Demonstration,
+    what: &str,
+    log: &Path,
+) -> Result<(tvsyn_eval::Outcome, [PathBuf; 2])> {
+    let traced = corpus.derived(vec![Demonstration {
+        positions: Positions::planar(t.trace.clone()),
+        provenance: None,
+        ..demo.clone()
+    }])?;
+    let outcome = tvsyn_eval::score(&traced, corpus).remove(0);
+    let pattern = &demo.pattern;
+    let series: Vec<(f64, Vec<f64>)> = t.records.iter().map(|r| (r.time, r.policy_output.clone())).collect();
+    let title = format!("Fig. 14 analogue: {pattern} on the arm, {what}");
+    let (activity, _) = figures::save(&ActivityFigure { series: &series, title }, &log.with_extension("activity.png"))?;
+    let title = format!("{pattern} on the arm (colour) over the demonstrations (grey)");
+    let figure = CorpusFigure { corpus: &traced, background: Some(corpus), title };
+    let (trace, _) = figures::save(&figure, &log.with_extension("trace.png"))?;
+    Ok((outcome, [activity, trace]))
 }
 
 impl Prepared {

@@ -28,6 +28,18 @@ pub enum Error {
     /// Nothing to fit synergies on.
     #[error("{demos} has no learned demonstrations to fit synergies on")]
     NoLearnedDemos { demos: String },
+    /// A training with nothing to learn from.
+    #[error("{demos} has no learned demonstrations: the training split is empty")]
+    EmptyTrainingSplit { demos: String },
+    /// A folder that holds a training, asked to start a new one.
+    #[error("{} already holds a run: resume it or choose another folder", folder.display())]
+    HoldsARun { folder: PathBuf },
+    /// The proposed model decodes with fixed synergies.
+    #[error("the proposed model needs a synergy file (from `tvsyn synergy extract`)")]
+    NoSynergies,
+    /// A checkpoint of another model than the one asked to resume.
+    #[error("{} holds a {holds} model, not {asked}", checkpoint.display())]
+    OtherModel { checkpoint: PathBuf, holds: String, asked: String },
     /// The simulated arm writes pen paths (x, y) on paper; other positions cannot go on it.
     #[error("the simulated arm writes pen paths (channels x,y), and these positions have channels {channels}")]
     NotPenPaths { channels: String },
@@ -64,6 +76,13 @@ pub enum Error {
     /// Another process writes in the folder (its lock names it).
     #[error(transparent)]
     InUse(#[from] tvsyn_files::lock::LockError),
+    /// An arm configuration file that is not one.
+    #[error("{}: not a robot configuration (fields: plant, loop): {source}", path.display())]
+    RobotConfig {
+        path: PathBuf,
+        #[source]
+        source: serde_json::Error,
+    },
     /// A synergy file that is not one, or not of this format.
     #[error("{}: {message}", path.display())]
     SynergyFile { path: PathBuf, message: String },

@@ -2,6 +2,7 @@
 //! options of an extraction, the fit on the learned demonstrations (with restarts), the
 //! encoding of every demonstration, and what the synergies can write at all.
 
+use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use serde::Serialize;
@@ -15,7 +16,8 @@ use tvsyn_synergy::{
     DEFAULT_AMPLITUDE_THRESHOLD, DEFAULT_GRADIENT_STEP, DEFAULT_STEP_FRACTION,
 };
 
-use crate::synergy_file::{RestartJson, SynergyMetadata, SynergyUseJson, FORMAT};
+use crate::claim::write_json;
+use crate::synergy_file::{self, RestartJson, SynergyMetadata, SynergyUseJson, FORMAT};
 use crate::{Error, Progress, Result};
 use tvsyn_run::report::BestActivityJson;
 pub use tvsyn_run::DEFAULT_RESTARTS;
@@ -399,4 +401,54 @@ pub fn used_and_random(usage: &[SynergyUseJson]) -> (usize, usize) {
         usage.iter().filter(|u| u.share >= USED_SHARE).count(),
         usage.iter().filter(|u| u.cosine_to_start > STILL_RANDOM).count(),
     )
+}
+
+/// An extraction and the files it wrote.
+pub struct Extracted {
+    pub fit: Fit,
+    /// What the best non-negative activity through the synergies writes (also in their metadata).
+    pub best: BestActivityJson,
+    /// The synergies (safetensors), the encodings' activities (MCAP) and Table 3 (JSON).
+    pub files: [PathBuf; 3],
+}
+
+/// Extracts synergies and writes them to `out` with the encodings' activities beside it
+/// ([`crate::synergy_file::activity_path`]) and Table 3 (`.table3.json`).
+pub fn extract_to_file(
+    corpus: &Corpus,
+    source: &str,
+    options: &ExtractOptions,
+    out: &Path,
+    progress: &dyn Progress,
+) -> Result<Extracted> {
+    let mut fit = fit(corpus, source, options, progress)?;
+    let (best, _) = best_activity(corpus, &fit.synergies)?;
+    fit.metadata.best_activity = Some(best.clone());
+    synergy_file::write_synergies(out, &fit.synergies, &fit.metadata)?;
+    let all: Vec<&Demonstration> = corpus.demos().iter().collect();
+    let activity = synergy_file::activity_path(out);
+    synergy_file::write_activity(&activity, &all, &fit.encodings, options.n)?;
+    let table = out.with_extension("table3.json");
+    write_json(&table, &fit.table3)?;
+    Ok(Extracted { fit, best, files: [out.to_path_buf(), activity, table] })
+}
+
+/// Every demonstration of a corpus encoded with the synergies of a file.
+pub struct Encoded {
+    pub synergies: Synergies,
+    pub metadata: SynergyMetadata,
+    /// The synergy input (filtered displacements) of every demonstration, in corpus order.
+    pub signals: Signals,
+    pub encodings: Vec<Encoding>,
+}
+
+/// Encodes every demonstration of `corpus` with the fixed synergies of `file`, as the
+/// extraction that made them would.
+pub fn encode_with(file: &Path, corpus: &Corpus) -> Result<Encoded> {
+    let (synergies, metadata) = synergy_file::read_synergies(file)?;
+    let all: Vec<&Demonstration> = corpus.demos().iter().collect();
+    let signals = signals_of(&all, metadata.filter)?;
+    let config = config_from_metadata(&synergies, &metadata);
+    let encodings = encode(&synergies, &signals, &config, metadata.absolute_threshold)?;
+    Ok(Encoded { synergies, metadata, signals, encodings })
 }

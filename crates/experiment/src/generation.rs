@@ -1,10 +1,14 @@
 //! The policies' side of the experiment: the demonstrations as training sequences, and
 //! the autoregressive evaluation's words.
 
+use std::path::{Path, PathBuf};
+
+use tvsyn_demos::files::{csv, mcap_corpus};
 use tvsyn_demos::{Corpus, Demonstration};
+use tvsyn_figures::CorpusFigure;
 use tvsyn_policy::{rollout, Model, Sequence};
 
-use crate::{PolicyCard, Result};
+use crate::{LoadedPolicy, PolicyCard, Result};
 
 /// The policy's view of demonstrations of `corpus`: positions and task signal.
 pub fn sequences(corpus: &Corpus, demos: &[&Demonstration]) -> Vec<Sequence> {
@@ -39,4 +43,38 @@ pub fn generate_from_every_start(model: &Model, card: &PolicyCard, corpus: &Corp
             })
             .collect(),
     )?)
+}
+
+/// A policy's words from every demonstration's start, scored, and the files they went to.
+pub struct Generated {
+    pub words: Corpus,
+    /// Policy steps per word.
+    pub steps: usize,
+    pub seconds: f64,
+    pub outcomes: Vec<tvsyn_eval::Outcome>,
+    /// `trajectories.mcap`, `csv/`, and the figure of the words over the demonstrations
+    /// (`generated.png`, `.svg`).
+    pub files: [PathBuf; 4],
+}
+
+/// Generates from every start of `corpus` (which the policy's card must accept), scores
+/// the words by the success rule, and writes them with their figure (`title`) into `out`.
+pub fn generate_into(
+    policy: &LoadedPolicy,
+    corpus: &Corpus,
+    source: &str,
+    title: String,
+    out: &Path,
+) -> Result<Generated> {
+    policy.card.check_corpus(corpus, source)?;
+    let started = std::time::Instant::now();
+    let words = generate_from_every_start(&policy.model, &policy.card, corpus)?;
+    let seconds = started.elapsed().as_secs_f64();
+    let (mcap, csv) = (out.join("trajectories.mcap"), out.join("csv"));
+    mcap_corpus::write_corpus(&words, &mcap)?;
+    csv::write_corpus(&words, &csv)?;
+    let outcomes = tvsyn_eval::score(&words, corpus);
+    let figure = CorpusFigure { corpus: &words, background: Some(corpus), title };
+    let (png, svg) = tvsyn_figures::save(&figure, &out.join("generated.png"))?;
+    Ok(Generated { steps: corpus.max_len() - 1, words, seconds, outcomes, files: [mcap, csv, png, svg] })
 }

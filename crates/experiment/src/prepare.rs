@@ -17,8 +17,9 @@ use crate::extraction::{best_activity, fit, used_and_random, ExtractOptions};
 use crate::generation::sequences;
 use crate::hash::{corpus_hash, Hash};
 use crate::synergy_file::write_synergies;
-use crate::training::Run;
+use crate::training::{Run, Trained};
 use crate::{Cancel, Error, Progress, Report, Result, Threads};
+use tvsyn_policy::ThreadBudget;
 
 /// Checks the counts and every training's configuration, before any work starts.
 pub fn validate(experiment: &Experiment) -> Result<()> {
@@ -103,6 +104,21 @@ pub fn open_prepared(experiment: &Experiment, progress: &dyn Progress) -> Result
         return Err(Error::NotPrepared { folder: experiment.out() });
     }
     Prepared::new(experiment, corpus, demos_hash, progress, false, None)
+}
+
+/// One training of a prepared folder as a cluster job runs it: the folder is opened,
+/// never claimed (the other jobs use it), and the training runs on the calling thread with
+/// `cores` threads (every core where `None`).
+pub fn train_job(
+    experiment: &Experiment,
+    (model, seed): (ModelKey, u64),
+    cores: Option<usize>,
+    progress: &dyn Progress,
+    cancel: Cancel,
+) -> Result<Trained> {
+    let prepared = open_prepared(experiment, progress)?;
+    let cores = cores.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
+    prepared.train_one(model, seed, &ThreadBudget::new(cores), progress, cancel)
 }
 
 /// The whole experiment: [`prepare`], [`Prepared::train_all`] and [`Prepared::report`].

@@ -8,7 +8,6 @@ use std::path::PathBuf;
 use std::sync::Mutex;
 use std::time::Instant;
 
-use candle_core::{DType, Device};
 use tvsyn_demos::files::mcap_corpus;
 use tvsyn_demos::similarity::TopTwoRule;
 use tvsyn_demos::{Corpus, Demonstration, Split};
@@ -16,10 +15,11 @@ use tvsyn_policy::{train, Model, ModelConfig, ThreadBudget, TrainConfig, TrainSt
 use tvsyn_run::report::Evaluation;
 use tvsyn_run::{ModelKey, RunDir, StageRecord};
 
-use crate::card::{load_policy, LoadedPolicy, PolicyCard, SynergyCard, DEFAULT_UNITS};
+use crate::card::{load_policy, LoadedPolicy, PolicyCard, DEFAULT_UNITS};
 use crate::claim::{read_stage, read_stage_checked, take_lock, write_json};
 use crate::extraction::reachable_words;
 use crate::generation::{generate_from_every_start, sequences};
+use crate::policy_training::{new_policy, read_decoder};
 use crate::synergy_file::read_synergies;
 use crate::{Cancel, Error, Prepared, Progress, Result, Task};
 
@@ -38,6 +38,13 @@ impl Threads {
     /// Two trainings side by side on every core of the machine.
     pub fn all_cores() -> Self {
         Threads { jobs: 2, cores: std::thread::available_parallelism().map_or(1, |n| n.get()), per_training: None }
+    }
+
+    /// `jobs` trainings side by side on every core, unless the environment's
+    /// `TVSYN_THREADS` fixes the threads per training.
+    pub fn from_env(jobs: usize) -> Self {
+        let per_training = std::env::var("TVSYN_THREADS").ok().and_then(|v| v.parse().ok()).map(|n: usize| n.max(1));
+        Threads { jobs, per_training, ..Threads::all_cores() }
     }
 }
 
@@ -205,18 +212,21 @@ impl Prepared {
         // An evaluation that does not parse is said so and made again (the training resumes
         // from its checkpoint, done or not).
         read_stage_checked::<Evaluation>(&run.dir.stage(), &run.hash, progress);
-        let (model, adam, state) = match resumable(run, progress)? {
+        let decoder = run.synergy_file.as_deref().map(read_decoder).transpose()?;
+        let (model, adam, state, card) = match resumable(run, progress)? {
             Some(loaded) => {
                 progress.message(&format!("{}: resuming from epoch {}", run.name(), loaded.state.epochs_done));
-                (loaded.model, Some(loaded.resume), loaded.state)
+                let card =
+                    PolicyCard::new(&self.corpus, &self.source, &run.config, decoder.map(|d| d.1), DEFAULT_UNITS)?;
+                (loaded.model, Some(loaded.resume), loaded.state, card)
             }
-            None => (fresh_model(run)?, None, TrainState::default()),
+            None => {
+                empty_folder(run)?;
+                let (model, card) =
+                    new_policy(&self.corpus, &self.source, &run.config, decoder, run.seed, DEFAULT_UNITS)?;
+                (model, None, TrainState::default(), card)
+            }
         };
-        let synergies = match (&run.synergy_file, run.model.synergies()) {
-            (Some(file), Some(set)) => Some(SynergyCard::of_file(file, set.n, set.k)?),
-            _ => None,
-        };
-        let card = PolicyCard::new(&self.corpus, &self.source, &run.config, synergies, DEFAULT_UNITS)?;
         task.set(state.epochs_done as u64, "");
         let validation = self.validation.as_ref();
         let (schedule, card_json) = (&run.schedule, card.to_json());
@@ -284,16 +294,14 @@ fn resumable(run: &Run, progress: &dyn Progress) -> Result<Option<LoadedPolicy>>
     }
 }
 
-/// A new model in an emptied run folder that records the run's inputs' hash.
-fn fresh_model(run: &Run) -> Result<Model> {
+/// Empties a run folder for a new model and records the run's inputs' hash.
+fn empty_folder(run: &Run) -> Result<()> {
     let dir = run.dir.dir();
     if dir.exists() {
         std::fs::remove_dir_all(dir).map_err(Error::io(dir))?;
     }
     std::fs::create_dir_all(dir).map_err(Error::io(dir))?;
-    tvsyn_files::write_bytes(&run.dir.hash(), run.hash.as_bytes())?;
-    let synergies = run.synergy_file.as_ref().map(|f| read_synergies(f).map(|s| s.0)).transpose()?;
-    Ok(Model::new(run.config.clone(), synergies, run.seed, DType::F32, &Device::Cpu)?)
+    Ok(tvsyn_files::write_bytes(&run.dir.hash(), run.hash.as_bytes())?)
 }
 
 /// Divides the cores among the trainings running: each training that starts or ends

@@ -29,6 +29,21 @@ pub use kernels::{simd, Isa, SimdChoice};
 pub use model::{Forward, Model};
 pub use team::{threads, ThreadBudget};
 pub use train::{train, Resume};
+/// For a program's `main`, before it starts any thread: candle's own thread pool gets
+/// one thread unless the user chose otherwise. The heavy work runs in the fused LSTM's
+/// team of threads ([`threads`], every core by default, `TVSYN_THREADS` to
+/// change), and candle's pool at two threads only spins beside it on the small ops
+/// (measured: 12.8 against 14.5 ms per training step). The environment is the only way
+/// to tell candle, and changing it is sound only while no other thread runs: libraries
+/// and tests never call this.
+pub fn one_thread_for_candle() {
+    for var in ["CANDLE_NUM_THREADS", "RAYON_NUM_THREADS"] {
+        if std::env::var_os(var).is_none() {
+            std::env::set_var(var, "1");
+        }
+    }
+}
+
 pub use tvsyn_run::{ConfigError, EpochRecord, Kept, ModelConfig, ModelKind, Padding, TrainConfig, TrainState};
 
 /// Errors of the policy crate; candle's are wrapped.

@@ -68,6 +68,76 @@ fn mean_loss(model: &Model, set: &TrainingSet, batch: usize, mask: bool, padding
     Ok(total / set.len() as f64)
 }
 
+/// Adam for `vars` at the schedule's rate, and the kept weights: fresh, or as a
+/// checkpoint left them (which must agree with the state's record of kept weights).
+fn optimiser(
+    vars: &[&candle_core::Var],
+    config: &TrainConfig,
+    resume: Option<Resume>,
+    state: &TrainState,
+) -> Result<(Adam, Option<Vec<candle_core::Tensor>>)> {
+    let mut adam = Adam::from_slice(vars, AdamConfig::new(config.lr))?;
+    let mut kept_weights = None;
+    if let Some(r) = resume {
+        adam.steps = r.adam_step;
+        adam.m = r.adam_m;
+        adam.v = r.adam_v;
+        kept_weights = r.kept;
+    }
+    if state.kept.is_some() != kept_weights.is_some() {
+        return Err(Error::KeptWeights);
+    }
+    Ok((adam, kept_weights))
+}
+
+/// One epoch's steps; returns the sum over sequences of their batches' losses. A
+/// non-finite loss ends it with an error before its step is taken.
+fn train_epoch(
+    model: &Model,
+    adam: &mut Adam,
+    train_set: &TrainingSet,
+    config: &TrainConfig,
+    epoch: usize,
+    out: &Path,
+) -> Result<f64> {
+    let batches = epoch_batches(config.seed, epoch, train_set.lengths(), config.batch, config.padding);
+    let mut total = 0.0;
+    for chunk in &batches {
+        let b = train_set.batch(chunk, config.padding, model.dtype, &model.device)?;
+        let fwd = model.forward(&b.inputs, &b.anchors)?;
+        let loss = model.loss(&fwd, &b.targets, config.mask_padding.then_some(&b.mask))?;
+        let value = loss.to_dtype(candle_core::DType::F64)?.to_scalar::<f64>()?;
+        if !value.is_finite() {
+            let (epoch, step, checkpoint_dir) = (epoch + 1, adam.steps + 1, out.to_path_buf());
+            return Err(Error::NonFiniteLoss { loss: value, epoch, step, checkpoint_dir });
+        }
+        adam.backward_step(&loss)?;
+        total += value * chunk.len() as f64;
+    }
+    Ok(total)
+}
+
+/// The losses measured after `epoch`: on the validation set every `validation_every`
+/// epochs, on the whole training set every `keep_lowest_every`, both after the last.
+fn losses_due(
+    model: &Model,
+    train_set: &TrainingSet,
+    validation: Option<&TrainingSet>,
+    config: &TrainConfig,
+    epoch: usize,
+) -> Result<(Option<f64>, Option<f64>)> {
+    let (last, done) = (epoch + 1 == config.epochs, epoch + 1);
+    // One batch of up to 64: forward only, so a large batch is cheap per sequence.
+    let loss = |set: &TrainingSet| mean_loss(model, set, 64, config.mask_padding, config.padding);
+    let validate = last || done.is_multiple_of(config.validation_every.max(1));
+    let validation_loss = match validation {
+        Some(v) if !v.is_empty() && validate => Some(loss(v)?),
+        _ => None,
+    };
+    let measure = config.keep_lowest_every.is_some_and(|every| last || done.is_multiple_of(every.max(1)));
+    Ok((validation_loss, if measure { Some(loss(train_set)?) } else { None }))
+}
+
 /// Trains `model` on `train_set` (validating on `validation`, when given) from `state`
 /// (and `resume`, a checkpoint's optimiser state and kept weights), writing checkpoints
 /// into `out` with `card` (the policy's description, stored as given). `on_epoch` sees every epoch; `stop` ends the run at the end of the current
@@ -93,17 +163,7 @@ pub fn train(
     }
     config.validate()?;
     let vars: Vec<&candle_core::Var> = model.named_vars().into_iter().map(|(_, v)| v).collect();
-    let mut adam = Adam::from_slice(&vars, AdamConfig::new(config.lr))?;
-    let mut kept_weights = None;
-    if let Some(r) = resume {
-        adam.steps = r.adam_step;
-        adam.m = r.adam_m;
-        adam.v = r.adam_v;
-        kept_weights = r.kept;
-    }
-    if state.kept.is_some() != kept_weights.is_some() {
-        return Err(Error::KeptWeights);
-    }
+    let (mut adam, mut kept_weights) = optimiser(&vars, config, resume, &state)?;
     // Seconds of training over every invocation: a resumed run goes on from its history's.
     let earlier_seconds = state.history.last().map_or(0.0, |r| r.seconds);
     let started = std::time::Instant::now();
@@ -124,34 +184,9 @@ pub fn train(
     };
     for epoch in state.epochs_done..config.epochs {
         adam.set_learning_rate(config.lr_at(epoch));
-        let batches = epoch_batches(config.seed, epoch, train_set.lengths(), config.batch, config.padding);
-        let mut total = 0.0;
-        for chunk in &batches {
-            let b = train_set.batch(chunk, config.padding, model.dtype, &model.device)?;
-            let fwd = model.forward(&b.inputs, &b.anchors)?;
-            let loss = model.loss(&fwd, &b.targets, config.mask_padding.then_some(&b.mask))?;
-            let value = loss.to_dtype(candle_core::DType::F64)?.to_scalar::<f64>()?;
-            if !value.is_finite() {
-                return Err(Error::NonFiniteLoss {
-                    loss: value,
-                    epoch: epoch + 1,
-                    step: adam.steps + 1,
-                    checkpoint_dir: out.to_path_buf(),
-                });
-            }
-            adam.backward_step(&loss)?;
-            total += value * chunk.len() as f64;
-        }
-        let validate = epoch + 1 == config.epochs || (epoch + 1).is_multiple_of(config.validation_every.max(1));
-        let validation_loss = match validation {
-            // One batch of up to 64: forward only, so a large batch is cheap per sequence.
-            Some(v) if !v.is_empty() && validate => Some(mean_loss(model, v, 64, config.mask_padding, config.padding)?),
-            _ => None,
-        };
+        let total = train_epoch(model, &mut adam, train_set, config, epoch, out)?;
         let last = epoch + 1 == config.epochs;
-        let measure = config.keep_lowest_every.is_some_and(|every| last || (epoch + 1).is_multiple_of(every.max(1)));
-        let training_set_loss =
-            if measure { Some(mean_loss(model, train_set, 64, config.mask_padding, config.padding)?) } else { None };
+        let (validation_loss, training_set_loss) = losses_due(model, train_set, validation, config, epoch)?;
         if let Some(loss) = training_set_loss {
             if state.kept.is_none_or(|k| loss < k.loss) {
                 kept_weights = Some(snapshot(model)?);

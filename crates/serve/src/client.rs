@@ -173,3 +173,38 @@ impl tvsyn_robot::control::Policy for Client {
         self.output.clone()
     }
 }
+
+/// One word of the simulated arm driven by a policy server (the dry run of a real arm).
+pub struct DryRun {
+    pub trial: tvsyn_robot::control::Trial,
+    pub ready: Ready,
+    /// Steps the server answered.
+    pub answered: usize,
+    pub ending: Ending,
+    pub wall_seconds: f64,
+}
+
+/// The simulated arm of `config` writes `pattern` from `start`, its controller asking the
+/// server at `address` for each command (at the rate the server says), logged to `log`.
+pub fn dry_run(
+    address: &str,
+    start: [f64; 2],
+    pattern: &tvsyn_demos::Pattern,
+    timeout: Duration,
+    mut config: tvsyn_experiment::arm::RobotConfig,
+    (seed, log): (u64, Option<&std::path::Path>),
+) -> Result<DryRun> {
+    let mut client = Client::connect(address, &start, &pattern.to_string(), timeout)?;
+    if client.ready.channels != ["x", "y"] {
+        let channels = client.ready.channels.join(",");
+        return Err(Error::Protocol(format!(
+            "{address} serves a policy of channels {channels}: the simulated arm writes pen paths (x, y)"
+        )));
+    }
+    config.control.policy_hz = client.ready.policy_hz;
+    let (started, ready, steps) = (Instant::now(), client.ready.clone(), client.ready.steps);
+    let trial = tvsyn_experiment::arm::drive(&mut client, &config, start, pattern, steps, seed, log)?;
+    let wall_seconds = started.elapsed().as_secs_f64();
+    let answered = client.answered();
+    Ok(DryRun { trial, ready, answered, ending: client.finish()?, wall_seconds })
+}

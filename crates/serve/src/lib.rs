@@ -16,7 +16,7 @@ pub mod server;
 #[cfg(test)]
 mod tests;
 
-pub use client::{Client, Ending, Ready};
+pub use client::{dry_run, Client, DryRun, Ending, Ready};
 pub use protocol::{Reply, Request, StopKind};
 pub use server::{Server, SessionEnd, Settings};
 
@@ -38,6 +38,18 @@ pub enum Error {
     /// The server refused the word.
     #[error("the server refused the word ({kind:?}): {reason}")]
     Refused { kind: StopKind, reason: String },
+    /// The simulated arm of a dry run.
+    #[error(transparent)]
+    Arm(#[from] tvsyn_experiment::Error),
 }
 
 pub type Result<T> = std::result::Result<T, Error>;
+
+/// Reads a safety limits file (JSON, as `tvsyn policy limits` writes the defaults).
+pub fn read_limits(path: &std::path::Path) -> Result<tvsyn_robot::guard::SafetyLimits> {
+    let what = path.display().to_string();
+    let text = std::fs::read_to_string(path).map_err(|source| Error::Io { what: what.clone(), source })?;
+    serde_json::from_str(&text).map_err(|e| {
+        Error::Limits(format!("{what}: not safety limits (`tvsyn policy limits` writes the defaults): {e}"))
+    })
+}

@@ -15,6 +15,27 @@ use std::path::Path;
 
 use crate::{Corpus, Error};
 
+/// The generator's configuration in a generated corpus's folder.
+pub const SYNTH_CONFIG: &str = "synth.json";
+
+/// Writes a generated corpus into `dir` in both forms (`corpus.mcap`, `csv/`) with its
+/// generator's configuration (`synth.json`); an earlier corpus there is replaced only
+/// when `replace` says so.
+pub fn write_generated(
+    corpus: &Corpus,
+    config: &impl serde::Serialize,
+    dir: &Path,
+    replace: bool,
+) -> Result<(), Error> {
+    if !replace && (dir.join(mcap_corpus::CORPUS_FILE).exists() || dir.join("csv").exists()) {
+        return Err(Error::CorpusExists { dir: dir.to_path_buf() });
+    }
+    let config_json = serde_json::to_string_pretty(config).expect("a generator's configuration serialises") + "\n";
+    tvsyn_files::write_bytes(&dir.join(SYNTH_CONFIG), config_json.as_bytes())?;
+    mcap_corpus::write_corpus(corpus, &dir.join(mcap_corpus::CORPUS_FILE))?;
+    csv::write_corpus(corpus, &dir.join("csv"))
+}
+
 /// Reads a corpus from an MCAP file or a folder (see the module docs).
 pub fn load(path: &Path) -> Result<Corpus, Error> {
     if path.is_dir() {

@@ -25,6 +25,9 @@ use crate::kernels::{
 };
 use crate::team::{self, Member, Shared};
 
+mod step;
+pub use step::LstmStep;
+
 /// The sizes of one call: steps, batch, input and hidden units.
 #[derive(Clone, Copy, Debug)]
 struct Dims {
@@ -351,35 +354,62 @@ impl<T: Real> Simd for BackwardMember<'_, T> {
                 out.d_init.part_mut(bh + start..bh + start + hh).copy_from_slice(&dc_next[r * hh..(r + 1) * hh]);
             }
         }
-        // dW[k][j] = sum over steps and rows of z[k] dG[j], z = (x, h_prev), for this
-        // member's gate columns: the left operands are x and h transposed, packed.
-        let mut dw = vec![T::ZERO; (d.i + d.h) * width];
-        let (dw_ih, dw_hh) = dw.split_at_mut(d.i * width);
-        let x_t = pack_row_groups(&saved.x, d.i, d.i, tb);
-        gemm_acc::<T, TILE>(dw_ih, width, Lhs::RowGroups(&x_t), &own, d.i, tb, width);
-        let h_t = pack_row_groups(&saved.h, d.h, d.h, tb);
-        gemm_acc::<T, TILE>(dw_hh, width, Lhs::RowGroups(&h_t), &own, d.h, tb, width);
-        // The weights' rows, then both bias rows (b_ih and b_hh get the same gradient).
-        for (k, row) in dw.chunks_exact(width).chain([&bias_sums[..], &bias_sums[..]]).enumerate() {
-            for q in 0..4 {
-                let start = k * four_h + q * d.h + u0;
-                // SAFETY: this member's columns of d_params.
-                unsafe { out.d_params.part_mut(start..start + hh) }.copy_from_slice(&row[q * hh..(q + 1) * hh]);
-            }
-        }
-        // dx = dG W_ih^T, the steps split among the members. Every member passed the last
-        // step's barrier after its last write of the gate gradients: they are complete.
+        weight_gradients::<T, TILE>(saved, &own, &bias_sums, out, d, units);
         if let Some(dx) = &out.dx {
-            // SAFETY: as said, nobody writes them any more.
-            let d_gates = unsafe { out.d_gates.part(0..tb * four_h) };
-            let w_ih_t = pack_transposed::<T, TILE>(w_ih, four_h, 0..d.i);
-            let steps = m.share(tb);
-            // SAFETY: this member's rows of dx.
-            let part = unsafe { dx.part_mut(steps.start * d.i..steps.end * d.i) };
-            let dg = Lhs::RowMajor(&d_gates[steps.start * four_h..], four_h);
-            gemm_acc::<T, TILE>(part, d.i, dg, &w_ih_t, steps.len(), four_h, d.i);
+            input_gradient::<T, TILE>(m, w_ih, &out.d_gates, dx, d);
         }
     }
+}
+
+/// dW[k][j] = sum over steps and rows of z[k] dG[j], z = (x, h_prev), for the gate
+/// columns of `units`: the left operands are x and h transposed, packed; `own` holds
+/// these columns' gate gradients packed, `bias_sums` their sums.
+#[inline(always)]
+fn weight_gradients<T: Real, const TILE: usize>(
+    saved: &Saved<T>,
+    own: &[T],
+    bias_sums: &[T],
+    out: &Grads<'_, T>,
+    d: Dims,
+    units: std::ops::Range<usize>,
+) {
+    let (u0, hh, tb, four_h) = (units.start, units.len(), d.t * d.b, 4 * d.h);
+    let width = 4 * hh;
+    let mut dw = vec![T::ZERO; (d.i + d.h) * width];
+    let (dw_ih, dw_hh) = dw.split_at_mut(d.i * width);
+    let x_t = pack_row_groups(&saved.x, d.i, d.i, tb);
+    gemm_acc::<T, TILE>(dw_ih, width, Lhs::RowGroups(&x_t), own, d.i, tb, width);
+    let h_t = pack_row_groups(&saved.h, d.h, d.h, tb);
+    gemm_acc::<T, TILE>(dw_hh, width, Lhs::RowGroups(&h_t), own, d.h, tb, width);
+    // The weights' rows, then both bias rows (b_ih and b_hh get the same gradient).
+    for (k, row) in dw.chunks_exact(width).chain([bias_sums, bias_sums]).enumerate() {
+        for q in 0..4 {
+            let start = k * four_h + q * d.h + u0;
+            // SAFETY: these units' columns of d_params: no other member writes them.
+            unsafe { out.d_params.part_mut(start..start + hh) }.copy_from_slice(&row[q * hh..(q + 1) * hh]);
+        }
+    }
+}
+
+/// dx = dG W_ih^T, the steps split among the members. Called after every member passed
+/// the last step's barrier after its last write of the gate gradients: they are complete.
+#[inline(always)]
+fn input_gradient<T: Real, const TILE: usize>(
+    m: &Member<'_>,
+    w_ih: &[T],
+    d_gates: &Shared<'_, T>,
+    dx: &Shared<'_, T>,
+    d: Dims,
+) {
+    let (tb, four_h) = (d.t * d.b, 4 * d.h);
+    // SAFETY: as said, nobody writes the gate gradients any more.
+    let d_gates = unsafe { d_gates.part(0..tb * four_h) };
+    let w_ih_t = pack_transposed::<T, TILE>(w_ih, four_h, 0..d.i);
+    let steps = m.share(tb);
+    // SAFETY: this member's rows of dx.
+    let part = unsafe { dx.part_mut(steps.start * d.i..steps.end * d.i) };
+    let dg = Lhs::RowMajor(&d_gates[steps.start * four_h..], four_h);
+    gemm_acc::<T, TILE>(part, d.i, dg, &w_ih_t, steps.len(), four_h, d.i);
 }
 
 /// A whole sequence through one layer. Inputs: x (T, B, I) time-major, the packed
@@ -469,127 +499,9 @@ impl CustomOp3 for LstmSequence {
     }
 }
 
-/// One step of one layer without autograd, for generation: inputs x (B, I), the packed
-/// parameters, the state (2, B, H) (h then c); output the next state (2, B, H). The same
-/// arithmetic as [`LstmSequence`]'s forward. The op keeps the parameters as its first
-/// call packed them (about a third of a step's time): make one per generation run, for
-/// parameters that do not change during it.
-pub struct LstmStep {
-    panels: Mutex<Option<PanelsAny>>,
-}
-
-enum PanelsAny {
-    F32(Vec<MemberPanels<f32>>),
-    F64(Vec<MemberPanels<f64>>),
-}
-
-impl LstmStep {
-    pub fn new() -> Self {
-        LstmStep { panels: Mutex::new(None) }
-    }
-}
-
-/// Each member's panels.
-struct PackMember<'a, T> {
-    m: &'a Member<'a>,
-    params: &'a [T],
-    d: Dims,
-}
-
-impl<T: Real> Simd for PackMember<'_, T> {
-    type Output = MemberPanels<T>;
-
-    #[inline(always)]
-    fn run<const TILE: usize>(self) -> MemberPanels<T> {
-        let units = self.m.share(self.d.h);
-        member_panels::<T, TILE>(self.params, self.d, units.start, units.len())
-    }
-}
-
-fn step<T: Real>(x: &[T], panels: &[MemberPanels<T>], state: &[T], d: Dims, isa: Isa) -> Vec<T> {
-    let bh = d.b * d.h;
-    let mut next = vec![T::ZERO; 2 * bh];
-    let shared = Shared::new(&mut next);
-    team::run(panels.len(), |m| {
-        dispatch_with(isa, StepMember { m, x, panels: &panels[m.index], state, next: &shared, d })
-    });
-    next
-}
-
-/// One member's units of one step.
-struct StepMember<'a, T> {
-    m: &'a Member<'a>,
-    x: &'a [T],
-    panels: &'a MemberPanels<T>,
-    state: &'a [T],
-    next: &'a Shared<'a, T>,
-    d: Dims,
-}
-
-impl<T: Real> Simd for StepMember<'_, T> {
-    type Output = ();
-
-    #[inline(always)]
-    fn run<const TILE: usize>(self) {
-        let StepMember { m, x, panels, state, next, d } = self;
-        assert_eq!(panels.tile, TILE, "packed for another instruction set");
-        let units = m.share(d.h);
-        let (u0, hh, bh) = (units.start, units.len(), d.b * d.h);
-        let mut gates = project::<T, TILE>(x, panels, d, hh, d.b);
-        add_recurrent::<T, TILE>(&mut gates, &state[..bh], panels, d, hh);
-        for r in 0..d.b {
-            let start = r * d.h + u0;
-            // SAFETY: this member's units of the next state; nobody reads it here.
-            let (h_next, c_next) =
-                unsafe { (next.part_mut(start..start + hh), next.part_mut(bh + start..bh + start + hh)) };
-            cell_forward(&mut gates[r * 4 * hh..(r + 1) * 4 * hh], &state[bh + start..][..hh], c_next, h_next);
-        }
-    }
-}
-
-impl CustomOp3 for LstmStep {
-    fn name(&self) -> &'static str {
-        "lstm-step"
-    }
-
-    fn cpu_fwd(
-        &self,
-        s1: &CpuStorage,
-        l1: &Layout,
-        s2: &CpuStorage,
-        l2: &Layout,
-        s3: &CpuStorage,
-        l3: &Layout,
-    ) -> candle_core::Result<(CpuStorage, Shape)> {
-        let (b, i) = l1.shape().dims2()?;
-        let d = Dims::new(1, b, i, l2, "lstm step")?;
-        if l3.shape().dims() != [2, b, d.h] {
-            candle_core::bail!("lstm step: state {:?}", l3.shape());
-        }
-        let members = team::members_for(b * (i + d.h) * 4 * d.h, d.h);
-        let isa = simd().isa;
-        let mut cache = self.panels.lock().expect("not poisoned");
-        macro_rules! run {
-            ($variant:ident, $x:expr, $p:expr, $s:expr) => {{
-                let (x, p, s) = (contiguous($x, l1)?, contiguous($p, l2)?, contiguous($s, l3)?);
-                if !matches!(&*cache, Some(PanelsAny::$variant(panels)) if panels.len() == members) {
-                    *cache = Some(PanelsAny::$variant(team::run(members, |m| dispatch_with(isa, PackMember { m, params: p, d }))));
-                }
-                let Some(PanelsAny::$variant(panels)) = &*cache else { unreachable!("just packed") };
-                CpuStorage::$variant(step(x, panels, s, d, isa))
-            }};
-        }
-        let out = match (s1, s2, s3) {
-            (CpuStorage::F32(x), CpuStorage::F32(p), CpuStorage::F32(s)) => run!(F32, x, p, s),
-            (CpuStorage::F64(x), CpuStorage::F64(p), CpuStorage::F64(s)) => run!(F64, x, p, s),
-            _ => candle_core::bail!("lstm step: f32 or f64, all alike"),
-        };
-        Ok((out, Shape::from((2, b, d.h))))
-    }
-}
-
 #[cfg(test)]
 mod tests {
+    use super::step::{step, PackMember};
     use super::*;
 
     #[test]
