@@ -15,7 +15,7 @@ fn extract_encode_plot_round_trip() {
     tvsyn(&["synergy", "extract", "--demos", &corpus(), "--n", "4", "--k", "25", "--out", &out]).unwrap();
     let (synergies, meta) = tvsyn_experiment::synergy_file::read_synergies(Path::new(&out)).unwrap();
     assert_eq!((synergies.n(), synergies.k(), synergies.channels()), (4, 25, 4));
-    assert_eq!((meta.fitted_demos, meta.algorithm.as_str()), (48, "scaled-gradient"));
+    assert_eq!((meta.fitted_demos, meta.algorithm.to_string().as_str()), (48, "scaled-gradient"));
     assert_eq!(meta.iterations, meta.r2_grand_mean_history.len());
     // Every synergy is used and none is left at its random start (the default update's point).
     assert_eq!(meta.usage.len(), 4);

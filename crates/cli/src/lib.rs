@@ -18,7 +18,7 @@ use std::ffi::OsString;
 use std::sync::atomic::{AtomicBool, AtomicI32, Ordering};
 
 use anyhow::Result;
-use clap::{Parser, Subcommand};
+use clap::{builder::TypedValueParser, Parser, Subcommand};
 
 /// Imitation learning with time-varying synergies (Kutsuzawa et al.): demonstrations,
 /// synergy extraction, policies, evaluation and a simulated arm.
@@ -163,13 +163,11 @@ fn with_flags(e: anyhow::Error, restarts_flag: &str) -> anyhow::Error {
     anyhow::anyhow!("{e:#} ({hint})")
 }
 
-/// A clap parser of a value named one of `names` (its `FromStr` reads them), which
-/// `--help` lists.
-pub(crate) fn named<T>(names: impl IntoIterator<Item = &'static str>) -> impl clap::builder::TypedValueParser<Value = T>
+/// A clap parser of one of `all`, each named by `name_of`, which `--help` lists.
+pub(crate) fn named<T>(all: &'static [T], name_of: fn(T) -> &'static str) -> impl TypedValueParser<Value = T>
 where
-    T: std::str::FromStr + Clone + Send + Sync + 'static,
+    T: Copy + Send + Sync + 'static,
 {
-    use clap::builder::TypedValueParser;
-    clap::builder::PossibleValuesParser::new(names)
-        .map(|name| name.parse::<T>().unwrap_or_else(|_| unreachable!("{name} is one of the names")))
+    let value = move |name: String| *all.iter().find(|&&t| name_of(t) == name).expect("one of the names");
+    clap::builder::PossibleValuesParser::new(all.iter().map(|&t| name_of(t))).map(value)
 }

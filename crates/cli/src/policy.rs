@@ -37,7 +37,7 @@ impl ThreadsArg {
 pub struct TrainArgs {
     /// `proposed`: an LSTM emitting synergy activities, decoded by fixed synergies (needs
     /// --synergies); `baseline-a`: a 1 x 256 LSTM emitting displacements; `baseline-b`: 3 x 256.
-    #[arg(long, value_parser = named::<ModelKind>(ModelKind::ALL.map(ModelKind::name)))]
+    #[arg(long, value_parser = named(&ModelKind::ALL, ModelKind::name))]
     pub model: ModelKind,
     #[command(flatten)]
     pub demos: DemosArg,
@@ -70,7 +70,7 @@ pub struct TrainArgs {
     /// How far each batch is padded: `longest` (the paper: to the longest training
     /// sequence) or `batch` (to the batch's own longest, batches drawn from length buckets:
     /// a step costs about the mean length).
-    #[arg(long, value_parser = named::<Padding>(Padding::ALL.map(Padding::name)), default_value = "longest")]
+    #[arg(long, value_parser = named(&Padding::ALL, Padding::name), default_value = "longest")]
     pub padding: Padding,
     #[arg(long, default_value_t = 100)]
     pub checkpoint_every: usize,

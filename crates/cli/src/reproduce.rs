@@ -15,7 +15,7 @@ use crate::progress::Bars;
 
 #[derive(Args, Debug)]
 pub struct ReproduceArgs {
-    #[arg(long, value_parser = named::<Profile>(Profile::ALL.map(Profile::name)), default_value = "quick")]
+    #[arg(long, value_parser = named(&Profile::ALL, Profile::name), default_value = "quick")]
     pub profile: Profile,
     /// Demonstrations (either form); the committed synthetic corpus by default.
     #[arg(long, value_name = "PATH", default_value = "datasets/jqk-synthetic")]
@@ -36,7 +36,7 @@ pub struct ReproduceArgs {
     /// the synergies can write"), or the `demonstrations` themselves, as the paper trains.
     /// Validation, evaluation and the baselines always use the demonstrations. Default:
     /// the paper profile's are the demonstrations, every other profile's reachable.
-    #[arg(long, value_parser = named::<ProposedTargets>(ProposedTargets::ALL.map(ProposedTargets::name)))]
+    #[arg(long, value_parser = named(&ProposedTargets::ALL, ProposedTargets::name))]
     pub proposed_targets: Option<ProposedTargets>,
     /// The models to train, by their keys in report.json, comma-separated (e.g.
     /// `proposed_N4_K25,baseline_a,baseline_b`) [default: all five of Table 4];

@@ -5,18 +5,18 @@ use std::path::PathBuf;
 
 use anyhow::{bail, Context, Result};
 use clap::{Args, Subcommand};
-use tvsyn_demos::Demonstration;
+use tvsyn_demos::{preprocess::DisplacementFilter, Demonstration};
 use tvsyn_eval::table3;
 use tvsyn_experiment::extraction::{
-    best_activity, encode_with, extract_to_file, AlgorithmOptions, Encoded, ExtractOptions, Extracted, Filter, Update,
+    best_activity, encode_with, extract_to_file, AlgorithmOptions, Encoded, ExtractOptions, Extracted,
     DEFAULT_EXTRACTION_THREADS, DEFAULT_MAX_ITERATIONS,
 };
 use tvsyn_experiment::summary::{restarts_text, table3_text, usage_text, words_text};
 use tvsyn_experiment::synergy_file;
 use tvsyn_experiment::synergy_study::{compare, sweep, Study};
 use tvsyn_run::DEFAULT_RESTARTS;
-use tvsyn_synergy::Encoding;
-use tvsyn_synergy::{OnsetRange, DEFAULT_AMPLITUDE_THRESHOLD, DEFAULT_GRADIENT_STEP, DEFAULT_STEP_FRACTION};
+use tvsyn_synergy::{Encoding, OnsetRange, SynergyUpdate};
+use tvsyn_synergy::{DEFAULT_AMPLITUDE_THRESHOLD, DEFAULT_GRADIENT_STEP, DEFAULT_STEP_FRACTION};
 
 use crate::demos::DemosArg;
 use crate::named;
@@ -57,8 +57,8 @@ pub struct AlgorithmArgs {
     /// The synergy update. The default, `scaled-gradient`, is the paper's projected
     /// gradient with a step per synergy; `gradient` is the paper's exactly, which can leave
     /// a synergy at its random start (docs/synergies.md); also `multiplicative`, `least-squares`.
-    #[arg(long, value_parser = named::<Update>(Update::ALL.map(Update::name)), default_value = "scaled-gradient")]
-    pub update: Update,
+    #[arg(long, value_parser = named(&SynergyUpdate::ALL, SynergyUpdate::name), default_value = "scaled-gradient")]
+    pub update: SynergyUpdate,
     /// Gradient step relative to the data: eta = step / rms^2 (the default equals the
     /// implementation's 1e-3 on this corpus in centimetres).
     #[arg(long, default_value_t = DEFAULT_GRADIENT_STEP)]
@@ -83,8 +83,8 @@ pub struct AlgorithmArgs {
     pub refractory: Option<usize>,
     /// Displacement filter before the non-negative form: `iir` (tau 0.5, the authors'
     /// implementation), `lowpass` (1.1 Hz zero-phase, the paper's text) or `none`.
-    #[arg(long, value_parser = named::<Filter>(Filter::ALL.map(Filter::name)), default_value = "iir")]
-    pub filter: Filter,
+    #[arg(long, value_parser = named(&DisplacementFilter::ALL, DisplacementFilter::name), default_value = "iir")]
+    pub filter: DisplacementFilter,
     #[arg(long, default_value_t = DEFAULT_MAX_ITERATIONS)]
     pub max_iterations: usize,
     /// Worker threads (results do not depend on it).

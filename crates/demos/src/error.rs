@@ -58,6 +58,7 @@ impl From<tvsyn_files::Error> for Error {
         match e {
             tvsyn_files::Error::Io { path, source } => Error::Io { path, source },
             tvsyn_files::Error::Format { path, message } => Error::File { path, message },
+            tvsyn_files::Error::Json { path, source } => Error::File { path, message: source.to_string() },
         }
     }
 }

@@ -127,13 +127,41 @@ pub enum DisplacementFilter {
     LowPass { cutoff_hz: f64 },
 }
 
+/// The named filter with its constant from [`DisplacementFilter::ALL`].
+impl std::str::FromStr for DisplacementFilter {
+    type Err = String;
+    fn from_str(name: &str) -> Result<Self, String> {
+        DisplacementFilter::ALL.into_iter().find(|f| f.name() == name).ok_or_else(|| {
+            let known: Vec<&str> = DisplacementFilter::ALL.iter().map(|f| f.name()).collect();
+            format!("unknown filter {name:?} (one of {})", known.join(", "))
+        })
+    }
+}
+
 impl Default for DisplacementFilter {
     fn default() -> Self {
-        DisplacementFilter::Iir { tau: 0.5 }
+        DisplacementFilter::ALL[0]
     }
 }
 
 impl DisplacementFilter {
+    /// The named filters (`iir`, `lowpass`, `none`), with the constants of the authors'
+    /// implementation and of the paper's text.
+    pub const ALL: [DisplacementFilter; 3] = [
+        DisplacementFilter::Iir { tau: 0.5 },
+        DisplacementFilter::LowPass { cutoff_hz: 1.1 },
+        DisplacementFilter::None,
+    ];
+
+    /// Its name on the command line (the kind; its constant is in files).
+    pub fn name(self) -> &'static str {
+        match self {
+            DisplacementFilter::Iir { .. } => "iir",
+            DisplacementFilter::LowPass { .. } => "lowpass",
+            DisplacementFilter::None => "none",
+        }
+    }
+
     /// Filters each channel of `x` (rows of `dims`, sampled every `dt` seconds)
     /// independently.
     pub fn apply(&self, x: &[f64], dims: usize, dt: f64) -> Vec<f64> {
@@ -303,6 +331,15 @@ mod tests {
             assert!((v[0] - expected).abs() < 1e-15, "t={t}");
             assert!((v[1] + 2.0 * expected).abs() < 1e-15);
         }
+    }
+
+    #[test]
+    fn a_filter_named_on_the_command_line_has_its_constant() {
+        assert_eq!("iir".parse(), Ok(DisplacementFilter::Iir { tau: 0.5 }));
+        assert_eq!("lowpass".parse(), Ok(DisplacementFilter::LowPass { cutoff_hz: 1.1 }));
+        assert_eq!("none".parse(), Ok(DisplacementFilter::None));
+        assert_eq!(DisplacementFilter::default(), DisplacementFilter::Iir { tau: 0.5 });
+        assert!("butterworth".parse::<DisplacementFilter>().unwrap_err().contains("lowpass"));
     }
 
     #[test]

@@ -12,6 +12,7 @@ use tvsyn_demos::similarity::TopTwoRule;
 use tvsyn_demos::{Corpus, Demonstration, Pattern, Positions, MIN_SAMPLES};
 use tvsyn_figures::{self as figures, ActivityFigure, CorpusFigure, SensitivityFigure};
 use tvsyn_files::mcap_json::JsonMcapWriter;
+use tvsyn_files::write_json;
 use tvsyn_policy::Stepper;
 use tvsyn_robot::control::{run_trial, LoopParams, Policy, Stop, Trial};
 use tvsyn_robot::kinematics::Chain;
@@ -19,7 +20,7 @@ use tvsyn_robot::plant::PlantParams;
 use tvsyn_run::report::{over_seeds, RobotEntry, RobotResult};
 use tvsyn_run::{ModelKind, Profile, StageRecord};
 
-use crate::claim::{read_stage_checked, write_json};
+use crate::claim::read_stage_checked;
 use crate::hash::Hash;
 use crate::{load_policy, Cancel, Error, LoadedPolicy, Prepared, Progress, Result};
 

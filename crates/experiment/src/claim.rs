@@ -4,8 +4,9 @@
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
-use serde::{Deserialize, Serialize};
+use serde::Deserialize;
 use tvsyn_files::lock::{Holder, Lock, LockError};
+use tvsyn_files::write_json;
 use tvsyn_run::folder::FOLDER_LOCK;
 use tvsyn_run::{Experiment, RunFolder, RunIdentity, StageRecord};
 
@@ -157,11 +158,4 @@ pub(crate) fn read_stage_checked<T: for<'de> Deserialize<'de>>(
             None
         }
     }
-}
-
-/// Writes `value` as pretty JSON with a final newline, atomically.
-pub(crate) fn write_json(path: &Path, value: &impl Serialize) -> Result<()> {
-    let mut text = serde_json::to_string_pretty(value).map_err(|source| Error::Json { path: path.into(), source })?;
-    text.push('\n');
-    Ok(tvsyn_files::write_bytes(path, text.as_bytes())?)
 }

@@ -10,87 +10,18 @@ use tvsyn_demos::preprocess::{synergy_input, DisplacementFilter};
 use tvsyn_demos::similarity::TopTwoRule;
 use tvsyn_demos::{Corpus, Demonstration, Split, PLANAR};
 use tvsyn_eval::{best_written_words, position_error, score, success_rates, table3, written_words, Table3};
+use tvsyn_files::write_json;
 use tvsyn_policy::{ModelConfig, ModelKind};
+use tvsyn_run::report::BestActivityJson;
 use tvsyn_synergy::{
     encode, extract, Encoding, Extraction, ExtractionConfig, OnsetRange, Signals, Synergies, SynergyUpdate,
     DEFAULT_AMPLITUDE_THRESHOLD, DEFAULT_GRADIENT_STEP, DEFAULT_STEP_FRACTION,
 };
 
-use crate::claim::write_json;
 use crate::synergy_file::{self, RestartJson, SynergyMetadata, SynergyUseJson, FORMAT};
 use crate::{Error, Progress, Result};
-use tvsyn_run::report::BestActivityJson;
+
 pub use tvsyn_run::DEFAULT_RESTARTS;
-
-/// The synergy update.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
-#[serde(rename_all = "kebab-case")]
-pub enum Update {
-    /// The paper's projected gradient step.
-    Gradient,
-    /// The paper's projected gradient with a step per synergy (a fraction of the Newton
-    /// step along its own picks): no synergy stays at its random start.
-    ScaledGradient,
-    /// Multiplicative update (step-free).
-    Multiplicative,
-    /// Least-squares synergies for the current picks, projected onto W >= 0.
-    LeastSquares,
-}
-
-/// The displacement filter before the non-negative form.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
-#[serde(rename_all = "kebab-case")]
-pub enum Filter {
-    /// First-order IIR, tau = 0.5 (the authors' implementation; default).
-    Iir,
-    /// 1.1 Hz zero-phase low-pass (the paper's text).
-    Lowpass,
-    /// No smoothing.
-    None,
-}
-
-impl Update {
-    pub const ALL: [Update; 4] =
-        [Update::Gradient, Update::ScaledGradient, Update::Multiplicative, Update::LeastSquares];
-
-    /// Its name in files and on the command line.
-    pub fn name(self) -> &'static str {
-        match self {
-            Update::Gradient => "gradient",
-            Update::ScaledGradient => "scaled-gradient",
-            Update::Multiplicative => "multiplicative",
-            Update::LeastSquares => "least-squares",
-        }
-    }
-}
-
-impl std::str::FromStr for Update {
-    type Err = tvsyn_run::UnknownName;
-    fn from_str(name: &str) -> std::result::Result<Self, tvsyn_run::UnknownName> {
-        tvsyn_run::by_name("synergy update", name, &Update::ALL, Update::name)
-    }
-}
-
-impl Filter {
-    pub const ALL: [Filter; 3] = [Filter::Iir, Filter::Lowpass, Filter::None];
-
-    /// Its name in files and on the command line.
-    pub fn name(self) -> &'static str {
-        match self {
-            Filter::Iir => "iir",
-            Filter::Lowpass => "lowpass",
-            Filter::None => "none",
-        }
-    }
-
-    pub fn filter(self) -> DisplacementFilter {
-        match self {
-            Filter::Iir => DisplacementFilter::default(),
-            Filter::Lowpass => DisplacementFilter::LowPass { cutoff_hz: 1.1 },
-            Filter::None => DisplacementFilter::None,
-        }
-    }
-}
 
 /// What to extract: N, K and the seed, and how. Serialised (all but the thread count,
 /// which changes no number) as the key of the pipeline's synergy stage.
@@ -116,7 +47,7 @@ pub struct AlgorithmOptions {
     /// The synergy update. The default, the scaled gradient, is the paper's projected
     /// gradient with a step per synergy; `gradient` is the paper's exactly, which can leave
     /// a synergy at its random start (docs/synergies.md).
-    pub update: Update,
+    pub update: SynergyUpdate,
     /// Gradient step relative to the data: eta = step / rms^2 (the default equals the
     /// implementation's 1e-3 on this corpus in centimetres).
     pub step: f64,
@@ -134,7 +65,7 @@ pub struct AlgorithmOptions {
     /// the implementation's).
     pub refractory: Option<usize>,
     /// Displacement filter before the non-negative form.
-    pub filter: Filter,
+    pub filter: DisplacementFilter,
     pub max_iterations: usize,
     /// Worker threads (results do not depend on it).
     #[serde(skip)]
@@ -147,24 +78,17 @@ pub const DEFAULT_EXTRACTION_THREADS: usize = 2;
 impl Default for AlgorithmOptions {
     fn default() -> Self {
         AlgorithmOptions {
-            update: Update::ScaledGradient,
+            update: SynergyUpdate::ScaledGradient,
             step: DEFAULT_GRADIENT_STEP,
             fraction: DEFAULT_STEP_FRACTION,
             threshold: DEFAULT_AMPLITUDE_THRESHOLD,
             refit: false,
             onsets: OnsetRange::Implementation,
             refractory: None,
-            filter: Filter::Iir,
+            filter: DisplacementFilter::default(),
             max_iterations: DEFAULT_MAX_ITERATIONS,
             threads: DEFAULT_EXTRACTION_THREADS,
         }
-    }
-}
-
-impl std::str::FromStr for Filter {
-    type Err = tvsyn_run::UnknownName;
-    fn from_str(name: &str) -> std::result::Result<Self, tvsyn_run::UnknownName> {
-        tvsyn_run::by_name("filter", name, &Filter::ALL, Filter::name)
     }
 }
 
@@ -181,12 +105,9 @@ impl ExtractOptions {
             seed: self.seed,
             amplitude_threshold: a.threshold,
             onset_range: a.onsets,
-            update: match a.update {
-                Update::Gradient => SynergyUpdate::Gradient { step: a.step },
-                Update::ScaledGradient => SynergyUpdate::ScaledGradient { fraction: a.fraction },
-                Update::Multiplicative => SynergyUpdate::Multiplicative,
-                Update::LeastSquares => SynergyUpdate::LeastSquares,
-            },
+            update: a.update,
+            gradient_step: a.step,
+            step_fraction: a.fraction,
             refit_amplitudes: a.refit,
             refractory: a.refractory,
             max_iterations: a.max_iterations,
@@ -212,20 +133,6 @@ pub struct Fit {
     pub table3: Table3,
 }
 
-fn algorithm_name(config: &ExtractionConfig) -> String {
-    let update = match config.update {
-        SynergyUpdate::Gradient { .. } => "gradient",
-        SynergyUpdate::ScaledGradient { .. } => "scaled-gradient",
-        SynergyUpdate::Multiplicative => "multiplicative",
-        SynergyUpdate::LeastSquares => "least-squares",
-    };
-    if config.refit_amplitudes {
-        format!("{update}+refit")
-    } else {
-        update.to_string()
-    }
-}
-
 /// Fits on the learned demonstrations and encodes every demonstration; `source` names
 /// the corpus in the metadata. `progress` gets a task per restart with its iteration, R2
 /// and R2's change.
@@ -237,7 +144,7 @@ pub fn fit(corpus: &Corpus, source: &str, options: &ExtractOptions, progress: &d
     if options.restarts == 0 {
         return Err(Error::Zero { what: "synergy restarts" });
     }
-    let filter = options.algorithm.filter.filter();
+    let filter = options.algorithm.filter;
     let fit_signals = signals_of(&learned, filter)?;
     let learned_corpus = corpus.derived(learned.iter().map(|d| (*d).clone()).collect())?;
     let started = Instant::now();
@@ -281,7 +188,7 @@ pub fn fit(corpus: &Corpus, source: &str, options: &ExtractOptions, progress: &d
         dt: corpus.dt(),
         seed: config.seed,
         restarts,
-        algorithm: algorithm_name(&config),
+        algorithm: config.algorithm(),
         onset_range: config.onset_range,
         refractory: config.refractory.unwrap_or(config.k / 2),
         max_events: config.max_events,
@@ -344,7 +251,7 @@ pub fn config_from_metadata(synergies: &Synergies, meta: &SynergyMetadata) -> Ex
         max_events: meta.max_events,
         refractory: Some(meta.refractory),
         onset_range: meta.onset_range,
-        refit_amplitudes: meta.algorithm.ends_with("+refit"),
+        refit_amplitudes: meta.algorithm.refit_amplitudes,
         ..ExtractionConfig::new(synergies.n(), synergies.k())
     }
 }

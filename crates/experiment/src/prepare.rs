@@ -8,11 +8,12 @@ use std::time::Instant;
 use tvsyn_demos::{Corpus, Demonstration, Pattern, Split};
 use tvsyn_figures::{self as figures, SynergyFigure};
 use tvsyn_files::lock::Lock;
+use tvsyn_files::write_json;
 use tvsyn_policy::{ModelConfig, TrainConfig, TrainingSet};
 use tvsyn_run::report::Table3Json;
 use tvsyn_run::{Experiment, MeanSd, ModelKey, Profile, ProposedTargets, RunFolder, StageRecord, SynergySet};
 
-use crate::claim::{claim, folder_holds, identity, read_stage_checked, write_json, FolderState};
+use crate::claim::{claim, folder_holds, identity, read_stage_checked, FolderState};
 use crate::extraction::{best_activity, fit, used_and_random, ExtractOptions};
 use crate::generation::sequences;
 use crate::hash::{corpus_hash, Hash};
@@ -302,7 +303,7 @@ fn synergy_stage(
         unlearned: MeanSd { mean: t.unlearned_paper.mean, sd: t.unlearned_paper.sd },
         iterations: fitted.metadata.iterations,
         seconds: fitted.metadata.seconds,
-        algorithm: fitted.metadata.algorithm.clone(),
+        algorithm: fitted.metadata.algorithm.to_string(),
         used,
         still_random,
         seed: fitted.metadata.seed,

@@ -8,6 +8,7 @@ use tvsyn_demos::files::mcap_corpus;
 use tvsyn_demos::similarity::{corpus_chance_level, TopTwoRule};
 use tvsyn_demos::{Corpus, Pattern};
 use tvsyn_figures::{self as figures, CorpusFigure, ProgressFigure};
+use tvsyn_files::write_json;
 use tvsyn_run::paper::{PaperMeanSd, PaperSuccess, PaperTables};
 use tvsyn_run::report::{
     over_seeds, DemosJson, Evaluation, LengthBreakdown, Misses, OverSeeds, Report, SuccessRates, Table4Entry,
@@ -16,7 +17,7 @@ use tvsyn_run::report::{
 use tvsyn_run::{MeanSd, ModelKey, ModelKind, ProposedTargets, TABLE4};
 
 use crate::arm::RobotConfig;
-use crate::claim::{read_stage, write_json};
+use crate::claim::read_stage;
 use crate::training::Run;
 use crate::{Cancel, Error, Prepared, Progress, Result};
 

@@ -11,7 +11,7 @@ use tvsyn_demos::Demonstration;
 use tvsyn_files::mcap_json::JsonMcapWriter;
 use tvsyn_files::tensors::{write_tensors, Named, TensorFile};
 use tvsyn_run::report::BestActivityJson;
-use tvsyn_synergy::{Encoding, OnsetRange, Synergies};
+use tvsyn_synergy::{Algorithm, Encoding, OnsetRange, Synergies};
 
 use crate::{Error, Result};
 
@@ -33,8 +33,8 @@ pub struct SynergyMetadata {
     /// the kept one has the lowest error.
     #[serde(default)]
     pub restarts: Vec<RestartJson>,
-    /// The synergy update, "+refit" when amplitudes were refitted.
-    pub algorithm: String,
+    /// The synergy update and the refit (`least-squares+refit`).
+    pub algorithm: Algorithm,
     /// Which onsets matching pursuit used ("implementation" or "full"; any other value is
     /// refused when the file is read).
     pub onset_range: OnsetRange,

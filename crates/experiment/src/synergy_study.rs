@@ -9,13 +9,11 @@ use std::time::Instant;
 use serde::Serialize;
 use tvsyn_demos::{Corpus, Split};
 use tvsyn_figures::{SweepFigure, SweepPoint};
+use tvsyn_files::write_json;
 use tvsyn_run::MeanSd;
-use tvsyn_synergy::{r2, R2Definition};
+use tvsyn_synergy::{r2, Algorithm, R2Definition, SynergyUpdate};
 
-use crate::claim::write_json;
-use crate::extraction::{
-    fit, used_and_random, AlgorithmOptions, ExtractOptions, Fit, Update, STILL_RANDOM, USED_SHARE,
-};
+use crate::extraction::{fit, used_and_random, AlgorithmOptions, ExtractOptions, Fit, STILL_RANDOM, USED_SHARE};
 use crate::{Error, Progress, Quiet, Result};
 
 /// One (N, K) cell of the sweep.
@@ -129,7 +127,7 @@ pub fn sweep(
 pub struct CompareRow {
     pub n: usize,
     pub k: usize,
-    pub algorithm: String,
+    pub algorithm: Algorithm,
     pub seeds: Vec<u64>,
     pub iterations: Vec<usize>,
     pub r2_fit: Vec<f64>,
@@ -141,28 +139,31 @@ pub struct CompareRow {
 }
 
 /// The updates compared, with and without the amplitude refit.
-const ALGORITHMS: [(Update, bool); 7] = [
-    (Update::Gradient, false),
-    (Update::ScaledGradient, false),
-    (Update::Gradient, true),
-    (Update::Multiplicative, false),
-    (Update::Multiplicative, true),
-    (Update::LeastSquares, false),
-    (Update::LeastSquares, true),
+const ALGORITHMS: [(SynergyUpdate, bool); 7] = [
+    (SynergyUpdate::Gradient, false),
+    (SynergyUpdate::ScaledGradient, false),
+    (SynergyUpdate::Gradient, true),
+    (SynergyUpdate::Multiplicative, false),
+    (SynergyUpdate::Multiplicative, true),
+    (SynergyUpdate::LeastSquares, false),
+    (SynergyUpdate::LeastSquares, true),
 ];
+
+/// The paper's algorithm: its projected gradient, no refit.
+const PAPER: Algorithm = Algorithm { update: SynergyUpdate::Gradient, refit_amplitudes: false };
 
 /// One algorithm at one (N, K) from seeds `0..seeds`.
 fn compare_row(
     corpus: &Corpus,
     source: &str,
     (n, k): (usize, usize),
-    algorithm: (Update, bool),
+    (update, refit_amplitudes): (SynergyUpdate, bool),
     seeds: u64,
 ) -> Result<CompareRow> {
     let mut row = CompareRow {
         n,
         k,
-        algorithm: String::new(),
+        algorithm: Algorithm { update, refit_amplitudes },
         seeds: (0..seeds).collect(),
         iterations: vec![],
         r2_fit: vec![],
@@ -174,10 +175,9 @@ fn compare_row(
     };
     for seed in 0..seeds {
         let mut options = ExtractOptions { restarts: 1, ..ExtractOptions::new(n, k, seed) };
-        (options.algorithm.update, options.algorithm.refit) = algorithm;
+        (options.algorithm.update, options.algorithm.refit) = (update, refit_amplitudes);
         let fit = fit(corpus, source, &options, &Quiet)?;
         let m = &fit.metadata;
-        row.algorithm = m.algorithm.clone();
         row.iterations.push(m.iterations);
         row.r2_fit.push(m.r2_grand_mean_history.last().copied().unwrap_or(f64::NAN));
         row.table3_learned.push(fit.table3.learned_paper.mean);
@@ -240,7 +240,7 @@ fn compare_table(rows: &[CompareRow], seeds: u64) -> String {
             r.n,
             r.k,
             r.algorithm,
-            if r.algorithm == "gradient" { " (paper)" } else { "" },
+            if r.algorithm == PAPER { " (paper)" } else { "" },
             list(&r.iterations),
             r.seconds.iter().sum::<f64>() / r.seconds.len() as f64,
             stat(&r.r2_fit),

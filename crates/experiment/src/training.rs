@@ -11,12 +11,13 @@ use std::time::Instant;
 use tvsyn_demos::files::mcap_corpus;
 use tvsyn_demos::similarity::TopTwoRule;
 use tvsyn_demos::{Corpus, Demonstration, Split};
+use tvsyn_files::write_json;
 use tvsyn_policy::{train, Model, ModelConfig, ThreadBudget, TrainConfig, TrainState, TrainingSet};
 use tvsyn_run::report::Evaluation;
 use tvsyn_run::{ModelKey, RunDir, StageRecord};
 
 use crate::card::{load_policy, LoadedPolicy, PolicyCard, DEFAULT_UNITS};
-use crate::claim::{read_stage, read_stage_checked, take_lock, write_json};
+use crate::claim::{read_stage, read_stage_checked, take_lock};
 use crate::extraction::reachable_words;
 use crate::generation::{generate_from_every_start, sequences};
 use crate::policy_training::{new_policy, read_decoder};
@@ -272,7 +273,7 @@ impl Prepared {
         };
         // Training time as the run's history has it (resumed runs included), plus this evaluation.
         let seconds = training_seconds + evaluation_started.elapsed().as_secs_f64();
-        write_json(&run.dir.stage(), &StageRecord { hash: run.hash.clone(), seconds, result: evaluation })
+        Ok(write_json(&run.dir.stage(), &StageRecord { hash: run.hash.clone(), seconds, result: evaluation })?)
     }
 }
 

@@ -239,7 +239,7 @@ impl Figure for StrokesFigure<'_> {
         for (k, stroke) in self.plan.strokes.iter().enumerate() {
             let colour = Palette99::pick(k).mix(0.8);
             // Only where the stroke moves, so the SVG stays small.
-            let active = times.iter().filter(|&&t| t >= stroke.t0 && t <= stroke.end_time());
+            let active = times.iter().filter(|&&t| t >= stroke.timing.t0 && t <= stroke.timing.end_time());
             let series = active.map(|&t| (t - t_start, stroke.speed(t) * 1000.0));
             speed.draw_series(LineSeries::new(series, colour.stroke_width(1))).map_err(plot_error)?;
         }

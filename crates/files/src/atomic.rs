@@ -117,6 +117,13 @@ pub fn write_bytes(path: &Path, bytes: &[u8]) -> Result<(), Error> {
     write_atomically(path, |file: &mut AtomicFile| file.write_all(bytes).map_err(Error::at(path)))
 }
 
+/// Writes `value` to `path` atomically as pretty JSON ending with a newline.
+pub fn write_json(path: &Path, value: &impl serde::Serialize) -> Result<(), Error> {
+    let mut text = serde_json::to_string_pretty(value).map_err(|source| Error::Json { path: path.into(), source })?;
+    text.push('\n');
+    write_bytes(path, text.as_bytes())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

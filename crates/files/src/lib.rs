@@ -20,7 +20,7 @@ pub mod tensors;
 
 use std::path::{Path, PathBuf};
 
-pub use atomic::{remove_temporaries, write_atomically, write_bytes, AtomicFile};
+pub use atomic::{remove_temporaries, write_atomically, write_bytes, write_json, AtomicFile};
 pub use temp::TempDir;
 
 /// Why a file could not be written or read.
@@ -32,6 +32,14 @@ pub enum Error {
         path: PathBuf,
         #[source]
         source: std::io::Error,
+    },
+    /// A value that cannot be written as JSON (a map with keys that are not strings, a
+    /// failing `Serialize`).
+    #[error("{}: {source}", path.display())]
+    Json {
+        path: PathBuf,
+        #[source]
+        source: serde_json::Error,
     },
     /// A file that is not of its container, is damaged, or does not hold what it should.
     #[error("{}: {message}", path.display())]

@@ -18,7 +18,6 @@ mod lstm;
 mod model;
 mod product;
 mod softplus;
-mod team;
 mod train;
 
 pub use adam::{Adam, AdamConfig};
@@ -27,8 +26,8 @@ pub use data::{Batch, Sequence, TrainingSet};
 pub use generate::{rollout, Stepper};
 pub use kernels::{simd, Isa, SimdChoice};
 pub use model::{Forward, Model};
-pub use team::{threads, ThreadBudget};
 pub use train::{train, Resume};
+pub use tvsyn_team::{threads, ThreadBudget};
 /// For a program's `main`, before it starts any thread: candle's own thread pool gets
 /// one thread unless the user chose otherwise. The heavy work runs in the fused LSTM's
 /// team of threads ([`threads`], every core by default, `TVSYN_THREADS` to

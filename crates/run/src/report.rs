@@ -64,14 +64,10 @@ pub struct OverSeeds {
 }
 
 pub fn over_seeds(per_seed: &[SuccessRates]) -> OverSeeds {
-    let n = per_seed.len();
-    let mean_sd = |f: fn(&SuccessRates) -> f64| {
-        let mean = per_seed.iter().map(f).sum::<f64>() / n.max(1) as f64;
-        let var = per_seed.iter().map(|r| (f(r) - mean).powi(2)).sum::<f64>() / (n.max(2) - 1) as f64;
-        (mean, var.sqrt())
-    };
-    let ((learned, sd_learned), (unlearned, sd_unlearned), (total, sd_total)) =
-        (mean_sd(|r| r.learned), mean_sd(|r| r.unlearned), mean_sd(|r| r.total));
+    let mean_sd = |f: fn(&SuccessRates) -> f64| MeanSd::of_sample(&per_seed.iter().map(f).collect::<Vec<_>>());
+    let (MeanSd { mean: learned, sd: sd_learned }, MeanSd { mean: unlearned, sd: sd_unlearned }) =
+        (mean_sd(|r| r.learned), mean_sd(|r| r.unlearned));
+    let MeanSd { mean: total, sd: sd_total } = mean_sd(|r| r.total);
     let first = per_seed.first();
     OverSeeds {
         learned,
@@ -82,7 +78,7 @@ pub fn over_seeds(per_seed: &[SuccessRates]) -> OverSeeds {
         sd_total,
         n_learned: first.map_or(0, |r| r.n_learned),
         n_unlearned: first.map_or(0, |r| r.n_unlearned),
-        seeds: n,
+        seeds: per_seed.len(),
         per_seed: per_seed.to_vec(),
     }
 }

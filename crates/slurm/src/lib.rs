@@ -27,6 +27,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant, SystemTime};
 
 use tvsyn_experiment::{Progress, Report, Training};
+use tvsyn_files::write_json;
 use tvsyn_run::folder::REPORT_JOB;
 use tvsyn_run::{Experiment, RunFolder, SubmittedJob};
 
@@ -308,11 +309,6 @@ pub fn submit(
     }
     let watch = Watch { folder: &folder, trainings, submitted: &submitted, report_id: &report_id, report_before };
     watch.run(progress, stop)
-}
-
-fn write_json(path: &Path, value: &impl serde::Serialize) -> Result<()> {
-    let json = serde_json::to_string_pretty(value).map_err(|source| Error::Json { path: path.into(), source })?;
-    Ok(tvsyn_files::write_bytes(path, (json + "\n").as_bytes())?)
 }
 
 /// The training jobs of the folder's record that Slurm will still run (their tasks of

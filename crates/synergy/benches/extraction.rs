@@ -11,7 +11,7 @@ use std::time::Instant;
 use criterion::{criterion_group, criterion_main, Criterion};
 use tvsyn_demos::preprocess::synergy_input;
 use tvsyn_demos::Split;
-use tvsyn_synergy::{extract, ExtractionConfig, Signals, SynergyUpdate, DEFAULT_GRADIENT_STEP};
+use tvsyn_synergy::{extract, ExtractionConfig, Signals, SynergyUpdate};
 
 fn learned_signals() -> Signals {
     let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../datasets/jqk-synthetic/corpus.mcap");
@@ -28,7 +28,7 @@ fn bench(c: &mut Criterion) {
     for (n, k) in [(4, 25), (6, 10), (3, 80)] {
         for (name, update, refit) in [
             ("scaled-gradient", ExtractionConfig::new(n, k).update, false),
-            ("paper", SynergyUpdate::Gradient { step: DEFAULT_GRADIENT_STEP }, false),
+            ("paper", SynergyUpdate::Gradient, false),
             ("least-squares+refit", SynergyUpdate::LeastSquares, true),
         ] {
             for threads in [1, 2] {

@@ -4,145 +4,7 @@
 use std::time::Instant;
 
 use crate::matching_pursuit::{MatchingPursuit, Workspace};
-use crate::{refit, update, Encoding, Error, Event, Signals, Synergies};
-
-/// Which onsets matching pursuit may use in a signal of T samples; named `implementation`
-/// and `full` in files and on the command line.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum OnsetRange {
-    /// [0, T - K): the authors' implementation, which skips the last onset that fits
-    /// (an off-by-one). The default, to match their numbers.
-    Implementation,
-    /// [0, T - K]: every onset at which the synergy fits.
-    Full,
-}
-
-impl std::str::FromStr for OnsetRange {
-    type Err = String;
-    fn from_str(name: &str) -> std::result::Result<Self, String> {
-        match name {
-            "implementation" => Ok(OnsetRange::Implementation),
-            "full" => Ok(OnsetRange::Full),
-            other => Err(format!("unknown onset range {other:?} (implementation or full)")),
-        }
-    }
-}
-
-impl OnsetRange {
-    pub fn count(self, samples: usize, k: usize) -> usize {
-        match self {
-            OnsetRange::Implementation => samples.saturating_sub(k),
-            OnsetRange::Full => (samples + 1).saturating_sub(k),
-        }
-    }
-}
-
-/// The two R2 (variance accounted for) definitions. Both are always computed.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum R2Definition {
-    /// Paper eq. 17: SST about each signal's own mean vector (per channel).
-    Paper,
-    /// The implementation's: SST about one scalar mean of every value of every signal.
-    GrandMean,
-}
-
-/// How the synergies are updated after each matching pursuit.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub enum SynergyUpdate {
-    /// The paper's projected gradient step W <- max(0, W - eta dL/dW), then unit norm.
-    /// `step` is relative: eta = step / rms^2 of the signals, which makes the step
-    /// scale-free (dL/dW grows with the square of the data).
-    Gradient { step: f64 },
-    /// The same projected gradient with a step per synergy: `fraction` of the Newton
-    /// step along each synergy's own picks (eta_k = fraction / (2 sum of its squared
-    /// amplitudes)), then unit norm. Every synergy then moves at the same pace however
-    /// rarely or weakly it is picked; with one step for all, a weakly picked synergy
-    /// stays at its random start. Unit-free without a constant.
-    ScaledGradient { fraction: f64 },
-    /// Multiplicative (non-negative, step-free): W <- W * (sum c X) / (sum c X^), then unit norm.
-    Multiplicative,
-    /// The exact least-squares synergies for the current picks (one Cholesky solve of
-    /// the N K x N K normal equations, with faer), projected onto W >= 0, then unit norm.
-    LeastSquares,
-}
-
-/// Options of an extraction. [`ExtractionConfig::new`] gives the defaults.
-#[derive(Clone, Debug, PartialEq)]
-pub struct ExtractionConfig {
-    pub n: usize,
-    pub k: usize,
-    pub seed: u64,
-    /// At most this many picks per signal per matching pursuit (the implementation's `n_use`).
-    pub max_events: usize,
-    /// Picks stop when the amplitude falls below `amplitude_threshold * rms` of the signals.
-    pub amplitude_threshold: f64,
-    /// Onsets blocked on each side of a pick of the same synergy; `None` = floor(K/2).
-    pub refractory: Option<usize>,
-    pub onset_range: OnsetRange,
-    pub update: SynergyUpdate,
-    /// Re-fit the amplitudes of each pursuit's picks by non-negative least squares.
-    pub refit_amplitudes: bool,
-    /// Stop when |R2_i - R2_{i-1}| < tolerance, R2 by `convergence`, or after `max_iterations`.
-    pub tolerance: f64,
-    pub convergence: R2Definition,
-    pub max_iterations: usize,
-    /// Worker threads over signals; results do not depend on it.
-    pub threads: usize,
-}
-
-/// The relative constants that reproduce the implementation's absolute ones (threshold
-/// 1e-3, step 1e-3) on displacements in centimetres of the canonical corpus, whose
-/// non-negative signal has rms 0.0913 cm: 1e-3 / 0.0913 and 1e-3 * 0.0913^2.
-pub const DEFAULT_AMPLITUDE_THRESHOLD: f64 = 0.011;
-pub const DEFAULT_GRADIENT_STEP: f64 = 8.3e-6;
-
-/// The scaled gradient's fraction of the Newton step. Measured on the canonical corpus
-/// (3 seeds of each of the paper's three (N, K)): 0.1, 0.3 and 0.5 all left every
-/// synergy used; 0.5 converged in the fewest iterations (23-93) at the same R2.
-pub const DEFAULT_STEP_FRACTION: f64 = 0.5;
-
-impl ExtractionConfig {
-    pub fn new(n: usize, k: usize) -> Self {
-        ExtractionConfig {
-            n,
-            k,
-            seed: 0,
-            max_events: 70,
-            amplitude_threshold: DEFAULT_AMPLITUDE_THRESHOLD,
-            refractory: None,
-            onset_range: OnsetRange::Implementation,
-            update: SynergyUpdate::ScaledGradient { fraction: DEFAULT_STEP_FRACTION },
-            refit_amplitudes: false,
-            tolerance: 1e-5,
-            convergence: R2Definition::GrandMean,
-            max_iterations: 2000,
-            threads: std::thread::available_parallelism().map_or(1, |n| n.get()).min(2),
-        }
-    }
-
-    fn refractory_onsets(&self) -> usize {
-        self.refractory.unwrap_or(self.k / 2)
-    }
-
-    fn validate(&self, signals: &Signals) -> Result<(), Error> {
-        if self.n == 0 {
-            return Err(Error::Config("N (the number of synergies) must be at least 1".into()));
-        }
-        if self.k == 0 {
-            return Err(Error::Config("K (the synergy length) must be at least 1".into()));
-        }
-        for m in 0..signals.len() {
-            if self.onset_range.count(signals.samples(m), self.k) == 0 {
-                return Err(Error::TooShort { signal: m, samples: signals.samples(m), k: self.k });
-            }
-        }
-        if self.threads == 0 {
-            return Err(Error::Config("threads must be at least 1".into()));
-        }
-        Ok(())
-    }
-}
+use crate::{refit, update, Encoding, Error, Event, ExtractionConfig, R2Definition, Signals, Synergies, SynergyUpdate};
 
 /// One iteration's figures.
 #[derive(Clone, Debug, PartialEq)]
@@ -310,10 +172,10 @@ pub fn extract(
             .map(|(m, s)| (signals.get(m), s.workspace.residual.as_slice(), s.events.as_slice()))
             .collect();
         match config.update {
-            SynergyUpdate::Gradient { step } => update::gradient_step(&mut synergies, &picks, step / (scale * scale)),
-            SynergyUpdate::ScaledGradient { fraction } => {
-                update::scaled_gradient_step(&mut synergies, &picks, fraction)
+            SynergyUpdate::Gradient => {
+                update::gradient_step(&mut synergies, &picks, config.gradient_step / (scale * scale))
             }
+            SynergyUpdate::ScaledGradient => update::scaled_gradient_step(&mut synergies, &picks, config.step_fraction),
             SynergyUpdate::Multiplicative => update::multiplicative(&mut synergies, &picks, scale),
             SynergyUpdate::LeastSquares => update::least_squares(&mut synergies, &picks),
         }
@@ -470,13 +332,14 @@ mod tests {
 
     #[test]
     fn scaling_the_data_by_100_changes_nothing() {
-        for update in [
-            SynergyUpdate::Gradient { step: 1e-3 },
-            SynergyUpdate::ScaledGradient { fraction: 0.5 },
-            SynergyUpdate::Multiplicative,
-            SynergyUpdate::LeastSquares,
-        ] {
-            let config = ExtractionConfig { update, max_iterations: 60, ..ExtractionConfig::new(3, 8) };
+        for update in SynergyUpdate::ALL {
+            let config = ExtractionConfig {
+                update,
+                gradient_step: 1e-3,
+                step_fraction: 0.5,
+                max_iterations: 60,
+                ..ExtractionConfig::new(3, 8)
+            };
             let a = extract(&corpus_like_signals(4, 1e-3), &config, |_| {}).unwrap();
             let b = extract(&corpus_like_signals(4, 1e-1), &config, |_| {}).unwrap();
             assert_eq!(a.history.len(), b.history.len(), "{update:?}");
@@ -582,14 +445,13 @@ mod tests {
             (0..4).filter(|&i| ex.synergies.cosine(&ex.start, i) > 0.95 || usage[i].share < 0.01).count()
         };
         let seeds = 0..6;
-        let paper: usize =
-            seeds.clone().map(|s| dead(SynergyUpdate::Gradient { step: DEFAULT_GRADIENT_STEP }, s)).sum();
+        let paper: usize = seeds.clone().map(|s| dead(SynergyUpdate::Gradient, s)).sum();
         assert!(
             paper > 0,
             "the paper's gradient should leave some synergy at its start here (the failure this guards)"
         );
         for seed in seeds {
-            assert_eq!(dead(SynergyUpdate::ScaledGradient { fraction: DEFAULT_STEP_FRACTION }, seed), 0, "seed {seed}");
+            assert_eq!(dead(SynergyUpdate::ScaledGradient, seed), 0, "seed {seed}");
         }
     }
 }

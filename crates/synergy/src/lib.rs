@@ -9,15 +9,17 @@
 //! Boundary: pure computation on arrays. No file I/O, no demonstrations crate, no
 //! candle; anyone can use it on any non-negative multichannel signal.
 
+mod config;
 mod extract;
 mod matching_pursuit;
 mod refit;
 mod update;
 
-pub use extract::{
-    encode, extract, r2, Extraction, ExtractionConfig, IterationRecord, OnsetRange, R2Definition, SynergyUpdate,
-    DEFAULT_AMPLITUDE_THRESHOLD, DEFAULT_GRADIENT_STEP, DEFAULT_STEP_FRACTION,
+pub use config::{
+    Algorithm, ExtractionConfig, OnsetRange, R2Definition, SynergyUpdate, DEFAULT_AMPLITUDE_THRESHOLD,
+    DEFAULT_GRADIENT_STEP, DEFAULT_STEP_FRACTION,
 };
+pub use extract::{encode, extract, r2, Extraction, IterationRecord};
 pub use matching_pursuit::MatchingPursuit;
 
 use tvsyn_rng::Rng;

@@ -16,7 +16,7 @@ pub mod tool;
 use serde::{Deserialize, Serialize};
 use tvsyn_rng::Rng;
 
-pub use lognormal::Stroke;
+pub use lognormal::{Lognormal, Stroke};
 
 use crate::preprocess::RawCapture;
 use crate::{Corpus, Demonstration, Error, Letter, Pattern, Provenance, Vocabulary, SAMPLE_PERIOD};
@@ -122,11 +122,11 @@ impl WordPlan {
     }
 
     pub fn first_onset(&self) -> f64 {
-        self.strokes.iter().map(|s| s.t0).fold(f64::INFINITY, f64::min)
+        self.strokes.iter().map(|s| s.timing.t0).fold(f64::INFINITY, f64::min)
     }
 
     pub fn end_time(&self) -> f64 {
-        self.strokes.iter().map(|s| s.end_time()).fold(f64::NEG_INFINITY, f64::max)
+        self.strokes.iter().map(|s| s.timing.end_time()).fold(f64::NEG_INFINITY, f64::max)
     }
 }
 
@@ -192,19 +192,14 @@ pub fn plan_word(pattern: &Pattern, config: &SynthConfig) -> WordPlan {
         let d = if bend.abs() < 1e-9 { chord } else { chord * (0.5 * bend) / (0.5 * bend).sin() };
         let tau = config.stroke_time * (d / config.reference_length).powf(config.length_exponent);
         let mut stroke = Stroke {
-            t0: 0.0,
+            timing: Lognormal { t0: 0.0, mu: tau.ln(), sigma: config.sigma },
             d,
-            mu: tau.ln(),
-            sigma: config.sigma,
             theta_s: directions[k] - 0.5 * bend,
             theta_e: directions[k] + 0.5 * bend,
         };
-        // Spacing the peaks (not the commands) keeps a short stroke after a long one
-        // from being over before the long one is well under way.
         if let Some(prev) = strokes.last() {
             let spacing = if is_cusp(k - 1, k) { config.cusp_spacing } else { config.onset_spacing };
-            let peak = prev.peak_time() + spacing * 0.5 * (prev.mu.exp() + tau);
-            stroke.t0 = peak - (stroke.mu - stroke.sigma * stroke.sigma).exp();
+            stroke.timing.t0 = stroke.timing.command_for_peak(prev.timing.next_peak(spacing, tau));
         }
         strokes.push(stroke);
     }
@@ -221,13 +216,19 @@ pub fn perturb(plan: &WordPlan, session_speed: f64, config: &SynthConfig, rng: &
     let strokes = plan
         .strokes
         .iter()
-        .map(|s| Stroke {
-            t0: s.t0 * speed + rng.normal_clipped(0.025 * v, 2.0),
-            d: s.d * (1.0 + rng.normal_clipped(0.10 * v, 2.0)),
-            mu: (s.mu + speed.ln()) + rng.normal_clipped(0.10 * v * s.mu.abs(), 2.0),
-            sigma: s.sigma * (1.0 + rng.normal_clipped(0.10 * v, 2.0)),
-            theta_s: s.theta_s + rotation + rng.normal_clipped(0.1 * v, 2.0),
-            theta_e: s.theta_e + rotation + rng.normal_clipped(0.1 * v, 2.0),
+        .map(|s| {
+            // The draws in this order: t0, d, mu, sigma, the two directions.
+            let Lognormal { t0, mu, sigma } = s.timing;
+            let t0 = t0 * speed + rng.normal_clipped(0.025 * v, 2.0);
+            let d = s.d * (1.0 + rng.normal_clipped(0.10 * v, 2.0));
+            let mu = (mu + speed.ln()) + rng.normal_clipped(0.10 * v * mu.abs(), 2.0);
+            let sigma = sigma * (1.0 + rng.normal_clipped(0.10 * v, 2.0));
+            Stroke {
+                timing: Lognormal { t0, mu, sigma },
+                d,
+                theta_s: s.theta_s + rotation + rng.normal_clipped(0.1 * v, 2.0),
+                theta_e: s.theta_e + rotation + rng.normal_clipped(0.1 * v, 2.0),
+            }
         })
         .collect();
     WordPlan { start, strokes, letter_starts: plan.letter_starts.clone() }
@@ -347,7 +348,7 @@ mod tests {
             .map(|w| {
                 // Skip the joining stroke: the letter's body starts with its second stroke.
                 let strokes = &plan.strokes[w[0] + usize::from(w[0] > 0)..w[1]];
-                let (t_a, t_b) = (strokes[0].t0, strokes[strokes.len() - 1].end_time());
+                let (t_a, t_b) = (strokes[0].timing.t0, strokes[strokes.len() - 1].timing.end_time());
                 let ys: Vec<f64> = (0..=400).map(|i| plan.position(t_a + (t_b - t_a) * i as f64 / 400.0)[1]).collect();
                 ys.iter().copied().fold(f64::NEG_INFINITY, f64::max) - ys.iter().copied().fold(f64::INFINITY, f64::min)
             })

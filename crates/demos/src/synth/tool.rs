@@ -13,7 +13,7 @@
 use serde::{Deserialize, Serialize};
 use tvsyn_rng::Rng;
 
-use super::lognormal::lognormal_progress;
+use super::lognormal::Lognormal;
 use crate::preprocess::resample;
 use crate::SAMPLE_PERIOD;
 use crate::{Corpus, Demonstration, Error, Pattern, Positions, Provenance, Split, TaskEncoding, Vocabulary};
@@ -95,25 +95,15 @@ impl Default for ToolConfig {
 
 /// One straight lognormal stroke in 3-D.
 #[derive(Clone, Copy, Debug, PartialEq)]
-struct Stroke {
-    t0: f64,
-    mu: f64,
-    sigma: f64,
+struct StraightStroke {
+    timing: Lognormal,
     chord: [f64; 3],
 }
 
-impl Stroke {
+impl StraightStroke {
     fn displacement(&self, t: f64) -> [f64; 3] {
-        let f = lognormal_progress(t, self.t0, self.mu, self.sigma);
+        let f = self.timing.progress(t);
         self.chord.map(|c| c * f)
-    }
-
-    fn peak_time(&self) -> f64 {
-        self.t0 + (self.mu - self.sigma * self.sigma).exp()
-    }
-
-    fn end_time(&self) -> f64 {
-        self.t0 + (self.mu + 3.0 * self.sigma).exp()
     }
 }
 
@@ -143,20 +133,19 @@ fn chords(pattern: &Pattern) -> Vec<([f64; 3], bool)> {
 
 /// One trial's strokes: the nominal chords perturbed, timed by their lengths, the
 /// whole sped up or slowed down.
-fn plan(pattern: &Pattern, config: &ToolConfig, rng: &mut Rng) -> Vec<Stroke> {
+fn plan(pattern: &Pattern, config: &ToolConfig, rng: &mut Rng) -> Vec<StraightStroke> {
     let speed = 1.0 + rng.normal_clipped(config.speed_sd, 2.0);
-    let mut strokes: Vec<Stroke> = Vec::new();
+    let mut strokes: Vec<StraightStroke> = Vec::new();
     for (chord, begins_primitive) in chords(pattern) {
         let length = chord.iter().map(|c| c * c).sum::<f64>().sqrt();
         let scale = 1.0 + rng.normal_clipped(config.amplitude_sd, 2.0);
         let chord = chord.map(|c| c * scale + rng.normal_clipped(config.direction_sd * length, 2.0));
         let tau = speed * config.stroke_time * (length / config.reference_length).powf(config.length_exponent);
-        let mut stroke = Stroke { t0: 0.0, mu: tau.ln(), sigma: config.sigma, chord };
+        let mut stroke = StraightStroke { timing: Lognormal { t0: 0.0, mu: tau.ln(), sigma: config.sigma }, chord };
         if let Some(prev) = strokes.last() {
             let spacing = if begins_primitive { config.primitive_spacing } else { config.onset_spacing };
-            let peak = prev.peak_time() + spacing * 0.5 * (prev.mu.exp() + tau);
-            stroke.t0 =
-                peak - (stroke.mu - stroke.sigma * stroke.sigma).exp() + rng.normal_clipped(config.timing_sd, 2.0);
+            let peak = prev.timing.next_peak(spacing, tau);
+            stroke.timing.t0 = stroke.timing.command_for_peak(peak) + rng.normal_clipped(config.timing_sd, 2.0);
         }
         strokes.push(stroke);
     }
@@ -173,7 +162,7 @@ pub fn generate_demo(pattern: &Pattern, trial: u32, split: Split, config: &ToolC
     let mut rng = Rng::new(config.seed).fork(key * 100 + trial as u64);
     let strokes = plan(pattern, config, &mut rng);
     let start = [0, 1, 2].map(|_| rng.normal_clipped(config.start_sd, 2.0));
-    let t_end = strokes.iter().map(Stroke::end_time).fold(0.0, f64::max) + config.rest;
+    let t_end = strokes.iter().map(|s| s.timing.end_time()).fold(0.0, f64::max) + config.rest;
     let frames = ((t_end + config.rest) * config.capture_hz).ceil() as usize + 1;
     let mut times = Vec::with_capacity(frames);
     let mut values = Vec::with_capacity(3 * frames);

@@ -23,7 +23,7 @@ use crate::kernels::{
     dispatch_with, gemm_acc, pack_columns, pack_row_groups, pack_transposed, packed_index, sigmoid, simd, tanh, Isa,
     Lhs, Real, Simd,
 };
-use crate::team::{self, Member, Shared};
+use tvsyn_team::{self as team, Member, Shared};
 
 mod step;
 pub use step::LstmStep;

@@ -8,7 +8,7 @@ use candle_core::{CpuStorage, CustomOp3, Layout, Shape};
 use super::{add_recurrent, cell_forward, member_panels, project, Dims, MemberPanels};
 use crate::contiguous;
 use crate::kernels::{dispatch_with, simd, Isa, Real, Simd};
-use crate::team::{self, Member, Shared};
+use tvsyn_team::{self as team, Member, Shared};
 
 /// One step of one layer without autograd, for generation: inputs x (B, I), the packed
 /// parameters, the state (2, B, H) (h then c); output the next state (2, B, H). The same

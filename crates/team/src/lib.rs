@@ -8,6 +8,10 @@
 //! barrier) would cost as much as the work. The split is by hidden units and every
 //! output element is computed by one member with the same arithmetic as with one
 //! thread, so the numbers do not depend on the thread count.
+//!
+//! Boundary: the standard library only; it knows nothing of LSTMs. It holds the
+//! workspace's thread hand-off `unsafe` code (docs/ARCHITECTURE.md, "Unsafe code"), which
+//! `.ci/run` tests under Miri.
 
 use std::any::Any;
 use std::cell::RefCell;
@@ -85,18 +89,18 @@ pub fn threads() -> usize {
 /// How many members to use for an op of `work` multiply-adds: starting a thread costs
 /// about as much as a million of them, so small ops (a single policy stepped in a
 /// control loop) run on the calling thread alone.
-pub(crate) fn members_for(work: usize, parts: usize) -> usize {
+pub fn members_for(work: usize, parts: usize) -> usize {
     const MIN_WORK_PER_MEMBER: usize = 1 << 20;
     threads().min(work / MIN_WORK_PER_MEMBER).clamp(1, parts.max(1))
 }
 
 /// The `index`-th of `count` near-equal contiguous parts of `0..n`.
-pub(crate) fn share(n: usize, count: usize, index: usize) -> Range<usize> {
+pub fn share(n: usize, count: usize, index: usize) -> Range<usize> {
     n * index / count..n * (index + 1) / count
 }
 
 /// One member's view of the team.
-pub(crate) struct Member<'a> {
+pub struct Member<'a> {
     pub index: usize,
     pub count: usize,
     barrier: &'a SpinBarrier,
@@ -118,7 +122,7 @@ impl Member<'_> {
 /// Runs `f` on `count` members (the calling thread is member 0, the others are this
 /// thread's [`Helpers`]) and returns their results in member order. `f` must not call
 /// `run` itself.
-pub(crate) fn run<R: Send>(count: usize, f: impl Fn(&Member) -> R + Sync) -> Vec<R> {
+pub fn run<R: Send>(count: usize, f: impl Fn(&Member) -> R + Sync) -> Vec<R> {
     let barrier = SpinBarrier::new(count);
     let results: Vec<Mutex<Option<R>>> = (0..count).map(|_| Mutex::new(None)).collect();
     let member = |index: usize| {
@@ -317,7 +321,7 @@ impl Drop for PoisonOnUnwind<'_> {
 /// A buffer that the members read and write in parts. The protocol that makes this
 /// sound is the caller's: between two barriers, a part one member writes is neither
 /// written nor read by another.
-pub(crate) struct Shared<'a, T> {
+pub struct Shared<'a, T> {
     ptr: *mut T,
     len: usize,
     _buffer: PhantomData<&'a mut [T]>,
