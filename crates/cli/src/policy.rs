@@ -5,7 +5,8 @@ use std::path::PathBuf;
 use anyhow::{Context, Result};
 use clap::Args;
 use tvsyn_experiment::generation::generate_into;
-use tvsyn_experiment::policy_training::{train_policy, TrainRequest};
+use tvsyn_experiment::policy_training::{train_policy, TrainRequest, DEFAULT_ALPHA, DEFAULT_CHECKPOINT_EVERY};
+use tvsyn_experiment::policy_training::{DEFAULT_KEEP_LOWEST_EVERY, DEFAULT_OFFSET, DEFAULT_VALIDATION_EVERY};
 use tvsyn_experiment::summary::{policy_text, success_text};
 use tvsyn_experiment::{load_policy, Cancel};
 use tvsyn_policy::{ModelKind, Padding};
@@ -60,9 +61,9 @@ pub struct TrainArgs {
     #[arg(long)]
     pub hidden: Option<usize>,
     /// softplus offset and activity penalty of the proposed model.
-    #[arg(long, default_value_t = -6.0, allow_hyphen_values = true)]
+    #[arg(long, default_value_t = DEFAULT_OFFSET, allow_hyphen_values = true)]
     pub offset: f64,
-    #[arg(long, default_value_t = 0.1)]
+    #[arg(long, default_value_t = DEFAULT_ALPHA)]
     pub alpha: f64,
     /// Leave the padding of short sequences out of the loss.
     #[arg(long)]
@@ -72,7 +73,7 @@ pub struct TrainArgs {
     /// a step costs about the mean length).
     #[arg(long, value_parser = named(&Padding::ALL, Padding::name), default_value = "longest")]
     pub padding: Padding,
-    #[arg(long, default_value_t = 100)]
+    #[arg(long, default_value_t = DEFAULT_CHECKPOINT_EVERY)]
     pub checkpoint_every: usize,
     /// Let the learning rate fall to this along a half cosine over the run (constant when absent).
     #[arg(long)]
@@ -81,10 +82,10 @@ pub struct TrainArgs {
     /// the run with the lowest-loss ones (a run whose last epochs fall in one of Adam's
     /// loss spikes keeps what it had before); 0 keeps the last epoch's weights, as the
     /// authors' implementation does.
-    #[arg(long, default_value_t = 10, value_name = "EPOCHS")]
+    #[arg(long, default_value_t = DEFAULT_KEEP_LOWEST_EVERY, value_name = "EPOCHS")]
     pub keep_lowest_every: usize,
     /// Compute the validation loss (on the unlearned demonstrations) every this many epochs.
-    #[arg(long, default_value_t = 1)]
+    #[arg(long, default_value_t = DEFAULT_VALIDATION_EVERY)]
     pub validation_every: usize,
     /// Output folder: checkpoint.safetensors, log.csv, loss.png.
     #[arg(long)]

@@ -65,7 +65,7 @@ pub struct ReproduceArgs {
     /// Trainings run side by side. The cores are divided among the trainings running
     /// (one each with two of them on two cores; all of them for the last one), unless
     /// TVSYN_THREADS fixes the threads per training. Results do not depend on either.
-    #[arg(long, default_value_t = 2)]
+    #[arg(long, default_value_t = tvsyn_experiment::DEFAULT_JOBS)]
     pub jobs: usize,
     /// Where the trainings run: `local` (this process, --jobs at a time) or `slurm` (one
     /// Slurm job per model and seed, seeds as a job array, the report as a job that

@@ -25,7 +25,7 @@ use crate::hash::Hash;
 use crate::{load_policy, Cancel, Error, LoadedPolicy, Prepared, Progress, Result};
 
 /// The trained policy behind the robot crate's trait.
-struct OnArm<'a>(Stepper<'a>);
+struct OnArm<'a>(Stepper<&'a tvsyn_policy::Model>);
 
 impl Policy for OnArm<'_> {
     fn step(&mut self, measured: [f64; 2]) -> tvsyn_robot::Result<[f64; 2]> {

@@ -69,7 +69,40 @@ pub struct TrainOutcome {
     pub loss_figure: PathBuf,
 }
 
+/// `tvsyn train`'s defaults that are not the paper's schedule.
+pub const DEFAULT_OFFSET: f64 = -6.0;
+pub const DEFAULT_ALPHA: f64 = 0.1;
+pub const DEFAULT_CHECKPOINT_EVERY: usize = 100;
+pub const DEFAULT_KEEP_LOWEST_EVERY: usize = 10;
+pub const DEFAULT_VALIDATION_EVERY: usize = 1;
+
 impl TrainRequest {
+    /// A fresh training of `model` into `out` with `tvsyn train`'s defaults: the paper's
+    /// shape and schedule, seed 0, the proposed model's offset and penalty above.
+    pub fn new(model: ModelKind, out: PathBuf) -> Self {
+        TrainRequest {
+            model,
+            synergies: None,
+            seed: 0,
+            layers: None,
+            hidden: None,
+            offset: DEFAULT_OFFSET,
+            alpha: DEFAULT_ALPHA,
+            epochs: None,
+            lr: None,
+            batch: None,
+            mask_padding: false,
+            padding: Padding::default(),
+            checkpoint_every: DEFAULT_CHECKPOINT_EVERY,
+            lr_final: None,
+            keep_lowest_every: DEFAULT_KEEP_LOWEST_EVERY,
+            validation_every: DEFAULT_VALIDATION_EVERY,
+            units: crate::card::DEFAULT_UNITS.to_string(),
+            out,
+            resume: false,
+        }
+    }
+
     /// The schedule: the paper's Table 2 where the request leaves a value out.
     pub fn schedule(&self) -> TrainConfig {
         let paper = paper_schedule(self.model);

@@ -35,10 +35,17 @@ pub struct Threads {
     pub per_training: Option<usize>,
 }
 
+/// Trainings side by side unless the caller asks for another number.
+pub const DEFAULT_JOBS: usize = 2;
+
 impl Threads {
-    /// Two trainings side by side on every core of the machine.
+    /// [`DEFAULT_JOBS`] trainings side by side on every core of the machine.
     pub fn all_cores() -> Self {
-        Threads { jobs: 2, cores: std::thread::available_parallelism().map_or(1, |n| n.get()), per_training: None }
+        Threads {
+            jobs: DEFAULT_JOBS,
+            cores: std::thread::available_parallelism().map_or(1, |n| n.get()),
+            per_training: None,
+        }
     }
 
     /// `jobs` trainings side by side on every core, unless the environment's

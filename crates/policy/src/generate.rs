@@ -2,15 +2,19 @@
 //! each policy's own positions (the paper's autoregressive evaluation); [`Stepper`]
 //! takes measured positions from a robot and returns position commands.
 
+use std::ops::Deref;
+
 use candle_core::Tensor;
 use tvsyn_decoder::{StreamingDecoder, SynergyDecoder};
 
 use crate::fused::LstmStep;
 use crate::{Error, Model, ModelKind, Result};
 
-/// B policies' recurrent state, decoders and position commands (model units).
-struct Batch<'a> {
-    model: &'a Model,
+/// B policies' recurrent state, decoders and position commands (model units), with the
+/// model: borrowed (`&Model`) or shared (`Arc<Model>`, for a stepper that outlives the
+/// caller's borrow).
+struct Batch<M: Deref<Target = Model>> {
+    model: M,
     tasks: Vec<Vec<f64>>,
     /// Each layer's packed parameters, step op and state (2, B, H).
     packed: Vec<Tensor>,
@@ -22,9 +26,10 @@ struct Batch<'a> {
     output: Vec<Vec<f64>>,
 }
 
-impl<'a> Batch<'a> {
+impl<M: Deref<Target = Model>> Batch<M> {
     /// Resets every policy: initial LSTM state, empty activity history, command = start.
-    fn new(model: &'a Model, starts: &[Vec<f64>], tasks: &[Vec<f64>]) -> Result<Self> {
+    fn new(shared: M, starts: &[Vec<f64>], tasks: &[Vec<f64>]) -> Result<Self> {
+        let model: &Model = &shared;
         if starts.len() != tasks.len() || starts.is_empty() {
             return Err(Error::StartsAndTasks { starts: starts.len(), tasks: tasks.len() });
         }
@@ -48,11 +53,12 @@ impl<'a> Batch<'a> {
             }
             _ => Vec::new(),
         };
+        let steps = model.layers.iter().map(|_| LstmStep::new()).collect();
         Ok(Batch {
-            model,
+            model: shared,
             tasks: tasks.to_vec(),
             packed,
-            steps: model.layers.iter().map(|_| LstmStep::new()).collect(),
+            steps,
             state,
             decoders,
             commands,
@@ -62,7 +68,7 @@ impl<'a> Batch<'a> {
 
     /// One step from observed positions (model units): updates and returns the commands.
     fn advance(&mut self, observed: &[Vec<f64>]) -> Result<&[Vec<f64>]> {
-        let model = self.model;
+        let model: &Model = &self.model;
         check_channels(model, observed)?;
         let b = observed.len();
         let input: Vec<f64> = observed
@@ -120,13 +126,15 @@ pub fn rollout(model: &Model, starts: &[Vec<f64>], tasks: &[Vec<f64>], steps: us
 
 /// One policy for a control loop: observe the measured pen position, get the next
 /// position command; the current synergy activity is exposed for logging.
-pub struct Stepper<'a> {
-    batch: Batch<'a>,
+/// `M` is how it holds the model: `&Model`, or `Arc<Model>` where the stepper must own
+/// its share (a Python object).
+pub struct Stepper<M: Deref<Target = Model>> {
+    batch: Batch<M>,
 }
 
-impl<'a> Stepper<'a> {
+impl<M: Deref<Target = Model>> Stepper<M> {
     /// A policy writing the word of `task`, starting at `start` (M values; metres for a pen).
-    pub fn new(model: &'a Model, start: &[f64], task: Vec<f64>) -> Result<Self> {
+    pub fn new(model: M, start: &[f64], task: Vec<f64>) -> Result<Self> {
         Ok(Stepper { batch: Batch::new(model, &[start.to_vec()], &[task])? })
     }
 

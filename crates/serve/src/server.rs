@@ -133,7 +133,7 @@ impl LineReader<'_> {
 struct Opened<'a> {
     start: Vec<f64>,
     guard: Option<Guard>,
-    stepper: Stepper<'a>,
+    stepper: Stepper<&'a tvsyn_policy::Model>,
 }
 
 struct Word {
@@ -275,7 +275,7 @@ impl<'a> Server<'a> {
         reader: &mut LineReader,
         word: &mut Word,
         mut guard: Option<&mut Guard>,
-        stepper: &mut Stepper,
+        stepper: &mut Stepper<&tvsyn_policy::Model>,
     ) -> std::io::Result<SessionEnd> {
         let example = format!("[{}]", self.policy.card.channels.join(", "));
         while word.steps < self.settings.steps {
