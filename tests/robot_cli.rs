@@ -35,6 +35,19 @@ fn a_tiny_policy_writes_on_the_arm_and_bad_input_is_refused() {
     assert!(result["real_time_factor"].as_f64().unwrap() > 1.0);
     assert_eq!(std::fs::read_dir(Path::new(&out).join("logs")).unwrap().count(), 27, "one log per trial");
 
+    // An arm whose joints are at their limits from the start stops every trial at once:
+    // all failures, counted by reason, and no ink to draw.
+    let stiff = dir.join("at-limits.json");
+    std::fs::write(&stiff, r#"{"loop": {"safety": {"joint_margin": 3.0}}}"#).unwrap();
+    let stopped = dir.join("stopped");
+    tvsyn(&["robot", "experiment", "--checkpoint", &run, "--demos", &demos, "--config", &stiff, "--out", &stopped])
+        .unwrap();
+    let result: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(Path::new(&stopped).join("robot.json")).unwrap()).unwrap();
+    assert_eq!((result["stopped"].as_u64(), result["stopped_by"]["joint_limit"].as_u64()), (Some(27), Some(27)));
+    assert_eq!(result["total"].as_f64(), Some(0.0));
+    assert!(!Path::new(&stopped).join("fig12-policy.png").exists());
+
     let err =
         tvsyn_error(&["robot", "run", "--checkpoint", &run, "--pattern", "jxk", "--demos", &demos, "--out", &log]);
     assert!(err.contains("--pattern jxk"), "{err}");

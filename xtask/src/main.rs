@@ -10,6 +10,7 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result};
 use clap::{Parser, Subcommand};
+use tvsyn_run::report::StopCounts;
 use tvsyn_run::{ModelKey, ModelKind, Report};
 
 #[derive(Parser)]
@@ -266,7 +267,8 @@ fn regression(bless: bool) -> Result<()> {
 
 /// Why a regression report cannot be the reference: a proposed model under three times
 /// the chance level (a broken model or rule would hide among chance-level numbers), or an
-/// arm that stopped no trial (a broken safety monitor would pass unseen).
+/// arm that stopped no trial by leaving the workspace, or none by a joint limit or an
+/// oscillation (a broken safety monitor would pass unseen).
 fn too_weak_to_bless(report: &Report) -> Vec<String> {
     let mut why = Vec::new();
     let floor = 3.0 * report.chance_percent;
@@ -276,8 +278,15 @@ fn too_weak_to_bless(report: &Report) -> Vec<String> {
             why.push(format!("{key} writes {:.1} % in total, under 3 x chance ({floor:.1} %)", entry.rates.total));
         }
     }
-    if report.table4.robot.values().map(|r| r.stopped).sum::<usize>() == 0 {
-        why.push("the arm stopped no trial: its safety monitor is not shown to work".to_string());
+    let stops =
+        |count: fn(&StopCounts) -> usize| report.table4.robot.values().map(|r| count(&r.stopped_by)).sum::<usize>();
+    if stops(|s| s.workspace) == 0 {
+        why.push("the arm stopped no trial for leaving the workspace: that stop is not shown to work".to_string());
+    }
+    if stops(|s| s.joint_limit + s.oscillation) == 0 {
+        why.push(
+            "the arm stopped no trial at a joint limit or for oscillating: those stops are not shown to work".into(),
+        );
     }
     why
 }
@@ -438,10 +447,14 @@ mod tests {
         let mut weak_baseline = report.clone();
         weak_baseline.table4.autoregressive.get_mut("baseline_a").unwrap().rates.total = 0.0;
         assert!(too_weak_to_bless(&weak_baseline).is_empty());
+        let mut no_joint_stop = report.clone();
+        no_joint_stop.table4.robot.values_mut().for_each(|r| r.stopped_by.joint_limit = 0);
+        let why = too_weak_to_bless(&no_joint_stop);
+        assert!(why.len() == 1 && why[0].contains("joint limit or for oscillating"), "{why:?}");
         let mut never_stopped = report;
-        never_stopped.table4.robot.values_mut().for_each(|r| r.stopped = 0);
+        never_stopped.table4.robot.values_mut().for_each(|r| r.stopped_by = StopCounts::default());
         let why = too_weak_to_bless(&never_stopped);
-        assert!(why.len() == 1 && why[0].contains("stopped no trial"), "{why:?}");
+        assert!(why.len() == 2 && why[0].contains("leaving the workspace"), "{why:?}");
     }
 
     #[test]

@@ -223,10 +223,10 @@ fn robot_experiment(seeds: u64, on_arm: OnArmArgs) -> Result<()> {
     policy.card.check_corpus(&corpus, &demos.path.display().to_string())?;
     std::fs::create_dir_all(&out)?;
     let (result, traces, inks) = experiment(&policy, &corpus, &arm.config()?, seeds, Some(&out))?;
-    experiment_figures(&out, "policy", &corpus, &traces, &inks)?;
-    let text = serde_json::to_string_pretty(&result)? + "\n";
-    tvsyn_files::write_bytes(&out.join("robot.json"), text.as_bytes())?;
+    experiment_figures(&out, "policy", &corpus, &traces, inks.as_ref())?;
+    tvsyn_files::write_json(&out.join("robot.json"), &result)?;
     print!("{}", tvsyn_experiment::summary::robot_text(&result, corpus.pattern_set().len() as u64 * seeds));
-    println!("wrote {0}/robot.json, {0}/logs/, {0}/fig11-policy.png and {0}/fig12-policy.png", out.display());
+    let ink = if inks.is_some() { " and fig12-policy.png" } else { " (no trial inked: no fig12)" };
+    println!("wrote {0}/robot.json, {0}/logs/, {0}/fig11-policy.png{ink}", out.display());
     Ok(())
 }

@@ -17,7 +17,7 @@ use tvsyn_policy::Stepper;
 use tvsyn_robot::control::{run_trial, LoopParams, Policy, Stop, Trial};
 use tvsyn_robot::kinematics::Chain;
 use tvsyn_robot::plant::PlantParams;
-use tvsyn_run::report::{over_seeds, RobotEntry, RobotResult};
+use tvsyn_run::report::{over_seeds, RobotEntry, RobotResult, StopCounts};
 use tvsyn_run::{ModelKind, Profile, StageRecord};
 
 use crate::claim::read_stage_checked;
@@ -54,12 +54,16 @@ impl RobotConfig {
         serde_json::from_slice(&bytes).map_err(|source| Error::RobotConfig { path: path.into(), source })
     }
 
-    /// The profile's arm: the defaults (docs/robot.md), in a narrower workspace where the
-    /// profile asks for one ([`Profile::robot_workspace`]).
+    /// The profile's arm: the defaults (docs/robot.md), in a narrower workspace and with a
+    /// margin inside the joint limits where the profile asks for them
+    /// ([`Profile::robot_workspace`], [`Profile::robot_joint_margin`]).
     pub fn of_profile(profile: Profile) -> Self {
         let mut config = RobotConfig::default();
         if let Some(radius) = profile.robot_workspace() {
             config.control.safety.workspace_radius = radius;
+        }
+        if let Some(margin) = profile.robot_joint_margin() {
+            config.control.safety.joint_margin = margin;
         }
         config
     }
@@ -124,7 +128,7 @@ pub fn experiment(
     config: &RobotConfig,
     seeds: u64,
     out: Option<&Path>,
-) -> Result<(RobotResult, Corpus, Corpus)> {
+) -> Result<(RobotResult, Corpus, Option<Corpus>)> {
     require_pen_paths(corpus)?;
     policy.card.check_corpus(corpus, "the corpus")?;
     let steps = corpus.max_len() - 1;
@@ -132,6 +136,7 @@ pub fn experiment(
         corpus.pattern_set().iter().filter_map(|p| corpus.demos().iter().find(|d| &d.pattern == p)).collect();
     let started = Instant::now();
     let (mut traces, mut inks, mut stops, mut stopped) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+    let mut stopped_by = StopCounts::default();
     let mut simulated = 0.0;
     for seed in 0..seeds {
         for (i, demo) in firsts.iter().enumerate() {
@@ -142,6 +147,11 @@ pub fn experiment(
             let t = trial(policy, config, corpus, demo, steps, seed * 1000 + i as u64, log.as_deref())?;
             simulated += t.records.last().map_or(0.0, |r| r.time);
             if let Some(stop) = &t.stop {
+                *match stop {
+                    Stop::Oscillation { .. } => &mut stopped_by.oscillation,
+                    Stop::JointLimit { .. } => &mut stopped_by.joint_limit,
+                    Stop::Workspace { .. } => &mut stopped_by.workspace,
+                } += 1;
                 // The arm's noise seed, where the experiment runs several.
                 let arm_seed = if seeds > 1 { format!(" (arm seed {seed})") } else { String::new() };
                 stops.push(format!("{}{arm_seed}: {}", demo.pattern, describe(stop)));
@@ -165,10 +175,12 @@ pub fn experiment(
     }
     let wall = started.elapsed().as_secs_f64();
     let traces = corpus.derived(traces)?;
-    let inks = corpus.derived(inks.into_iter().filter(|d| d.positions.len() >= MIN_SAMPLES).collect())?;
+    // None when no trial inked enough to draw (every one stopped at once).
+    let inks: Vec<Demonstration> = inks.into_iter().filter(|d| d.positions.len() >= MIN_SAMPLES).collect();
+    let inks = if inks.is_empty() { None } else { Some(corpus.derived(inks)?) };
     let rates = tvsyn_eval::success_rates(&robot_outcomes(&traces, corpus, &stopped), TopTwoRule::AtLeastOne);
-    let result =
-        RobotResult { rates, seeds, stopped: stops.len(), stops, real_time_factor: simulated / wall.max(1e-9) };
+    let real_time_factor = simulated / wall.max(1e-9);
+    let result = RobotResult { rates, seeds, stopped: stops.len(), stops, stopped_by, real_time_factor };
     Ok((result, traces, inks))
 }
 
@@ -202,8 +214,15 @@ pub fn describe(stop: &Stop) -> String {
     }
 }
 
-/// Figs. 11 and 12: the traces and the ink over the demonstrations.
-pub fn experiment_figures(dir: &Path, name: &str, corpus: &Corpus, traces: &Corpus, inks: &Corpus) -> Result<()> {
+/// Figs. 11 and 12: the traces and the ink over the demonstrations (no Fig. 12 where no
+/// trial inked).
+pub fn experiment_figures(
+    dir: &Path,
+    name: &str,
+    corpus: &Corpus,
+    traces: &Corpus,
+    inks: Option<&Corpus>,
+) -> Result<()> {
     figures::save(
         &CorpusFigure {
             corpus: traces,
@@ -212,14 +231,16 @@ pub fn experiment_figures(dir: &Path, name: &str, corpus: &Corpus, traces: &Corp
         },
         &dir.join(format!("fig11-{name}.png")),
     )?;
-    figures::save(
-        &CorpusFigure {
-            corpus: inks,
-            background: None,
-            title: format!("Fig. 12 analogue: {name} on the arm, the ink"),
-        },
-        &dir.join(format!("fig12-{name}.png")),
-    )?;
+    if let Some(inks) = inks {
+        figures::save(
+            &CorpusFigure {
+                corpus: inks,
+                background: None,
+                title: format!("Fig. 12 analogue: {name} on the arm, the ink"),
+            },
+            &dir.join(format!("fig12-{name}.png")),
+        )?;
+    }
     Ok(())
 }
 
@@ -311,7 +332,7 @@ impl Prepared {
         let mut seconds = 0.0;
         for &model in self.models.iter().filter(|m| m.kind() != ModelKind::BaselineA) {
             let mut rates = Vec::new();
-            let (mut stopped, mut factor, mut stops) = (0, 0.0, Vec::new());
+            let (mut stopped, mut factor, mut stops, mut stopped_by) = (0, 0.0, Vec::new(), StopCounts::default());
             for run in self.runs.iter().filter(|r| r.model == model) {
                 let hash = Hash::new().bytes(run.hash.as_bytes()).json(config).hex();
                 let stage = run.dir.robot();
@@ -324,7 +345,7 @@ impl Prepared {
                         let (result, traces, inks) = experiment(&policy, &self.corpus, config, 1, None)?;
                         if run.seed == 0 {
                             let figures = self.folder.figures();
-                            experiment_figures(&figures, &model.to_string(), &self.corpus, &traces, &inks)?;
+                            experiment_figures(&figures, &model.to_string(), &self.corpus, &traces, inks.as_ref())?;
                         }
                         let record = StageRecord { hash, seconds: started.elapsed().as_secs_f64(), result };
                         write_json(&stage, &record)?;
@@ -338,12 +359,13 @@ impl Prepared {
                 };
                 seconds += record.seconds;
                 stopped += record.result.stopped;
+                stopped_by.add(&record.result.stopped_by);
                 stops.extend(record.result.stops.iter().map(|s| format!("seed {}: {s}", run.seed)));
                 factor += record.result.real_time_factor;
                 rates.push(record.result.rates);
             }
             let real_time_factor = factor / rates.len().max(1) as f64;
-            let entry = RobotEntry { rates: over_seeds(&rates), stopped, stops, real_time_factor };
+            let entry = RobotEntry { rates: over_seeds(&rates), stopped, stops, stopped_by, real_time_factor };
             table.insert(model.to_string(), entry);
         }
         Ok((table, seconds))

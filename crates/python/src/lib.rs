@@ -18,6 +18,7 @@ use pyo3::create_exception;
 use pyo3::exceptions::{PyException, PyValueError};
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
+use tvsyn_decoder::SynergyDecoder;
 use tvsyn_demos::preprocess::{self, DisplacementFilter};
 use tvsyn_demos::similarity::TopTwoRule;
 use tvsyn_demos::{Demonstration, Positions, Split, TaskEncoding, Vocabulary, PLANAR};
@@ -386,6 +387,29 @@ impl Extraction {
     /// file `train(model="proposed", synergies=...)` decodes with).
     fn save(&self, py: Python<'_>, path: PathBuf) -> PyResult<()> {
         py.allow_threads(|| write_synergies(&path, &self.synergies, &self.metadata)).map_err(error)
+    }
+
+    /// Decodes an activity series `activity` (T, N) from the position `start` (D values)
+    /// through these synergies, as the proposed policy's fixed decoder does: the T positions
+    /// after the start, (T, D).
+    fn decode<'py>(
+        &self,
+        py: Python<'py>,
+        activity: PyReadonlyArray2<'py, f64>,
+        start: Vec<f64>,
+    ) -> PyResult<Bound<'py, PyAny>> {
+        let (n, m) = (self.synergies.n(), self.synergies.channels() / 2);
+        if activity.shape()[1] != n || start.len() != m {
+            return Err(PyValueError::new_err(format!(
+                "an activity of shape {:?} from a start of {} values: these synergies decode (T, {n}) from {m}",
+                activity.shape(),
+                start.len()
+            )));
+        }
+        let gamma: Vec<f64> = activity.as_array().iter().copied().collect();
+        let decoder = SynergyDecoder::new(self.synergies.clone()).map_err(error)?;
+        let positions = py.allow_threads(|| decoder.decode(&gamma, &start));
+        matrix(py, &positions, m)
     }
 
     /// Demonstration `demo`'s non-negative signal as the synergies rebuild it: (T, C).

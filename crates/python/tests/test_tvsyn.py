@@ -4,6 +4,7 @@ Needs the `tvsyn` binary (`cargo build -p tvsyn-cli`; TVSYN_CLI overrides where 
 
 import json
 import os
+import signal
 import subprocess
 import sys
 import threading
@@ -120,6 +121,12 @@ def test_an_encoding_rebuilds_what_its_events_say(corpus):
     for t, n, c in zip(onsets.astype(int), which.astype(int), amplitudes):
         rebuilt[t : t + 25] += c * ex.synergies[n][: rebuilt.shape[0] - t]
     assert np.allclose(ex.reconstruct(0), rebuilt, rtol=0, atol=1e-15)
+    # Decoding the activity is the start plus the running sum of the rebuilt displacements.
+    start = corpus.positions[0][0]
+    displacement = ex.reconstruct(0)[:, :2] - ex.reconstruct(0)[:, 2:]
+    assert np.allclose(ex.decode(activity, start), start + np.cumsum(displacement, axis=0), rtol=0, atol=1e-12)
+    with pytest.raises(ValueError, match="decode"):
+        ex.decode(activity[:, :3], start)
 
 
 def test_a_corpus_of_arrays_saves_and_reads_back(tmp_path):
@@ -258,3 +265,28 @@ def test_the_pipeline_runs_from_python_and_returns_its_report(tmp_path):
     assert (tmp_path / "run" / "report.json").is_file()
     assert json.loads((tmp_path / "run" / "report.json").read_text()) == report
     assert "proposed_N4_K25" in report["table4"]["autoregressive"]
+
+
+def test_ctrl_c_during_a_training_saves_a_checkpoint_and_raises_keyboard_interrupt(tmp_path):
+    # No progress callable: the training itself must notice the signal.
+    run = tmp_path / "run"
+    script = f"""
+import sys, tvsyn
+corpus = tvsyn.load_corpus({str(CORPUS)!r})
+try:
+    tvsyn.train(corpus, {str(run)!r}, "baseline-a", epochs=2000, layers=1, hidden=16, batch=8, checkpoint_every=1)
+except KeyboardInterrupt:
+    print("interrupted", flush=True)
+    sys.exit(0)
+sys.exit(1)
+"""
+    child = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, text=True)
+    waited = 0.0
+    while not (run / "checkpoint.safetensors").exists() and child.poll() is None and waited < 120:
+        time.sleep(0.05)
+        waited += 0.05
+    child.send_signal(signal.SIGINT)
+    out, _ = child.communicate(timeout=300)
+    assert child.returncode == 0 and "interrupted" in out, out
+    done = tvsyn.load_policy(run).state["epochs_done"]
+    assert 1 <= done < 2000, done

@@ -80,11 +80,14 @@ pub struct SafetyParams {
     pub max_reversals: usize,
     /// The pen tip must stay within this distance (m) of the paper frame's origin.
     pub workspace_radius: f64,
+    /// A joint counts as at its limit this far (rad) inside the URDF's: room for the arm to
+    /// stop before the hard limit. The default, 0, is the URDF's limits.
+    pub joint_margin: f64,
 }
 
 impl Default for SafetyParams {
     fn default() -> Self {
-        SafetyParams { window: 1.0, max_reversals: 12, workspace_radius: 0.3 }
+        SafetyParams { window: 1.0, max_reversals: 12, workspace_radius: 0.3, joint_margin: 0.0 }
     }
 }
 
@@ -212,7 +215,8 @@ pub fn run_trial(
             break;
         }
         for (i, joint) in chain.joints.iter().enumerate() {
-            if plant.q[i] < joint.lower || plant.q[i] > joint.upper {
+            let margin = loop_params.safety.joint_margin;
+            if plant.q[i] < joint.lower + margin || plant.q[i] > joint.upper - margin {
                 stop = Some(Stop::JointLimit { time: plant.time, joint: joint.name.clone() });
                 break 'steps;
             }
@@ -329,6 +333,12 @@ mod tests {
             other => panic!("not stopped by the joint limit: {other:?}"),
         }
         assert!(trial.records.len() < 60, "the trial went on after the stop");
+        // With 0.02 rad of margin the same room is none: the stop comes at the first tick.
+        let safety = SafetyParams { joint_margin: 0.02, ..SafetyParams::default() };
+        let narrowed = LoopParams { safety, ..LoopParams::default() };
+        let points = line(start, [0.0, 1.0], 0.002, 60);
+        let trial = run_trial(&chain, &frictionless(), &narrowed, &mut Scripted::new(points), start, 60, 3).unwrap();
+        assert!(matches!(trial.stop, Some(Stop::JointLimit { .. })) && trial.records.len() <= 2, "{:?}", trial.stop);
     }
 
     /// Drives the tip along x at a slow constant commanded speed for 4 s at 1 kHz and

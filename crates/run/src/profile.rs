@@ -105,6 +105,13 @@ impl Profile {
         (self == Profile::Regression).then_some(REGRESSION_WORKSPACE)
     }
 
+    /// The margin (rad) inside each joint's limit at which the simulated arm stops a trial,
+    /// where the profile sets one: the regression profile's, which the trials writing
+    /// with the elbow near straight reach, so that the joint-limit stop is exercised.
+    pub fn robot_joint_margin(self) -> Option<f64> {
+        (self == Profile::Regression).then_some(REGRESSION_JOINT_MARGIN)
+    }
+
     /// Seeds per model: a claim about learning rests on three at least (one seed of the
     /// quick profile moves by 20-40 points with the seed, or with the rounding of a sum).
     pub fn default_seeds(self) -> usize {
@@ -121,6 +128,7 @@ impl Profile {
 const QUICK_EPOCHS: usize = 600;
 const REGRESSION_EPOCHS: usize = 200;
 const REGRESSION_WORKSPACE: f64 = 0.07;
+const REGRESSION_JOINT_MARGIN: f64 = 0.3;
 const QUICK_ALPHA: f64 = 0.01;
 /// How often the quick and regression profiles measure the weights for keeping the
 /// lowest-loss ones: a 48-sequence forward pass every 10 epochs of 12 steps, about 4 %

@@ -141,8 +141,31 @@ pub struct RobotResult {
     /// Trials the safety monitor stopped (counted as failures), and why.
     pub stopped: usize,
     pub stops: Vec<String>,
+    /// The stops by what stopped them (absent in reports made before they were counted).
+    #[serde(default)]
+    pub stopped_by: StopCounts,
     /// Simulated seconds per wall-clock second.
     pub real_time_factor: f64,
+}
+
+/// Trials stopped, by the safety monitor's reason.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct StopCounts {
+    /// The commanded path reversed too often within the window.
+    pub oscillation: usize,
+    /// A joint reached its limit (less the profile's margin).
+    pub joint_limit: usize,
+    /// The pen left the workspace.
+    pub workspace: usize,
+}
+
+impl StopCounts {
+    /// These and `other`'s together (the stops of several seeds).
+    pub fn add(&mut self, other: &StopCounts) {
+        self.oscillation += other.oscillation;
+        self.joint_limit += other.joint_limit;
+        self.workspace += other.workspace;
+    }
 }
 
 /// A trained run's evaluation (`runs/<model>-seed<s>/stage.json`): both readings of the
@@ -281,5 +304,8 @@ pub struct RobotEntry {
     pub stopped: usize,
     #[serde(default)]
     pub stops: Vec<String>,
+    /// The same stops by reason.
+    #[serde(default)]
+    pub stopped_by: StopCounts,
     pub real_time_factor: f64,
 }
