@@ -87,6 +87,8 @@ class Extraction:
         """(onsets, synergy indices, amplitudes)."""
     def reconstruct(self, demo: int) -> npt.NDArray[np.float64]:
         """(T, C): the non-negative signal the synergies rebuild."""
+    def encode(self, corpus: Corpus) -> "Extraction":
+        """`corpus` encoded with these synergies held fixed (`tvsyn synergy encode`)."""
     def decode(self, activity: npt.NDArray[np.float64], start: Sequence[float]) -> npt.NDArray[np.float64]:
         """(T, N) activities from `start` through the synergies: the T positions after it, (T, D)."""
     def save(self, path: Union[str, PathLike]) -> None:

@@ -353,9 +353,20 @@ pub struct Encoded {
 /// extraction that made them would.
 pub fn encode_with(file: &Path, corpus: &Corpus) -> Result<Encoded> {
     let (synergies, metadata) = synergy_file::read_synergies(file)?;
+    let (signals, encodings) = encode_corpus(&synergies, &metadata, corpus)?;
+    Ok(Encoded { synergies, metadata, signals, encodings })
+}
+
+/// Every demonstration of `corpus` encoded with fixed synergies as the extraction that
+/// made them (`metadata`) would: its filter, onsets, refractory period, threshold and refit.
+pub fn encode_corpus(
+    synergies: &Synergies,
+    metadata: &SynergyMetadata,
+    corpus: &Corpus,
+) -> Result<(Signals, Vec<Encoding>)> {
     let all: Vec<&Demonstration> = corpus.demos().iter().collect();
     let signals = signals_of(&all, metadata.filter)?;
-    let config = config_from_metadata(&synergies, &metadata);
-    let encodings = encode(&synergies, &signals, &config, metadata.absolute_threshold)?;
-    Ok(Encoded { synergies, metadata, signals, encodings })
+    let config = config_from_metadata(synergies, metadata);
+    let encodings = encode(synergies, &signals, &config, metadata.absolute_threshold)?;
+    Ok((signals, encodings))
 }

@@ -22,7 +22,7 @@ use tvsyn_decoder::SynergyDecoder;
 use tvsyn_demos::preprocess::{self, DisplacementFilter};
 use tvsyn_demos::similarity::TopTwoRule;
 use tvsyn_demos::{Demonstration, Positions, Split, TaskEncoding, Vocabulary, PLANAR};
-use tvsyn_experiment::extraction::{fit, ExtractOptions};
+use tvsyn_experiment::extraction::{encode_corpus, fit, ExtractOptions};
 use tvsyn_experiment::generation::generate_from_every_start;
 use tvsyn_experiment::policy_training::{train_policy, TrainRequest};
 use tvsyn_experiment::synergy_file::{read_synergies, write_synergies, SynergyMetadata};
@@ -387,6 +387,28 @@ impl Extraction {
     /// file `train(model="proposed", synergies=...)` decodes with).
     fn save(&self, py: Python<'_>, path: PathBuf) -> PyResult<()> {
         py.allow_threads(|| write_synergies(&path, &self.synergies, &self.metadata)).map_err(error)
+    }
+
+    /// Encodes every demonstration of `corpus` with these synergies held fixed, as the
+    /// extraction that made them would (`tvsyn synergy encode`): an Extraction of the same
+    /// synergies whose encodings, activities and Table 3 are `corpus`'s.
+    fn encode(&self, py: Python<'_>, corpus: &Corpus) -> PyResult<Extraction> {
+        let demos = &corpus.corpus;
+        let started = Instant::now();
+        let (encodings, table3) = py
+            .allow_threads(|| {
+                let (signals, encodings) = encode_corpus(&self.synergies, &self.metadata, demos)?;
+                let table3 = tvsyn_eval::table3(demos, &signals, &encodings, &self.synergies);
+                Ok::<_, tvsyn_experiment::Error>((encodings, table3))
+            })
+            .map_err(error)?;
+        Ok(Extraction {
+            synergies: self.synergies.clone(),
+            metadata: self.metadata.clone(),
+            encodings,
+            table3: Some(table3),
+            seconds: started.elapsed().as_secs_f64(),
+        })
     }
 
     /// Decodes an activity series `activity` (T, N) from the position `start` (D values)

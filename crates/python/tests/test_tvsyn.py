@@ -196,8 +196,14 @@ def synergy_file(corpus, tmp_path_factory):
 
 def test_saved_synergies_read_back_as_they_were(corpus, synergy_file):
     back = tvsyn.load_synergies(synergy_file)
-    assert np.array_equal(back.synergies, tvsyn.extract(corpus, 4, 25, seed=0).synergies)
+    ours = tvsyn.extract(corpus, 4, 25, seed=0)
+    assert np.array_equal(back.synergies, ours.synergies)
     assert back.algorithm == "scaled-gradient" and back.table3 is None
+    # Encoded again with the synergies held fixed: the extraction's own encodings.
+    again = back.encode(corpus)
+    for demo in (0, 40, 80):
+        assert all(np.array_equal(a, b) for a, b in zip(again.events(demo), ours.events(demo)))
+    assert again.table3 == ours.table3
 
 
 def test_a_training_stopped_by_ctrl_c_resumes_to_the_uninterrupted_one(corpus, synergy_file, tmp_path):
