@@ -564,6 +564,25 @@ impl Task for ReporterTask<'_, '_> {
     }
 }
 
+/// Runs `work` without the interpreter, its progress to `progress` and Ctrl-C cancelling it;
+/// an exception the callable or Ctrl-C raised meanwhile comes before the work's own error.
+fn reported<T, E: std::fmt::Display + Send>(
+    py: Python<'_>,
+    progress: Option<Py<PyAny>>,
+    work: impl FnOnce(&Reporter<'_>, Cancel<'_>) -> Result<T, E> + Send,
+) -> PyResult<T>
+where
+    T: Send,
+{
+    let cancel = AtomicBool::new(false);
+    let reporter = Reporter::new(progress, &cancel);
+    let done = py.allow_threads(|| work(&reporter, Cancel::new(&cancel)));
+    if let Some(raised) = reporter.raised() {
+        return Err(raised);
+    }
+    done.map_err(error)
+}
+
 /// Trains the proposed policy (`model="proposed"`, with a synergy file) or a baseline
 /// (`"baseline-a"`, `"baseline-b"`) on the learned demonstrations of `corpus`, validating on
 /// the unlearned ones, into the folder `out` (checkpoint.safetensors, log.csv, loss.png):
@@ -629,20 +648,14 @@ fn train(
         resume,
         ..d
     };
-    let cancel = AtomicBool::new(false);
-    let reporter = Reporter::new(progress, &cancel);
     let (demos, source) = (&corpus.corpus, corpus.source.as_str());
-    let trained = py.allow_threads(|| {
-        let run = || train_policy(&request, demos, source, &reporter, Cancel::new(&cancel));
+    let outcome = reported(py, progress, |reporter, cancel| {
+        let run = || train_policy(&request, demos, source, reporter, cancel);
         match threads {
             Some(n) => tvsyn_policy::ThreadBudget::new(n).enter(run),
             None => run(),
         }
-    });
-    if let Some(raised) = reporter.raised() {
-        return Err(raised);
-    }
-    let outcome = trained.map_err(error)?;
+    })?;
     let dict = PyDict::new(py);
     dict.set_item("state", to_python(py, &outcome.state)?)?;
     dict.set_item("epochs", outcome.epochs)?;
@@ -758,13 +771,9 @@ fn run_experiment(
     let profile: Profile = by_name(profile)?;
     let experiment = Experiment { seeds, out: Some(out), paper_task: paper, ..Experiment::new(profile, demos) };
     let threads = Threads::from_env(jobs.unwrap_or(DEFAULT_JOBS));
-    let cancel = AtomicBool::new(false);
-    let reporter = Reporter::new(progress, &cancel);
-    let report = py.allow_threads(|| tvsyn_experiment::run(&experiment, &threads, &reporter, Cancel::new(&cancel)));
-    if let Some(raised) = reporter.raised() {
-        return Err(raised);
-    }
-    to_python(py, &report.map_err(error)?)
+    let report =
+        reported(py, progress, |reporter, cancel| tvsyn_experiment::run(&experiment, &threads, reporter, cancel))?;
+    to_python(py, &report)
 }
 
 #[pymodule]
