@@ -15,6 +15,7 @@ Run by `cargo xtask torch-reference` (at the paper's sizes), or by hand:
 """
 
 import argparse
+import hashlib
 import json
 
 import numpy as np
@@ -177,6 +178,20 @@ def reference(kind, args, dtype, seed):
     return {k: v.contiguous() for k, v in out.items()}
 
 
+# What a model is drawn with, as opposed to what PyTorch computes from it.
+DRAWN = ("weights", "synergies", "inputs", "targets", "anchors", "tasks")
+
+
+def inputs_sha256(tensors):
+    """SHA-256 over the drawn tensors in name order: each name, then its little-endian bytes."""
+    h = hashlib.sha256()
+    for name in sorted(n for n in tensors if n.split("/")[2] in DRAWN):
+        h.update(name.encode())
+        values = tensors[name].numpy()
+        h.update(values.astype(values.dtype.newbyteorder("<")).tobytes())
+    return h.hexdigest()
+
+
 def main():
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--out", required=True)
@@ -201,6 +216,11 @@ def main():
             {
                 "format": "tvsyn-torch-reference/1",
                 "torch": torch.__version__,
+                # Provenance: this script's bytes and the drawn weights and batch (tvsyn's
+                # test recomputes both, so a fixture left behind by an edited script fails).
+                "script_sha256": hashlib.sha256(open(__file__, "rb").read()).hexdigest(),
+                "inputs_sha256": inputs_sha256(tensors),
+                "seed": args.seed,
                 "hidden": args.hidden,
                 "steps": args.steps,
                 "batch": args.batch,

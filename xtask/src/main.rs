@@ -96,14 +96,25 @@ fn main() -> Result<()> {
     }
 }
 
-/// Runs `tvsyn` (the dev build, which the tests share; it gives the release build's
-/// numbers) from the repository root.
-fn tvsyn(args: &[&str]) -> Result<()> {
+/// Builds the workspace's binaries in the dev profile and returns the `tvsyn` it made.
+/// The whole workspace is selected so that features resolve as they do for `cargo test
+/// --workspace` and the build is the tests' one (`-p tvsyn-cli` resolves them for that
+/// package alone and recompiles candle); the dev build gives the release build's numbers.
+fn dev_tvsyn() -> Result<PathBuf> {
     let status = std::process::Command::new(env!("CARGO"))
-        .args(["run", "--quiet", "--locked", "-p", "tvsyn-cli", "--bin", "tvsyn", "--"])
-        .args(args)
+        .args(["build", "--quiet", "--locked", "--workspace", "--bins"])
         .current_dir(root())
         .status()?;
+    anyhow::ensure!(status.success(), "building tvsyn failed: {status}");
+    Ok(root().join(DEV_TVSYN))
+}
+
+/// Where [`dev_tvsyn`] leaves the binary, from the root.
+const DEV_TVSYN: &str = "target/debug/tvsyn";
+
+/// Runs `tvsyn` (the dev build, [`dev_tvsyn`]) from the repository root.
+fn tvsyn(args: &[&str]) -> Result<()> {
+    let status = std::process::Command::new(dev_tvsyn()?).args(args).current_dir(root()).status()?;
     anyhow::ensure!(status.success(), "tvsyn {} failed: {status}", args.join(" "));
     Ok(())
 }
@@ -187,8 +198,8 @@ fn against_pytorch(ours_json: &Path) -> Result<()> {
 
 /// The committed small fixture of the PyTorch reference, and the sizes it is written at.
 const TORCH_FIXTURE: &str = "tests/fixtures/torch-reference-small.safetensors";
-const TORCH_FIXTURE_SIZES: [&str; 10] =
-    ["--hidden", "12", "--steps", "24", "--batch", "2", "--rollout-steps", "24", "--k", "5"];
+const TORCH_FIXTURE_SIZES: [&str; 12] =
+    ["--hidden", "12", "--steps", "24", "--batch", "2", "--rollout-steps", "24", "--n", "3", "--k", "5"];
 
 fn torch_reference(fixture: bool) -> Result<()> {
     std::env::set_current_dir(root())?;
@@ -404,6 +415,20 @@ fn compare_value(path: &str, e: &serde_json::Value, a: &serde_json::Value, out: 
 mod tests {
     use super::*;
     use serde_json::{json, Value};
+
+    /// The committed fixture was written at the sizes `torch-reference --fixture` passes
+    /// (the script records each; the policy crate's test checks its hashes).
+    #[test]
+    fn the_torch_fixture_holds_the_sizes_its_job_writes() {
+        let bytes = std::fs::read(root().join(TORCH_FIXTURE)).unwrap();
+        let length = u64::from_le_bytes(bytes[..8].try_into().unwrap()) as usize;
+        let header: Value = serde_json::from_slice(&bytes[8..8 + length]).unwrap();
+        let meta: Value = serde_json::from_str(header["__metadata__"]["tvsyn"].as_str().unwrap()).unwrap();
+        for pair in TORCH_FIXTURE_SIZES.chunks(2) {
+            let key = pair[0].trim_start_matches("--").replace('-', "_");
+            assert_eq!(meta[&key].to_string(), pair[1], "{key} in {TORCH_FIXTURE}");
+        }
+    }
 
     fn report() -> Value {
         json!({

@@ -14,6 +14,7 @@ use candle_core::{DType, Device, Tensor, Var};
 use candle_nn::Optimizer;
 use safetensors::SafeTensors;
 use serde::Deserialize;
+use sha2::{Digest, Sha256};
 use tvsyn_policy::{rollout, Adam, AdamConfig, Model, ModelConfig, ModelKind};
 use tvsyn_synergy::Synergies;
 
@@ -30,11 +31,17 @@ struct Meta {
     offset: f64,
     alpha: f64,
     lr: f64,
+    seed: u64,
+    script_sha256: String,
+    inputs_sha256: String,
 }
 
 struct Fixture {
     meta: Meta,
     tensors: HashMap<String, (Vec<usize>, Vec<f64>)>,
+    /// SHA-256 of the drawn tensors (weights, synergies, batch) as the script hashes them:
+    /// in name order, each name and then its little-endian bytes as stored.
+    inputs_sha256: String,
 }
 
 impl Fixture {
@@ -44,6 +51,14 @@ impl Fixture {
         let meta: Meta = serde_json::from_str(&header.metadata().as_ref().expect("metadata")["tvsyn"]).unwrap();
         assert_eq!(meta.format, "tvsyn-torch-reference/1", "{}", path.display());
         let file = SafeTensors::deserialize(&bytes).unwrap();
+        let mut drawn: Vec<_> = file.tensors().into_iter().filter(|(name, _)| is_drawn(name)).collect();
+        drawn.sort_by(|a, b| a.0.cmp(&b.0));
+        let mut hash = Sha256::new();
+        for (name, view) in &drawn {
+            hash.update(name.as_bytes());
+            hash.update(view.data());
+        }
+        let inputs_sha256 = hex(&hash.finalize());
         let tensors = file
             .tensors()
             .into_iter()
@@ -60,7 +75,7 @@ impl Fixture {
                 (name, (view.shape().to_vec(), values))
             })
             .collect();
-        Fixture { meta, tensors }
+        Fixture { meta, tensors, inputs_sha256 }
     }
 
     fn get(&self, name: &str) -> &(Vec<usize>, Vec<f64>) {
@@ -71,6 +86,39 @@ impl Fixture {
         let (shape, values) = self.get(name);
         Tensor::from_vec(values.clone(), shape.as_slice(), &Device::Cpu).unwrap().to_dtype(dtype).unwrap()
     }
+}
+
+/// What the script draws a model with (`{kind}/{dtype}/{what}/...`), as opposed to what
+/// PyTorch computes from it.
+fn is_drawn(name: &str) -> bool {
+    let what = name.split('/').nth(2).unwrap_or("");
+    ["weights", "synergies", "inputs", "targets", "anchors", "tasks"].contains(&what)
+}
+
+fn hex(bytes: &[u8]) -> String {
+    bytes.iter().map(|b| format!("{b:02x}")).collect()
+}
+
+/// Where the fixture no longer says what made it: the script it records is not the
+/// committed script, or its drawn tensors are not the ones it recorded.
+fn provenance_errors(fx: &Fixture) -> Vec<String> {
+    let script = workspace().join("tests/reference/policy_reference.py");
+    let bytes = std::fs::read(&script).unwrap_or_else(|e| panic!("{}: {e}", script.display()));
+    let script_sha256 = hex(&Sha256::digest(&bytes));
+    let mut errors = Vec::new();
+    if script_sha256 != fx.meta.script_sha256 {
+        errors.push(format!(
+            "made by a script of SHA-256 {}, the committed one is {script_sha256}: rewrite it with `cargo xtask torch-reference --fixture`",
+            fx.meta.script_sha256
+        ));
+    }
+    if fx.inputs_sha256 != fx.meta.inputs_sha256 {
+        errors.push(format!(
+            "its drawn tensors hash to {}, it records {} (seed {}): the file was changed after the script wrote it",
+            fx.inputs_sha256, fx.meta.inputs_sha256, fx.meta.seed
+        ));
+    }
+    errors
 }
 
 /// One comparison: the largest difference relative to the reference tensor's largest
@@ -212,6 +260,13 @@ fn check(path: &Path, f64_tolerance: f64, f32_tolerance: f64) {
 
 fn workspace() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("../..")
+}
+
+#[test]
+fn the_committed_fixture_was_made_by_the_committed_script_from_the_inputs_it_holds() {
+    let fx = Fixture::load(&workspace().join("tests/fixtures/torch-reference-small.safetensors"));
+    let errors = provenance_errors(&fx);
+    assert!(errors.is_empty(), "tests/fixtures/torch-reference-small.safetensors: {}", errors.join("; "));
 }
 
 #[test]
