@@ -131,7 +131,7 @@ fn start_cluster(dir: &Path) -> Result<Cluster> {
 
 fn tvsyn(args: &[&str]) -> Result<()> {
     go_on()?;
-    let status = Command::new(root().join("target/debug/tvsyn")).args(args).current_dir(root()).status()?;
+    let status = Command::new(root().join(crate::DEV_TVSYN)).args(args).current_dir(root()).status()?;
     go_on()?;
     ensure!(status.success(), "tvsyn {} failed: {status}", args.join(" "));
     Ok(())
@@ -166,8 +166,7 @@ fn interrupt_at_midpoint(out: &Path, model: ModelKey, interrupt: impl FnOnce(&st
 pub fn slurm_test() -> Result<()> {
     std::env::set_current_dir(root())?;
     ctrlc::set_handler(|| INTERRUPTED.store(true, Ordering::SeqCst)).context("handling Ctrl-C")?;
-    let build = Command::new(env!("CARGO")).args(["build", "--locked", "-p", "tvsyn-cli"]).status()?;
-    ensure!(build.success(), "building tvsyn failed");
+    crate::dev_tvsyn()?;
     let dir = root().join("target/slurm-test");
     let _cluster = start_cluster(&dir)?;
     let regression = ["reproduce-paper", "--profile", "regression", "--executor", "slurm", "--force"];
