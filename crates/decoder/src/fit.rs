@@ -35,6 +35,16 @@ struct PositionMap {
     kernels: Vec<f64>,
 }
 
+/// Entries of one output computed together, held in registers while every term is added.
+const BLOCK: usize = 16;
+
+/// The map's working space: the activity by synergy with K - 1 zeros in front (`N x (K - 1 +
+/// T)`), and the position weights by channel (`M x T`).
+struct Buffers {
+    activity: Vec<f64>,
+    weights: Vec<f64>,
+}
+
 impl PositionMap {
     fn new(decoder: &SynergyDecoder, samples: usize) -> Self {
         let syn = decoder.synergies();
@@ -48,21 +58,55 @@ impl PositionMap {
         PositionMap { n, k, m, samples, kernels }
     }
 
+    fn buffers(&self) -> Buffers {
+        Buffers { activity: vec![0.0; self.n * (self.k - 1 + self.samples)], weights: vec![0.0; self.m * self.samples] }
+    }
+
+    fn kernel(&self, i: usize, tau: usize, d: usize) -> f64 {
+        self.kernels[(i * self.k + tau) * self.m + d]
+    }
+
     /// Positions p[1..=T] - p[0] of activity `gamma` (`T x N`) into `out` (`T x M`).
-    fn apply(&self, gamma: &[f64], out: &mut [f64]) {
+    /// Each displacement is sum over (t, n), t ascending, of gamma[t][n] * kernel[n][s - t][d]:
+    /// the terms of a block of `BLOCK` outputs are added together, lag by lag (the zeros in
+    /// front of the activity stand for t < 0 and add nothing to a sum that starts at +0.0).
+    fn apply(&self, gamma: &[f64], out: &mut [f64], buffers: &mut Buffers) {
         let (n, k, m, t_len) = (self.n, self.k, self.m, self.samples);
-        out.iter_mut().for_each(|v| *v = 0.0);
-        for t in 0..t_len {
-            for i in 0..n {
-                let g = gamma[t * n + i];
-                if g == 0.0 {
-                    continue;
+        let width = k - 1 + t_len;
+        for (i, row) in buffers.activity.chunks_exact_mut(width).enumerate() {
+            for (a, g) in row[k - 1..].iter_mut().zip(gamma.iter().skip(i).step_by(n)) {
+                *a = *g;
+            }
+        }
+        let activity = &buffers.activity;
+        let displacement = |s: usize, d: usize| {
+            let mut sum = 0.0;
+            for tau in (0..k).rev() {
+                for i in 0..n {
+                    sum += self.kernel(i, tau, d) * activity[i * width + k - 1 + s - tau];
                 }
-                let lags = k.min(t_len - t);
-                let kernel = &self.kernels[i * k * m..(i * k + lags) * m];
-                for (o, w) in out[t * m..(t + lags) * m].iter_mut().zip(kernel) {
-                    *o += g * w;
+            }
+            sum
+        };
+        let blocked = t_len - t_len % BLOCK;
+        for d in 0..m {
+            for s0 in (0..blocked).step_by(BLOCK) {
+                let mut sums = [0.0; BLOCK];
+                for tau in (0..k).rev() {
+                    for i in 0..n {
+                        let w = self.kernel(i, tau, d);
+                        let from = &activity[i * width + k - 1 + s0 - tau..][..BLOCK];
+                        for (sum, a) in sums.iter_mut().zip(from) {
+                            *sum += w * a;
+                        }
+                    }
                 }
+                for (j, sum) in sums.into_iter().enumerate() {
+                    out[(s0 + j) * m + d] = sum;
+                }
+            }
+            for s in blocked..t_len {
+                out[s * m + d] = displacement(s, d);
             }
         }
         for t in 1..t_len {
@@ -74,19 +118,48 @@ impl PositionMap {
 
     /// The adjoint: gradient `out` (`T x N`) of <r, positions> for position weights `r`.
     /// `r` is overwritten with its reversed running sum (the adjoint of the summation).
-    fn adjoint(&self, r: &mut [f64], out: &mut [f64]) {
+    /// Each gradient entry is sum over (tau, d), in that order from -0.0 (the identity of
+    /// addition), of kernel[n][tau][d] * r[t + tau][d]; where all K lags are inside the
+    /// samples, a block of `BLOCK` entries is summed together.
+    fn adjoint(&self, r: &mut [f64], out: &mut [f64], buffers: &mut Buffers) {
         let (n, k, m, t_len) = (self.n, self.k, self.m, self.samples);
         for t in (0..t_len - 1).rev() {
             for d in 0..m {
                 r[t * m + d] += r[(t + 1) * m + d];
             }
         }
-        for t in 0..t_len {
-            let lags = k.min(t_len - t);
-            let later = &r[t * m..(t + lags) * m];
-            for i in 0..n {
-                let kernel = &self.kernels[i * k * m..(i * k + lags) * m];
-                out[t * n + i] = kernel.iter().zip(later).map(|(w, q)| w * q).sum();
+        let weights = &mut buffers.weights;
+        for (t, row) in r.chunks_exact(m).enumerate() {
+            for (d, v) in row.iter().enumerate() {
+                weights[d * t_len + t] = *v;
+            }
+        }
+        let weights = &buffers.weights;
+        let full = (t_len + 1).saturating_sub(k);
+        let blocked = full - full % BLOCK;
+        for i in 0..n {
+            for t0 in (0..blocked).step_by(BLOCK) {
+                let mut sums = [-0.0; BLOCK];
+                for tau in 0..k {
+                    for d in 0..m {
+                        let w = self.kernel(i, tau, d);
+                        for (sum, q) in sums.iter_mut().zip(&weights[d * t_len + t0 + tau..][..BLOCK]) {
+                            *sum += w * q;
+                        }
+                    }
+                }
+                for (j, sum) in sums.into_iter().enumerate() {
+                    out[(t0 + j) * n + i] = sum;
+                }
+            }
+            for t in blocked..t_len {
+                let mut sum = -0.0;
+                for tau in 0..k.min(t_len - t) {
+                    for d in 0..m {
+                        sum += self.kernel(i, tau, d) * weights[d * t_len + t + tau];
+                    }
+                }
+                out[t * n + i] = sum;
             }
         }
     }
@@ -117,13 +190,14 @@ impl SynergyDecoder {
         let mut x = vec![0.0; samples * n];
         let mut y = x.clone();
         let mut next = x.clone();
+        let mut buffers = map.buffers();
         let mut momentum = 1.0f64;
         for _ in 0..iterations {
-            map.apply(&y, &mut positions);
+            map.apply(&y, &mut positions, &mut buffers);
             for (p, b) in positions.iter_mut().zip(&offsets) {
                 *p = 2.0 * error_scale * (*p - b);
             }
-            map.adjoint(&mut positions, &mut gradient);
+            map.adjoint(&mut positions, &mut gradient, &mut buffers);
             for ((nx, v), g) in next.iter_mut().zip(&y).zip(&gradient) {
                 *nx = (v - step * (g + alpha * activity_scale)).max(0.0);
             }
@@ -139,7 +213,7 @@ impl SynergyDecoder {
             momentum = following;
             std::mem::swap(&mut x, &mut next);
         }
-        map.apply(&x, &mut positions);
+        map.apply(&x, &mut positions, &mut buffers);
         let mse = positions.iter().zip(&offsets).map(|(p, b)| (p - b).powi(2)).sum::<f64>() * error_scale;
         let mean_activity = x.iter().sum::<f64>() * activity_scale;
         let loss = mse + alpha * mean_activity;
@@ -166,6 +240,7 @@ fn operator_norm_squared(map: &PositionMap) -> f64 {
     }
     let mut v = vec![1.0; map.samples * map.n];
     let mut positions = vec![0.0; map.samples * map.m];
+    let mut buffers = map.buffers();
     let mut estimate = 0.0;
     for _ in 0..100 {
         let norm = v.iter().map(|x| x * x).sum::<f64>().sqrt();
@@ -173,9 +248,9 @@ fn operator_norm_squared(map: &PositionMap) -> f64 {
             return bound;
         }
         v.iter_mut().for_each(|x| *x /= norm);
-        map.apply(&v, &mut positions);
+        map.apply(&v, &mut positions, &mut buffers);
         let mut image = vec![0.0; v.len()];
-        map.adjoint(&mut positions, &mut image);
+        map.adjoint(&mut positions, &mut image, &mut buffers);
         estimate = v.iter().zip(&image).map(|(a, b)| a * b).sum();
         v = image;
     }
@@ -205,9 +280,9 @@ mod tests {
         let g: Vec<f64> = (0..60).map(|_| rng.uniform_in(-1.0, 1.0)).collect();
         let r: Vec<f64> = (0..40).map(|_| rng.uniform_in(-1.0, 1.0)).collect();
         let mut ag = vec![0.0; 40];
-        map.apply(&g, &mut ag);
+        map.apply(&g, &mut ag, &mut map.buffers());
         let mut atr = vec![0.0; 60];
-        map.adjoint(&mut r.clone(), &mut atr);
+        map.adjoint(&mut r.clone(), &mut atr, &mut map.buffers());
         let lhs: f64 = ag.iter().zip(&r).map(|(a, b)| a * b).sum();
         let rhs: f64 = g.iter().zip(&atr).map(|(a, b)| a * b).sum();
         assert!((lhs - rhs).abs() < 1e-12 * lhs.abs().max(1.0), "{lhs} vs {rhs}");
@@ -215,6 +290,63 @@ mod tests {
         let decoded = decoder.decode(&g, &[0.5, -1.0]);
         for (t, (p, a)) in decoded.chunks_exact(2).zip(ag.chunks_exact(2)).enumerate() {
             assert!((p[0] - 0.5 - a[0]).abs() < 1e-12 && (p[1] + 1.0 - a[1]).abs() < 1e-12, "t={t}");
+        }
+    }
+
+    #[test]
+    fn each_position_adds_its_terms_in_time_then_synergy_order() {
+        // Displacements summed over t ascending, then n, from +0.0, then their running sum,
+        // written plainly, for a sparse activity with negative zeros: the blocked map gives
+        // them bit for bit (20 samples: two blocks and a remainder).
+        let mut rng = Rng::new(4);
+        let decoder = SynergyDecoder::new(Synergies::random(3, 6, 4, 2).unwrap()).unwrap();
+        let (t_len, n, m) = (20, 3, 2);
+        let map = PositionMap::new(&decoder, t_len);
+        let gamma: Vec<f64> = (0..t_len * n)
+            .map(|j| match j % 3 {
+                0 => rng.uniform_in(0.0, 2.0),
+                1 => -0.0,
+                _ => 0.0,
+            })
+            .collect();
+        let mut fast = vec![0.0; t_len * m];
+        map.apply(&gamma, &mut fast, &mut map.buffers());
+        let mut plain = vec![0.0; t_len * m];
+        for s in 0..t_len {
+            for d in 0..m {
+                let terms = (s.saturating_sub(map.k - 1)..=s).flat_map(|t| (0..n).map(move |i| (t, i)));
+                let mut sum = 0.0;
+                for (t, i) in terms {
+                    sum += gamma[t * n + i] * map.kernels[(i * map.k + s - t) * m + d];
+                }
+                plain[s * m + d] = sum + if s > 0 { plain[(s - 1) * m + d] } else { 0.0 };
+            }
+        }
+        for (j, (a, b)) in fast.iter().zip(&plain).enumerate() {
+            assert_eq!(a.to_bits(), b.to_bits(), "entry {j}");
+        }
+    }
+
+    #[test]
+    fn each_adjoint_entry_adds_its_terms_in_lag_then_channel_order() {
+        // The sum of kernel[n][tau][d] * r[t + tau][d] over tau, then d, from -0.0, written
+        // plainly: the vectorised adjoint gives it bit for bit, fits included.
+        let mut rng = Rng::new(5);
+        let decoder = SynergyDecoder::new(Synergies::random(3, 6, 4, 2).unwrap()).unwrap();
+        let (t_len, n, m) = (30, 3, 2);
+        let map = PositionMap::new(&decoder, t_len);
+        let r: Vec<f64> = (0..t_len * m).map(|_| rng.uniform_in(-1.0, 1.0)).collect();
+        let mut summed = r.clone();
+        let mut fast = vec![0.0; t_len * n];
+        map.adjoint(&mut summed, &mut fast, &mut map.buffers());
+        for t in 0..t_len {
+            for i in 0..n {
+                let later = &summed[t * m..];
+                let terms = (0..map.k.min(t_len - t)).flat_map(|tau| (0..m).map(move |d| (tau, d)));
+                let plain: f64 =
+                    terms.map(|(tau, d)| map.kernels[(i * map.k + tau) * m + d] * later[tau * m + d]).sum();
+                assert_eq!(fast[t * n + i].to_bits(), plain.to_bits(), "t={t} n={i}");
+            }
         }
     }
 
