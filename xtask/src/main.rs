@@ -32,9 +32,11 @@ enum Job {
     /// Candle's thread pool is held at one thread for the policy, the arrangement
     /// docs/policy.md measured.
     Bench,
-    /// The paper's experiment end to end (`tvsyn reproduce-paper`, built in release; its
-    /// --help lists the options: --profile smoke|regression|quick|paper, --demos, --seeds, --out,
-    /// --force, --jobs).
+    /// The paper's experiment end to end, built in release: --profile smoke (a minute),
+    /// regression (8 min), quick (45 min, the default), long (95 min) or paper (days).
+    ///
+    /// `tvsyn reproduce-paper` with the arguments given; its --help lists the options
+    /// (--profile, --demos, --seeds, --out, --force, --jobs, ...). Times are on 2 cores.
     #[command(disable_help_flag = true)]
     ReproducePaper {
         #[arg(trailing_var_arg = true, allow_hyphen_values = true)]
@@ -53,7 +55,6 @@ enum Job {
     /// target/regression, every field of its report.json compared with
     /// tests/expected/regression-report.json (tolerances in docs/reproduce.md). --bless
     /// prints what changed and writes the new report there, when a change is intended.
-    #[command(alias = "smoke")]
     Regression {
         #[arg(long)]
         bless: bool,
@@ -64,6 +65,9 @@ enum Job {
     /// resubmitted; both reports compared with the regression profile's expected one. The
     /// daemons it starts are stopped at the end.
     SlurmTest,
+    /// The smoke profile (a few epochs per model: the whole pipeline runs, about a minute)
+    /// into target/smoke, with the dev build the tests share.
+    Smoke,
 }
 
 /// The workspace root: xtask lives one folder below it.
@@ -83,6 +87,7 @@ fn main() -> Result<()> {
         Job::Regression { bless } => regression(bless),
         Job::TorchReference { fixture } => torch_reference(fixture),
         Job::SlurmTest => slurm::slurm_test(),
+        Job::Smoke => tvsyn(&["reproduce-paper", "--profile", "smoke", "--out", "target/smoke", "--force"]),
         Job::ReproducePaper { args } => {
             // A release build: the dev profile's gives the same numbers, more slowly
             // (docs/notes/2026-12-20-measurements-behind-the-code.md).
@@ -415,6 +420,20 @@ fn compare_value(path: &str, e: &serde_json::Value, a: &serde_json::Value, out: 
 mod tests {
     use super::*;
     use serde_json::{json, Value};
+
+    /// `cargo xtask --help` names every job and, on reproduce-paper's line, every profile.
+    #[test]
+    fn the_help_lists_every_job_and_every_profile() {
+        use clap::CommandFactory;
+        let help = Xtask::command().render_help().to_string();
+        for job in Xtask::command().get_subcommands().filter(|c| c.get_name() != "help") {
+            assert!(help.contains(job.get_name()), "{} missing from:\n{help}", job.get_name());
+        }
+        let line = help.lines().find(|l| l.trim_start().starts_with("reproduce-paper")).unwrap();
+        for profile in tvsyn_run::Profile::ALL {
+            assert!(line.contains(profile.name()), "{} missing from: {line}", profile.name());
+        }
+    }
 
     /// The committed fixture was written at the sizes `torch-reference --fixture` passes
     /// (the script records each; the policy crate's test checks its hashes).
