@@ -193,8 +193,9 @@ fn the_general_experiment_runs_on_a_corpus_of_its_own_vocabulary() {
 /// The general experiment on the committed corpus of 3-D tool paths (six primitives,
 /// patterns of two and four, uneven trials and split), smoke schedule: the models named,
 /// positions of three channels through extraction, training and generation, the robot
-/// stage skipped with its reason. A model whose K the shortest demonstration does not
-/// reach is refused before any work, naming the demonstration.
+/// stage skipped with its reason. A model named whose K the shortest demonstration does
+/// not reach is refused before any work, naming the demonstration; a default one is left
+/// out, with its reason in the report.
 #[test]
 fn the_general_experiment_runs_on_three_dimensional_tool_paths() {
     let dir = TempDir::new("experiment-tool-paths");
@@ -230,9 +231,22 @@ fn the_general_experiment_runs_on_three_dimensional_tool_paths() {
     assert!(markdown.contains("| 5, 12 |"), "Table 3 has the chosen synergies: {markdown}");
 
     let all = dir.join("all");
-    let err = tvsyn_error(&["experiment", "--profile", "smoke", "--demos", &demos, "--out", &all]);
+    let too_long = ["experiment", "--profile", "smoke", "--demos", &demos, "--models", "baseline_b,proposed_N3_K80"];
+    let err = tvsyn_error(&[&too_long[..], &["--out", &all]].concat());
     assert!(err.contains("K = 80") && err.contains("--models"), "{err}");
     assert!(!Path::new(&all).exists(), "nothing written for a model the corpus cannot hold: {err}");
+    // With no models named, the default ones the corpus cannot train are left out, with
+    // the reason in the report; the others are trained.
+    tvsyn(&["experiment", "--profile", "smoke", "--seeds", "1", "--demos", &demos, "--out", &all]).unwrap();
+    let report: Report = serde_json::from_slice(&std::fs::read(Path::new(&all).join("report.json")).unwrap()).unwrap();
+    let skipped: Vec<String> = report.skipped_models.iter().map(|s| s.model.to_string()).collect();
+    assert!(skipped.contains(&"proposed_N3_K80".to_string()), "{skipped:?}");
+    assert!(report.skipped_models.iter().all(|s| s.reason.contains("too few for a synergy of K")), "{skipped:?}");
+    for key in TABLE4.map(|k| k.to_string()) {
+        assert!(report.table4.autoregressive.contains_key(&key) != skipped.contains(&key), "{key}: {report:?}");
+    }
+    let markdown = std::fs::read_to_string(Path::new(&all).join("report.md")).unwrap();
+    assert!(markdown.contains("proposed_N3_K80 was not trained: "), "{markdown}");
     let err =
         tvsyn_error(&["experiment", "--profile", "smoke", "--demos", &demos, "--models", "proposed", "--out", &all]);
     assert!(err.contains("unknown model \"proposed\"") && err.contains("baseline_b"), "{err}");

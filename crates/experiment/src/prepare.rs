@@ -11,7 +11,9 @@ use tvsyn_files::lock::Lock;
 use tvsyn_files::write_json;
 use tvsyn_policy::{ModelConfig, TrainConfig, TrainingSet};
 use tvsyn_run::report::Table3Json;
-use tvsyn_run::{Experiment, MeanSd, ModelKey, Profile, ProposedTargets, RunFolder, StageRecord, SynergySet};
+use tvsyn_run::{
+    Experiment, MeanSd, ModelKey, Profile, ProposedTargets, RunFolder, SkippedModel, StageRecord, SynergySet,
+};
 
 use crate::claim::{claim, folder_holds, identity, read_stage_checked, FolderState};
 use crate::extraction::{best_activity, fit, used_and_random, ExtractOptions};
@@ -49,20 +51,18 @@ pub fn folder_state(experiment: &Experiment, corpus: &Corpus) -> FolderState {
 
 /// Loads and checks the demonstrations: some must be learned (the synergies and the
 /// policies are fitted on them), and each must be long enough for the synergies of
-/// every proposed model named. The paper's task needs the paper's vocabulary and
-/// every pattern of Table 1 present, for the success rule to mean what it means.
+/// every proposed model named (default models too long for it are left out instead:
+/// [`trainable`]). The paper's task needs the paper's vocabulary and every pattern of
+/// Table 1 present, for the success rule to mean what it means.
 pub fn load_corpus(experiment: &Experiment) -> Result<Corpus> {
     let demos = &experiment.demos;
     let corpus = tvsyn_demos::files::load(demos)?;
     if corpus.with_split(Split::Learned).next().is_none() {
         return Err(Error::NoLearnedDemos { demos: demos.display().to_string() });
     }
-    for set in experiment.model_keys().iter().filter_map(|m| m.synergies()) {
-        // Every demonstration is encoded, so every one must hold a synergy's onset.
-        let onsets = ExtractOptions::new(set.n, set.k, 0).config().onset_range;
-        if let Some(d) = corpus.demos().iter().find(|d| onsets.count(d.len(), set.k) == 0) {
-            let (demos, demo, samples, k) = (demos.display().to_string(), d.label(), d.len(), set.k);
-            return Err(Error::DemoTooShort { demos, demo, samples, k });
+    if experiment.models.is_some() {
+        if let Some(error) = experiment.model_keys().into_iter().find_map(|m| too_short(experiment, &corpus, m)) {
+            return Err(error);
         }
     }
     if !experiment.paper_task {
@@ -81,6 +81,33 @@ pub fn load_corpus(experiment: &Experiment) -> Result<Corpus> {
         return Err(Error::MissingPatterns { demos: demos.clone(), missing });
     }
     Ok(corpus)
+}
+
+/// Why `corpus` cannot train `model`: a demonstration too short to hold one onset of its
+/// synergies (every demonstration is encoded).
+fn too_short(experiment: &Experiment, corpus: &Corpus, model: ModelKey) -> Option<Error> {
+    let set = model.synergies()?;
+    let onsets = ExtractOptions::new(set.n, set.k, 0).config().onset_range;
+    let d = corpus.demos().iter().find(|d| onsets.count(d.len(), set.k) == 0)?;
+    let (demos, demo, samples, k) = (experiment.demos.display().to_string(), d.label(), d.len(), set.k);
+    Some(Error::DemoTooShort { demos, demo, samples, k })
+}
+
+/// `experiment` as it runs on `corpus`: where it trains the default models, those the
+/// corpus cannot train are left out (the models it then names), each with the reason.
+pub fn trainable(experiment: &Experiment, corpus: &Corpus) -> (Experiment, Vec<SkippedModel>) {
+    if experiment.models.is_some() {
+        return (experiment.clone(), Vec::new());
+    }
+    let (mut kept, mut skipped) = (Vec::new(), Vec::new());
+    for model in experiment.model_keys() {
+        match too_short(experiment, corpus, model) {
+            Some(why) => skipped.push(SkippedModel { model, reason: why.to_string() }),
+            None => kept.push(model),
+        }
+    }
+    let models = (!skipped.is_empty()).then_some(kept);
+    (Experiment { models, ..experiment.clone() }, skipped)
 }
 
 /// Claims the run folder (refusing or, with `force`, emptying another run's), then
@@ -138,6 +165,7 @@ pub struct Prepared {
     pub(crate) targets: ProposedTargets,
     pub(crate) paper_task: bool,
     pub(crate) models: Vec<ModelKey>,
+    pub(crate) skipped_models: Vec<SkippedModel>,
     pub(crate) corpus: Corpus,
     pub(crate) source: String,
     pub(crate) table3: BTreeMap<String, Table3Json>,
@@ -172,6 +200,7 @@ impl Prepared {
         lock: Option<Lock>,
     ) -> Result<Self> {
         let started = Instant::now();
+        let (experiment, skipped_models) = &trainable(experiment, &corpus);
         let folder = RunFolder::new(experiment.out());
         let source = experiment.demos.display().to_string();
         progress.message(&format!(
@@ -182,6 +211,9 @@ impl Prepared {
             experiment.seeds(),
             folder.root().display()
         ));
+        for skipped in skipped_models {
+            progress.message(&format!("{} left out: {}", skipped.model, skipped.reason));
+        }
         let models = experiment.model_keys();
         let synergies = synergies(experiment, &folder, &corpus, &source, &demos_hash, compute, progress)?;
         let (runs, schedules) = runs(experiment, &folder, &corpus, &demos_hash, &synergies.hashes);
@@ -199,6 +231,7 @@ impl Prepared {
             targets: experiment.targets(),
             paper_task: experiment.paper_task,
             models,
+            skipped_models: skipped_models.clone(),
             corpus,
             source,
             table3: synergies.table3,

@@ -129,6 +129,9 @@ pub fn tables_markdown(report: &Report) -> String {
             over_seeds_text(both, |r| r.total, both.total, both.sd_total),
         );
     }
+    for skipped in &report.skipped_models {
+        s += &format!("\n{} was not trained: {}\n", skipped.model, skipped.reason);
+    }
     if let Some(why) = &report.table4.robot_skipped {
         return s + &format!("\n### Table 4 (robot, simulated arm): not run\n\n{why}\n");
     }
@@ -427,6 +430,7 @@ impl Prepared {
             schedules: self.schedules.clone(),
             proposed_targets: self.targets,
             paper_task: self.paper_task,
+            skipped_models: self.skipped_models.clone(),
         };
         write_json(&self.folder.report_json(), &report)?;
         self.write_figures()?;

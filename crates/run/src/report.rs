@@ -7,6 +7,7 @@ use std::collections::BTreeMap;
 use serde::{Deserialize, Serialize};
 
 use crate::config::{Kept, TrainConfig};
+use crate::key::ModelKey;
 use crate::profile::ProposedTargets;
 use crate::Split;
 
@@ -243,6 +244,17 @@ pub struct Report {
     /// general experiment on a corpus of one's own (absent from the paper's reports).
     #[serde(default = "paper_task", skip_serializing_if = "is_paper_task")]
     pub paper_task: bool,
+    /// Default models left out because the corpus cannot train them (none named by the
+    /// experiment is ever left out: a named model that cannot be trained is an error).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub skipped_models: Vec<SkippedModel>,
+}
+
+/// A default model the experiment did not train, and why.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct SkippedModel {
+    pub model: ModelKey,
+    pub reason: String,
 }
 
 fn paper_task() -> bool {
