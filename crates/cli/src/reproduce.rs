@@ -62,11 +62,12 @@ pub struct ReproduceArgs {
     /// Use a folder that holds another run's results: its contents are deleted first.
     #[arg(long)]
     pub force: bool,
-    /// Trainings run side by side. The cores are divided among the trainings running
-    /// (one each with two of them on two cores; all of them for the last one), unless
-    /// TVSYN_THREADS fixes the threads per training. Results do not depend on either.
-    #[arg(long, default_value_t = tvsyn_experiment::DEFAULT_JOBS)]
-    pub jobs: usize,
+    /// Trainings run side by side: by default one per core this process may use (its
+    /// CPU affinity and cgroup quota). The cores are divided among the trainings running
+    /// (one each while as many run as there are cores; all of them for the last one),
+    /// unless TVSYN_THREADS fixes the threads per training. Results do not depend on either.
+    #[arg(long)]
+    pub jobs: Option<usize>,
     /// Where the trainings run: `local` (this process, --jobs at a time) or `slurm` (one
     /// Slurm job per model and seed, seeds as a job array, the report as a job that
     /// depends on them; docs/cluster.md). The run folder must be on a file system the

@@ -35,6 +35,6 @@ pub use hash::corpus_hash;
 pub use prepare::{folder_state, load_corpus, open_prepared, prepare, run, train_job, validate, Prepared};
 pub use progress::{Cancel, Progress, Quiet, Task};
 pub use report::{cpu_model, tables_markdown};
-pub use training::{Threads, Trained, Training, DEFAULT_JOBS};
+pub use training::{Threads, Trained, Training};
 pub use tvsyn_run::report::Report;
 pub use tvsyn_run::{Experiment, ModelKey, Profile, ProposedTargets, ScheduleChanges};

@@ -25,9 +25,9 @@ use crate::synergy_file::read_synergies;
 use crate::{Cancel, Error, Prepared, Progress, Result, Task};
 
 /// How the trainings share the machine: `jobs` run side by side, and the `cores` are
-/// divided among those running (one each with two of them on two cores; all of them for
-/// the last one), unless `per_training` fixes the threads of each. Results do not depend
-/// on any of it.
+/// divided among those running (one each while as many run as there are cores; all of
+/// them for the last one), unless `per_training` fixes the threads of each. Results do not
+/// depend on any of it.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct Threads {
     pub jobs: usize,
@@ -35,24 +35,26 @@ pub struct Threads {
     pub per_training: Option<usize>,
 }
 
-/// Trainings side by side unless the caller asks for another number.
-pub const DEFAULT_JOBS: usize = 2;
-
 impl Threads {
-    /// [`DEFAULT_JOBS`] trainings side by side on every core of the machine.
+    /// Every core this process may use (`available_parallelism`: its CPU affinity and
+    /// cgroup quota), one training side by side per core. Trainings are independent and a
+    /// batch-4 step gains little from a second thread (docs/policy.md), so cores go to
+    /// trainings first, and to the threads of those running once fewer remain.
     pub fn all_cores() -> Self {
-        Threads {
-            jobs: DEFAULT_JOBS,
-            cores: std::thread::available_parallelism().map_or(1, |n| n.get()),
-            per_training: None,
-        }
+        Threads::on(std::thread::available_parallelism().map_or(1, |n| n.get()))
     }
 
-    /// `jobs` trainings side by side on every core, unless the environment's
-    /// `TVSYN_THREADS` fixes the threads per training.
-    pub fn from_env(jobs: usize) -> Self {
+    /// One training side by side per core of `cores`.
+    pub fn on(cores: usize) -> Self {
+        Threads { jobs: cores, cores, per_training: None }
+    }
+
+    /// `jobs` trainings side by side ([`Threads::all_cores`]'s one per core where `None`),
+    /// unless the environment's `TVSYN_THREADS` fixes the threads per training.
+    pub fn from_env(jobs: Option<usize>) -> Self {
         let per_training = std::env::var("TVSYN_THREADS").ok().and_then(|v| v.parse().ok()).map(|n: usize| n.max(1));
-        Threads { jobs, per_training, ..Threads::all_cores() }
+        let all = Threads::all_cores();
+        Threads { jobs: jobs.unwrap_or(all.jobs), per_training, ..all }
     }
 }
 
@@ -366,4 +368,25 @@ fn reachable_training_set(run: &Run, corpus: &Corpus) -> Result<Option<TrainingS
     let (words, _) = reachable_words(&learned, &synergies)?;
     let demos: Vec<&Demonstration> = words.demos().iter().collect();
     Ok(Some(TrainingSet::new(&sequences(&words, &demos), run.config.position_scale, None)?))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn every_core_runs_a_training_and_the_spare_ones_go_to_those_running() {
+        for cores in [1, 2, 16, 64] {
+            assert_eq!(Threads::on(cores), Threads { jobs: cores, cores, per_training: None });
+        }
+        let here = Threads::all_cores();
+        assert_eq!((here.jobs, here.cores), (here.cores, std::thread::available_parallelism().unwrap().get()));
+        // 16 cores, 15 trainings: one thread each; when 3 are left, five each.
+        let share = ThreadShare::new(&Threads::on(16));
+        let mut running: Vec<ThreadShareGuard> = (0..15).map(|_| share.join()).collect();
+        assert!(running.iter().all(|g| g.budget.get() == 1));
+        running.truncate(3);
+        let budgets: Vec<usize> = running.iter().map(|g| g.budget.get()).collect();
+        assert_eq!(budgets, [5, 5, 5]);
+    }
 }

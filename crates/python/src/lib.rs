@@ -26,7 +26,7 @@ use tvsyn_experiment::extraction::{encode_corpus, fit, ExtractOptions};
 use tvsyn_experiment::generation::generate_from_every_start;
 use tvsyn_experiment::policy_training::{train_policy, TrainRequest};
 use tvsyn_experiment::synergy_file::{read_synergies, write_synergies, SynergyMetadata};
-use tvsyn_experiment::{Cancel, PolicyCard, Progress, Quiet, Task, Threads, DEFAULT_JOBS};
+use tvsyn_experiment::{Cancel, PolicyCard, Progress, Quiet, Task, Threads};
 use tvsyn_policy::{Model, Stepper, TrainState};
 use tvsyn_run::{Experiment, ModelKind, Profile};
 use tvsyn_synergy::{Encoding, Synergies};
@@ -770,7 +770,7 @@ fn run_experiment(
 ) -> PyResult<PyObject> {
     let profile: Profile = by_name(profile)?;
     let experiment = Experiment { seeds, out: Some(out), paper_task: paper, ..Experiment::new(profile, demos) };
-    let threads = Threads::from_env(jobs.unwrap_or(DEFAULT_JOBS));
+    let threads = Threads::from_env(jobs);
     let report =
         reported(py, progress, |reporter, cancel| tvsyn_experiment::run(&experiment, &threads, reporter, cancel))?;
     to_python(py, &report)
