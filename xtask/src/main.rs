@@ -421,6 +421,45 @@ mod tests {
     use super::*;
     use serde_json::{json, Value};
 
+    /// Every `cargo xtask ...` of README.md and docs/*.md, in a code block or a code span
+    /// of the text, names a job and arguments it takes (the usage notation's `[...]`
+    /// groups and comments left out; `--help` is taken as asked).
+    #[test]
+    fn every_xtask_command_in_the_docs_is_a_job() {
+        let mut pages = vec![root().join("README.md")];
+        pages.extend(std::fs::read_dir(root().join("docs")).unwrap().map(|e| e.unwrap().path()));
+        let (mut checked, mut refused) = (0, Vec::new());
+        for page in pages.iter().filter(|p| p.extension().is_some_and(|e| e == "md")) {
+            let mut fenced = false;
+            for (i, line) in std::fs::read_to_string(page).unwrap().lines().enumerate() {
+                fenced ^= line.trim_start().starts_with("```");
+                let line = if fenced { line.split(" #").next().unwrap() } else { line };
+                let mut rest = line;
+                while let Some(at) = rest.find("cargo xtask ") {
+                    rest = &rest[at + "cargo xtask ".len()..];
+                    let end = if fenced { rest.find("&&") } else { rest.find('`') };
+                    let command = &rest[..end.unwrap_or(rest.len())];
+                    let args: Vec<&str> = command
+                        .split_whitespace()
+                        .filter(|t| !t.contains('[') && !t.contains(']') && *t != "...")
+                        .collect();
+                    if args.is_empty() {
+                        continue; // `cargo xtask ...`: the jobs in general
+                    }
+                    checked += 1;
+                    match Xtask::try_parse_from(std::iter::once("cargo xtask").chain(args)) {
+                        Err(e) if e.kind() != clap::error::ErrorKind::DisplayHelp => {
+                            refused.push(format!("{}:{}: {command}: {}", page.display(), i + 1, e.kind()))
+                        }
+                        _ => {}
+                    }
+                }
+            }
+        }
+        assert!(refused.is_empty(), "{}", refused.join("\n"));
+        assert!(checked >= 20, "only {checked} found");
+    }
+
     /// `cargo xtask --help` names every job and, on reproduce-paper's line, every profile.
     #[test]
     fn the_help_lists_every_job_and_every_profile() {
