@@ -29,8 +29,8 @@ fn pages() -> Vec<PathBuf> {
 /// The lines inside fenced code blocks, with their line numbers, a line ending in `\`
 /// joined with the next.
 fn code_lines(text: &str) -> Vec<(usize, String)> {
-    let (mut out, mut fenced, mut pending): (Vec<(usize, String)>, bool, Option<(usize, String)>) =
-        (Vec::new(), false, None);
+    let mut out: Vec<(usize, String)> = Vec::new();
+    let (mut fenced, mut pending): (bool, Option<(usize, String)>) = (false, None);
     for (i, line) in text.lines().enumerate() {
         if line.trim_start().starts_with("```") {
             fenced = !fenced;
@@ -62,7 +62,7 @@ fn invocations(line: &str) -> Vec<Option<Vec<String>>> {
     let mut out = Vec::new();
     for segment in line.split("&&").flat_map(|s| s.split(';')).flat_map(|s| s.split(" | ")) {
         let mut tokens: Vec<&str> = segment.split_whitespace().skip_while(|t| is_assignment(t)).collect();
-        if tokens.first().is_some_and(|t| *t == "cargo") && tokens.iter().any(|t| *t == "tvsyn-cli") {
+        if tokens.first().is_some_and(|t| *t == "cargo") && tokens.contains(&"tvsyn-cli") {
             let Some(dash) = tokens.iter().position(|t| *t == "--") else { continue };
             tokens = std::iter::once("tvsyn").chain(tokens[dash + 1..].iter().copied()).collect();
         }
