@@ -65,7 +65,7 @@ enum Job {
     /// resubmitted; both reports compared with the regression profile's expected one. The
     /// daemons it starts are stopped at the end.
     SlurmTest,
-    /// The smoke profile (a few epochs per model: the whole pipeline runs, about a minute)
+    /// The smoke profile (a few epochs per model: the whole pipeline runs, about 2 minutes)
     /// into target/smoke, with the dev build the tests share.
     Smoke,
 }
