@@ -66,47 +66,25 @@ impl PositionMap {
         self.kernels[(i * self.k + tau) * self.m + d]
     }
 
-    /// Positions p[1..=T] - p[0] of activity `gamma` (`T x N`) into `out` (`T x M`).
-    /// Each displacement is sum over (t, n), t ascending, of gamma[t][n] * kernel[n][s - t][d]:
-    /// the terms of a block of `BLOCK` outputs are added together, lag by lag (the zeros in
-    /// front of the activity stand for t < 0 and add nothing to a sum that starts at +0.0).
+    /// Positions p[1..=T] - p[0] of activity `gamma` (`T x N`) into `out` (`T x M`): the
+    /// displacements ([`Self::displacements`]), `BLOCK` at a time, then their running sum.
     fn apply(&self, gamma: &[f64], out: &mut [f64], buffers: &mut Buffers) {
         let (n, k, m, t_len) = (self.n, self.k, self.m, self.samples);
-        let width = k - 1 + t_len;
-        for (i, row) in buffers.activity.chunks_exact_mut(width).enumerate() {
+        for (i, row) in buffers.activity.chunks_exact_mut(k - 1 + t_len).enumerate() {
             for (a, g) in row[k - 1..].iter_mut().zip(gamma.iter().skip(i).step_by(n)) {
                 *a = *g;
             }
         }
-        let activity = &buffers.activity;
-        let displacement = |s: usize, d: usize| {
-            let mut sum = 0.0;
-            for tau in (0..k).rev() {
-                for i in 0..n {
-                    sum += self.kernel(i, tau, d) * activity[i * width + k - 1 + s - tau];
-                }
-            }
-            sum
-        };
         let blocked = t_len - t_len % BLOCK;
         for d in 0..m {
             for s0 in (0..blocked).step_by(BLOCK) {
-                let mut sums = [0.0; BLOCK];
-                for tau in (0..k).rev() {
-                    for i in 0..n {
-                        let w = self.kernel(i, tau, d);
-                        let from = &activity[i * width + k - 1 + s0 - tau..][..BLOCK];
-                        for (sum, a) in sums.iter_mut().zip(from) {
-                            *sum += w * a;
-                        }
-                    }
-                }
+                let sums = self.displacements::<BLOCK>(&buffers.activity, s0, d);
                 for (j, sum) in sums.into_iter().enumerate() {
                     out[(s0 + j) * m + d] = sum;
                 }
             }
             for s in blocked..t_len {
-                out[s * m + d] = displacement(s, d);
+                out[s * m + d] = self.displacements::<1>(&buffers.activity, s, d)[0];
             }
         }
         for t in 1..t_len {
@@ -116,11 +94,27 @@ impl PositionMap {
         }
     }
 
+    /// Channel `d`'s displacements at samples `s0..s0 + B`, each the sum over (t, n), t
+    /// ascending, of gamma[t][n] * kernel[n][s - t][d], from +0.0; the B sums grow
+    /// together, lag by lag (`activity`'s zeros in front stand for t < 0 and add nothing).
+    fn displacements<const B: usize>(&self, activity: &[f64], s0: usize, d: usize) -> [f64; B] {
+        let (n, k, width) = (self.n, self.k, self.k - 1 + self.samples);
+        let mut sums = [0.0; B];
+        for tau in (0..k).rev() {
+            for i in 0..n {
+                let w = self.kernel(i, tau, d);
+                for (sum, a) in sums.iter_mut().zip(&activity[i * width + k - 1 + s0 - tau..][..B]) {
+                    *sum += w * a;
+                }
+            }
+        }
+        sums
+    }
+
     /// The adjoint: gradient `out` (`T x N`) of <r, positions> for position weights `r`.
-    /// `r` is overwritten with its reversed running sum (the adjoint of the summation).
-    /// Each gradient entry is sum over (tau, d), in that order from -0.0 (the identity of
-    /// addition), of kernel[n][tau][d] * r[t + tau][d]; where all K lags are inside the
-    /// samples, a block of `BLOCK` entries is summed together.
+    /// `r` is overwritten with its reversed running sum (the adjoint of the summation); the
+    /// gradient is [`Self::gradient_sums`], `BLOCK` entries at a time where all K lags are
+    /// inside the samples.
     fn adjoint(&self, r: &mut [f64], out: &mut [f64], buffers: &mut Buffers) {
         let (n, k, m, t_len) = (self.n, self.k, self.m, self.samples);
         for t in (0..t_len - 1).rev() {
@@ -128,40 +122,41 @@ impl PositionMap {
                 r[t * m + d] += r[(t + 1) * m + d];
             }
         }
-        let weights = &mut buffers.weights;
         for (t, row) in r.chunks_exact(m).enumerate() {
             for (d, v) in row.iter().enumerate() {
-                weights[d * t_len + t] = *v;
+                buffers.weights[d * t_len + t] = *v;
             }
         }
-        let weights = &buffers.weights;
         let full = (t_len + 1).saturating_sub(k);
         let blocked = full - full % BLOCK;
         for i in 0..n {
             for t0 in (0..blocked).step_by(BLOCK) {
-                let mut sums = [-0.0; BLOCK];
-                for tau in 0..k {
-                    for d in 0..m {
-                        let w = self.kernel(i, tau, d);
-                        for (sum, q) in sums.iter_mut().zip(&weights[d * t_len + t0 + tau..][..BLOCK]) {
-                            *sum += w * q;
-                        }
-                    }
-                }
+                let sums = self.gradient_sums::<BLOCK>(&buffers.weights, t0, i, k);
                 for (j, sum) in sums.into_iter().enumerate() {
                     out[(t0 + j) * n + i] = sum;
                 }
             }
             for t in blocked..t_len {
-                let mut sum = -0.0;
-                for tau in 0..k.min(t_len - t) {
-                    for d in 0..m {
-                        sum += self.kernel(i, tau, d) * weights[d * t_len + t + tau];
-                    }
-                }
-                out[t * n + i] = sum;
+                out[t * n + i] = self.gradient_sums::<1>(&buffers.weights, t, i, k.min(t_len - t))[0];
             }
         }
+    }
+
+    /// Synergy `i`'s gradient entries at `t0..t0 + B`, each the sum over tau < `lags`, then
+    /// d, of kernel[i][tau][d] * r[t + tau][d], from -0.0 (the identity of addition); the B
+    /// sums grow together.
+    fn gradient_sums<const B: usize>(&self, weights: &[f64], t0: usize, i: usize, lags: usize) -> [f64; B] {
+        let t_len = self.samples;
+        let mut sums = [-0.0; B];
+        for tau in 0..lags {
+            for d in 0..self.m {
+                let w = self.kernel(i, tau, d);
+                for (sum, q) in sums.iter_mut().zip(&weights[d * t_len + t0 + tau..][..B]) {
+                    *sum += w * q;
+                }
+            }
+        }
+        sums
     }
 }
 
