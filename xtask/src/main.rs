@@ -101,21 +101,23 @@ fn main() -> Result<()> {
     }
 }
 
-/// Builds the workspace's binaries in the dev profile and returns the `tvsyn` it made.
-/// The whole workspace is selected so that features resolve as they do for `cargo test
-/// --workspace` and the build is the tests' one (`-p tvsyn-cli` resolves them for that
-/// package alone and recompiles candle); the dev build gives the release build's numbers.
+/// Builds the workspace's binaries in the dev profile (once per process) and returns the
+/// `tvsyn` it made. The whole workspace is selected so that features resolve as they do for
+/// `cargo test --workspace` and the build is the tests' one (`-p tvsyn-cli` resolves them
+/// for that package alone and recompiles candle); the dev build gives the release build's
+/// numbers.
 fn dev_tvsyn() -> Result<PathBuf> {
-    let status = std::process::Command::new(env!("CARGO"))
-        .args(["build", "--quiet", "--locked", "--workspace", "--bins"])
-        .current_dir(root())
-        .status()?;
-    anyhow::ensure!(status.success(), "building tvsyn failed: {status}");
-    Ok(root().join(DEV_TVSYN))
+    static BUILT: std::sync::OnceLock<()> = std::sync::OnceLock::new();
+    if BUILT.get().is_none() {
+        let status = std::process::Command::new(env!("CARGO"))
+            .args(["build", "--quiet", "--locked", "--workspace", "--bins"])
+            .current_dir(root())
+            .status()?;
+        anyhow::ensure!(status.success(), "building tvsyn failed: {status}");
+        BUILT.get_or_init(|| ());
+    }
+    Ok(root().join("target/debug/tvsyn"))
 }
-
-/// Where [`dev_tvsyn`] leaves the binary, from the root.
-const DEV_TVSYN: &str = "target/debug/tvsyn";
 
 /// Runs `tvsyn` (the dev build, [`dev_tvsyn`]) from the repository root.
 fn tvsyn(args: &[&str]) -> Result<()> {

@@ -131,7 +131,7 @@ fn start_cluster(dir: &Path) -> Result<Cluster> {
 
 fn tvsyn(args: &[&str]) -> Result<()> {
     go_on()?;
-    let status = Command::new(root().join(crate::DEV_TVSYN)).args(args).current_dir(root()).status()?;
+    let status = Command::new(crate::dev_tvsyn()?).args(args).current_dir(root()).status()?;
     go_on()?;
     ensure!(status.success(), "tvsyn {} failed: {status}", args.join(" "));
     Ok(())
