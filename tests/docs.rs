@@ -129,7 +129,7 @@ fn every_tvsyn_command_in_the_docs_is_accepted_by_the_parser() {
 /// `[text](target)` and `![alt](target)` outside code blocks: each relative target
 /// (its `#anchor` aside) exists.
 #[test]
-fn every_relative_link_and_image_in_the_docs_resolves() {
+fn every_relative_link_image_and_figure_in_the_docs_resolves() {
     let root = tvsyn_e2e::root();
     let (mut checked, mut missing) = (0, Vec::new());
     for page in pages() {
@@ -157,6 +157,14 @@ fn every_relative_link_and_image_in_the_docs_resolves() {
                 let file = target.split('#').next().unwrap();
                 if !page.parent().unwrap().join(file).exists() {
                     missing.push(format!("{}:{}: {target}", page.strip_prefix(&root).unwrap().display(), i + 1));
+                }
+            }
+            // A report names its figures in code spans: each must be beside it.
+            let report = page.file_name().is_some_and(|n| n == "report.md");
+            for figure in line.split('`').skip(1).step_by(2).filter(|span| report && span.starts_with("figures/")) {
+                checked += 1;
+                if !page.parent().unwrap().join(figure).exists() {
+                    missing.push(format!("{}:{}: {figure}", page.strip_prefix(&root).unwrap().display(), i + 1));
                 }
             }
         }

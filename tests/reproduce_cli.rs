@@ -81,6 +81,22 @@ fn a_small_corpus_runs_through_and_a_rerun_reuses_every_stage() {
     let after: Vec<_> = stages.iter().map(|p| modified(p)).collect();
     assert_eq!(before, after, "the rerun recomputed a finished stage");
     let again = read_report();
+    // The header: the whole run's wall time is both invocations'.
+    let (made, first) = (again.made.as_ref().unwrap(), report.made.as_ref().unwrap());
+    assert_eq!(made.invocations.len(), 2, "{made:?}");
+    assert_eq!(made.invocations[0], first.invocations[0]);
+    assert!(made.commit.len() == 40 || made.commit == "unknown", "{made:?}");
+    assert!(made.build.starts_with("debug") && made.cores >= 1 && made.date.ends_with('Z'), "{made:?}");
+    let markdown = std::fs::read_to_string(Path::new(&out).join("report.md")).unwrap();
+    let wall = format!("| wall time of the run | {:.0} s |", made.wall_seconds());
+    assert!(markdown.contains(&wall) && markdown.contains("over 2 invocations"), "{wall} in\n{markdown}");
+    assert!(markdown.contains("### Deviations from the paper\n\n- The demonstrations are synthetic"), "{markdown}");
+    // The figures named are the figures written.
+    let named: Vec<&str> = markdown.split('`').filter(|s| s.starts_with("figures/")).collect();
+    assert!(named.len() >= 13, "{named:?}");
+    for figure in named {
+        assert!(Path::new(&out).join(figure).exists(), "{figure} named, not written");
+    }
     let tables = |r: &Report| serde_json::to_value((&r.table3, &r.table4)).unwrap();
     assert_eq!(tables(&report), tables(&again));
     assert_eq!(report.proposed_targets, ProposedTargets::Reachable, "the smoke profile's default");

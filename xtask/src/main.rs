@@ -355,7 +355,9 @@ enum Tolerance {
 fn tolerance(path: &str) -> Tolerance {
     let last = path.rsplit('.').next().unwrap_or(path);
     let last = last.split('[').next().unwrap_or(last);
-    if path == "cpu" || path.starts_with("seconds") || last == "seconds" || last == "real_time_factor" {
+    // `made`: the build, machine, date and wall times of the run, all of them this run's.
+    let of_this_run = path == "cpu" || path == "made" || path.starts_with("made.") || path.starts_with("seconds");
+    if of_this_run || last == "seconds" || last == "real_time_factor" {
         Tolerance::Ignored
     } else if path.starts_with("table3.") && matches!(last, "mean" | "sd") {
         Tolerance::Absolute(1e-6)
@@ -389,7 +391,8 @@ fn compare_value(path: &str, e: &serde_json::Value, a: &serde_json::Value, out: 
                     None => out.push(format!("{}: missing from this run's report", join(key))),
                 }
             }
-            for key in ao.keys().filter(|k| !eo.contains_key(*k)) {
+            // A field not compared may be new: reports made before it was kept lack it.
+            for key in ao.keys().filter(|k| !eo.contains_key(*k) && tolerance(&join(k)) != Tolerance::Ignored) {
                 out.push(format!("{}: not in the expected report", join(key)));
             }
         }
@@ -553,6 +556,10 @@ mod tests {
         ] {
             assert!(report_differences(&report(), &with(path, value)).is_empty(), "{path} is not compared");
         }
+        // The header of a report made after the expected one was blessed.
+        let mut with_header = report();
+        with_header["made"] = json!({"commit": "0123abc", "date": "2026-12-22T06:25:01Z", "invocations": []});
+        assert!(report_differences(&report(), &with_header).is_empty(), "made is not compared");
     }
 
     #[test]

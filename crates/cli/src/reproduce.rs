@@ -160,8 +160,9 @@ pub fn run(args: ReproduceArgs) -> Result<()> {
         drop(prepared);
         return crate::slurm::run(&args.slurm, &experiment, &trainings);
     }
-    prepared.train_all(&Threads::from_env(args.jobs), &progress, cancel)?;
-    let report = prepared.report(&progress, cancel)?;
+    let threads = Threads::from_env(args.jobs);
+    prepared.train_all(&threads, &progress, cancel)?;
+    let report = prepared.report(&threads, &progress, cancel)?;
     println!("{}", tables_markdown(&report));
     println!("wrote {0}/report.md, {0}/report.json and {0}/figures/", out.display());
     Ok(())

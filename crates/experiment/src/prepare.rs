@@ -153,7 +153,7 @@ pub fn train_job(
 pub fn run(experiment: &Experiment, threads: &Threads, progress: &dyn Progress, cancel: Cancel) -> Result<Report> {
     let prepared = prepare(experiment, progress)?;
     prepared.train_all(threads, progress, cancel)?;
-    prepared.report(progress, cancel)
+    prepared.report(threads, progress, cancel)
 }
 
 /// An experiment whose folder is claimed and whose synergies exist: the trainings to run

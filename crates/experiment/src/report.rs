@@ -3,6 +3,8 @@
 //! shows it.
 
 use std::collections::BTreeMap;
+use std::path::Path;
+use std::time::{SystemTime, UNIX_EPOCH};
 
 use tvsyn_demos::files::mcap_corpus;
 use tvsyn_demos::similarity::{corpus_chance_level, TopTwoRule};
@@ -14,11 +16,14 @@ use tvsyn_run::report::{
     over_seeds, DemosJson, Evaluation, LengthBreakdown, Misses, OverSeeds, Report, SuccessRates, Table4Entry,
     Table4Json,
 };
-use tvsyn_run::{MeanSd, ModelKey, ModelKind, ProposedTargets, TABLE4};
+use tvsyn_run::report::{Invocation, Made};
+use tvsyn_run::{
+    paper_schedule, MeanSd, ModelConfig, ModelKey, ModelKind, Padding, ProposedTargets, SynergySet, TABLE4,
+};
 
 use crate::arm::RobotConfig;
 use crate::claim::read_stage;
-use crate::training::Run;
+use crate::training::{Run, Threads};
 use crate::{Cancel, Error, Prepared, Progress, Result};
 
 fn fmt_paper(v: Option<f64>) -> String {
@@ -152,18 +157,24 @@ pub fn tables_markdown(report: &Report) -> String {
     s
 }
 
-/// `report.md`: the tables, schedules and times, the seed-0 confusions (`confusions`:
-/// each model's counts[commanded][nearest], in the order of `patterns`) and the reading.
-fn report_markdown(report: &Report, patterns: &[Pattern], confusions: &[(&str, &[Vec<usize>])]) -> String {
+/// `report.md`: the header, the tables, schedules, deviations and times, the seed-0
+/// confusions (`confusions`: each model's counts[commanded][nearest], in the order of
+/// `patterns`), the figures in the folder (`figures`: their file names) and the reading.
+fn report_markdown(
+    report: &Report,
+    patterns: &[Pattern],
+    confusions: &[(&str, &[Vec<usize>])],
+    figures: &[String],
+) -> String {
     let mut s = format!(
-        "# tvsyn {}: profile {}\n\n{} demonstrations from `{}`; chance level of the success rule {:.1} %. Made on: {}.\n\n",
+        "# tvsyn {}: profile {}\n\n{} demonstrations from `{}`; chance level of the success rule {:.1} %.\n\n",
         if report.paper_task { "reproduce-paper" } else { "experiment" },
         report.profile,
         report.demos.count,
         report.demos.source,
         report.chance_percent,
-        report.cpu
     );
+    s += &made_markdown(report);
     s += &tables_markdown(report);
     if let Some(e) = report.table4.autoregressive.values().next() {
         s += &format!(
@@ -171,22 +182,22 @@ fn report_markdown(report: &Report, patterns: &[Pattern], confusions: &[(&str, &
             e.rates.n_learned, e.rates.n_unlearned
         );
     }
-    s += &format!(
-        "\n### Schedules\n\nThe proposed models were trained on {}; the baselines on the demonstrations.\n\n| model | epochs | batch | lr | parameters |\n|---|---|---|---|---|\n",
-        match report.proposed_targets {
-            ProposedTargets::Demonstrations => "the learned demonstrations (the paper's)",
-            ProposedTargets::Reachable =>
-                "reachable targets: the learned demonstrations projected onto what each one's synergies write (`--proposed-targets reachable`)",
-        }
-    );
-    for model in models_in(report) {
-        let key = model.to_string();
-        let c = &report.schedules[&key];
-        s += &format!("| {key} | {} | {} | {} | {} |\n", c.epochs, c.batch, c.lr, report.parameters[&key]);
-    }
+    s += &schedules_markdown(report);
+    s += &deviations_markdown(report);
     s += "\n### Time (compute seconds per stage)\n\n";
-    for (stage, secs) in &report.seconds {
+    for (stage, secs) in report.seconds.iter().filter(|(stage, _)| *stage != WALL_THIS_INVOCATION) {
         s += &format!("- {stage}: {secs:.0} s\n");
+    }
+    if let Some(made) = &report.made {
+        s += &format!(
+            "\nWall time of the run: {:.0} s over {} invocation{} (this one {:.0} s).\n",
+            made.wall_seconds(),
+            made.invocations.len(),
+            if made.invocations.len() == 1 { "" } else { "s" },
+            made.invocations.last().map_or(0.0, |i| i.wall_seconds)
+        );
+    } else if let Some(wall) = report.seconds.get(WALL_THIS_INVOCATION) {
+        s += &format!("- wall time of the invocation that made the report: {wall:.0} s\n");
     }
     s += &lengths_markdown(report);
     s += "\n### Confusion (seed 0): commanded pattern -> best-matching pattern, misses only\n\n";
@@ -203,10 +214,163 @@ fn report_markdown(report: &Report, patterns: &[Pattern], confusions: &[(&str, &
             .collect();
         s += &format!("- {model}: {}\n", if misses.is_empty() { "none".to_string() } else { misses.join(", ") });
     }
-    s += "\nFigures: `figures/fig4-demonstrations.png`, `figures/fig8-synergies-*.png`, `figures/fig9-*.png` (autoregressive), `figures/fig11-*.png` and `figures/fig12-*.png` (the arm's traces and ink), PNG and SVG.\n";
+    if !figures.is_empty() {
+        let named: Vec<String> = figures.iter().map(|f| format!("`figures/{f}`")).collect();
+        s += &format!(
+            "\nFigures (each also as SVG): {} (Fig. 4: the demonstrations; 8: the synergies; 9: the autoregressive words; 10: distance over time; 11 and 12: the arm's traces and ink).\n",
+            named.join(", ")
+        );
+    }
     s += "\n### Reading\n\n";
     s += &reading(report);
     s
+}
+
+/// The key of `seconds` that holds the invocation's wall time (kept in reports for the
+/// tools that read them; the header's invocations supersede it).
+const WALL_THIS_INVOCATION: &str = "wall_this_invocation";
+
+/// The header: which build made the report, when, on what (absent before it was kept).
+fn made_markdown(report: &Report) -> String {
+    let Some(made) = &report.made else { return format!("Made on: {}.\n\n", report.cpu) };
+    let threads = match made.threads_per_training {
+        Some(t) => format!("{t} thread{} each", if t == 1 { "" } else { "s" }),
+        None => "the cores shared among those running".to_string(),
+    };
+    format!(
+        "| made | |\n|---|---|\n| commit | `{}` |\n| build | {} |\n| date | {} |\n| CPU | {} |\n| cores | {} |\n| trainings side by side | {} ({threads}) |\n| wall time of the run | {:.0} s |\n\n",
+        made.commit,
+        made.build,
+        made.date,
+        report.cpu,
+        made.cores,
+        made.trainings_side_by_side,
+        made.wall_seconds()
+    )
+}
+
+/// The schedules and model sizes, each beside Table 2's.
+fn schedules_markdown(report: &Report) -> String {
+    let mut s = format!(
+        "\n### Schedules (Table 2's values in brackets)\n\nThe proposed models were trained on {}; the baselines on the demonstrations.\n\n| model | epochs | batch | lr | alpha | LSTM | weights evaluated | parameters |\n|---|---|---|---|---|---|---|---|\n",
+        match report.proposed_targets {
+            ProposedTargets::Demonstrations => "the learned demonstrations (the paper's)",
+            ProposedTargets::Reachable =>
+                "reachable targets: the learned demonstrations projected onto what each one's synergies write (`--proposed-targets reachable`)",
+        }
+    );
+    for model in models_in(report) {
+        let key = model.to_string();
+        let (c, paper) = (&report.schedules[&key], paper_schedule(model.kind()));
+        let config = report.model_configs.get(&key);
+        let alpha = match (config, paper.alpha) {
+            (Some(c), Some(p)) => format!("{} ({p})", c.alpha),
+            (Some(c), None) if c.alpha != 0.0 => format!("{} (-)", c.alpha),
+            _ => "-".to_string(),
+        };
+        let lstm = config.map_or("-".to_string(), |c| {
+            format!("{} x {} ({} x {})", c.layers, c.hidden, paper.lstm_layers, paper.lstm_units)
+        });
+        let kept = match c.keep_lowest_every {
+            Some(every) => format!("lowest loss, measured every {} (the last)", epochs(every)),
+            None => "the last epoch's (the last)".to_string(),
+        };
+        s += &format!(
+            "| {key} | {} ({}) | {} ({}) | {} ({}) | {alpha} | {lstm} | {kept} | {} |\n",
+            c.epochs, paper.epochs, c.batch, paper.batch, c.lr, paper.lr, report.parameters[&key]
+        );
+    }
+    s
+}
+
+/// "1 epoch", "10 epochs".
+fn epochs(n: usize) -> String {
+    format!("{n} epoch{}", if n == 1 { "" } else { "s" })
+}
+
+/// "Deviations from the paper": every setting of the run that is not Table 2's or the
+/// paper's, from the configuration the report holds, each with why (docs/method.md).
+fn deviations_markdown(report: &Report) -> String {
+    let mut found: Vec<(String, Vec<String>)> = Vec::new();
+    let mut note = |text: String, model: &str| match found.iter_mut().find(|(t, _)| *t == text) {
+        Some((_, models)) => models.push(model.to_string()),
+        None => found.push((text, vec![model.to_string()])),
+    };
+    for model in models_in(report) {
+        let key = model.to_string();
+        let (c, paper) = (&report.schedules[&key], paper_schedule(model.kind()));
+        if c.epochs != paper.epochs {
+            note(format!("{} epochs, not {}: Table 2's schedule takes days on a CPU", c.epochs, paper.epochs), &key);
+        }
+        if c.batch != paper.batch {
+            note(format!("batches of {}, not {}", c.batch, paper.batch), &key);
+        }
+        if c.lr != paper.lr {
+            note(
+                format!(
+                    "learning rate {}, not {}: the paper's rate learns too little in a short schedule",
+                    c.lr, paper.lr
+                ),
+                &key,
+            );
+        }
+        if let Some(every) = c.keep_lowest_every {
+            note(format!("the weights evaluated are those of lowest training loss, measured every {}, not the last epoch's: Adam at a constant rate spikes now and then, and a run that ends in a spike writes far worse", epochs(every)), &key);
+        }
+        if let Some(lr_final) = c.lr_final {
+            note(format!("the learning rate falls to {lr_final} along a half cosine; the paper's is constant"), &key);
+        }
+        if c.mask_padding {
+            note("the padding is left out of the loss; the paper's loss covers it".to_string(), &key);
+        }
+        if c.padding != Padding::Longest {
+            note("batches padded to their own longest sequence, not the training set's".to_string(), &key);
+        }
+        let Some(config) = report.model_configs.get(&key) else { continue };
+        let set = model.synergies().unwrap_or(SynergySet { n: 0, k: 0 });
+        let theirs = ModelConfig { task: config.task, m: config.m, ..ModelConfig::paper(model.kind(), set.n, set.k) };
+        if config.alpha != theirs.alpha {
+            note(format!("activity penalty alpha = {}, not {}: its weight depends on the position unit, which the paper leaves unstated", config.alpha, theirs.alpha), &key);
+        }
+        if (config.layers, config.hidden) != (theirs.layers, theirs.hidden) {
+            note(
+                format!("an LSTM of {} x {}, not {} x {}", config.layers, config.hidden, theirs.layers, theirs.hidden),
+                &key,
+            );
+        }
+        if (config.offset, config.learnable_state, config.position_scale)
+            != (theirs.offset, theirs.learnable_state, theirs.position_scale)
+        {
+            note(
+                format!(
+                    "output offset {}, learnable state {}, position scale {} (the paper's: {}, {}, {})",
+                    config.offset,
+                    config.learnable_state,
+                    config.position_scale,
+                    theirs.offset,
+                    theirs.learnable_state,
+                    theirs.position_scale
+                ),
+                &key,
+            );
+        }
+    }
+    let mut s = String::from("\n### Deviations from the paper\n\n");
+    if report.paper_task {
+        s += "- The demonstrations are synthetic words of the paper's vocabulary: the paper's recordings were never published.\n";
+    }
+    if report.proposed_targets == ProposedTargets::Reachable {
+        s += "- The proposed models learn reachable targets, not the demonstrations: the words the best non-negative activity through their own synergies writes, the nearest the fixed decoder can reach; on the demonstrations themselves the short schedules write fewer learned words.\n";
+    }
+    if !report.table4.robot.is_empty() {
+        s += "- The arm is simulated (a 5-joint series-elastic arm with pen friction), not the paper's robot.\n";
+    }
+    let all = models_in(report).len();
+    for (text, models) in &found {
+        let whom = if models.len() == all && all > 1 { "every model".to_string() } else { models.join(", ") };
+        s += &format!("- {whom}: {text}.\n");
+    }
+    s + "\nEach is explained in docs/method.md.\n"
 }
 
 /// "mean +- sd (each seed)" of percentages, or the one value.
@@ -256,7 +420,7 @@ fn lengths_markdown(report: &Report) -> String {
             );
         }
     }
-    s += "\n`figures/fig10-*.png` (seed 0): each word's distance travelled over time over its demonstrations', with where its prefixes end.\n";
+    s += "\nFig. 10 (seed 0, in figures/): each word's distance travelled over time over its demonstrations', with where its prefixes end.\n";
     s += "\nMisses (the best match is not the commanded pattern), summed over seeds (each seed's in brackets): how many best match a proper prefix or suffix of the commanded pattern.\n\n| model | split | comparison | misses | prefix | suffix |\n|---|---|---|---|---|---|\n";
     for (model, entry) in &with_lengths {
         type Pick = fn(&LengthBreakdown) -> &Misses;
@@ -387,7 +551,8 @@ struct ModelRows {
 impl Prepared {
     /// The evaluations over seeds, the robot stage, and the report: `report.json`,
     /// `report.md` and the figures in the run folder. Every training must be done.
-    pub fn report(&self, progress: &dyn Progress, cancel: Cancel) -> Result<Report> {
+    /// `threads`: how this invocation trained (for the report's header).
+    pub fn report(&self, threads: &Threads, progress: &dyn Progress, cancel: Cancel) -> Result<Report> {
         let mut seconds = BTreeMap::new();
         seconds.insert("synergies".to_string(), self.synergy_seconds);
         let (mut autoregressive, mut parameters, mut confusions) = (BTreeMap::new(), BTreeMap::new(), Vec::new());
@@ -417,7 +582,23 @@ impl Prepared {
             None => self.robot_stage(&RobotConfig::of_profile(self.profile), progress, cancel)?,
         };
         seconds.insert("robot".to_string(), robot_seconds);
-        seconds.insert("wall_this_invocation".to_string(), self.started.elapsed().as_secs_f64());
+        self.write_figures()?;
+        let wall = self.started.elapsed().as_secs_f64();
+        seconds.insert(WALL_THIS_INVOCATION.to_string(), wall);
+        let date = utc_date(SystemTime::now());
+        let mut invocations = self.folder.read_invocations();
+        invocations.push(Invocation { ended: date.clone(), wall_seconds: wall });
+        write_json(&self.folder.invocations(), &invocations)?;
+        let made = Made {
+            commit: env!("TVSYN_COMMIT").to_string(),
+            build: env!("TVSYN_BUILD").to_string(),
+            date,
+            cores: threads.cores,
+            trainings_side_by_side: threads.jobs,
+            threads_per_training: threads.per_training,
+            invocations,
+        };
+        let model_configs = self.runs.iter().map(|r| (r.model.to_string(), r.config.clone())).collect();
         let report = Report {
             profile: self.profile.name().to_string(),
             cpu: cpu_model(),
@@ -431,12 +612,14 @@ impl Prepared {
             proposed_targets: self.targets,
             paper_task: self.paper_task,
             skipped_models: self.skipped_models.clone(),
+            model_configs,
+            made: Some(made),
         };
         write_json(&self.folder.report_json(), &report)?;
-        self.write_figures()?;
+        let figures = figure_names(&self.folder.figures())?;
         let confusions: Vec<(&str, &[Vec<usize>])> =
             confusions.iter().map(|(k, c)| (k.as_str(), c.as_slice())).collect();
-        let markdown = report_markdown(&report, &corpus.pattern_set(), &confusions);
+        let markdown = report_markdown(&report, &corpus.pattern_set(), &confusions, &figures);
         tvsyn_files::write_bytes(&self.folder.report_md(), markdown.as_bytes())?;
         Ok(report)
     }
@@ -509,6 +692,42 @@ impl Prepared {
     }
 }
 
+/// The PNG figures in `dir`, by name (the report names only what is there).
+fn figure_names(dir: &Path) -> Result<Vec<String>> {
+    let mut names = Vec::new();
+    for entry in std::fs::read_dir(dir).map_err(|source| tvsyn_files::Error::Io { path: dir.to_path_buf(), source })? {
+        let name = entry
+            .map_err(|source| tvsyn_files::Error::Io { path: dir.to_path_buf(), source })?
+            .file_name()
+            .to_string_lossy()
+            .into_owned();
+        if name.ends_with(".png") {
+            names.push(name);
+        }
+    }
+    // By figure number (fig4 before fig11), then by name.
+    let number = |name: &str| name.trim_start_matches("fig").split('-').next().and_then(|n| n.parse::<u32>().ok());
+    names.sort_by(|a, b| (number(a), a).cmp(&(number(b), b)));
+    Ok(names)
+}
+
+/// A time as RFC 3339 UTC to the second ("2026-12-22T06:25:01Z"), from the days since
+/// 1970 by the proleptic Gregorian calendar (Hinnant's `civil_from_days`).
+fn utc_date(time: SystemTime) -> String {
+    let secs = time.duration_since(UNIX_EPOCH).map_or(0, |d| d.as_secs());
+    let (days, rest) = ((secs / 86_400) as i64, secs % 86_400);
+    let z = days + 719_468;
+    let era = z.div_euclid(146_097);
+    let day_of_era = z.rem_euclid(146_097);
+    let year_of_era = (day_of_era - day_of_era / 1460 + day_of_era / 36_524 - day_of_era / 146_096) / 365;
+    let day_of_year = day_of_era - (365 * year_of_era + year_of_era / 4 - year_of_era / 100);
+    let mp = (5 * day_of_year + 2) / 153;
+    let day = day_of_year - (153 * mp + 2) / 5 + 1;
+    let month = if mp < 10 { mp + 3 } else { mp - 9 };
+    let year = year_of_era + era * 400 + i64::from(month <= 2);
+    format!("{year:04}-{month:02}-{day:02}T{:02}:{:02}:{:02}Z", rest / 3600, rest / 60 % 60, rest % 60)
+}
+
 /// Whether the corpus's patterns have different numbers of symbols.
 fn of_different_lengths(corpus: &Corpus) -> bool {
     let lengths: Vec<usize> = corpus.pattern_set().iter().map(Pattern::len).collect();
@@ -526,4 +745,83 @@ pub fn cpu_model() -> String {
             })
         })
         .unwrap_or_else(|| "unknown CPU".to_string())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use tvsyn_run::Profile;
+
+    /// The committed quick report, with the configurations of `profile`'s models and
+    /// schedules and the paper's targets where `profile` is the paper's.
+    fn report_of(profile: Profile) -> Report {
+        let mut report: Report =
+            serde_json::from_str(include_str!("../../../docs/results-quick/report.json")).expect("the quick report");
+        for model in models_in(&report) {
+            let set = model.synergies().unwrap_or(SynergySet { n: 0, k: 0 });
+            report.model_configs.insert(model.to_string(), profile.model_config(model.kind(), set.n, set.k));
+            report.schedules.insert(model.to_string(), profile.schedule(model.kind()));
+        }
+        report.proposed_targets = profile.proposed_targets();
+        report
+    }
+
+    #[test]
+    fn dates_are_the_calendars() {
+        let at = |secs| utc_date(UNIX_EPOCH + std::time::Duration::from_secs(secs));
+        assert_eq!(at(0), "1970-01-01T00:00:00Z");
+        assert_eq!(at(951_782_400), "2000-02-29T00:00:00Z");
+        assert_eq!(at(1_798_000_000), "2026-12-23T04:26:40Z");
+        assert_eq!(at(4_107_542_399), "2100-02-28T23:59:59Z");
+    }
+
+    #[test]
+    fn the_deviations_are_the_settings_that_are_not_the_papers() {
+        let quick = deviations_markdown(&report_of(Profile::Quick));
+        for expected in [
+            "- every model: 600 epochs, not 100000",
+            // Table 2's rates differ by model: baseline-B's is already 1e-3.
+            "- proposed_N4_K25, proposed_N6_K10, proposed_N3_K80: learning rate 0.001, not 0.00005",
+            "- baseline_a: learning rate 0.001, not 0.0001",
+            "- every model: the weights evaluated are those of lowest training loss, measured every 10 epochs",
+            "- proposed_N4_K25, proposed_N6_K10, proposed_N3_K80: activity penalty alpha = 0.01, not 0.1",
+            "- The proposed models learn reachable targets",
+            "- The demonstrations are synthetic",
+        ] {
+            assert!(quick.contains(expected), "{expected:?} not in\n{quick}");
+        }
+        // The paper's schedule (it keeps the lowest-loss weights too) on the paper's targets.
+        let paper = deviations_markdown(&report_of(Profile::Paper));
+        let per_model: Vec<&str> =
+            paper.lines().filter(|l| l.starts_with("- every model") || l.starts_with("- proposed")).collect();
+        assert_eq!(per_model, ["- every model: the weights evaluated are those of lowest training loss, measured every 100 epochs, not the last epoch's: Adam at a constant rate spikes now and then, and a run that ends in a spike writes far worse."]);
+        assert!(!paper.contains("reachable"), "{paper}");
+    }
+
+    #[test]
+    fn the_header_names_the_build_the_machine_and_the_whole_runs_wall_time() {
+        let mut report = report_of(Profile::Quick);
+        assert_eq!(made_markdown(&report), format!("Made on: {}.\n\n", report.cpu));
+        let invocation = |wall_seconds| Invocation { ended: "2026-12-22T06:25:01Z".to_string(), wall_seconds };
+        report.made = Some(Made {
+            commit: "0123abc".to_string(),
+            build: "release, opt-level 3".to_string(),
+            date: "2026-12-22T06:25:01Z".to_string(),
+            cores: 16,
+            trainings_side_by_side: 15,
+            threads_per_training: None,
+            invocations: vec![invocation(2000.0), invocation(976.4)],
+        });
+        let header = made_markdown(&report);
+        for row in [
+            "| commit | `0123abc` |",
+            "| build | release, opt-level 3 |",
+            "| date | 2026-12-22T06:25:01Z |",
+            "| cores | 16 |",
+            "| trainings side by side | 15 (the cores shared among those running) |",
+            "| wall time of the run | 2976 s |",
+        ] {
+            assert!(header.contains(row), "{row:?} not in\n{header}");
+        }
+    }
 }

@@ -6,6 +6,7 @@
 //! <root>/run.json                     RunIdentity: which run the folder holds
 //! <root>/lock.json                    the folder's writer (tvsyn_files::lock)
 //! <root>/report.json, report.md       the report
+//! <root>/invocations.json             the wall time of each invocation that worked on it
 //! <root>/figures/                     its figures
 //! <root>/synergies/N4_K25.safetensors a synergy set, and N4_K25.stage.json its record
 //! <root>/runs/proposed_N4_K25-seed0/  one training (RunDir), and ...-seed0.lock.json its lock
@@ -119,6 +120,16 @@ impl RunFolder {
 
     pub fn figures(&self) -> PathBuf {
         self.root.join("figures")
+    }
+
+    /// The invocations that worked on the run ([`crate::report::Invocation`]), oldest first.
+    pub fn invocations(&self) -> PathBuf {
+        self.root.join("invocations.json")
+    }
+
+    /// Those invocations, none where the file is absent or does not read.
+    pub fn read_invocations(&self) -> Vec<crate::report::Invocation> {
+        std::fs::read(self.invocations()).ok().and_then(|bytes| serde_json::from_slice(&bytes).ok()).unwrap_or_default()
     }
 
     pub fn synergies(&self) -> PathBuf {

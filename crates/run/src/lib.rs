@@ -28,7 +28,7 @@ pub use folder::{
 };
 pub use key::{ModelKey, SynergySet, UnknownModel, TABLE4};
 pub use profile::{by_name, paper_schedule, Profile, ProposedTargets, UnknownName};
-pub use report::{MeanSd, OverSeeds, Report, SkippedModel, StageRecord, SuccessRates};
+pub use report::{Invocation, Made, MeanSd, OverSeeds, Report, SkippedModel, StageRecord, SuccessRates};
 
 /// A split name that is neither `learned` nor `unlearned`.
 #[derive(Clone, Debug, PartialEq, thiserror::Error)]

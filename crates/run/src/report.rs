@@ -6,7 +6,7 @@ use std::collections::BTreeMap;
 
 use serde::{Deserialize, Serialize};
 
-use crate::config::{Kept, TrainConfig};
+use crate::config::{Kept, ModelConfig, TrainConfig};
 use crate::key::ModelKey;
 use crate::profile::ProposedTargets;
 use crate::Split;
@@ -248,6 +248,51 @@ pub struct Report {
     /// experiment is ever left out: a named model that cannot be trained is an error).
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub skipped_models: Vec<SkippedModel>,
+    /// Each model's configuration (its sizes and activity penalty), for the schedule table
+    /// and the deviations (absent from reports made before they were kept).
+    #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
+    pub model_configs: BTreeMap<String, ModelConfig>,
+    /// The build, machine and date that made the report (absent from reports made before
+    /// it was kept).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub made: Option<Made>,
+}
+
+/// Where, when and with which build a report was made: what a reader needs to compare
+/// its times with another's or to make it again.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Made {
+    /// The commit the `tvsyn` build came from (`git rev-parse HEAD` when it was built;
+    /// "unknown" when built outside a git checkout).
+    pub commit: String,
+    /// The cargo profile and optimisation level of that build ("release, opt-level 3").
+    pub build: String,
+    /// When the report was written, UTC (RFC 3339).
+    pub date: String,
+    /// The cores this process could use (its CPU affinity and cgroup quota).
+    pub cores: usize,
+    /// Trainings side by side in this invocation, and the threads of each where fixed
+    /// (`TVSYN_THREADS`); `None`: the cores shared among the trainings running.
+    pub trainings_side_by_side: usize,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub threads_per_training: Option<usize>,
+    /// The wall seconds of every invocation that worked on the run folder, this one's last.
+    pub invocations: Vec<Invocation>,
+}
+
+impl Made {
+    /// The wall time of the whole run: its invocations' together.
+    pub fn wall_seconds(&self) -> f64 {
+        self.invocations.iter().map(|i| i.wall_seconds).sum()
+    }
+}
+
+/// One invocation of the pipeline on a run folder (a row of `invocations.json`).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Invocation {
+    /// When it ended, UTC (RFC 3339).
+    pub ended: String,
+    pub wall_seconds: f64,
 }
 
 /// A default model the experiment did not train, and why.
