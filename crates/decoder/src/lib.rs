@@ -15,7 +15,7 @@
 
 mod fit;
 
-pub use fit::ActivityFit;
+pub use fit::{ActivityFit, ActivityFitter, FitStop};
 use tvsyn_synergy::Synergies;
 
 /// Why synergies cannot make a decoder.
