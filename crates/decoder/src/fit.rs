@@ -4,15 +4,10 @@
 //! of that loss for given synergies (what the synergies let a policy write at best), where
 //! an extraction's own encodings are only one sparse choice of activity.
 //!
-//! The positions are linear in gamma, so the problem is convex. It is solved in the
-//! cumulative activity G[t] = gamma[0] + ... + gamma[t]: the positions are the synergies
-//! convolved with G (the decoder's running sum moved inside the convolution), so the
-//! operator is a short convolution, not the convolution times a T x T running sum whose
-//! singular values spread by T^2 (the ill-conditioning that made a fit in gamma need
-//! thousands of steps), and gamma >= 0 becomes G non-decreasing and non-negative, whose
-//! projection is pool-adjacent-violators. Projected gradient with Nesterov's momentum
-//! (FISTA), restarted whenever the momentum points uphill (O'Donoghue and Candes'
-//! gradient rule), its step from a power-iteration bound of the operator's norm.
+//! The positions are linear in gamma, so the problem is convex: projected gradient with
+//! Nesterov's momentum (FISTA), restarted whenever the momentum points uphill
+//! (O'Donoghue and Candes' gradient rule), its step from a power-iteration bound of the
+//! operator's norm.
 
 use crate::SynergyDecoder;
 
@@ -27,8 +22,6 @@ pub struct ActivityFit {
     pub mean_activity: f64,
     /// mse + alpha * mean_activity.
     pub loss: f64,
-    /// The iterations run.
-    pub iterations: usize,
 }
 
 /// The decoder's position map without the start position, its adjoint, and the
@@ -73,15 +66,12 @@ impl PositionMap {
         self.kernels[(i * self.k + tau) * self.m + d]
     }
 
-    /// Positions p[1..=T] - p[0] of the cumulative activity `cumulative` (`T x N`, G[t] =
-    /// gamma[0] + ... + gamma[t]) into `out` (`T x M`): the synergies convolved with it,
-    /// [`Self::displacements`] `BLOCK` at a time. The running sum of the displacements of
-    /// gamma and the convolution of its running sum are the same positions (both maps are
-    /// causal and shift-invariant in time, so they commute).
-    fn apply(&self, cumulative: &[f64], out: &mut [f64], buffers: &mut Buffers) {
+    /// Positions p[1..=T] - p[0] of activity `gamma` (`T x N`) into `out` (`T x M`): the
+    /// displacements ([`Self::displacements`]), `BLOCK` at a time, then their running sum.
+    fn apply(&self, gamma: &[f64], out: &mut [f64], buffers: &mut Buffers) {
         let (n, k, m, t_len) = (self.n, self.k, self.m, self.samples);
         for (i, row) in buffers.activity.chunks_exact_mut(k - 1 + t_len).enumerate() {
-            for (a, g) in row[k - 1..].iter_mut().zip(cumulative.iter().skip(i).step_by(n)) {
+            for (a, g) in row[k - 1..].iter_mut().zip(gamma.iter().skip(i).step_by(n)) {
                 *a = *g;
             }
         }
@@ -95,6 +85,11 @@ impl PositionMap {
             }
             for s in blocked..t_len {
                 out[s * m + d] = self.displacements::<1>(&buffers.activity, s, d)[0];
+            }
+        }
+        for t in 1..t_len {
+            for d in 0..m {
+                out[t * m + d] += out[(t - 1) * m + d];
             }
         }
     }
@@ -116,11 +111,17 @@ impl PositionMap {
         sums
     }
 
-    /// The adjoint: gradient `out` (`T x N`) of <r, positions> with respect to the
-    /// cumulative activity, for position weights `r` (`T x M`): [`Self::gradient_sums`],
-    /// `BLOCK` entries at a time where all K lags are inside the samples.
-    fn adjoint(&self, r: &[f64], out: &mut [f64], buffers: &mut Buffers) {
+    /// The adjoint: gradient `out` (`T x N`) of <r, positions> for position weights `r`.
+    /// `r` is overwritten with its reversed running sum (the adjoint of the summation); the
+    /// gradient is [`Self::gradient_sums`], `BLOCK` entries at a time where all K lags are
+    /// inside the samples.
+    fn adjoint(&self, r: &mut [f64], out: &mut [f64], buffers: &mut Buffers) {
         let (n, k, m, t_len) = (self.n, self.k, self.m, self.samples);
+        for t in (0..t_len - 1).rev() {
+            for d in 0..m {
+                r[t * m + d] += r[(t + 1) * m + d];
+            }
+        }
         for (t, row) in r.chunks_exact(m).enumerate() {
             for (d, v) in row.iter().enumerate() {
                 buffers.weights[d * t_len + t] = *v;
@@ -162,79 +163,39 @@ impl PositionMap {
 impl SynergyDecoder {
     /// The activity gamma >= 0 (`T x N`) whose decoded positions from `p0` come closest
     /// to `targets` (p[1..=T], `T x M` row-major), with `alpha` times the mean activity
-    /// added ([`ActivityFitter::fit`]; a fitter serves every target of one length).
-    pub fn fit_activity(&self, targets: &[f64], p0: &[f64], alpha: f64, stop: FitStop) -> ActivityFit {
-        assert_eq!(targets.len() % self.m(), 0, "targets are not T x M");
-        self.activity_fitter(targets.len() / self.m()).fit(targets, p0, alpha, stop)
-    }
-
-    /// The fit for targets of `samples` positions: the operator and its step, computed once.
-    pub fn activity_fitter(&self, samples: usize) -> ActivityFitter {
-        let map = PositionMap::new(self, samples);
-        let norm_squared = if samples == 0 { 1.0 } else { operator_norm_squared(&map) };
-        ActivityFitter { map, norm_squared }
-    }
-}
-
-/// The best-activity fit for one decoder and one target length ([`SynergyDecoder::activity_fitter`]).
-pub struct ActivityFitter {
-    map: PositionMap,
-    /// An upper bound of the largest eigenvalue of C^T C: the step is its inverse.
-    norm_squared: f64,
-}
-
-impl ActivityFitter {
-    /// The activity gamma >= 0 (`T x N`) whose decoded positions from `p0` come closest
-    /// to `targets` (p[1..=T], `T x M` row-major), with `alpha` times the mean activity
-    /// added: the iteration stops once `CHECK_EVERY` iterations lower the loss by at most
-    /// `stop.tolerance` of it, or after `stop.max_iterations` (the result is never worse
-    /// than gamma = 0).
-    pub fn fit(&self, targets: &[f64], p0: &[f64], alpha: f64, stop: FitStop) -> ActivityFit {
-        let map = &self.map;
-        let (n, m, samples) = (map.n, map.m, map.samples);
-        assert_eq!(targets.len(), samples * m, "targets are not {samples} x {m}");
+    /// added, after `iterations` steps (4000 come within about 2 % of the limit on
+    /// handwriting; the result is never worse than gamma = 0).
+    pub fn fit_activity(&self, targets: &[f64], p0: &[f64], alpha: f64, iterations: usize) -> ActivityFit {
+        let (n, m) = (self.synergies().n(), self.m());
+        assert_eq!(targets.len() % m, 0, "targets are not T x M");
         assert_eq!(p0.len(), m, "start position has {} values, expected {m}", p0.len());
         assert!(alpha >= 0.0 && alpha.is_finite(), "alpha must be finite and >= 0, got {alpha}");
+        let samples = targets.len() / m;
         if samples == 0 {
-            return ActivityFit { gamma: Vec::new(), mse: 0.0, mean_activity: 0.0, loss: 0.0, iterations: 0 };
+            return ActivityFit { gamma: Vec::new(), mse: 0.0, mean_activity: 0.0, loss: 0.0 };
         }
+        let map = PositionMap::new(self, samples);
         let offsets: Vec<f64> =
             targets.chunks_exact(m).flat_map(|row| row.iter().zip(p0).map(|(y, p)| y - p)).collect();
         let (error_scale, activity_scale) = (1.0 / (samples * m) as f64, 1.0 / (samples * n) as f64);
-        let step = 1.0 / (2.0 * error_scale * self.norm_squared);
-        // The activity's sum is the cumulative activity's last sample: the penalty's gradient.
-        let penalty = alpha * activity_scale;
-        let last_row = (samples - 1) * n;
-        let mut buffers = map.buffers();
+        let step = 1.0 / (2.0 * error_scale * operator_norm_squared(&map));
+
         let mut positions = vec![0.0; samples * m];
-        let mut loss_at = |cumulative: &[f64], positions: &mut [f64]| {
-            map.apply(cumulative, positions, &mut buffers);
-            let mse = positions.iter().zip(&offsets).map(|(p, b)| (p - b).powi(2)).sum::<f64>() * error_scale;
-            let mean_activity = cumulative[last_row..].iter().sum::<f64>() * activity_scale;
-            (mse, mean_activity)
-        };
         let mut gradient = vec![0.0; samples * n];
         let mut x = vec![0.0; samples * n];
         let mut y = x.clone();
         let mut next = x.clone();
-        let mut blocks = Vec::with_capacity(samples);
-        let mut work = map.buffers();
+        let mut buffers = map.buffers();
         let mut momentum = 1.0f64;
-        let (mut checked, mut iterations) = (f64::INFINITY, 0);
-        while iterations < stop.max_iterations {
-            iterations += 1;
-            map.apply(&y, &mut positions, &mut work);
+        for _ in 0..iterations {
+            map.apply(&y, &mut positions, &mut buffers);
             for (p, b) in positions.iter_mut().zip(&offsets) {
                 *p = 2.0 * error_scale * (*p - b);
             }
-            map.adjoint(&positions, &mut gradient, &mut work);
-            for g in &mut gradient[last_row..] {
-                *g += penalty;
-            }
+            map.adjoint(&mut positions, &mut gradient, &mut buffers);
             for ((nx, v), g) in next.iter_mut().zip(&y).zip(&gradient) {
-                *nx = v - step * g;
+                *nx = (v - step * (g + alpha * activity_scale)).max(0.0);
             }
-            project_cumulative(&mut next, n, &mut blocks);
             let uphill: f64 = y.iter().zip(&next).zip(&x).map(|((y, nx), x)| (y - nx) * (nx - x)).sum();
             if uphill > 0.0 {
                 momentum = 1.0;
@@ -246,87 +207,29 @@ impl ActivityFitter {
             }
             momentum = following;
             std::mem::swap(&mut x, &mut next);
-            if iterations.is_multiple_of(CHECK_EVERY) {
-                let (mse, mean_activity) = loss_at(&x, &mut positions);
-                let loss = mse + alpha * mean_activity;
-                // A rise (FISTA is not monotone) is no sign of convergence.
-                if (0.0..=stop.tolerance * loss).contains(&(checked - loss)) {
-                    break;
-                }
-                checked = loss;
-            }
         }
-        let (mse, mean_activity) = loss_at(&x, &mut positions);
+        map.apply(&x, &mut positions, &mut buffers);
+        let mse = positions.iter().zip(&offsets).map(|(p, b)| (p - b).powi(2)).sum::<f64>() * error_scale;
+        let mean_activity = x.iter().sum::<f64>() * activity_scale;
         let loss = mse + alpha * mean_activity;
         assert!(loss.is_finite(), "the activity fit diverged: loss {loss}");
         // FISTA is not monotone: keep gamma = 0 where the iterate ended worse.
         let still = offsets.iter().map(|b| b * b).sum::<f64>() * error_scale;
         if still < loss {
-            return ActivityFit {
-                gamma: vec![0.0; samples * n],
-                mse: still,
-                mean_activity: 0.0,
-                loss: still,
-                iterations,
-            };
+            return ActivityFit { gamma: vec![0.0; samples * n], mse: still, mean_activity: 0.0, loss: still };
         }
-        // gamma[t] = G[t] - G[t - 1], non-negative since G is non-decreasing from G[-1] = 0.
-        let mut gamma = x.clone();
-        for (j, g) in gamma.iter_mut().enumerate().skip(n) {
-            *g = (x[j] - x[j - n]).max(0.0);
-        }
-        ActivityFit { mse, mean_activity, loss, gamma, iterations }
+        ActivityFit { mse, mean_activity, loss, gamma: x }
     }
 }
 
-/// How often the iteration measures its loss for [`FitStop`]'s test (one more map per check).
-const CHECK_EVERY: usize = 25;
-
-/// When the activity fit stops.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct FitStop {
-    /// The loss changed by at most this fraction over the last check's `CHECK_EVERY` iterations.
-    pub tolerance: f64,
-    pub max_iterations: usize,
-}
-
-/// The nearest cumulative activity (`T x N`, each synergy a column) that some gamma >= 0
-/// makes: each column non-decreasing and non-negative. Pool-adjacent-violators gives the
-/// nearest non-decreasing column (runs that fall are replaced by their mean); clipping it
-/// at 0 then gives the nearest one that is also non-negative. `blocks` is working space.
-fn project_cumulative(cumulative: &mut [f64], n: usize, blocks: &mut Vec<(f64, usize)>) {
-    let samples = cumulative.len() / n;
-    for i in 0..n {
-        blocks.clear();
-        for t in 0..samples {
-            let (mut sum, mut count) = (cumulative[t * n + i], 1usize);
-            while let Some(&(before, before_count)) = blocks.last() {
-                if before * count as f64 <= sum * before_count as f64 {
-                    break;
-                }
-                blocks.pop();
-                (sum, count) = (sum + before, count + before_count);
-            }
-            blocks.push((sum, count));
-        }
-        let mut t = 0;
-        for &(sum, count) in blocks.iter() {
-            let value = (sum / count as f64).max(0.0);
-            for _ in 0..count {
-                cumulative[t * n + i] = value;
-                t += 1;
-            }
-        }
-    }
-}
-
-/// An upper bound of the largest eigenvalue of C^T C: power iteration, with a margin for
+/// An upper bound of the largest eigenvalue of A^T A: power iteration, with a margin for
 /// the iteration's underestimate (a step past 1/L diverges, one under it only slows).
-/// Where the iteration finds nothing (its start in C's null space), the rigorous bound
-/// ||C||^2 <= (sum_{n,tau} |k_n[tau]|)^2 (each lag is a shift, of norm 1, times a kernel).
+/// Where the iteration finds nothing (its start in A's null space), the rigorous bound
+/// ||A||^2 <= (T sum_{n,tau} |k_n[tau]|)^2 (the summation's norm is at most T, the
+/// convolution's at most the sum of its kernels' norms).
 fn operator_norm_squared(map: &PositionMap) -> f64 {
     let kernels: f64 = map.kernels.chunks_exact(map.m).map(|k| k.iter().map(|v| v * v).sum::<f64>().sqrt()).sum();
-    let bound = kernels.powi(2);
+    let bound = (map.samples as f64 * kernels).powi(2);
     if bound == 0.0 {
         return 1.0; // A = 0: any step finds gamma = 0.
     }
@@ -342,7 +245,7 @@ fn operator_norm_squared(map: &PositionMap) -> f64 {
         v.iter_mut().for_each(|x| *x /= norm);
         map.apply(&v, &mut positions, &mut buffers);
         let mut image = vec![0.0; v.len()];
-        map.adjoint(&positions, &mut image, &mut buffers);
+        map.adjoint(&mut positions, &mut image, &mut buffers);
         estimate = v.iter().zip(&image).map(|(a, b)| a * b).sum();
         v = image;
     }
@@ -359,20 +262,6 @@ mod tests {
     use tvsyn_rng::Rng;
     use tvsyn_synergy::Synergies;
 
-    /// A fixed number of iterations.
-    fn iterations(max_iterations: usize) -> FitStop {
-        FitStop { tolerance: 0.0, max_iterations }
-    }
-
-    /// The running sum over time of a `T x N` activity: its cumulative activity.
-    fn cumulative(gamma: &[f64], n: usize) -> Vec<f64> {
-        let mut g = gamma.to_vec();
-        for j in n..g.len() {
-            g[j] += g[j - n];
-        }
-        g
-    }
-
     /// One synergy of one sample, moving (+1, 0) per unit of activity.
     fn rightward() -> SynergyDecoder {
         SynergyDecoder::new(Synergies::new(1, 1, 4, vec![1.0, 0.0, 0.0, 0.0]).unwrap()).unwrap()
@@ -388,14 +277,12 @@ mod tests {
         let mut ag = vec![0.0; 40];
         map.apply(&g, &mut ag, &mut map.buffers());
         let mut atr = vec![0.0; 60];
-        map.adjoint(&r, &mut atr, &mut map.buffers());
+        map.adjoint(&mut r.clone(), &mut atr, &mut map.buffers());
         let lhs: f64 = ag.iter().zip(&r).map(|(a, b)| a * b).sum();
         let rhs: f64 = g.iter().zip(&atr).map(|(a, b)| a * b).sum();
         assert!((lhs - rhs).abs() < 1e-12 * lhs.abs().max(1.0), "{lhs} vs {rhs}");
-        // And the map of the cumulative activity is the decoder's of the activity, less the start.
-        let gamma = g.clone();
-        map.apply(&cumulative(&gamma, 3), &mut ag, &mut map.buffers());
-        let decoded = decoder.decode(&gamma, &[0.5, -1.0]);
+        // And the map is the decoder's, less the start.
+        let decoded = decoder.decode(&g, &[0.5, -1.0]);
         for (t, (p, a)) in decoded.chunks_exact(2).zip(ag.chunks_exact(2)).enumerate() {
             assert!((p[0] - 0.5 - a[0]).abs() < 1e-12 && (p[1] + 1.0 - a[1]).abs() < 1e-12, "t={t}");
         }
@@ -403,9 +290,9 @@ mod tests {
 
     #[test]
     fn each_position_adds_its_terms_in_time_then_synergy_order() {
-        // The convolution summed over t ascending, then n, from +0.0, written plainly, for a
-        // sparse input with negative zeros: the blocked map gives it bit for bit (20
-        // samples: a block and a remainder).
+        // Displacements summed over t ascending, then n, from +0.0, then their running sum,
+        // written plainly, for a sparse activity with negative zeros: the blocked map gives
+        // them bit for bit (20 samples: two blocks and a remainder).
         let mut rng = Rng::new(4);
         let decoder = SynergyDecoder::new(Synergies::random(3, 6, 4, 2).unwrap()).unwrap();
         let (t_len, n, m) = (20, 3, 2);
@@ -427,7 +314,7 @@ mod tests {
                 for (t, i) in terms {
                     sum += gamma[t * n + i] * map.kernels[(i * map.k + s - t) * m + d];
                 }
-                plain[s * m + d] = sum;
+                plain[s * m + d] = sum + if s > 0 { plain[(s - 1) * m + d] } else { 0.0 };
             }
         }
         for (j, (a, b)) in fast.iter().zip(&plain).enumerate() {
@@ -444,11 +331,12 @@ mod tests {
         let (t_len, n, m) = (30, 3, 2);
         let map = PositionMap::new(&decoder, t_len);
         let r: Vec<f64> = (0..t_len * m).map(|_| rng.uniform_in(-1.0, 1.0)).collect();
+        let mut summed = r.clone();
         let mut fast = vec![0.0; t_len * n];
-        map.adjoint(&r, &mut fast, &mut map.buffers());
+        map.adjoint(&mut summed, &mut fast, &mut map.buffers());
         for t in 0..t_len {
             for i in 0..n {
-                let later = &r[t * m..];
+                let later = &summed[t * m..];
                 let terms = (0..map.k.min(t_len - t)).flat_map(|tau| (0..m).map(move |d| (tau, d)));
                 let plain: f64 =
                     terms.map(|(tau, d)| map.kernels[(i * map.k + tau) * m + d] * later[tau * m + d]).sum();
@@ -461,13 +349,13 @@ mod tests {
     fn a_reachable_path_is_reached_and_an_unreachable_one_stays_at_zero_activity() {
         // A ramp 2, 4, 6, ... in x: activity 2 at every step writes it exactly.
         let ramp: Vec<f64> = (1..=30).flat_map(|t| [2.0 * t as f64, 0.0]).collect();
-        let fit = rightward().fit_activity(&ramp, &[0.0, 0.0], 0.0, iterations(2000));
+        let fit = rightward().fit_activity(&ramp, &[0.0, 0.0], 0.0, 2000);
         assert!(fit.mse < 1e-10, "{}", fit.mse);
         assert!(fit.gamma.iter().all(|g| (g - 2.0).abs() < 1e-4), "{:?}", &fit.gamma[..5]);
         // Leftward cannot be written with a rightward synergy and gamma >= 0: the best is to
         // stay, and the error is the targets' own mean square.
         let left: Vec<f64> = (1..=30).flat_map(|t| [-(t as f64), 0.0]).collect();
-        let fit = rightward().fit_activity(&left, &[0.0, 0.0], 0.0, iterations(500));
+        let fit = rightward().fit_activity(&left, &[0.0, 0.0], 0.0, 500);
         assert!(fit.gamma.iter().all(|&g| g == 0.0));
         let expected = left.iter().map(|v| v * v).sum::<f64>() / 60.0;
         assert!((fit.mse - expected).abs() < 1e-12 * expected);
@@ -481,14 +369,14 @@ mod tests {
             SynergyDecoder::new(Synergies::new(2, 1, 4, vec![1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0]).unwrap())
                 .unwrap();
         let ramp: Vec<f64> = (1..=20).flat_map(|t| [t as f64, 0.0]).collect();
-        let fit = decoder.fit_activity(&ramp, &[0.0, 0.0], 0.0, iterations(3000));
+        let fit = decoder.fit_activity(&ramp, &[0.0, 0.0], 0.0, 3000);
         assert!(fit.mse < 1e-8, "{}", fit.mse);
     }
 
     #[test]
     fn the_activity_penalty_trades_error_for_activity_as_the_closed_form_says() {
         // One step, target x = 1: loss (1 - g)^2 / 2 + alpha * g, minimum at g = 1 - alpha.
-        let fit = rightward().fit_activity(&[1.0, 0.0], &[0.0, 0.0], 0.3, iterations(500));
+        let fit = rightward().fit_activity(&[1.0, 0.0], &[0.0, 0.0], 0.3, 500);
         assert!((fit.gamma[0] - 0.7).abs() < 1e-9, "{}", fit.gamma[0]);
         assert!((fit.loss - (0.09 / 2.0 + 0.3 * 0.7)).abs() < 1e-9, "{}", fit.loss);
     }
@@ -507,7 +395,7 @@ mod tests {
             let mse = p.iter().zip(&noisy).map(|(a, b)| (a - b).powi(2)).sum::<f64>() / noisy.len() as f64;
             mse + alpha * gamma.iter().sum::<f64>() / gamma.len() as f64
         };
-        let fit = decoder.fit_activity(&noisy, &[0.0, 0.0], alpha, iterations(3000));
+        let fit = decoder.fit_activity(&noisy, &[0.0, 0.0], alpha, 3000);
         assert!(fit.gamma.iter().all(|&g| g >= 0.0));
         assert!((fit.loss - loss_of(&fit.gamma)).abs() < 1e-12);
         assert!(fit.loss <= loss_of(&truth) && fit.loss < loss_of(&vec![0.0; truth.len()]));
@@ -517,62 +405,5 @@ mod tests {
             moved[i] += 1e-3;
             assert!(loss_of(&moved) >= fit.loss - 1e-9, "coordinate {i}");
         }
-    }
-
-    #[test]
-    fn the_projection_is_the_nearest_non_decreasing_non_negative_column() {
-        // The nearest non-decreasing sequence has, at i, max over j <= i of min over
-        // k >= i of mean(v[j..=k]) (the min-max formula of isotonic regression); the
-        // nearest one that is also >= 0 clips it at 0. Two synergies, interleaved.
-        let mut rng = Rng::new(11);
-        let (samples, n) = (40, 2);
-        let values: Vec<f64> = (0..samples * n).map(|_| rng.uniform_in(-1.0, 1.0)).collect();
-        let mut projected = values.clone();
-        project_cumulative(&mut projected, n, &mut Vec::new());
-        for i in 0..n {
-            let column: Vec<f64> = values.iter().skip(i).step_by(n).copied().collect();
-            let mean = |j: usize, k: usize| column[j..=k].iter().sum::<f64>() / (k - j + 1) as f64;
-            for t in 0..samples {
-                let expected = (0..=t)
-                    .map(|j| (t..samples).map(|k| mean(j, k)).fold(f64::INFINITY, f64::min))
-                    .fold(f64::NEG_INFINITY, f64::max)
-                    .max(0.0);
-                assert!((projected[t * n + i] - expected).abs() < 1e-12, "synergy {i}, t={t}");
-            }
-        }
-        // A column that already is one stays as it is.
-        let mut rising: Vec<f64> = (0..10).map(|t| t as f64 * 0.5).collect();
-        project_cumulative(&mut rising, 1, &mut Vec::new());
-        assert_eq!(rising, (0..10).map(|t| t as f64 * 0.5).collect::<Vec<_>>());
-    }
-
-    #[test]
-    fn the_fit_stops_once_the_loss_stops_falling_near_where_a_long_fit_ends() {
-        let mut rng = Rng::new(12);
-        let decoder = SynergyDecoder::new(Synergies::random(3, 10, 4, 3).unwrap()).unwrap();
-        let truth: Vec<f64> =
-            (0..120 * 3).map(|_| if rng.uniform() < 0.1 { rng.uniform_in(0.0, 1.0) } else { 0.0 }).collect();
-        let targets: Vec<f64> =
-            decoder.decode(&truth, &[0.0, 0.0]).iter().map(|v| v + rng.uniform_in(-0.05, 0.05)).collect();
-        let stop = FitStop { tolerance: 1e-2, max_iterations: 4000 };
-        let stopped = decoder.fit_activity(&targets, &[0.0, 0.0], 0.0, stop);
-        let at = stopped.iterations;
-        assert!(at < 4000 && at.is_multiple_of(CHECK_EVERY) && at >= 2 * CHECK_EVERY, "{at}");
-        // The same iterates run for a fixed count: the last check lowered the loss by at
-        // most 1 %, the one before by more.
-        let loss_after = |count| decoder.fit_activity(&targets, &[0.0, 0.0], 0.0, iterations(count)).loss;
-        assert_eq!(loss_after(at).to_bits(), stopped.loss.to_bits());
-        let (before, earlier) = (loss_after(at - CHECK_EVERY), loss_after(at - 2 * CHECK_EVERY));
-        assert!((0.0..=0.01 * stopped.loss).contains(&(before - stopped.loss)), "{before} -> {}", stopped.loss);
-        assert!(!(0.0..=0.01 * before).contains(&(earlier - before)), "{earlier} -> {before}: it could have stopped");
-        // A longer fit goes lower; both positions are within sqrt(loss) RMS of the
-        // optimum's (the loss at the optimum is >= 0), so within the sum of those of each other.
-        let long = decoder.fit_activity(&targets, &[0.0, 0.0], 0.0, iterations(4000));
-        assert!(long.loss <= stopped.loss, "{} vs {}", long.loss, stopped.loss);
-        let (a, b) = (decoder.decode(&stopped.gamma, &[0.0, 0.0]), decoder.decode(&long.gamma, &[0.0, 0.0]));
-        let rms = (a.iter().zip(&b).map(|(x, y)| (x - y).powi(2)).sum::<f64>() / a.len() as f64).sqrt();
-        assert!(rms <= stopped.loss.sqrt() + long.loss.sqrt(), "{rms}");
-        // A tolerance of 0 runs every iteration.
-        assert_eq!(decoder.fit_activity(&targets, &[0.0, 0.0], 0.0, iterations(300)).iterations, 300);
     }
 }

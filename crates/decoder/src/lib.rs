@@ -15,7 +15,7 @@
 
 mod fit;
 
-pub use fit::{ActivityFit, ActivityFitter, FitStop};
+pub use fit::ActivityFit;
 use tvsyn_synergy::Synergies;
 
 /// Why synergies cannot make a decoder.

@@ -1,7 +1,7 @@
 //! The best-activity fit behind the reachable targets and the ceiling
 //! (`tvsyn_eval::best_written_words`), on the committed corpus's 48 learned demos with the
 //! synergies an N4 K25 extraction finds there: one demo's fit, and all 48 on one and two
-//! threads, stopped as `tvsyn synergy extract` stops it.
+//! threads, at the iterations `tvsyn synergy extract` uses.
 //!
 //! cargo bench -p tvsyn-eval --bench best_activity
 
@@ -11,9 +11,11 @@ use criterion::{criterion_group, criterion_main, Criterion};
 use tvsyn_decoder::SynergyDecoder;
 use tvsyn_demos::preprocess::synergy_input;
 use tvsyn_demos::{Corpus, Split};
-use tvsyn_eval::{best_written_words, BEST_ACTIVITY_STOP};
+use tvsyn_eval::best_written_words;
 use tvsyn_synergy::{extract, ExtractionConfig, Signals, Synergies};
 
+/// The iterations of the pipeline's fit (tvsyn-experiment's `BEST_ACTIVITY_ITERATIONS`).
+const ITERATIONS: usize = 4000;
 /// The proposed model's unit: positions in cm.
 const SCALE: f64 = 100.0;
 
@@ -36,13 +38,12 @@ fn bench(c: &mut Criterion) {
     let p = &demos.demos()[0].positions;
     let targets: Vec<f64> = (1..=steps).flat_map(|t| &p[t.min(p.len() - 1)]).map(|v| v * SCALE).collect();
     let p0: Vec<f64> = p[0].iter().map(|v| v * SCALE).collect();
-    let fitter = decoder.activity_fitter(steps);
     group.bench_function(format!("one demo, {steps} steps"), |b| {
-        b.iter(|| fitter.fit(&targets, &p0, 0.0, BEST_ACTIVITY_STOP))
+        b.iter(|| decoder.fit_activity(&targets, &p0, 0.0, ITERATIONS))
     });
     for threads in [1, 2] {
         group.bench_function(format!("{} demos, {threads} threads", demos.len()), |b| {
-            b.iter(|| best_written_words(&demos, &synergies, SCALE, BEST_ACTIVITY_STOP, threads).unwrap())
+            b.iter(|| best_written_words(&demos, &synergies, SCALE, ITERATIONS, threads).unwrap())
         });
     }
     group.finish();

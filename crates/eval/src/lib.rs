@@ -6,7 +6,7 @@
 //! never trains, never plots, never reads files.
 
 use serde::Serialize;
-use tvsyn_decoder::{FitStop, SynergyDecoder};
+use tvsyn_decoder::SynergyDecoder;
 use tvsyn_demos::preprocess::from_nonnegative;
 use tvsyn_demos::similarity::{is_success, rank, rank_by, Comparison, TopTwoRule};
 use tvsyn_demos::{Corpus, Demonstration, Pattern, Positions, Split};
@@ -191,15 +191,10 @@ pub fn position_error(words: &Corpus, demos: &Corpus) -> Result<f64, Error> {
     Ok(per_demo.sum::<f64>() / demos.len() as f64)
 }
 
-/// When the pipeline's best-activity fit stops (the reachable targets and the ceiling):
-/// once 25 iterations lower the loss by at most 1 % of it (docs/method.md, "The best
-/// activity", says how far that leaves the positions from the optimum's).
-pub const BEST_ACTIVITY_STOP: FitStop = FitStop { tolerance: 1e-2, max_iterations: 4000 };
-
 /// The best a policy can write with `synergies`: for each demonstration the activity
 /// gamma >= 0 whose decoded positions come closest to it, padded as training pads it (to
 /// the longest of `demos`, its last position repeated), positions times `scale` (the
-/// model's unit), the convex fit stopped by `stop`, the demonstrations split
+/// model's unit), after `iterations` steps of the convex fit, the demonstrations split
 /// over `threads`. Returns the words those activities write (each its demonstration's
 /// length, in the demonstrations' unit) and each one's mean squared position error per
 /// channel over the padded steps, in the model's unit squared: over the training
@@ -210,7 +205,7 @@ pub fn best_written_words(
     demos: &Corpus,
     synergies: &Synergies,
     scale: f64,
-    stop: FitStop,
+    iterations: usize,
     threads: usize,
 ) -> Result<(Corpus, Vec<f64>), Error> {
     let decoder = SynergyDecoder::new(synergies.clone())?;
@@ -219,12 +214,11 @@ pub fn best_written_words(
         return Err(Error::SynergyChannels { channels: synergies.channels(), dims });
     }
     let steps = demos.demos().iter().map(|d| d.positions.len()).max().unwrap_or(1) - 1;
-    let fitter = decoder.activity_fitter(steps);
     let best = |d: &Demonstration| {
         let p = &d.positions;
         let targets: Vec<f64> = (1..=steps).flat_map(|t| &p[t.min(p.len() - 1)]).map(|v| v * scale).collect();
         let p0: Vec<f64> = p[0].iter().map(|v| v * scale).collect();
-        let fit = fitter.fit(&targets, &p0, 0.0, stop);
+        let fit = decoder.fit_activity(&targets, &p0, 0.0, iterations);
         let decoded = decoder.decode(&fit.gamma, &p0);
         let values = p[0].iter().copied().chain(decoded.iter().map(|v| v / scale)).take(p.len() * dims).collect();
         (Demonstration { positions: p.with_values(values), provenance: None, ..d.clone() }, fit.mse)
@@ -492,9 +486,7 @@ mod tests {
         let mut down = demo("kkk", 2, -0.1);
         down.positions.truncate(6);
         let corpus = Corpus::new(vec![demo("jjj", 1, 0.25), down]).unwrap();
-        let (words, errors) =
-            best_written_words(&corpus, &synergies, 100.0, FitStop { tolerance: 0.0, max_iterations: 3000 }, 2)
-                .unwrap();
+        let (words, errors) = best_written_words(&corpus, &synergies, 100.0, 3000, 2).unwrap();
         assert!(errors[0] < 1e-10, "{}", errors[0]);
         for (w, d) in words.demos()[0].positions.iter().zip(corpus.demos()[0].positions.iter()) {
             assert!((w[0] - d[0]).abs() < 1e-7 && (w[1] - d[1]).abs() < 1e-7, "{w:?} vs {d:?}");

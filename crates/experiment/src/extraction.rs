@@ -9,9 +9,7 @@ use serde::Serialize;
 use tvsyn_demos::preprocess::{synergy_input, DisplacementFilter};
 use tvsyn_demos::similarity::TopTwoRule;
 use tvsyn_demos::{Corpus, Demonstration, Split, PLANAR};
-use tvsyn_eval::{
-    best_written_words, position_error, score, success_rates, table3, written_words, Table3, BEST_ACTIVITY_STOP,
-};
+use tvsyn_eval::{best_written_words, position_error, score, success_rates, table3, written_words, Table3};
 use tvsyn_files::write_json;
 use tvsyn_policy::{ModelConfig, ModelKind};
 use tvsyn_run::report::BestActivityJson;
@@ -258,6 +256,10 @@ pub fn config_from_metadata(synergies: &Synergies, meta: &SynergyMetadata) -> Ex
     }
 }
 
+/// Steps of the convex fit behind [`best_activity`]: within about 2 % of the floor it
+/// converges to on handwriting (docs/synergies.md, "What the synergies can write").
+const BEST_ACTIVITY_ITERATIONS: usize = 4000;
+
 /// The words the best non-negative activity through `synergies` writes for each of
 /// `demos`, padded to the longest of them as training pads, and each one's mean squared
 /// position error (cm^2): `tvsyn_eval::best_written_words` in the proposed model's unit,
@@ -265,7 +267,7 @@ pub fn config_from_metadata(synergies: &Synergies, meta: &SynergyMetadata) -> Ex
 pub fn reachable_words(demos: &Corpus, synergies: &Synergies) -> Result<(Corpus, Vec<f64>)> {
     let threads = std::thread::available_parallelism().map_or(1, |n| n.get());
     let scale = ModelConfig::paper(ModelKind::Proposed, synergies.n(), synergies.k()).position_scale;
-    Ok(best_written_words(demos, synergies, scale, BEST_ACTIVITY_STOP, threads)?)
+    Ok(best_written_words(demos, synergies, scale, BEST_ACTIVITY_ITERATIONS, threads)?)
 }
 
 /// What the best non-negative activity through `synergies` writes on `corpus`: each
