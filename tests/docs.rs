@@ -113,7 +113,11 @@ fn every_tvsyn_command_in_the_docs_is_accepted_by_the_parser() {
                     continue;
                 };
                 checked += 1;
-                if let Err(e) = Cli::try_parse_from(&args) {
+                // `--help` is a request the parser answers, not a refusal.
+                let asked = |e: &clap::Error| e.kind() == clap::error::ErrorKind::DisplayHelp;
+                if let Err(e) =
+                    Cli::try_parse_from(&args).map(drop).or_else(|e| if asked(&e) { Ok(()) } else { Err(e) })
+                {
                     let page = page.strip_prefix(&root).unwrap().display();
                     let first = e.to_string().lines().next().unwrap_or("").to_string();
                     refused.push(format!("{page}:{number}: {}\n    {first}", args.join(" ")));
@@ -171,4 +175,24 @@ fn every_relative_link_image_and_figure_in_the_docs_resolves() {
     }
     assert!(missing.is_empty(), "{} of {checked} links lead nowhere:\n{}", missing.len(), missing.join("\n"));
     assert!(checked >= 20, "only {checked} links found: is the extraction broken?");
+}
+
+/// The README stays a first page (at most 150 lines) and each page the guide's index lists
+/// a page one reads through (at most 300).
+#[test]
+fn the_readme_and_every_guide_page_stay_short() {
+    let root = tvsyn_e2e::root();
+    let lines = |path: &Path| std::fs::read_to_string(path).unwrap().lines().count();
+    assert!(lines(&root.join("README.md")) <= 150, "README.md: {} lines", lines(&root.join("README.md")));
+    let index = std::fs::read_to_string(root.join("docs/README.md")).unwrap();
+    let pages: Vec<&str> = index
+        .lines()
+        .take_while(|l| !l.starts_with("Reference:"))
+        .flat_map(|l| l.split("](").skip(1).map(|rest| rest.split(')').next().unwrap()))
+        .collect();
+    assert!(pages.len() >= 10, "the guide's index lists {pages:?}");
+    for page in pages {
+        let n = lines(&root.join("docs").join(page));
+        assert!(n <= 300, "docs/{page}: {n} lines");
+    }
 }

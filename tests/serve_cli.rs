@@ -2,38 +2,13 @@
 //! loop of the simulated arm over TCP against the in-process run, the Python client of
 //! docs/robot.md, and patterns of one multi-letter symbol from the corpus to the server.
 
-use std::net::TcpListener;
 use std::path::Path;
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
-use tvsyn_e2e::{root, tvsyn, tvsyn_error, TempDir};
+use tvsyn_e2e::{root, serve_once, tvsyn, tvsyn_error, TempDir};
 
 fn corpus() -> String {
     root().join("datasets/jqk-synthetic").display().to_string()
-}
-
-/// A free loopback port (bound and released: nothing else on this machine takes ports).
-fn free_port() -> u16 {
-    TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port()
-}
-
-/// `tvsyn serve ARGS --listen 127.0.0.1:PORT --once` on a thread; returns when it listens.
-fn serve_once(args: &[&str]) -> (String, std::thread::JoinHandle<anyhow::Result<()>>) {
-    let port = free_port();
-    let address = format!("127.0.0.1:{port}");
-    let mut full: Vec<String> = ["serve", "--listen", &address, "--once"].iter().map(|s| s.to_string()).collect();
-    full.extend(args.iter().map(|s| s.to_string()));
-    let server = std::thread::spawn(move || {
-        let args: Vec<&str> = full.iter().map(String::as_str).collect();
-        tvsyn(&args)
-    });
-    // Listening once the port cannot be bound (probing by connecting would use up `--once`).
-    let deadline = Instant::now() + Duration::from_secs(60);
-    while TcpListener::bind(&address).is_ok() {
-        assert!(Instant::now() < deadline && !server.is_finished(), "the server did not start listening");
-        std::thread::sleep(Duration::from_millis(20));
-    }
-    (address, server)
 }
 
 /// Every tick of a trial log: (measured, command, pen tip).

@@ -1,6 +1,8 @@
 //! Helpers for the end-to-end tests: temporary folders and running the CLI in process.
 
+use std::net::TcpListener;
 use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant};
 
 /// The repository root.
 pub fn root() -> PathBuf {
@@ -23,6 +25,33 @@ impl TempDir {
     pub fn join(&self, p: &str) -> String {
         self.0.join(p).display().to_string()
     }
+}
+
+/// A free loopback port (bound and released: nothing else on this machine takes ports).
+pub fn free_port() -> u16 {
+    TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port()
+}
+
+/// `tvsyn serve ARGS --listen 127.0.0.1:PORT --once` on a thread; returns when it listens.
+pub fn serve_once(args: &[&str]) -> (String, std::thread::JoinHandle<anyhow::Result<()>>) {
+    let port = free_port();
+    let address = format!("127.0.0.1:{port}");
+    let mut full: Vec<String> = ["serve", "--listen", &address, "--once"].iter().map(|s| s.to_string()).collect();
+    full.extend(args.iter().map(|s| s.to_string()));
+    let server = std::thread::spawn(move || {
+        let args: Vec<&str> = full.iter().map(String::as_str).collect();
+        tvsyn(&args)
+    });
+    // Listening once the port cannot be bound (probing by connecting would use up `--once`).
+    let deadline = Instant::now() + Duration::from_secs(60);
+    while TcpListener::bind(&address).is_ok() {
+        if server.is_finished() {
+            panic!("the server ended before it listened: {:?}", server.join());
+        }
+        assert!(Instant::now() < deadline, "the server did not start listening");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    (address, server)
 }
 
 /// Runs `tvsyn ARGS...` in process.

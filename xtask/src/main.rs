@@ -27,10 +27,11 @@ enum Job {
     /// tool paths, the general experiment's).
     GenDataset,
     /// Run the benchmarks (release build): training step and generation of the fused LSTM
-    /// against candle_nn's LSTM (tvsyn-policy), synergy extraction (tvsyn-synergy), then the
-    /// round trip of `tvsyn serve` on loopback (tvsyn-serve).
+    /// against candle_nn's LSTM (tvsyn-policy), the real step of `tvsyn train` on the
+    /// committed corpus beside the command's own (tvsyn-experiment), synergy extraction
+    /// (tvsyn-synergy), then the round trip of `tvsyn serve` on loopback (tvsyn-serve).
     /// Candle's thread pool is held at one thread for the policy, the arrangement
-    /// docs/policy.md measured.
+    /// docs/notes/2026-12-22-training-studies.md measured.
     Bench,
     /// The paper's experiment end to end, built in release: --profile smoke (a minute),
     /// regression (8 min), quick (45 min, the default), long (95 min) or paper (days).
@@ -147,6 +148,7 @@ fn bench() -> Result<()> {
     let ours_json = root().join("target/bench/training_step.json");
     for (package, bench, candle_threads) in [
         ("tvsyn-policy", "training_step", Some("1")),
+        ("tvsyn-experiment", "real_step", Some("1")),
         ("tvsyn-synergy", "extraction", None),
         ("tvsyn-serve", "latency", Some("1")),
     ] {

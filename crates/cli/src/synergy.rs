@@ -56,7 +56,7 @@ impl ExtractArgs {
 pub struct AlgorithmArgs {
     /// The synergy update. The default, `scaled-gradient`, is the paper's projected
     /// gradient with a step per synergy; `gradient` is the paper's exactly, which can leave
-    /// a synergy at its random start (docs/synergies.md); also `multiplicative`, `least-squares`.
+    /// a synergy at its random start (docs/synergies.md, "The default update"); also `multiplicative`, `least-squares`.
     #[arg(long, value_parser = named(&SynergyUpdate::ALL, SynergyUpdate::name), default_value = "scaled-gradient")]
     pub update: SynergyUpdate,
     /// Gradient step relative to the data: eta = step / rms^2 (the default equals the

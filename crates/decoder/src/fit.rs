@@ -1,4 +1,5 @@
-//! The best activity any policy could emit through a fixed decoder: gamma >= 0 that
+//! The best activity any policy could emit through a fixed decoder (docs/method.md, section
+//! 7): gamma >= 0 that
 //! minimises the proposed model's training loss, mean squared position error + alpha *
 //! mean activity, with the LSTM replaced by a free activity at every step. It is the floor
 //! of that loss for given synergies (what the synergies let a policy write at best), where
@@ -163,8 +164,7 @@ impl PositionMap {
 impl SynergyDecoder {
     /// The activity gamma >= 0 (`T x N`) whose decoded positions from `p0` come closest
     /// to `targets` (p[1..=T], `T x M` row-major), with `alpha` times the mean activity
-    /// added, after `iterations` steps (4000 come within about 2 % of the limit on
-    /// handwriting; the result is never worse than gamma = 0).
+    /// added, after `iterations` steps (the result is never worse than gamma = 0).
     pub fn fit_activity(&self, targets: &[f64], p0: &[f64], alpha: f64, iterations: usize) -> ActivityFit {
         let (n, m) = (self.synergies().n(), self.m());
         assert_eq!(targets.len() % m, 0, "targets are not T x M");

@@ -1,4 +1,5 @@
-//! The fixed synergy decoder of the paper (eqs. 10-11): synergy activities gamma
+//! The fixed synergy decoder of the paper (eqs. 10-11; docs/method.md, sections 4 and 7):
+//! synergy activities gamma
 //! (T x N) are convolved causally with the synergies into the non-negative
 //! displacement x~[t] = sum_n sum_tau W_n[tau] gamma_n[t - tau], turned back into a
 //! real displacement dp = phi^-1(x~), and summed from the start position:

@@ -1,6 +1,7 @@
 //! Demonstrations for tvsyn: the data model (a pattern of a corpus's vocabulary, its
 //! trial, its positions in D channels; the task signal),
-//! the paper's preprocessing, the project's two file forms (MCAP and a CSV folder),
+//! the paper's preprocessing (docs/method.md, sections 1-2), the project's two file forms
+//! (MCAP and a CSV folder),
 //! a generator of human-like synthetic cursive words, and the paper's success rule.
 //!
 //! Boundary: this crate knows nothing of synergies, neural networks or robots, and

@@ -1,4 +1,4 @@
-//! The paper's preprocessing (method.md section 1-2): raw capture -> 20 Hz positions ->
+//! The paper's preprocessing (docs/method.md, section 1-2): raw capture -> 20 Hz positions ->
 //! displacements -> filtered displacements -> non-negative form.
 //!
 //! Positions are never filtered; only the displacements that synergy extraction sees.

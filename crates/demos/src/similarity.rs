@@ -1,4 +1,4 @@
-//! The paper's success rule (method.md section 5): a trajectory is compared with every
+//! The paper's success rule (docs/method.md, section 5): a trajectory is compared with every
 //! demonstration by the mean squared difference after aligning the starts and
 //! truncating to the shorter one; it succeeds when the two closest demonstrations
 //! have the commanded pattern (one of them, or both, see [`TopTwoRule`]).

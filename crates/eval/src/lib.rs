@@ -1,4 +1,5 @@
-//! Evaluation: the paper's Table 3 (synergy reconstruction R2 per pattern) and the
+//! Evaluation (docs/method.md, sections 3, 5 and 7): the paper's Table 3 (synergy
+//! reconstruction R2 per pattern) and the
 //! success of generated words by the paper's rule (Table 4), with both readings of the
 //! rule, counts, and the confusion between commanded and best-matching patterns.
 //!

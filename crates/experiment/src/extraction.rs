@@ -46,7 +46,7 @@ pub struct ExtractOptions {
 pub struct AlgorithmOptions {
     /// The synergy update. The default, the scaled gradient, is the paper's projected
     /// gradient with a step per synergy; `gradient` is the paper's exactly, which can leave
-    /// a synergy at its random start (docs/synergies.md).
+    /// a synergy at its random start (docs/notes/2026-12-22-synergy-studies.md).
     pub update: SynergyUpdate,
     /// Gradient step relative to the data: eta = step / rms^2 (the default equals the
     /// implementation's 1e-3 on this corpus in centimetres).
@@ -256,8 +256,9 @@ pub fn config_from_metadata(synergies: &Synergies, meta: &SynergyMetadata) -> Ex
     }
 }
 
-/// Steps of the convex fit behind [`best_activity`]: within about 2 % of the floor it
-/// converges to on handwriting (docs/synergies.md, "What the synergies can write").
+/// Steps of the convex fit behind [`best_activity`] and the reachable targets. Not its
+/// limit (a longer fit lowers the loss further, docs/method.md section 7): the committed
+/// results were trained on these steps' words, and nearer ones moved them.
 const BEST_ACTIVITY_ITERATIONS: usize = 4000;
 
 /// The words the best non-negative activity through `synergies` writes for each of
@@ -298,7 +299,7 @@ pub fn best_activity(corpus: &Corpus, synergies: &Synergies) -> Result<(BestActi
 /// A synergy counts as used when it carries at least this share of the reconstruction
 /// energy, and as still random when its cosine to its initialisation is above
 /// `STILL_RANDOM`: the paper's gradient left dead synergies at 0.1-1.4 % and 0.98-0.99,
-/// every used one was below 0.8 (docs/synergies.md).
+/// every used one was below 0.8 (docs/notes/2026-12-22-synergy-studies.md).
 pub const USED_SHARE: f64 = 0.01;
 pub const STILL_RANDOM: f64 = 0.95;
 

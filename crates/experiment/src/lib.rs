@@ -1,4 +1,5 @@
-//! The paper's experiment as a library: demonstrations -> synergies for the three (N, K)
+//! The paper's experiment as a library (docs/method.md; section 8 lists where it departs from
+//! the paper): demonstrations -> synergies for the three (N, K)
 //! -> the five models trained -> autoregressive evaluation -> the simulated arm -> a typed
 //! [`Report`] (with `report.md`, `report.json` and figures in the run folder). The stages
 //! are cached by a hash of their inputs and configuration and resume from checkpoints.

@@ -531,10 +531,10 @@ fn reading(report: &Report) -> String {
         s += "- Fewer than 3 seeds: one seed of a short schedule moves by 20-40 points with the seed or the rounding of a sum; these numbers carry no claim.\n";
     }
     if report.profile != "paper" {
-        s += "- This profile trains for far fewer epochs than Table 2's 100 000 (see the schedules above and docs/reproduce.md): its numbers say how far a short schedule gets, not what the method reaches.\n";
+        s += "- This profile trains for far fewer epochs than Table 2's 100 000 (see the schedules above and docs/reproduce.md, \"Profiles\"): its numbers say how far a short schedule gets, not what the method reaches.\n";
     }
     if report.paper_task {
-        s += "- Table 3: our synergies come from the synthetic corpus (the paper's recordings were never published); docs/synergies.md compares the updates.\n";
+        s += "- Table 3: our synergies come from the synthetic corpus (the paper's recordings were never published); docs/notes/2026-12-22-synergy-studies.md compares the updates.\n";
     }
     s
 }

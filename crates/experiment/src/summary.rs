@@ -19,7 +19,7 @@ use crate::Result;
 /// demonstrations) of the words that the extraction's own encodings write, and of the
 /// demonstrations rebuilt from the synergy input (what the displacement filter leaves of
 /// them). A policy is trained on the unfiltered positions, so neither bounds it exactly,
-/// but a policy's failures that the encodings share are the synergies' (docs/reproduce.md).
+/// but a policy's failures that the encodings share are the synergies' (docs/notes/2026-12-22-reproduction-studies.md).
 pub fn words_text(
     corpus: &Corpus,
     signals: &Signals,

@@ -38,7 +38,7 @@ pub struct Threads {
 impl Threads {
     /// Every core this process may use (`available_parallelism`: its CPU affinity and
     /// cgroup quota), one training side by side per core. Trainings are independent and a
-    /// batch-4 step gains little from a second thread (docs/policy.md), so cores go to
+    /// batch-4 step gains little from a second thread (docs/notes/2026-12-22-training-studies.md), so cores go to
     /// trainings first, and to the threads of those running once fewer remain.
     pub fn all_cores() -> Self {
         Threads::on(std::thread::available_parallelism().map_or(1, |n| n.get()))

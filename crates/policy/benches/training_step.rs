@@ -10,7 +10,7 @@
 //!
 //! Each figure is the median of repeated runs after a warm-up. Threads: the fused ops
 //! use `tvsyn_policy::threads()` (TVSYN_THREADS, else every core); candle's own ops
-//! whatever CANDLE_NUM_THREADS / RAYON_NUM_THREADS say (the xtask sets 1: docs/policy.md).
+//! whatever CANDLE_NUM_THREADS / RAYON_NUM_THREADS say (the xtask sets 1: docs/notes/2026-12-22-training-studies.md).
 //! It prints the CPU it ran on and the instruction set the fused ops chose first; with
 //! TVSYN_BENCH_JSON set it also writes the fused step times there (for the xtask's
 //! comparison with PyTorch).

@@ -1,5 +1,5 @@
 //! Training sequences: inputs o[t] = [p[t], z], targets p[t+1], padded by repeating the
-//! last value (method.md section 4), with a mask of the real steps for those who want
+//! last value (docs/method.md, section 4), with a mask of the real steps for those who want
 //! the padding out of the loss. A batch is padded to the longest training sequence (the
 //! paper's rule) or to its own longest ([`Padding`]).
 

@@ -1,4 +1,4 @@
-//! The policies of the paper (section 4 of `method.md`, Fig. 5, Table 2), in candle:
+//! The policies of the paper (docs/method.md section 4, Fig. 5, Table 2), in candle:
 //! the proposed LSTM that emits synergy activities decoded by the fixed synergies,
 //! and the two LSTM baselines that emit displacements. Training, checkpoints,
 //! batched autoregressive generation, and a step-at-a-time policy for control loops.
@@ -26,7 +26,7 @@ pub use data::{Batch, Sequence, TrainingSet};
 pub use generate::{rollout, Stepper};
 pub use kernels::{simd, Isa, SimdChoice};
 pub use model::{Forward, Model};
-pub use train::{train, Resume};
+pub use train::{losses_due, train, train_epoch, Resume};
 pub use tvsyn_team::{threads, ThreadBudget};
 /// For a program's `main`, before it starts any thread: candle's own thread pool gets
 /// one thread unless the user chose otherwise. The heavy work runs in the fused LSTM's

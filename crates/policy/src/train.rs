@@ -90,9 +90,10 @@ fn optimiser(
     Ok((adam, kept_weights))
 }
 
-/// One epoch's steps; returns the sum over sequences of their batches' losses. A
-/// non-finite loss ends it with an error before its step is taken.
-fn train_epoch(
+/// One epoch's steps, as [`train`] takes them; returns the sum over sequences of their
+/// batches' losses. A non-finite loss ends it with an error before its step is taken.
+/// Public for the benchmark of the real step (`crates/experiment/benches/real_step.rs`).
+pub fn train_epoch(
     model: &Model,
     adam: &mut Adam,
     train_set: &TrainingSet,
@@ -119,7 +120,7 @@ fn train_epoch(
 
 /// The losses measured after `epoch`: on the validation set every `validation_every`
 /// epochs, on the whole training set every `keep_lowest_every`, both after the last.
-fn losses_due(
+pub fn losses_due(
     model: &Model,
     train_set: &TrainingSet,
     validation: Option<&TrainingSet>,

@@ -1,4 +1,5 @@
-//! A simulated 5-DoF series-elastic writing arm and the loop that lets a policy write
+//! A simulated 5-DoF series-elastic writing arm (docs/method.md, section 6) and the loop that
+//! lets a policy write
 //! with it: URDF kinematics ([`kinematics`]), the plant with pen-paper stick-slip
 //! ([`plant`]), the 1 kHz task-space controller, the 20 Hz policy loop and the safety
 //! monitor ([`control`]); and the safety guard that stands between a policy and a real

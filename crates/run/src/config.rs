@@ -131,7 +131,7 @@ impl ModelConfig {
 #[serde(rename_all = "kebab-case")]
 pub enum Padding {
     /// Every batch to the longest training sequence: the paper's (and its
-    /// implementation's) rule, and what the loss of `method.md` means.
+    /// implementation's) rule, and what the loss of docs/method.md section 4 means.
     #[default]
     Longest,
     /// Each batch to its own longest sequence, the batches drawn from buckets of

@@ -1,4 +1,5 @@
-//! The data of a run, without candle: the configurations of a model and its training,
+//! The data of a run, without candle: the configurations of a model and its training
+//! (docs/method.md, sections 4 and 8),
 //! the typed model keys, the profiles and the paper's tables, an experiment as data, the
 //! report and every stage's record, and the run folder's layout. Every crate and tool that
 //! reads or writes a run (the policy, the pipeline, the CLI, the Slurm executor, xtask,

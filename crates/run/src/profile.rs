@@ -28,7 +28,7 @@ pub enum Profile {
     /// stops trials on the arm, so a broken rule, monitor or generation shows in its
     /// numbers (7 minutes on 2 cores).
     Regression,
-    /// The cheapest schedule found that shows the paper's qualitative result (docs/reproduce.md).
+    /// The cheapest schedule found that shows the paper's qualitative result (docs/notes/2026-12-22-reproduction-studies.md, "The schedule search").
     Quick,
     /// The quick profile for twice its epochs (1200): about 95 minutes on 2 cores; every
     /// proposed model writes at least 90 % of the learned words in the mean of 3 seeds
@@ -53,7 +53,7 @@ impl Profile {
 
     /// What the proposed models learn to write unless the experiment says: the paper
     /// profile trains as the paper does, the others on what the synergies can write
-    /// (docs/synergies.md: N3 K80 writes 17-24 points more of the learned words).
+    /// (docs/notes/2026-12-22-synergy-studies.md: N3 K80 writes 17-24 points more of the learned words).
     pub fn proposed_targets(self) -> ProposedTargets {
         match self {
             Profile::Paper => ProposedTargets::Demonstrations,
@@ -87,7 +87,7 @@ impl Profile {
     }
 
     /// The model: the paper's sizes and loss; the quick profile weights the activity
-    /// penalty 0.01 instead of 0.1 (docs/reproduce.md: its weight depends on the position
+    /// penalty 0.01 instead of 0.1 (docs/method.md section 8: its weight depends on the position
     /// unit, which the paper leaves unstated).
     pub fn model_config(self, kind: ModelKind, n: usize, k: usize) -> ModelConfig {
         let mut config = ModelConfig::paper(kind, n, k);
@@ -124,7 +124,7 @@ impl Profile {
     }
 }
 
-/// The quick profile's epochs and activity penalty (the schedule search in docs/reproduce.md).
+/// The quick profile's epochs and activity penalty (the schedule search in docs/notes/2026-12-22-reproduction-studies.md).
 const QUICK_EPOCHS: usize = 600;
 const REGRESSION_EPOCHS: usize = 200;
 const REGRESSION_WORKSPACE: f64 = 0.07;

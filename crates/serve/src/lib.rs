@@ -1,4 +1,5 @@
-//! A trained policy behind a TCP socket, for the controller of a real arm: the arm's loop
+//! A trained policy behind a TCP socket, for the controller of a real arm (docs/method.md,
+//! section 6): the arm's loop
 //! connects, sends the measured position every policy tick and gets the next position
 //! command ([`protocol`]); a safety guard (`tvsyn_robot::guard`, on by default, limits
 //! from the policy's card) stands between the policy and the arm ([`server`]). The

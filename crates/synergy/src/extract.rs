@@ -1,4 +1,4 @@
-//! The extraction loop (method.md section 3): matching pursuit on every signal, a
+//! The extraction loop (docs/method.md, section 3): matching pursuit on every signal, a
 //! synergy update, R2, until R2 changes by less than the tolerance.
 
 use std::time::Instant;

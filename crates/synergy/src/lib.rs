@@ -1,5 +1,5 @@
 //! Time-varying synergy extraction (d'Avella's matching pursuit and synergy update, as
-//! the paper and `method.md` section 3 describe it, with the project's scale-invariant
+//! the paper and docs/method.md section 3 describe it, with the project's scale-invariant
 //! constants and better-conditioned options).
 //!
 //! A signal is `T x C` non-negative samples, row-major (C = 2M channels of the

@@ -1,4 +1,4 @@
-//! Matching pursuit (method.md section 3, step 1), computed incrementally.
+//! Matching pursuit (docs/method.md, section 3, step 1), computed incrementally.
 //!
 //! The correlation of the residual with every synergy at every onset is computed
 //! once per signal. A pick of synergy n at onset s with amplitude c lowers the

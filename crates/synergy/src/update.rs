@@ -1,4 +1,4 @@
-//! Synergy updates (method.md section 3, step 3, and two better-conditioned ones).
+//! Synergy updates (docs/method.md, section 3, step 3, and two better-conditioned ones).
 //!
 //! Each takes, per signal, (signal X, residual E = X - X^, picks) and updates the
 //! synergies in place; the caller then rescales them to unit norm. Sums run over

@@ -1,5 +1,5 @@
 //! Single-line cursive letter shapes from the public-domain Hershey "script simplex"
-//! font (models.md part A), turned into via-point polylines.
+//! font (docs/demonstrations.md, "The synthetic corpus"), turned into via-point polylines.
 //!
 //! Hershey coordinates are characters offset from 'R', y pointing down, " R" lifting
 //! the pen. Here y points up and units stay Hershey units until the layout scales them.

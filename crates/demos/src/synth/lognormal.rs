@@ -1,4 +1,5 @@
-//! The sigma-lognormal stroke of Plamondon's kinematic theory (models.md part A).
+//! The sigma-lognormal stroke of Plamondon's kinematic theory (docs/demonstrations.md, "The
+//! synthetic corpus").
 
 /// A lognormal speed profile in time: the one timing every synthetic stroke has,
 /// handwriting's arcs and the tool task's straight chords alike.

@@ -1,4 +1,5 @@
-//! A generator of human-like cursive j-q-k demonstrations (models.md part A), and in
+//! A generator of human-like cursive j-q-k demonstrations (docs/demonstrations.md, "The
+//! synthetic corpus"), and in
 //! [`tool`] a second synthetic task of 3-D tool paths.
 //!
 //! Each word is planned as one pen-down path through the Hershey via-points of its
@@ -37,7 +38,8 @@ pub struct SynthConfig {
     /// Time scale of a stroke of `reference_length` metres: exp(mu).
     pub stroke_time: f64,
     pub reference_length: f64,
-    /// Stroke time grows with length to this power (longer strokes take longer, less than proportionally).
+    /// Stroke time grows with length to this power (longer strokes take longer, less than
+    /// proportionally).
     pub length_exponent: f64,
     pub sigma: f64,
     /// Time between the speed peaks of consecutive strokes, as a multiple of their

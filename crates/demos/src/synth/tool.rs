@@ -4,7 +4,8 @@
 //! an uneven split. Nothing in the pipeline was tuned to it.
 //!
 //! Each primitive is a few via-points; every segment between two via-points becomes one
-//! lognormal stroke along its chord (models.md part A's speed profile, in 3-D), and
+//! lognormal stroke along its chord (the handwriting model's speed profile,
+//! docs/demonstrations.md, in 3-D), and
 //! consecutive strokes overlap in time so that corners round off and neighbouring
 //! primitives shape each other. A trial perturbs amplitudes, directions, timing and the
 //! start; a 60 Hz tracker samples the path with jitter; the paper's preprocessing
