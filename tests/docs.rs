@@ -174,6 +174,7 @@ fn every_relative_link_image_and_figure_in_the_docs_resolves() {
         }
     }
     assert!(missing.is_empty(), "{} of {checked} links lead nowhere:\n{}", missing.len(), missing.join("\n"));
+    println!("{checked} links, images and report figures resolve");
     assert!(checked >= 20, "only {checked} links found: is the extraction broken?");
 }
 

@@ -187,9 +187,13 @@ fn patterns_of_one_multi_letter_symbol_reach_the_report_and_the_server() {
     assert_eq!(words.patterns(), tvsyn_e2e::reach_lift_corpus().patterns());
     // The report names the patterns by their symbols: every name in its confusion line.
     let report = std::fs::read_to_string(Path::new(&out).join("report.md")).unwrap();
-    let line = report.lines().find(|l| l.starts_with("- baseline_a: ")).expect("a confusion line (smoke misses)");
+    let line = report
+        .lines()
+        .skip_while(|l| !l.starts_with("### Confusion"))
+        .find(|l| l.starts_with("- baseline_a: "))
+        .expect("a confusion line (smoke misses)");
     for entry in line.trim_start_matches("- baseline_a: ").split(", ") {
-        let (commanded, rest) = entry.split_once("->").unwrap();
+        let (commanded, rest) = entry.split_once("->").unwrap_or_else(|| panic!("{entry:?} in {line}"));
         let nearest = rest.split(' ').next().unwrap();
         for name in [commanded, nearest] {
             assert!(["reach", "lift", "lift-reach"].contains(&name), "{name:?} in {line}");

@@ -50,13 +50,14 @@ fn corpus(dir: &TempDir) -> String {
     demos
 }
 
-/// The report's numbers: everything but times and the machine.
+/// The report's numbers: everything but times, the machine and the header (`made`).
 fn numbers(out: &Path) -> serde_json::Value {
     let mut report: serde_json::Value =
         serde_json::from_slice(&std::fs::read(out.join("report.json")).unwrap()).unwrap();
     let object = report.as_object_mut().unwrap();
     object.remove("seconds");
     object.remove("cpu");
+    object.remove("made");
     for entry in report["table4"]["robot"].as_object_mut().unwrap().values_mut() {
         entry.as_object_mut().unwrap().remove("real_time_factor");
     }

@@ -8,7 +8,8 @@
 //!   `losses_due`: the steps, the validation every epoch, the training-set loss at the tenth),
 //!   on the model and sets of that run's checkpoint, per step, the fastest of three rounds;
 //! - `tvsyn train`: the training itself (`train_policy`, what the command runs), from its
-//!   own history: epochs 2 to 11 (the first warms up, the last also saves), per step.
+//!   own history: epochs 2 to 11 (the first warms up, the last also saves), per step, the
+//!   fastest of three runs: the same statistic on both sides, on a machine whose speed moves.
 //!
 //! cargo bench --workspace --bench real_step   (threads: TVSYN_THREADS, else every core)
 
@@ -26,7 +27,7 @@ use tvsyn_policy::{load_checkpoint, losses_due, train_epoch, Adam, AdamConfig, M
 
 /// Epochs of the `tvsyn train` run; its figure is of the ten after the first.
 const EPOCHS: usize = 12;
-/// Rounds of the bench's ten epochs (the fastest is kept).
+/// Rounds of each side's ten epochs (the fastest is kept).
 const ROUNDS: usize = 3;
 
 fn main() {
@@ -46,11 +47,17 @@ fn main() {
         alpha: 0.01,
         ..TrainRequest::new(ModelKind::Proposed, out.clone())
     };
-    let trained = train_policy(&request, &corpus, "datasets/jqk-synthetic", &Quiet, Cancel::never()).expect("training");
-    let history = &trained.state.history;
     let learned: Vec<&Demonstration> = corpus.with_split(Split::Learned).collect();
     let steps_per_epoch = learned.len().div_ceil(4);
-    let train_ms = 1000.0 * (history[10].seconds - history[0].seconds) / (10 * steps_per_epoch) as f64;
+    let train_ms = (0..ROUNDS)
+        .map(|_| {
+            std::fs::remove_dir_all(&out).ok();
+            let trained =
+                train_policy(&request, &corpus, "datasets/jqk-synthetic", &Quiet, Cancel::never()).expect("training");
+            let history = &trained.state.history;
+            1000.0 * (history[10].seconds - history[0].seconds) / (10 * steps_per_epoch) as f64
+        })
+        .fold(f64::INFINITY, f64::min);
 
     let loaded = load_checkpoint(&out, DType::F32, &Device::Cpu).expect("the run's checkpoint");
     let (model, config) = (&loaded.model, &loaded.train);
@@ -85,7 +92,7 @@ fn report(train_set: &TrainingSet, bench_ms: f64, train_ms: f64) {
     );
     println!("bench (ten epochs' work, the fastest of {ROUNDS} rounds): {bench_ms:.1} ms per step");
     println!(
-        "tvsyn train (epochs 2 to 11 of its own run): {train_ms:.1} ms per step; bench / train = {:.3}",
+        "tvsyn train (epochs 2 to 11 of its own run, the fastest of {ROUNDS} runs): {train_ms:.1} ms per step; bench / train = {:.3}",
         bench_ms / train_ms
     );
 }
