@@ -9,7 +9,7 @@
 //!   on the model and sets of that run's checkpoint, per step, the fastest of three rounds;
 //! - `tvsyn train`: the training itself (`train_policy`, what the command runs), from its
 //!   own history: epochs 2 to 11 (the first warms up, the last also saves), per step, the
-//!   fastest of three runs: the same statistic on both sides, on a machine whose speed moves.
+//!   fastest of three runs: the same statistic on both sides, the two in turns.
 //!
 //! cargo bench --workspace --bench real_step   (threads: TVSYN_THREADS, else every core)
 
@@ -49,15 +49,14 @@ fn main() {
     };
     let learned: Vec<&Demonstration> = corpus.with_split(Split::Learned).collect();
     let steps_per_epoch = learned.len().div_ceil(4);
-    let train_ms = (0..ROUNDS)
-        .map(|_| {
-            std::fs::remove_dir_all(&out).ok();
-            let trained =
-                train_policy(&request, &corpus, "datasets/jqk-synthetic", &Quiet, Cancel::never()).expect("training");
-            let history = &trained.state.history;
-            1000.0 * (history[10].seconds - history[0].seconds) / (10 * steps_per_epoch) as f64
-        })
-        .fold(f64::INFINITY, f64::min);
+    let train = || {
+        std::fs::remove_dir_all(&out).ok();
+        let trained =
+            train_policy(&request, &corpus, "datasets/jqk-synthetic", &Quiet, Cancel::never()).expect("training");
+        let history = &trained.state.history;
+        1000.0 * (history[10].seconds - history[0].seconds) / (10 * steps_per_epoch) as f64
+    };
+    let mut train_ms = train();
 
     let loaded = load_checkpoint(&out, DType::F32, &Device::Cpu).expect("the run's checkpoint");
     let (model, config) = (&loaded.model, &loaded.train);
@@ -68,17 +67,20 @@ fn main() {
     let (train_set, validation) = (set(Split::Learned), set(Split::Unlearned));
     let vars: Vec<&candle_core::Var> = model.named_vars().into_iter().map(|(_, v)| v).collect();
     let mut adam = Adam::from_slice(&vars, AdamConfig::new(config.lr)).expect("Adam");
-    let fastest = (0..ROUNDS)
-        .map(|_| {
-            let started = Instant::now();
-            for epoch in 0..10 {
-                train_epoch(model, &mut adam, &train_set, config, epoch, &out).expect("an epoch");
-                losses_due(model, &train_set, Some(&validation), config, epoch).expect("the epoch's losses");
-            }
-            started.elapsed().as_secs_f64()
-        })
-        .fold(f64::INFINITY, f64::min);
-    let bench_ms = 1000.0 * fastest / (10 * steps_per_epoch) as f64;
+    let mut bench = || {
+        let started = Instant::now();
+        for epoch in 0..10 {
+            train_epoch(model, &mut adam, &train_set, config, epoch, &out).expect("an epoch");
+            losses_due(model, &train_set, Some(&validation), config, epoch).expect("the epoch's losses");
+        }
+        1000.0 * started.elapsed().as_secs_f64() / (10 * steps_per_epoch) as f64
+    };
+    // The two in turns, so that a slow minute of the machine falls on both.
+    let mut bench_ms = bench();
+    for _ in 1..ROUNDS {
+        train_ms = train_ms.min(train());
+        bench_ms = bench_ms.min(bench());
+    }
     report(&train_set, bench_ms, train_ms);
 }
 
