@@ -64,8 +64,8 @@ pub struct ReproduceArgs {
     pub force: bool,
     /// Trainings run side by side: by default one per core this process may use (its
     /// CPU affinity and cgroup quota). The cores are divided among the trainings running
-    /// (one each while as many run as there are cores; all of them for the last one),
-    /// unless TVSYN_THREADS fixes the threads per training. Results do not depend on either.
+    /// (one each while as many run as there are cores, those left over to the longest
+    /// trainings; all of them for the last one), unless TVSYN_THREADS fixes the threads per training. Results do not depend on either.
     #[arg(long)]
     pub jobs: Option<usize>,
     /// Where the trainings run: `local` (this process, --jobs at a time) or `slurm` (one

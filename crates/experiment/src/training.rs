@@ -25,8 +25,8 @@ use crate::synergy_file::read_synergies;
 use crate::{Cancel, Error, Prepared, Progress, Result, Task};
 
 /// How the trainings share the machine: `jobs` run side by side, and the `cores` are
-/// divided among those running (one each while as many run as there are cores; all of
-/// them for the last one), unless `per_training` fixes the threads of each. Results do not
+/// divided among those running (one each while as many run as there are cores, those
+/// left over to the longest; all of them for the last one), unless `per_training` fixes the threads of each. Results do not
 /// depend on any of it.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct Threads {
@@ -315,7 +315,7 @@ fn empty_folder(run: &Run) -> Result<()> {
 }
 
 /// Divides the cores among the trainings running: each training that starts or ends
-/// sets every running training's budget to cores / trainings (the team spins while it
+/// sets every running training's budget to its share of the cores (the team spins while it
 /// waits, so two trainings of two threads each on two cores would cost dearly). Left
 /// alone when the threads per training are fixed.
 struct ThreadShare {
@@ -337,10 +337,14 @@ impl ThreadShare {
         ThreadShareGuard { share: self, budget }
     }
 
+    /// cores / trainings each, and the cores left over one each to the trainings that
+    /// started first: the longest, as they start longest first.
     fn rebalance(&self, running: &[ThreadBudget]) {
         if self.threads.per_training.is_none() {
-            for budget in running {
-                budget.set(self.threads.cores / running.len().max(1));
+            let (each, left_over) =
+                (self.threads.cores / running.len().max(1), self.threads.cores % running.len().max(1));
+            for (i, budget) in running.iter().enumerate() {
+                budget.set(each + usize::from(i < left_over));
             }
         }
     }
@@ -381,12 +385,19 @@ mod tests {
         }
         let here = Threads::all_cores();
         assert_eq!((here.jobs, here.cores), (here.cores, std::thread::available_parallelism().unwrap().get()));
-        // 16 cores, 15 trainings: one thread each; when 3 are left, five each.
+        // 16 cores, 15 trainings: one thread each and the spare core to the first (the
+        // longest); when 3 are left, five each and the spare one to the first again.
         let share = ThreadShare::new(&Threads::on(16));
         let mut running: Vec<ThreadShareGuard> = (0..15).map(|_| share.join()).collect();
-        assert!(running.iter().all(|g| g.budget.get() == 1));
+        let budgets: Vec<usize> = running.iter().map(|g| g.budget.get()).collect();
+        assert_eq!(budgets, [2, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1]);
         running.truncate(3);
         let budgets: Vec<usize> = running.iter().map(|g| g.budget.get()).collect();
-        assert_eq!(budgets, [5, 5, 5]);
+        assert_eq!(budgets, [6, 5, 5]);
+        // 64 cores, 15 trainings: four each, the four left over to the first four.
+        let share = ThreadShare::new(&Threads::on(64));
+        let running: Vec<ThreadShareGuard> = (0..15).map(|_| share.join()).collect();
+        assert_eq!(running.iter().map(|g| g.budget.get()).sum::<usize>(), 64);
+        assert_eq!(running.iter().filter(|g| g.budget.get() == 5).count(), 4);
     }
 }

@@ -10,42 +10,105 @@
 
 use candle_core::{CpuStorage, CustomOp2, Layout, Shape, Tensor};
 
+use std::ops::Range;
+
+use tvsyn_team as team;
+
 use crate::contiguous;
-use crate::kernels::Real;
+use crate::kernels::{dispatch_with, simd, Real, Simd};
 
 /// `a` (R, K) times `b` (K, C), row-major; `out[r][c]` sums `a[r][k] b[k][c]` for k
-/// in increasing order (each step one multiply and one add, never fused).
-fn product<T: Real>(a: &[T], b: &[T], (rows, inner, cols): (usize, usize, usize)) -> Vec<T> {
-    let mut out = vec![T::ZERO; rows * cols];
-    for (a_row, out_row) in a.chunks_exact(inner).zip(out.chunks_exact_mut(cols)) {
-        for (&a_rk, b_row) in a_row.iter().zip(b.chunks_exact(cols)) {
-            for (o, &b_kc) in out_row.iter_mut().zip(b_row) {
-                *o += a_rk * b_kc;
+/// in increasing order (each step one multiply and one add, never fused). The rows are
+/// split among `members`: each entry is one member's, with the same sum.
+fn product<T: Real>(a: &[T], b: &[T], (rows, inner, cols): (usize, usize, usize), members: usize) -> Vec<T> {
+    team::run(members, |m| dispatch_with(simd().isa, ProductRows { a, b, inner, cols, rows: m.share(rows) })).concat()
+}
+
+/// `rows` of [`product`].
+struct ProductRows<'a, T> {
+    a: &'a [T],
+    b: &'a [T],
+    inner: usize,
+    cols: usize,
+    rows: Range<usize>,
+}
+
+impl<T: Real> Simd for ProductRows<'_, T> {
+    type Output = Vec<T>;
+
+    #[inline(always)]
+    fn run<const TILE: usize>(self) -> Vec<T> {
+        let ProductRows { a, b, inner, cols, rows } = self;
+        let mut out = vec![T::ZERO; rows.len() * cols];
+        for (a_row, out_row) in
+            a[rows.start * inner..rows.end * inner].chunks_exact(inner).zip(out.chunks_exact_mut(cols))
+        {
+            for (&a_rk, b_row) in a_row.iter().zip(b.chunks_exact(cols)) {
+                for (o, &b_kc) in out_row.iter_mut().zip(b_row) {
+                    *o += a_rk * b_kc;
+                }
             }
         }
+        out
     }
-    out
 }
 
 /// `a^T b` for `a` (R, K) and `b` (R, C), row-major: the same sums as [`product`] of `a`'s
 /// transpose (over r in increasing order, one multiply and one add each), without
-/// copying it: the loops run along a's rows, summed into the result's transpose.
-fn transposed_product<T: Real>(a: &[T], b: &[T], (a_rows, a_cols, cols): (usize, usize, usize)) -> Vec<T> {
-    let mut out_t = vec![T::ZERO; cols * a_cols];
-    for (a_row, b_row) in a.chunks_exact(a_cols).zip(b.chunks_exact(cols)).take(a_rows) {
-        for (&b_rc, out_row) in b_row.iter().zip(out_t.chunks_exact_mut(a_cols)) {
-            for (o, &a_rk) in out_row.iter_mut().zip(a_row) {
-                *o += a_rk * b_rc;
+/// copying it: the loops run along a's rows, summed into the result's transpose. The
+/// result's rows (a's columns) are split among `members`.
+fn transposed_product<T: Real>(
+    a: &[T],
+    b: &[T],
+    (a_rows, a_cols, cols): (usize, usize, usize),
+    members: usize,
+) -> Vec<T> {
+    let job = |m: &team::Member| {
+        dispatch_with(simd().isa, TransposedRows { a, b, a_rows, a_cols, cols, ks: m.share(a_cols) })
+    };
+    team::run(members, job).concat()
+}
+
+/// The rows `ks` of [`transposed_product`].
+struct TransposedRows<'a, T> {
+    a: &'a [T],
+    b: &'a [T],
+    a_rows: usize,
+    a_cols: usize,
+    cols: usize,
+    ks: Range<usize>,
+}
+
+impl<T: Real> Simd for TransposedRows<'_, T> {
+    type Output = Vec<T>;
+
+    #[inline(always)]
+    fn run<const TILE: usize>(self) -> Vec<T> {
+        let TransposedRows { a, b, a_rows, a_cols, cols, ks } = self;
+        let width = ks.len();
+        let mut out_t = vec![T::ZERO; cols * width];
+        for (a_row, b_row) in a.chunks_exact(a_cols).zip(b.chunks_exact(cols)).take(a_rows) {
+            for (&b_rc, out_row) in b_row.iter().zip(out_t.chunks_exact_mut(width.max(1))) {
+                for (o, &a_rk) in out_row.iter_mut().zip(&a_row[ks.clone()]) {
+                    *o += a_rk * b_rc;
+                }
             }
         }
-    }
-    let mut out = vec![T::ZERO; a_cols * cols];
-    for (c, out_row) in out_t.chunks_exact(a_cols).enumerate() {
-        for (k, &v) in out_row.iter().enumerate() {
-            out[k * cols + c] = v;
+        let mut out = vec![T::ZERO; width * cols];
+        for (c, out_row) in out_t.chunks_exact(width.max(1)).enumerate() {
+            for (k, &v) in out_row.iter().enumerate() {
+                out[k * cols + c] = v;
+            }
         }
+        out
     }
-    out
+}
+
+/// The team for a product of `macs` multiply-adds split `parts` ways. Its loops run along
+/// rows of at most a few hundred entries, at a fraction of the fused kernels' rate per
+/// multiply-add, so a product is worth splitting at a tenth of their work.
+fn members(macs: usize, parts: usize) -> usize {
+    team::members_for(10 * macs, parts)
 }
 
 /// `a b`, or with `transposed_lhs` `a^T b`, summed in a fixed order.
@@ -73,10 +136,11 @@ impl CustomOp2 for OrderedProduct {
         }
         // Both forms take a's stored shape and b's columns.
         fn run<T: Real>(transposed: bool, a: &[T], b: &[T], dims: (usize, usize, usize)) -> Vec<T> {
+            let (a_rows, a_cols, cols) = dims;
             if transposed {
-                transposed_product(a, b, dims)
+                transposed_product(a, b, dims, members(a_rows * a_cols * cols, a_cols))
             } else {
-                product(a, b, dims)
+                product(a, b, dims, members(a_rows * a_cols * cols, a_rows))
             }
         }
         let dims = (a_rows, a_cols, cols);
@@ -175,5 +239,18 @@ mod tests {
             (ours_grads.get(b.as_tensor()).unwrap().to_vec2::<f64>().unwrap(), weights.to_vec2::<f64>().unwrap());
         let entry = |k: usize, c: usize| (0..37).fold(0.0, |s, r| s + av[r][k] * gw[r][c]);
         assert!(ga.iter().enumerate().all(|(k, row)| row.iter().enumerate().all(|(c, &v)| v == entry(k, c))));
+    }
+
+    #[test]
+    fn the_bits_do_not_depend_on_the_member_count() {
+        // 37 x 29 by 29 x 5, and a^T of 37 x 29 by 37 x 5: rows split 1, 2, 3 and 5 ways.
+        let values = |n: usize, seed: f32| -> Vec<f32> { (0..n).map(|k| (k as f32 * 0.618 + seed).sin()).collect() };
+        let (a, b, g) = (values(37 * 29, 0.1), values(29 * 5, 0.2), values(37 * 5, 0.3));
+        let one = (product(&a, &b, (37, 29, 5), 1), transposed_product(&a, &g, (37, 29, 5), 1));
+        assert_eq!((one.0.len(), one.1.len()), (37 * 5, 29 * 5));
+        for members in [2, 3, 5] {
+            assert!(product(&a, &b, (37, 29, 5), members) == one.0, "{members} members: the product differs");
+            assert!(transposed_product(&a, &g, (37, 29, 5), members) == one.1, "{members} members: a^T b differs");
+        }
     }
 }
