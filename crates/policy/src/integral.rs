@@ -64,21 +64,20 @@ impl CausalIntegral {
     /// out[b][t] = sum_{s <= t} sum_{tau, i} x[b][s - tau][i] D[tau][i], the sequences
     /// split among `members` (each sequence one member's, with the same sums).
     fn forward<T: Real>(&self, x: &[T], b: usize, t_len: usize, members: usize) -> Vec<T> {
-        let d = self.kernel_as::<T>();
-        let job = |m: &team::Member| {
-            let batches = m.share(b);
-            dispatch_with(simd().isa, IntegralForward { op: self, d: &d, x, batches, t_len })
-        };
-        team::run(members, job).concat()
+        self.on_team(x, b, t_len, members, false)
     }
 
     /// The adjoint: the gradient g of the outputs summed backwards in time (G), then
     /// dx[b][s][i] = sum_{tau, m} G[b][s + tau][m] D[tau][i][m], split as the forward is.
     fn backward<T: Real>(&self, g: &[T], b: usize, t_len: usize, members: usize) -> Vec<T> {
+        self.on_team(g, b, t_len, members, true)
+    }
+
+    fn on_team<T: Real>(&self, input: &[T], b: usize, t_len: usize, members: usize, adjoint: bool) -> Vec<T> {
         let d = self.kernel_as::<T>();
         let job = |m: &team::Member| {
-            let batches = m.share(b);
-            dispatch_with(simd().isa, IntegralBackward { op: self, d: &d, g, batches, t_len })
+            let part = Sequences { op: self, d: &d, input, batches: m.share(b), t_len, adjoint };
+            dispatch_with(simd().isa, part)
         };
         team::run(members, job).concat()
     }
@@ -90,21 +89,34 @@ impl CausalIntegral {
     }
 }
 
-/// The sequences `batches` of [`CausalIntegral::forward`].
-struct IntegralForward<'a, T> {
+/// The sequences `batches` of the op's forward pass (`input` x) or, with `adjoint`, of
+/// its backward pass (`input` the outputs' gradient).
+struct Sequences<'a, T> {
     op: &'a CausalIntegral,
     d: &'a [T],
-    x: &'a [T],
+    input: &'a [T],
     batches: Range<usize>,
     t_len: usize,
+    adjoint: bool,
 }
 
-impl<T: Real> Simd for IntegralForward<'_, T> {
+impl<T: Real> Simd for Sequences<'_, T> {
     type Output = Vec<T>;
 
     #[inline(always)]
     fn run<const TILE: usize>(self) -> Vec<T> {
-        let IntegralForward { op, d, x, batches, t_len } = self;
+        if self.adjoint {
+            self.backward()
+        } else {
+            self.forward()
+        }
+    }
+}
+
+impl<T: Real> Sequences<'_, T> {
+    #[inline(always)]
+    fn forward(self) -> Vec<T> {
+        let Sequences { op, d, input: x, batches, t_len, .. } = self;
         let (n, m) = (op.n, op.m);
         let mut out = vec![T::ZERO; batches.len() * t_len * m];
         for (x, out) in x[batches.start * t_len * n..batches.end * t_len * n]
@@ -126,23 +138,10 @@ impl<T: Real> Simd for IntegralForward<'_, T> {
         }
         out
     }
-}
-
-/// The sequences `batches` of [`CausalIntegral::backward`].
-struct IntegralBackward<'a, T> {
-    op: &'a CausalIntegral,
-    d: &'a [T],
-    g: &'a [T],
-    batches: Range<usize>,
-    t_len: usize,
-}
-
-impl<T: Real> Simd for IntegralBackward<'_, T> {
-    type Output = Vec<T>;
 
     #[inline(always)]
-    fn run<const TILE: usize>(self) -> Vec<T> {
-        let IntegralBackward { op, d, g, batches, t_len } = self;
+    fn backward(self) -> Vec<T> {
+        let Sequences { op, d, input: g, batches, t_len, .. } = self;
         let (n, m) = (op.n, op.m);
         let mut dx = vec![T::ZERO; batches.len() * t_len * n];
         let mut suffix = vec![T::ZERO; t_len * m];

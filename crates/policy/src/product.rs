@@ -8,10 +8,9 @@
 //! instruction set; this op closes the last gap of the training step. It is small
 //! (rows x hidden x outputs, outputs at most 6), so plain loops cost little.
 
-use candle_core::{CpuStorage, CustomOp2, Layout, Shape, Tensor};
-
 use std::ops::Range;
 
+use candle_core::{CpuStorage, CustomOp2, Layout, Shape, Tensor};
 use tvsyn_team as team;
 
 use crate::contiguous;
@@ -21,24 +20,49 @@ use crate::kernels::{dispatch_with, simd, Real, Simd};
 /// in increasing order (each step one multiply and one add, never fused). The rows are
 /// split among `members`: each entry is one member's, with the same sum.
 fn product<T: Real>(a: &[T], b: &[T], (rows, inner, cols): (usize, usize, usize), members: usize) -> Vec<T> {
-    team::run(members, |m| dispatch_with(simd().isa, ProductRows { a, b, inner, cols, rows: m.share(rows) })).concat()
+    let job = |m: &team::Member| {
+        dispatch_with(simd().isa, Rows { a, b, dims: (rows, inner, cols), rows: m.share(rows), transposed: false })
+    };
+    team::run(members, job).concat()
 }
 
-/// `rows` of [`product`].
-struct ProductRows<'a, T> {
+/// `a^T b` for `a` (R, K) and `b` (R, C), row-major: the same sums as [`product`] of `a`'s
+/// transpose (over r in increasing order, one multiply and one add each), without
+/// copying it: the loops run along a's rows, summed into the result's transpose. The
+/// result's rows (a's columns) are split among `members`.
+fn transposed_product<T: Real>(a: &[T], b: &[T], dims: (usize, usize, usize), members: usize) -> Vec<T> {
+    let job =
+        |m: &team::Member| dispatch_with(simd().isa, Rows { a, b, dims, rows: m.share(dims.1), transposed: true });
+    team::run(members, job).concat()
+}
+
+/// The result's `rows` of [`product`] (`dims` its rows, inner and columns) or, with
+/// `transposed`, of [`transposed_product`] (`dims` a's rows and columns and b's columns).
+struct Rows<'a, T> {
     a: &'a [T],
     b: &'a [T],
-    inner: usize,
-    cols: usize,
+    dims: (usize, usize, usize),
     rows: Range<usize>,
+    transposed: bool,
 }
 
-impl<T: Real> Simd for ProductRows<'_, T> {
+impl<T: Real> Simd for Rows<'_, T> {
     type Output = Vec<T>;
 
     #[inline(always)]
     fn run<const TILE: usize>(self) -> Vec<T> {
-        let ProductRows { a, b, inner, cols, rows } = self;
+        if self.transposed {
+            self.of_transposed()
+        } else {
+            self.of_product()
+        }
+    }
+}
+
+impl<T: Real> Rows<'_, T> {
+    #[inline(always)]
+    fn of_product(self) -> Vec<T> {
+        let Rows { a, b, dims: (_, inner, cols), rows, .. } = self;
         let mut out = vec![T::ZERO; rows.len() * cols];
         for (a_row, out_row) in
             a[rows.start * inner..rows.end * inner].chunks_exact(inner).zip(out.chunks_exact_mut(cols))
@@ -51,40 +75,10 @@ impl<T: Real> Simd for ProductRows<'_, T> {
         }
         out
     }
-}
-
-/// `a^T b` for `a` (R, K) and `b` (R, C), row-major: the same sums as [`product`] of `a`'s
-/// transpose (over r in increasing order, one multiply and one add each), without
-/// copying it: the loops run along a's rows, summed into the result's transpose. The
-/// result's rows (a's columns) are split among `members`.
-fn transposed_product<T: Real>(
-    a: &[T],
-    b: &[T],
-    (a_rows, a_cols, cols): (usize, usize, usize),
-    members: usize,
-) -> Vec<T> {
-    let job = |m: &team::Member| {
-        dispatch_with(simd().isa, TransposedRows { a, b, a_rows, a_cols, cols, ks: m.share(a_cols) })
-    };
-    team::run(members, job).concat()
-}
-
-/// The rows `ks` of [`transposed_product`].
-struct TransposedRows<'a, T> {
-    a: &'a [T],
-    b: &'a [T],
-    a_rows: usize,
-    a_cols: usize,
-    cols: usize,
-    ks: Range<usize>,
-}
-
-impl<T: Real> Simd for TransposedRows<'_, T> {
-    type Output = Vec<T>;
 
     #[inline(always)]
-    fn run<const TILE: usize>(self) -> Vec<T> {
-        let TransposedRows { a, b, a_rows, a_cols, cols, ks } = self;
+    fn of_transposed(self) -> Vec<T> {
+        let Rows { a, b, dims: (a_rows, a_cols, cols), rows: ks, .. } = self;
         let width = ks.len();
         let mut out_t = vec![T::ZERO; cols * width];
         for (a_row, b_row) in a.chunks_exact(a_cols).zip(b.chunks_exact(cols)).take(a_rows) {
