@@ -23,7 +23,7 @@ use tvsyn_experiment::extraction::{extract_to_file, AlgorithmOptions, ExtractOpt
 use tvsyn_experiment::generation::sequences;
 use tvsyn_experiment::policy_training::{train_policy, TrainRequest};
 use tvsyn_experiment::{Cancel, Quiet};
-use tvsyn_policy::{load_checkpoint, losses_due, train_epoch, Adam, AdamConfig, ModelKind, TrainingSet};
+use tvsyn_policy::{load_checkpoint, losses_due, train_epoch, Adam, AdamConfig, ModelKind, TrainConfig, TrainingSet};
 
 /// Epochs of the `tvsyn train` run; its figure is of the ten after the first.
 const EPOCHS: usize = 12;
@@ -47,14 +47,12 @@ fn main() {
         alpha: 0.01,
         ..TrainRequest::new(ModelKind::Proposed, out.clone())
     };
-    let learned: Vec<&Demonstration> = corpus.with_split(Split::Learned).collect();
-    let steps_per_epoch = learned.len().div_ceil(4);
     let train = || {
         std::fs::remove_dir_all(&out).ok();
         let trained =
             train_policy(&request, &corpus, "datasets/jqk-synthetic", &Quiet, Cancel::never()).expect("training");
-        let history = &trained.state.history;
-        1000.0 * (history[10].seconds - history[0].seconds) / (10 * steps_per_epoch) as f64
+        let (first, last) = (&trained.state.history[0], &trained.state.history[10]);
+        1000.0 * (last.seconds - first.seconds) / (last.step - first.step) as f64
     };
     let mut train_ms = train();
 
@@ -68,12 +66,12 @@ fn main() {
     let vars: Vec<&candle_core::Var> = model.named_vars().into_iter().map(|(_, v)| v).collect();
     let mut adam = Adam::from_slice(&vars, AdamConfig::new(config.lr)).expect("Adam");
     let mut bench = || {
-        let started = Instant::now();
+        let (started, steps) = (Instant::now(), adam.steps);
         for epoch in 0..10 {
             train_epoch(model, &mut adam, &train_set, config, epoch, &out).expect("an epoch");
             losses_due(model, &train_set, Some(&validation), config, epoch).expect("the epoch's losses");
         }
-        1000.0 * started.elapsed().as_secs_f64() / (10 * steps_per_epoch) as f64
+        1000.0 * started.elapsed().as_secs_f64() / (adam.steps - steps) as f64
     };
     // The two in turns, so that a slow minute of the machine falls on both.
     let mut bench_ms = bench();
@@ -81,13 +79,14 @@ fn main() {
         train_ms = train_ms.min(train());
         bench_ms = bench_ms.min(bench());
     }
-    report(&train_set, bench_ms, train_ms);
+    report(&train_set, config, bench_ms, train_ms);
 }
 
-fn report(train_set: &TrainingSet, bench_ms: f64, train_ms: f64) {
+fn report(train_set: &TrainingSet, config: &TrainConfig, bench_ms: f64, train_ms: f64) {
     let longest = train_set.lengths().iter().max().copied().unwrap_or(0);
     println!(
-        "proposed N4 K25, batch 4, {} learned demonstrations padded to {longest} steps, validation every epoch, {} threads, {}",
+        "proposed N4 K25, batch {}, {} learned demonstrations padded to {longest} steps, validation every epoch, {} threads, {}",
+        config.batch,
         train_set.len(),
         tvsyn_policy::threads(),
         tvsyn_experiment::cpu_model()

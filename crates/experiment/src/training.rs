@@ -26,8 +26,8 @@ use crate::{Cancel, Error, Prepared, Progress, Result, Task};
 
 /// How the trainings share the machine: `jobs` run side by side, and the `cores` are
 /// divided among those running (one each while as many run as there are cores, those
-/// left over to the longest; all of them for the last one), unless `per_training` fixes the threads of each. Results do not
-/// depend on any of it.
+/// left over to the longest; all of them for the last one), unless `per_training` fixes
+/// the threads of each. Results do not depend on any of it.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct Threads {
     pub jobs: usize,
@@ -38,8 +38,9 @@ pub struct Threads {
 impl Threads {
     /// Every core this process may use (`available_parallelism`: its CPU affinity and
     /// cgroup quota), one training side by side per core. Trainings are independent and a
-    /// batch-4 step gains little from a second thread (docs/notes/2026-12-22-training-studies.md), so cores go to
-    /// trainings first, and to the threads of those running once fewer remain.
+    /// batch-4 step gains less from a second thread (1.6 to 1.8 times as fast:
+    /// docs/notes/2026-12-22-two-threads-and-cores.md) than a second training does, so
+    /// cores go to trainings first, and to the threads of those running once fewer remain.
     pub fn all_cores() -> Self {
         Threads::on(std::thread::available_parallelism().map_or(1, |n| n.get()))
     }
@@ -341,8 +342,8 @@ impl ThreadShare {
     /// started first: the longest, as they start longest first.
     fn rebalance(&self, running: &[ThreadBudget]) {
         if self.threads.per_training.is_none() {
-            let (each, left_over) =
-                (self.threads.cores / running.len().max(1), self.threads.cores % running.len().max(1));
+            let trainings = running.len().max(1);
+            let (each, left_over) = (self.threads.cores / trainings, self.threads.cores % trainings);
             for (i, budget) in running.iter().enumerate() {
                 budget.set(each + usize::from(i < left_over));
             }

@@ -82,14 +82,14 @@ impl<T: Real> Rows<'_, T> {
         let width = ks.len();
         let mut out_t = vec![T::ZERO; cols * width];
         for (a_row, b_row) in a.chunks_exact(a_cols).zip(b.chunks_exact(cols)).take(a_rows) {
-            for (&b_rc, out_row) in b_row.iter().zip(out_t.chunks_exact_mut(width.max(1))) {
+            for (&b_rc, out_row) in b_row.iter().zip(out_t.chunks_exact_mut(width)) {
                 for (o, &a_rk) in out_row.iter_mut().zip(&a_row[ks.clone()]) {
                     *o += a_rk * b_rc;
                 }
             }
         }
         let mut out = vec![T::ZERO; width * cols];
-        for (c, out_row) in out_t.chunks_exact(width.max(1)).enumerate() {
+        for (c, out_row) in out_t.chunks_exact(width).enumerate() {
             for (k, &v) in out_row.iter().enumerate() {
                 out[k * cols + c] = v;
             }
