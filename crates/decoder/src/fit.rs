@@ -37,10 +37,12 @@ struct PositionMap {
 }
 
 /// Entries of one output computed together, held in registers while every term is added.
-const BLOCK: usize = 16;
+const BLOCK: usize = 32;
 
-/// The map's working space: the activity by synergy with K - 1 zeros in front (`N x (K - 1 +
-/// T)`), and the position weights by channel (`M x T`).
+/// The map's working space, zero past the samples so that every block of `BLOCK` entries
+/// reads inside it: the activity by synergy with K - 1 zeros in front (`N x (K - 1 + T')`),
+/// and the position weights by channel (`M x (T' + K - 1)`), T' the samples rounded up to
+/// whole blocks.
 struct Buffers {
     activity: Vec<f64>,
     weights: Vec<f64>,
@@ -59,33 +61,47 @@ impl PositionMap {
         PositionMap { n, k, m, samples, kernels }
     }
 
-    fn buffers(&self) -> Buffers {
-        Buffers { activity: vec![0.0; self.n * (self.k - 1 + self.samples)], weights: vec![0.0; self.m * self.samples] }
+    /// The samples rounded up to whole blocks.
+    fn padded(&self) -> usize {
+        self.samples.div_ceil(BLOCK) * BLOCK
     }
 
+    fn activity_width(&self) -> usize {
+        self.k - 1 + self.padded()
+    }
+
+    fn weights_width(&self) -> usize {
+        self.padded() + self.k - 1
+    }
+
+    fn buffers(&self) -> Buffers {
+        Buffers {
+            activity: vec![0.0; self.n * self.activity_width()],
+            weights: vec![0.0; self.m * self.weights_width()],
+        }
+    }
+
+    #[inline(always)]
     fn kernel(&self, i: usize, tau: usize, d: usize) -> f64 {
         self.kernels[(i * self.k + tau) * self.m + d]
     }
 
     /// Positions p[1..=T] - p[0] of activity `gamma` (`T x N`) into `out` (`T x M`): the
     /// displacements ([`Self::displacements`]), `BLOCK` at a time, then their running sum.
+    #[inline(always)]
     fn apply(&self, gamma: &[f64], out: &mut [f64], buffers: &mut Buffers) {
         let (n, k, m, t_len) = (self.n, self.k, self.m, self.samples);
-        for (i, row) in buffers.activity.chunks_exact_mut(k - 1 + t_len).enumerate() {
+        for (i, row) in buffers.activity.chunks_exact_mut(self.activity_width()).enumerate() {
             for (a, g) in row[k - 1..].iter_mut().zip(gamma.iter().skip(i).step_by(n)) {
                 *a = *g;
             }
         }
-        let blocked = t_len - t_len % BLOCK;
         for d in 0..m {
-            for s0 in (0..blocked).step_by(BLOCK) {
-                let sums = self.displacements::<BLOCK>(&buffers.activity, s0, d);
-                for (j, sum) in sums.into_iter().enumerate() {
+            for s0 in (0..t_len).step_by(BLOCK) {
+                let sums = self.displacements(&buffers.activity, s0, d);
+                for (j, sum) in sums.into_iter().take(t_len - s0).enumerate() {
                     out[(s0 + j) * m + d] = sum;
                 }
-            }
-            for s in blocked..t_len {
-                out[s * m + d] = self.displacements::<1>(&buffers.activity, s, d)[0];
             }
         }
         for t in 1..t_len {
@@ -95,16 +111,18 @@ impl PositionMap {
         }
     }
 
-    /// Channel `d`'s displacements at samples `s0..s0 + B`, each the sum over (t, n), t
-    /// ascending, of gamma[t][n] * kernel[n][s - t][d], from +0.0; the B sums grow
-    /// together, lag by lag (`activity`'s zeros in front stand for t < 0 and add nothing).
-    fn displacements<const B: usize>(&self, activity: &[f64], s0: usize, d: usize) -> [f64; B] {
-        let (n, k, width) = (self.n, self.k, self.k - 1 + self.samples);
-        let mut sums = [0.0; B];
+    /// Channel `d`'s displacements at samples `s0..s0 + BLOCK`, each the sum over (t, n), t
+    /// ascending, of gamma[t][n] * kernel[n][s - t][d], from +0.0; the sums grow together,
+    /// lag by lag (`activity`'s zeros in front stand for t < 0 and add nothing; a sample
+    /// reads no activity after its own, so the zeros past the samples never enter).
+    #[inline(always)]
+    fn displacements(&self, activity: &[f64], s0: usize, d: usize) -> [f64; BLOCK] {
+        let (n, k, width) = (self.n, self.k, self.activity_width());
+        let mut sums = [0.0; BLOCK];
         for tau in (0..k).rev() {
             for i in 0..n {
                 let w = self.kernel(i, tau, d);
-                for (sum, a) in sums.iter_mut().zip(&activity[i * width + k - 1 + s0 - tau..][..B]) {
+                for (sum, a) in sums.iter_mut().zip(&activity[i * width + k - 1 + s0 - tau..][..BLOCK]) {
                     *sum += w * a;
                 }
             }
@@ -114,45 +132,44 @@ impl PositionMap {
 
     /// The adjoint: gradient `out` (`T x N`) of <r, positions> for position weights `r`.
     /// `r` is overwritten with its reversed running sum (the adjoint of the summation); the
-    /// gradient is [`Self::gradient_sums`], `BLOCK` entries at a time where all K lags are
-    /// inside the samples.
+    /// gradient is [`Self::gradient_sums`], `BLOCK` entries at a time.
+    #[inline(always)]
     fn adjoint(&self, r: &mut [f64], out: &mut [f64], buffers: &mut Buffers) {
-        let (n, k, m, t_len) = (self.n, self.k, self.m, self.samples);
+        let (n, m, t_len) = (self.n, self.m, self.samples);
         for t in (0..t_len - 1).rev() {
             for d in 0..m {
                 r[t * m + d] += r[(t + 1) * m + d];
             }
         }
+        let width = self.weights_width();
         for (t, row) in r.chunks_exact(m).enumerate() {
             for (d, v) in row.iter().enumerate() {
-                buffers.weights[d * t_len + t] = *v;
+                buffers.weights[d * width + t] = *v;
             }
         }
-        let full = (t_len + 1).saturating_sub(k);
-        let blocked = full - full % BLOCK;
         for i in 0..n {
-            for t0 in (0..blocked).step_by(BLOCK) {
-                let sums = self.gradient_sums::<BLOCK>(&buffers.weights, t0, i, k);
-                for (j, sum) in sums.into_iter().enumerate() {
+            for t0 in (0..t_len).step_by(BLOCK) {
+                let sums = self.gradient_sums(&buffers.weights, t0, i);
+                for (j, sum) in sums.into_iter().take(t_len - t0).enumerate() {
                     out[(t0 + j) * n + i] = sum;
                 }
-            }
-            for t in blocked..t_len {
-                out[t * n + i] = self.gradient_sums::<1>(&buffers.weights, t, i, k.min(t_len - t))[0];
             }
         }
     }
 
-    /// Synergy `i`'s gradient entries at `t0..t0 + B`, each the sum over tau < `lags`, then
-    /// d, of kernel[i][tau][d] * r[t + tau][d], from -0.0 (the identity of addition); the B
-    /// sums grow together.
-    fn gradient_sums<const B: usize>(&self, weights: &[f64], t0: usize, i: usize, lags: usize) -> [f64; B] {
-        let t_len = self.samples;
-        let mut sums = [-0.0; B];
-        for tau in 0..lags {
+    /// Synergy `i`'s gradient entries at `t0..t0 + BLOCK`, each the sum over tau < K, then
+    /// d, of kernel[i][tau][d] * r[t + tau][d], from -0.0 (the identity of addition); the
+    /// sums grow together. Lags past the last sample read the weights' zeros: they come last
+    /// and add a zero, which leaves a sum as it was (a zero sum may change sign, which no
+    /// step of the fit can see: it adds the penalty's +0.0 or more).
+    #[inline(always)]
+    fn gradient_sums(&self, weights: &[f64], t0: usize, i: usize) -> [f64; BLOCK] {
+        let width = self.weights_width();
+        let mut sums = [-0.0; BLOCK];
+        for tau in 0..self.k {
             for d in 0..self.m {
                 let w = self.kernel(i, tau, d);
-                for (sum, q) in sums.iter_mut().zip(&weights[d * t_len + t0 + tau..][..B]) {
+                for (sum, q) in sums.iter_mut().zip(&weights[d * width + t0 + tau..][..BLOCK]) {
                     *sum += w * q;
                 }
             }
@@ -166,6 +183,28 @@ impl SynergyDecoder {
     /// to `targets` (p[1..=T], `T x M` row-major), with `alpha` times the mean activity
     /// added, after `iterations` steps (the result is never worse than gamma = 0).
     pub fn fit_activity(&self, targets: &[f64], p0: &[f64], alpha: f64, iterations: usize) -> ActivityFit {
+        // The same arithmetic in wider registers: no fused multiply-add, so the same bits.
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx2") {
+            #[target_feature(enable = "avx2")]
+            unsafe fn avx2(
+                d: &SynergyDecoder,
+                targets: &[f64],
+                p0: &[f64],
+                alpha: f64,
+                iterations: usize,
+            ) -> ActivityFit {
+                d.fit(targets, p0, alpha, iterations)
+            }
+            // SAFETY: the CPU has AVX2 (checked above).
+            return unsafe { avx2(self, targets, p0, alpha, iterations) };
+        }
+        self.fit(targets, p0, alpha, iterations)
+    }
+
+    /// [`Self::fit_activity`]'s work, inlined into each instruction set's copy.
+    #[inline(always)]
+    fn fit(&self, targets: &[f64], p0: &[f64], alpha: f64, iterations: usize) -> ActivityFit {
         let (n, m) = (self.synergies().n(), self.m());
         assert_eq!(targets.len() % m, 0, "targets are not T x M");
         assert_eq!(p0.len(), m, "start position has {} values, expected {m}", p0.len());
@@ -227,6 +266,7 @@ impl SynergyDecoder {
 /// Where the iteration finds nothing (its start in A's null space), the rigorous bound
 /// ||A||^2 <= (T sum_{n,tau} |k_n[tau]|)^2 (the summation's norm is at most T, the
 /// convolution's at most the sum of its kernels' norms).
+#[inline(always)]
 fn operator_norm_squared(map: &PositionMap) -> f64 {
     let kernels: f64 = map.kernels.chunks_exact(map.m).map(|k| k.iter().map(|v| v * v).sum::<f64>().sqrt()).sum();
     let bound = (map.samples as f64 * kernels).powi(2);
@@ -292,10 +332,10 @@ mod tests {
     fn each_position_adds_its_terms_in_time_then_synergy_order() {
         // Displacements summed over t ascending, then n, from +0.0, then their running sum,
         // written plainly, for a sparse activity with negative zeros: the blocked map gives
-        // them bit for bit (20 samples: two blocks and a remainder).
+        // them bit for bit (45 samples: a whole block and a part).
         let mut rng = Rng::new(4);
         let decoder = SynergyDecoder::new(Synergies::random(3, 6, 4, 2).unwrap()).unwrap();
-        let (t_len, n, m) = (20, 3, 2);
+        let (t_len, n, m) = (45, 3, 2);
         let map = PositionMap::new(&decoder, t_len);
         let gamma: Vec<f64> = (0..t_len * n)
             .map(|j| match j % 3 {
@@ -328,7 +368,7 @@ mod tests {
         // plainly: the vectorised adjoint gives it bit for bit, fits included.
         let mut rng = Rng::new(5);
         let decoder = SynergyDecoder::new(Synergies::random(3, 6, 4, 2).unwrap()).unwrap();
-        let (t_len, n, m) = (30, 3, 2);
+        let (t_len, n, m) = (50, 3, 2);
         let map = PositionMap::new(&decoder, t_len);
         let r: Vec<f64> = (0..t_len * m).map(|_| rng.uniform_in(-1.0, 1.0)).collect();
         let mut summed = r.clone();
@@ -343,6 +383,23 @@ mod tests {
                 assert_eq!(fast[t * n + i].to_bits(), plain.to_bits(), "t={t} n={i}");
             }
         }
+    }
+
+    #[test]
+    fn every_instruction_set_fits_the_same_bits() {
+        // fit_activity runs the AVX2 copy where the CPU has one; the portable copy must give
+        // the same activity and loss bit for bit (45 samples: a block and a part).
+        let mut rng = Rng::new(6);
+        let decoder = SynergyDecoder::new(Synergies::random(4, 25, 4, 3).unwrap()).unwrap();
+        let truth: Vec<f64> =
+            (0..45 * 4).map(|_| if rng.uniform() < 0.1 { rng.uniform_in(0.0, 1.0) } else { 0.0 }).collect();
+        let targets: Vec<f64> =
+            decoder.decode(&truth, &[0.1, 0.2]).iter().map(|v| v + rng.uniform_in(-0.1, 0.1)).collect();
+        let dispatched = decoder.fit_activity(&targets, &[0.1, 0.2], 0.01, 300);
+        let portable = decoder.fit(&targets, &[0.1, 0.2], 0.01, 300);
+        assert_eq!(dispatched.loss.to_bits(), portable.loss.to_bits());
+        let bits = |f: &ActivityFit| f.gamma.iter().map(|g| g.to_bits()).collect::<Vec<_>>();
+        assert_eq!(bits(&dispatched), bits(&portable));
     }
 
     #[test]
