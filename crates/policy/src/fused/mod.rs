@@ -180,10 +180,9 @@ struct MemberSaved<T> {
     c: Vec<T>,
 }
 
-/// What the forward pass keeps for the backward pass.
+/// What the forward pass keeps for the backward pass (the inputs and parameters come back
+/// to the backward as its arguments).
 struct Saved<T> {
-    x: Vec<T>,
-    params: Vec<T>,
     /// Hidden states of all units, the initial one first: (T + 1) x B x H.
     h: Vec<T>,
     members: Vec<MemberSaved<T>>,
@@ -203,7 +202,7 @@ fn forward<T: Real>(x: &[T], params: &[T], init: &[T], d: Dims, members: usize, 
     h[..bh].copy_from_slice(&init[..bh]);
     let shared_h = Shared::new(&mut h);
     let parts = team::run(members, |m| dispatch_with(isa, ForwardMember { m, x, params, init, h: &shared_h, d }));
-    (h[bh..].to_vec(), Saved { x: x.to_vec(), params: params.to_vec(), h, members: parts, isa })
+    (h[bh..].to_vec(), Saved { h, members: parts, isa })
 }
 
 /// One member's forward pass over its units.
@@ -250,8 +249,16 @@ impl<T: Real> Simd for ForwardMember<'_, T> {
     }
 }
 
-/// The gradients (dx or nothing, d_params, d_init) for the gradient `dh_out` of the outputs.
-fn backward<T: Real>(saved: &Saved<T>, dh_out: &[T], d: Dims, input_grad: bool) -> (Option<Vec<T>>, Vec<T>, Vec<T>) {
+/// The gradients (dx or nothing, d_params, d_init) for the gradient `dh_out` of the outputs,
+/// the forward pass having run on inputs `x` with `params`.
+fn backward<T: Real>(
+    saved: &Saved<T>,
+    x: &[T],
+    params: &[T],
+    dh_out: &[T],
+    d: Dims,
+    input_grad: bool,
+) -> (Option<Vec<T>>, Vec<T>, Vec<T>) {
     let (tb, four_h) = (d.t * d.b, 4 * d.h);
     let mut d_gates = vec![T::ZERO; tb * four_h];
     let mut d_params = vec![T::ZERO; (d.i + d.h + 2) * four_h];
@@ -263,7 +270,9 @@ fn backward<T: Real>(saved: &Saved<T>, dh_out: &[T], d: Dims, input_grad: bool) 
         d_init: Shared::new(&mut d_init),
         dx: input_grad.then(|| Shared::new(&mut dx)),
     };
-    team::run(saved.members.len(), |m| dispatch_with(saved.isa, BackwardMember { m, saved, dh_out, out: &shared, d }));
+    team::run(saved.members.len(), |m| {
+        dispatch_with(saved.isa, BackwardMember { m, saved, x, params, dh_out, out: &shared, d })
+    });
     (input_grad.then_some(dx), d_params, d_init)
 }
 
@@ -280,6 +289,8 @@ struct Grads<'a, T> {
 struct BackwardMember<'a, T> {
     m: &'a Member<'a>,
     saved: &'a Saved<T>,
+    x: &'a [T],
+    params: &'a [T],
     dh_out: &'a [T],
     out: &'a Grads<'a, T>,
     d: Dims,
@@ -290,12 +301,12 @@ impl<T: Real> Simd for BackwardMember<'_, T> {
 
     #[inline(always)]
     fn run<const TILE: usize>(self) {
-        let BackwardMember { m, saved, dh_out, out, d } = self;
+        let BackwardMember { m, saved, x, params, dh_out, out, d } = self;
         let units = m.share(d.h);
         let (u0, hh, bh, tb, four_h) = (units.start, units.len(), d.b * d.h, d.t * d.b, 4 * d.h);
         let width = 4 * hh;
         let mine = &saved.members[m.index];
-        let (w_ih, w_hh, _) = split_params(&saved.params, d);
+        let (w_ih, w_hh, _) = split_params(params, d);
         // W_hh's rows of this member's units, transposed: dh[:, units] = dG W_hh[units, :]^T
         // becomes a plain product.
         let w_t = pack_transposed::<T, TILE>(w_hh, four_h, units.clone());
@@ -354,7 +365,7 @@ impl<T: Real> Simd for BackwardMember<'_, T> {
                 out.d_init.part_mut(bh + start..bh + start + hh).copy_from_slice(&dc_next[r * hh..(r + 1) * hh]);
             }
         }
-        weight_gradients::<T, TILE>(saved, &own, &bias_sums, out, d, units);
+        weight_gradients::<T, TILE>(saved, x, &own, &bias_sums, out, d, units);
         if let Some(dx) = &out.dx {
             input_gradient::<T, TILE>(m, w_ih, &out.d_gates, dx, d);
         }
@@ -367,6 +378,7 @@ impl<T: Real> Simd for BackwardMember<'_, T> {
 #[inline(always)]
 fn weight_gradients<T: Real, const TILE: usize>(
     saved: &Saved<T>,
+    x: &[T],
     own: &[T],
     bias_sums: &[T],
     out: &Grads<'_, T>,
@@ -377,7 +389,7 @@ fn weight_gradients<T: Real, const TILE: usize>(
     let width = 4 * hh;
     let mut dw = vec![T::ZERO; (d.i + d.h) * width];
     let (dw_ih, dw_hh) = dw.split_at_mut(d.i * width);
-    let x_t = pack_row_groups(&saved.x, d.i, d.i, tb);
+    let x_t = pack_row_groups(x, d.i, d.i, tb);
     gemm_acc::<T, TILE>(dw_ih, width, Lhs::RowGroups(&x_t), own, d.i, tb, width);
     let h_t = pack_row_groups(&saved.h, d.h, d.h, tb);
     gemm_acc::<T, TILE>(dw_hh, width, Lhs::RowGroups(&h_t), own, d.h, tb, width);
@@ -479,10 +491,14 @@ impl CustomOp3 for LstmSequence {
         let (t, b, i) = x.dims3()?;
         let d = Dims::new(t, b, i, params.layout(), "lstm sequence")?;
         let device = x.device();
+        // The inputs, parameters and output gradient read in place, not copied.
+        let grad = grad.contiguous()?;
+        let ((xs, xl), (ps, pl), (gs, gl)) =
+            (x.storage_and_layout(), params.storage_and_layout(), grad.storage_and_layout());
         macro_rules! run {
-            ($saved:expr, $t:ty) => {{
-                let dh: Vec<$t> = grad.contiguous()?.flatten_all()?.to_vec1()?;
-                let (dx, dp, di) = backward($saved, &dh, d, self.input_grad);
+            ($saved:expr, $x:expr, $p:expr, $g:expr) => {{
+                let (x, p, dh) = (contiguous($x, xl)?, contiguous($p, pl)?, contiguous($g, gl)?);
+                let (dx, dp, di) = backward($saved, x, p, dh, d, self.input_grad);
                 (
                     dx.map(|dx| Tensor::from_vec(dx, (t, b, i), device)).transpose()?,
                     Tensor::from_vec(dp, params.shape(), device)?,
@@ -490,10 +506,16 @@ impl CustomOp3 for LstmSequence {
                 )
             }};
         }
-        let (dx, dp, di) = match guard.as_ref() {
-            Some(SavedAny::F32(s)) => run!(s, f32),
-            Some(SavedAny::F64(s)) => run!(s, f64),
-            None => candle_core::bail!("lstm sequence: backward before forward"),
+        use candle_core::Storage::Cpu;
+        let (dx, dp, di) = match (guard.as_ref(), &*xs, &*ps, &*gs) {
+            (Some(SavedAny::F32(s)), Cpu(CpuStorage::F32(x)), Cpu(CpuStorage::F32(p)), Cpu(CpuStorage::F32(g))) => {
+                run!(s, x, p, g)
+            }
+            (Some(SavedAny::F64(s)), Cpu(CpuStorage::F64(x)), Cpu(CpuStorage::F64(p)), Cpu(CpuStorage::F64(g))) => {
+                run!(s, x, p, g)
+            }
+            (None, ..) => candle_core::bail!("lstm sequence: backward before forward"),
+            _ => candle_core::bail!("lstm sequence: the backward's tensors are not the forward's kind"),
         };
         Ok((dx, Some(dp), Some(di)))
     }
@@ -519,7 +541,7 @@ mod tests {
                 (values(d.t * d.b * d.i, 0.1), values((d.i + d.h + 2) * 4 * d.h, 0.2), values(2 * d.b * d.h, 0.3));
             let dh_out = values(d.t * d.b * d.h, 0.4);
             let (out, saved) = forward(&x, &params, &init, d, members, isa);
-            let (dx, dp, di) = backward(&saved, &dh_out, d, true);
+            let (dx, dp, di) = backward(&saved, &x, &params, &dh_out, d, true);
             let one_step = Dims { t: 1, ..d };
             let panels = team::run(members, |m| dispatch_with(isa, PackMember { m, params: &params, d: one_step }));
             let next = step(&x[..d.b * d.i], &panels, &init, one_step, isa);
