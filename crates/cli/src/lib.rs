@@ -146,7 +146,7 @@ where
 fn with_flags(e: anyhow::Error, restarts_flag: &str) -> anyhow::Error {
     use tvsyn_experiment::Error;
     if let Some(tvsyn_demos::Error::CorpusExists { .. }) = e.downcast_ref() {
-        return anyhow::anyhow!("{e:#} (pass --force to replace it)");
+        return anyhow::anyhow!("{} (pass --force to replace it)", error_line(&e));
     }
     let hint = match e.downcast_ref::<Error>() {
         Some(Error::ForeignFolder { .. }) => "pass --force to delete them, or choose another --out",
@@ -160,7 +160,23 @@ fn with_flags(e: anyhow::Error, restarts_flag: &str) -> anyhow::Error {
         Some(Error::Zero { what: "trainings side by side" }) => "--jobs",
         _ => return e,
     };
-    anyhow::anyhow!("{e:#} ({hint})")
+    anyhow::anyhow!("{} ({hint})", error_line(&e))
+}
+
+/// An error and its causes on one line, as `{:#}` writes them, less each cause the line
+/// already ends with after a ": ": the libraries' errors name their cause in their own message (for
+/// callers that show only that) and give it as their source too, which `{:#}` repeats.
+pub fn error_line(e: &anyhow::Error) -> String {
+    let mut line = String::new();
+    for cause in e.chain().map(|c| c.to_string()) {
+        if line.is_empty() {
+            line = cause;
+        } else if line != cause && !line.ends_with(&format!(": {cause}")) {
+            line.push_str(": ");
+            line.push_str(&cause);
+        }
+    }
+    line
 }
 
 /// A clap parser of one of `all`, each named by `name_of`, which `--help` lists.
@@ -170,4 +186,22 @@ where
 {
     let value = move |name: String| *all.iter().find(|&&t| name_of(t) == name).expect("one of the names");
     clap::builder::PossibleValuesParser::new(all.iter().map(|&t| name_of(t))).map(value)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn an_error_line_names_each_cause_once() {
+        let missing = || std::io::Error::new(std::io::ErrorKind::NotFound, "No such file or directory");
+        let io = tvsyn_demos::Error::Io { path: "mine/index.csv".into(), source: missing() };
+        assert_eq!(error_line(&io.into()), "mine/index.csv: No such file or directory");
+        // A context that does not name its cause keeps it.
+        let read = anyhow::Error::new(missing()).context("reading the corpus");
+        assert_eq!(error_line(&read), "reading the corpus: No such file or directory");
+        // A cause that only happens to end the line is no repeat.
+        let tail = anyhow::Error::new(std::io::Error::other("run.json")).context("cannot write out/run.json");
+        assert_eq!(error_line(&tail), "cannot write out/run.json: run.json");
+    }
 }

@@ -11,7 +11,7 @@ fn main() {
         if let Some(clap_error) = e.downcast_ref::<clap::Error>() {
             clap_error.exit();
         }
-        eprintln!("error: {e:#}");
+        eprintln!("error: {}", tvsyn_cli::error_line(&e));
         std::process::exit(1);
     }
 }
