@@ -5,6 +5,7 @@ use candle_core::{DType, Device, Tensor, Var};
 use tvsyn_rng::Rng;
 use tvsyn_synergy::Synergies;
 
+use crate::fused::Order;
 use crate::integral::CausalIntegral;
 use crate::lstm::{uniform_var, LstmLayer};
 use crate::product::ordered_matmul;
@@ -132,12 +133,14 @@ impl Model {
     /// Teacher-forced forward: `inputs` (B, T, I) in model units, `p0` (B, M) the
     /// positions the predictions are anchored at.
     pub fn forward(&self, inputs: &Tensor, p0: &Tensor) -> Result<Forward> {
-        // The layers work time-major: each step's rows are then contiguous.
+        // The layers work time-major (each step's rows are then contiguous); the last
+        // writes its outputs batch by batch, as the head takes them.
         let mut features = inputs.transpose(0, 1)?.contiguous()?;
         for (l, layer) in self.layers.iter().enumerate() {
-            features = layer.forward_sequence(&features, l > 0)?;
+            let order = if l + 1 == self.layers.len() { Order::BatchMajor } else { Order::TimeMajor };
+            features = layer.forward_sequence(&features, l > 0, order)?;
         }
-        self.finish(&features.transpose(0, 1)?.contiguous()?, p0)
+        self.finish(&features, p0)
     }
 
     /// The same through the plain per-step LSTM (the oracle of the fused one).

@@ -188,6 +188,27 @@ struct Saved<T> {
     members: Vec<MemberSaved<T>>,
     /// The instruction set the forward ran with; the backward runs with it too.
     isa: Isa,
+    /// The outputs' order, and so their gradient's.
+    order: Order,
+}
+
+/// The order of a sequence op's outputs: (T, B, H) for a layer that feeds another, (B, T,
+/// H) for the last, whose outputs go to the head batch by batch (the model would otherwise
+/// transpose them, and candle's backward the gradient, a megabyte copied and accumulated each).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Order {
+    TimeMajor,
+    BatchMajor,
+}
+
+impl Order {
+    /// Where row `r`'s output at step `t` starts.
+    fn start(self, t: usize, r: usize, d: Dims) -> usize {
+        match self {
+            Order::TimeMajor => (t * d.b + r) * d.h,
+            Order::BatchMajor => (r * d.t + t) * d.h,
+        }
+    }
 }
 
 enum SavedAny {
@@ -195,14 +216,35 @@ enum SavedAny {
     F64(Saved<f64>),
 }
 
-/// Forward through time; returns the hidden states (T x B x H) and what backward needs.
-fn forward<T: Real>(x: &[T], params: &[T], init: &[T], d: Dims, members: usize, isa: Isa) -> (Vec<T>, Saved<T>) {
+/// Forward through time; returns the hidden states (T x B x H, or B x T x H) and what
+/// backward needs.
+fn forward<T: Real>(
+    x: &[T],
+    params: &[T],
+    init: &[T],
+    d: Dims,
+    members: usize,
+    isa: Isa,
+    order: Order,
+) -> (Vec<T>, Saved<T>) {
     let bh = d.b * d.h;
     let mut h = vec![T::ZERO; (d.t + 1) * bh];
     h[..bh].copy_from_slice(&init[..bh]);
     let shared_h = Shared::new(&mut h);
     let parts = team::run(members, |m| dispatch_with(isa, ForwardMember { m, x, params, init, h: &shared_h, d }));
-    (h[bh..].to_vec(), Saved { h, members: parts, isa })
+    let out = match order {
+        Order::TimeMajor => h[bh..].to_vec(),
+        Order::BatchMajor => {
+            let mut out = Vec::with_capacity(d.t * bh);
+            for r in 0..d.b {
+                for t in 0..d.t {
+                    out.extend_from_slice(&h[(t + 1) * bh + r * d.h..][..d.h]);
+                }
+            }
+            out
+        }
+    };
+    (out, Saved { h, members: parts, isa, order })
 }
 
 /// One member's forward pass over its units.
@@ -327,7 +369,7 @@ impl<T: Real> Simd for BackwardMember<'_, T> {
                     &gates[r * width..(r + 1) * width],
                     &c_prev[rows.clone()],
                     &c_now[rows.clone()],
-                    &dh_out[t * bh + r * d.h + u0..][..hh],
+                    &dh_out[saved.order.start(t, r, d) + u0..][..hh],
                     &mut d_row,
                     &mut dh_next[rows.clone()],
                     &mut dc_next[rows],
@@ -426,17 +468,18 @@ fn input_gradient<T: Real, const TILE: usize>(
 
 /// A whole sequence through one layer. Inputs: x (T, B, I) time-major, the packed
 /// parameters (I + H + 2, 4H), the initial state (2, B, H) (h0 then c0); output: the
-/// hidden states (T, B, H).
+/// hidden states, (T, B, H) or (B, T, H) as `order` says.
 pub struct LstmSequence {
     /// Whether backward computes the input's gradient (not for the first layer, whose
     /// input is data).
     input_grad: bool,
+    order: Order,
     saved: Mutex<Option<SavedAny>>,
 }
 
 impl LstmSequence {
-    pub fn new(input_grad: bool) -> Self {
-        LstmSequence { input_grad, saved: Mutex::new(None) }
+    pub fn new(input_grad: bool, order: Order) -> Self {
+        LstmSequence { input_grad, order, saved: Mutex::new(None) }
     }
 }
 
@@ -463,20 +506,38 @@ impl CustomOp3 for LstmSequence {
         let mut saved = self.saved.lock().expect("not poisoned");
         let out = match (s1, s2, s3) {
             (CpuStorage::F32(x), CpuStorage::F32(p), CpuStorage::F32(s)) => {
-                let (out, kept) =
-                    forward(contiguous(x, l1)?, contiguous(p, l2)?, contiguous(s, l3)?, d, members, simd().isa);
+                let (out, kept) = forward(
+                    contiguous(x, l1)?,
+                    contiguous(p, l2)?,
+                    contiguous(s, l3)?,
+                    d,
+                    members,
+                    simd().isa,
+                    self.order,
+                );
                 *saved = Some(SavedAny::F32(kept));
                 CpuStorage::F32(out)
             }
             (CpuStorage::F64(x), CpuStorage::F64(p), CpuStorage::F64(s)) => {
-                let (out, kept) =
-                    forward(contiguous(x, l1)?, contiguous(p, l2)?, contiguous(s, l3)?, d, members, simd().isa);
+                let (out, kept) = forward(
+                    contiguous(x, l1)?,
+                    contiguous(p, l2)?,
+                    contiguous(s, l3)?,
+                    d,
+                    members,
+                    simd().isa,
+                    self.order,
+                );
                 *saved = Some(SavedAny::F64(kept));
                 CpuStorage::F64(out)
             }
             _ => candle_core::bail!("lstm sequence: f32 or f64, all alike"),
         };
-        Ok((out, Shape::from((t, b, d.h))))
+        let shape = match self.order {
+            Order::TimeMajor => Shape::from((t, b, d.h)),
+            Order::BatchMajor => Shape::from((b, t, d.h)),
+        };
+        Ok((out, shape))
     }
 
     fn bwd(
@@ -527,20 +588,31 @@ mod tests {
     use super::*;
 
     #[test]
-    fn the_numbers_do_not_depend_on_the_member_count_nor_the_instruction_set() {
+    fn the_numbers_do_not_depend_on_the_member_count_nor_the_instruction_set_nor_the_order() {
         // 70 units split 1, 2, 3 and 5 ways (tiles and edges at different places), two
         // rows, in every instruction set this CPU has (full tiles of 32, 16 and 8 gate
-        // columns and their edges); every output and gradient must be the same bits.
+        // columns and their edges), outputs in either order; every output and gradient
+        // must be the same bits.
         /// Outputs, input/parameter/initial-state gradients and one stepped state.
         type Numbers<T> = [Vec<T>; 5];
-        fn run<T: Real>(d: Dims, members: usize, isa: Isa) -> Numbers<T> {
+        /// (outer, inner, h) -> (inner, outer, h).
+        fn swapped<T: Copy>(v: &[T], outer: usize, inner: usize, h: usize) -> Vec<T> {
+            (0..inner).flat_map(|i| (0..outer).flat_map(move |o| &v[(o * inner + i) * h..][..h])).copied().collect()
+        }
+        fn run<T: Real>(d: Dims, members: usize, isa: Isa, order: Order) -> Numbers<T> {
             let values = |n: usize, seed: f64| -> Vec<T> {
                 (0..n).map(|k| T::from_f64((k as f64 * 0.618 + seed).sin())).collect()
             };
             let (x, params, init) =
                 (values(d.t * d.b * d.i, 0.1), values((d.i + d.h + 2) * 4 * d.h, 0.2), values(2 * d.b * d.h, 0.3));
-            let dh_out = values(d.t * d.b * d.h, 0.4);
-            let (out, saved) = forward(&x, &params, &init, d, members, isa);
+            let mut dh_out = values(d.t * d.b * d.h, 0.4);
+            if order == Order::BatchMajor {
+                dh_out = swapped(&dh_out, d.t, d.b, d.h);
+            }
+            let (mut out, saved) = forward(&x, &params, &init, d, members, isa, order);
+            if order == Order::BatchMajor {
+                out = swapped(&out, d.b, d.t, d.h);
+            }
             let (dx, dp, di) = backward(&saved, &x, &params, &dh_out, d, true);
             let one_step = Dims { t: 1, ..d };
             let panels = team::run(members, |m| dispatch_with(isa, PackMember { m, params: &params, d: one_step }));
@@ -548,13 +620,16 @@ mod tests {
             [out, dx.unwrap(), dp, di, next]
         }
         let d = Dims { t: 6, b: 2, i: 33, h: 70 };
-        let one = run::<f32>(d, 1, Isa::Baseline);
+        let one = run::<f32>(d, 1, Isa::Baseline, Order::TimeMajor);
         assert!(one[2].iter().all(|v| v.is_finite()) && one[2].iter().any(|&v| v != 0.0));
-        let one64 = run::<f64>(d, 1, Isa::Baseline);
+        let one64 = run::<f64>(d, 1, Isa::Baseline, Order::TimeMajor);
         for isa in Isa::available() {
             for members in [1, 2, 3, 5] {
-                assert!(run::<f32>(d, members, isa) == one, "f32, {isa:?}, {members} members differ from one scalar");
-                assert!(run::<f64>(d, members, isa) == one64, "f64, {isa:?}, {members} members differ");
+                for order in [Order::TimeMajor, Order::BatchMajor] {
+                    let why = format!("{isa:?}, {members} members, {order:?}");
+                    assert!(run::<f32>(d, members, isa, order) == one, "f32, {why} differ from one scalar");
+                    assert!(run::<f64>(d, members, isa, order) == one64, "f64, {why} differ");
+                }
             }
         }
     }
