@@ -504,33 +504,17 @@ impl CustomOp3 for LstmSequence {
         }
         let members = team::members_for(t * b * (i + d.h) * 4 * d.h, d.h);
         let mut saved = self.saved.lock().expect("not poisoned");
+        macro_rules! run {
+            ($x:expr, $p:expr, $s:expr, $kind:ident) => {{
+                let (x, p, s) = (contiguous($x, l1)?, contiguous($p, l2)?, contiguous($s, l3)?);
+                let (out, kept) = forward(x, p, s, d, members, simd().isa, self.order);
+                *saved = Some(SavedAny::$kind(kept));
+                CpuStorage::$kind(out)
+            }};
+        }
         let out = match (s1, s2, s3) {
-            (CpuStorage::F32(x), CpuStorage::F32(p), CpuStorage::F32(s)) => {
-                let (out, kept) = forward(
-                    contiguous(x, l1)?,
-                    contiguous(p, l2)?,
-                    contiguous(s, l3)?,
-                    d,
-                    members,
-                    simd().isa,
-                    self.order,
-                );
-                *saved = Some(SavedAny::F32(kept));
-                CpuStorage::F32(out)
-            }
-            (CpuStorage::F64(x), CpuStorage::F64(p), CpuStorage::F64(s)) => {
-                let (out, kept) = forward(
-                    contiguous(x, l1)?,
-                    contiguous(p, l2)?,
-                    contiguous(s, l3)?,
-                    d,
-                    members,
-                    simd().isa,
-                    self.order,
-                );
-                *saved = Some(SavedAny::F64(kept));
-                CpuStorage::F64(out)
-            }
+            (CpuStorage::F32(x), CpuStorage::F32(p), CpuStorage::F32(s)) => run!(x, p, s, F32),
+            (CpuStorage::F64(x), CpuStorage::F64(p), CpuStorage::F64(s)) => run!(x, p, s, F64),
             _ => candle_core::bail!("lstm sequence: f32 or f64, all alike"),
         };
         let shape = match self.order {
