@@ -104,10 +104,9 @@ impl LstmLayer {
     /// The whole sequence, time-major (T, B, I) -> (T, B, H), or (B, T, H) with
     /// `order` [`Order::BatchMajor`], in one op with its own backward ([`LstmSequence`]).
     /// `input_grad`: whether the input needs a gradient (it does when it comes from
-    /// another layer). The op's backward reads `x` and the
-    /// packed parameters from the tensors candle keeps for it: nothing may write them in
-    /// place before the backward (the parameters are a fresh concatenation; Adam writes the
-    /// variables, after it).
+    /// another layer). The op's backward reads `x` and the packed parameters from the
+    /// tensors candle keeps for it: nothing may write them in place before the backward
+    /// (the parameters are a fresh concatenation; Adam writes the variables, after it).
     pub fn forward_sequence(&self, x: &Tensor, input_grad: bool, order: Order) -> Result<Tensor> {
         let b = x.dims3()?.1;
         let init = self.initial_state_stacked(b, x.dtype(), x.device())?;

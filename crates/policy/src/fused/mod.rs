@@ -209,6 +209,29 @@ impl Order {
             Order::BatchMajor => (r * d.t + t) * d.h,
         }
     }
+
+    fn shape(self, d: Dims) -> Shape {
+        match self {
+            Order::TimeMajor => Shape::from((d.t, d.b, d.h)),
+            Order::BatchMajor => Shape::from((d.b, d.t, d.h)),
+        }
+    }
+
+    /// The outputs in this order from the hidden states after the initial one (T x B x H).
+    fn outputs<T: Copy>(self, states: &[T], d: Dims) -> Vec<T> {
+        match self {
+            Order::TimeMajor => states.to_vec(),
+            Order::BatchMajor => {
+                let mut out = Vec::with_capacity(states.len());
+                for r in 0..d.b {
+                    for t in 0..d.t {
+                        out.extend_from_slice(&states[Order::TimeMajor.start(t, r, d)..][..d.h]);
+                    }
+                }
+                out
+            }
+        }
+    }
 }
 
 enum SavedAny {
@@ -232,19 +255,7 @@ fn forward<T: Real>(
     h[..bh].copy_from_slice(&init[..bh]);
     let shared_h = Shared::new(&mut h);
     let parts = team::run(members, |m| dispatch_with(isa, ForwardMember { m, x, params, init, h: &shared_h, d }));
-    let out = match order {
-        Order::TimeMajor => h[bh..].to_vec(),
-        Order::BatchMajor => {
-            let mut out = Vec::with_capacity(d.t * bh);
-            for r in 0..d.b {
-                for t in 0..d.t {
-                    out.extend_from_slice(&h[(t + 1) * bh + r * d.h..][..d.h]);
-                }
-            }
-            out
-        }
-    };
-    (out, Saved { h, members: parts, isa, order })
+    (order.outputs(&h[bh..], d), Saved { h, members: parts, isa, order })
 }
 
 /// One member's forward pass over its units.
@@ -517,11 +528,7 @@ impl CustomOp3 for LstmSequence {
             (CpuStorage::F64(x), CpuStorage::F64(p), CpuStorage::F64(s)) => run!(x, p, s, F64),
             _ => candle_core::bail!("lstm sequence: f32 or f64, all alike"),
         };
-        let shape = match self.order {
-            Order::TimeMajor => Shape::from((t, b, d.h)),
-            Order::BatchMajor => Shape::from((b, t, d.h)),
-        };
-        Ok((out, shape))
+        Ok((out, self.order.shape(d)))
     }
 
     fn bwd(
