@@ -2,10 +2,10 @@
 //! sequence with its backward through time, and [`LstmStep`], one step for generation.
 //!
 //! candle's autograd over per-step ops stores every step's graph and allocates a fresh
-//! weight gradient per step. Here one op does the layer: the input projections of all
-//! steps as one product, the recurrence step by step with the activated gates and cell
-//! states saved, and backward step by step for the gate gradients, then the weight
-//! gradients of all steps in one product. The hidden units are split among the members
+//! weight gradient per step. Here one op does the layer: the recurrence step by step
+//! (each step's input projection and recurrent product accumulated into its gates while
+//! they are in cache) with the activated gates and cell states saved, and backward step
+//! by step for the gate gradients, then the weight gradients of all steps in one product. The hidden units are split among the members
 //! of a [`team`](crate::team) (one per core): each computes its units' gates and states,
 //! and the members meet once per time step. It computes in the model's dtype (f32 for
 //! training, f64 for the gradient tests).
@@ -89,17 +89,21 @@ fn member_panels<T: Real, const TILE: usize>(params: &[T], d: Dims, u0: usize, h
     }
 }
 
-/// Pre-activations of one member's gates for `rows` inputs x (rows x I): both biases
-/// plus x W_ih, laid out per row as (i, f, g, o) of its `hh` units.
+/// Appends to `gates` the pre-activations of one member's gates for `rows` inputs x
+/// (rows x I): both biases plus x W_ih, laid out per row as (i, f, g, o) of its `hh` units.
 #[inline(always)]
-fn project<T: Real, const TILE: usize>(x: &[T], panels: &MemberPanels<T>, d: Dims, hh: usize, rows: usize) -> Vec<T> {
-    let width = 4 * hh;
-    let mut gates = Vec::with_capacity(rows * width);
+fn project<T: Real, const TILE: usize>(
+    gates: &mut Vec<T>,
+    x: &[T],
+    panels: &MemberPanels<T>,
+    d: Dims,
+    (hh, rows): (usize, usize),
+) {
+    let (width, start) = (4 * hh, gates.len());
     for _ in 0..rows {
         gates.extend_from_slice(&panels.bias);
     }
-    gemm_acc::<T, TILE>(&mut gates, width, Lhs::RowMajor(x, d.i), &panels.w_ih, rows, d.i, width);
-    gates
+    gemm_acc::<T, TILE>(&mut gates[start..], width, Lhs::RowMajor(x, d.i), &panels.w_ih, rows, d.i, width);
 }
 
 /// Adds h (B x H) W_hh, restricted to the member's units, to `gates`.
@@ -278,12 +282,15 @@ impl<T: Real> Simd for ForwardMember<'_, T> {
         let (u0, hh, bh) = (units.start, units.len(), d.b * d.h);
         let width = 4 * hh;
         let panels = member_panels::<T, TILE>(params, d, u0, hh);
-        let mut gates = project::<T, TILE>(x, &panels, d, hh, d.t * d.b);
+        let mut gates = Vec::with_capacity(d.t * d.b * width);
         let mut c = vec![T::ZERO; (d.t + 1) * d.b * hh];
         for r in 0..d.b {
             c[r * hh..(r + 1) * hh].copy_from_slice(&init[bh + r * d.h + u0..][..hh]);
         }
         for t in 0..d.t {
+            // Each step projects its own inputs: done for all steps at once before the
+            // loop, the projection was one more pass over the megabytes of gates.
+            project::<T, TILE>(&mut gates, &x[t * d.b * d.i..(t + 1) * d.b * d.i], &panels, d, (hh, d.b));
             let g = &mut gates[t * d.b * width..(t + 1) * d.b * width];
             // SAFETY: h[t] was written before the last barrier and is not written again.
             add_recurrent::<T, TILE>(g, unsafe { h.part(t * bh..(t + 1) * bh) }, &panels, d, hh);

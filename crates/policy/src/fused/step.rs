@@ -76,7 +76,8 @@ impl<T: Real> Simd for StepMember<'_, T> {
         assert_eq!(panels.tile, TILE, "packed for another instruction set");
         let units = m.share(d.h);
         let (u0, hh, bh) = (units.start, units.len(), d.b * d.h);
-        let mut gates = project::<T, TILE>(x, panels, d, hh, d.b);
+        let mut gates = Vec::with_capacity(d.b * 4 * hh);
+        project::<T, TILE>(&mut gates, x, panels, d, (hh, d.b));
         add_recurrent::<T, TILE>(&mut gates, &state[..bh], panels, d, hh);
         for r in 0..d.b {
             let start = r * d.h + u0;
