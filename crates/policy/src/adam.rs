@@ -2,14 +2,19 @@
 //! that a checkpoint holds it and a resumed run continues exactly (candle_nn's AdamW
 //! keeps its moments private).
 //!
-//! The update runs in place, one pass over each of the moments and the parameter: as
-//! candle ops it was about ten temporary tensors per variable and step.
+//! The update runs in place, one pass over each of the moments and the parameter (as
+//! candle ops it was about ten temporary tensors per variable and step), each pass split
+//! among the team when the variable is large.
 
 use candle_core::backprop::GradStore;
 use candle_core::{CpuStorage, InplaceOp2, InplaceOp3, Layout, Tensor, Var};
 use candle_nn::Optimizer;
 
-use crate::kernels::Real;
+use std::ops::Range;
+
+use tvsyn_team::{self as team, Shared};
+
+use crate::kernels::{dispatch_with, simd, Real, Simd};
 use crate::{contiguous, contiguous_mut};
 
 /// Adam's settings (PyTorch's defaults but for the rate).
@@ -87,13 +92,47 @@ struct Moment {
 }
 
 impl Moment {
-    fn apply<T: Real>(&self, m: &mut [T], g: &[T]) {
-        let (decay, rest) = (T::from_f64(self.decay), T::from_f64(1.0 - self.decay));
-        for (m, &g) in m.iter_mut().zip(g) {
-            let x = if self.square { g * g } else { g };
+    fn apply<T: Real>(&self, m: &mut [T], g: &[T], members: usize) {
+        in_parts(m, members, |m, range| dispatch_with(simd().isa, MomentPart { op: self, m, g: &g[range] }));
+    }
+}
+
+struct MomentPart<'a, T> {
+    op: &'a Moment,
+    m: &'a mut [T],
+    g: &'a [T],
+}
+
+impl<T: Real> Simd for MomentPart<'_, T> {
+    type Output = ();
+
+    #[inline(always)]
+    fn run<const TILE: usize>(self) {
+        let (decay, rest) = (T::from_f64(self.op.decay), T::from_f64(1.0 - self.op.decay));
+        for (m, &g) in self.m.iter_mut().zip(self.g) {
+            let x = if self.op.square { g * g } else { g };
             *m = decay * *m + rest * x;
         }
     }
+}
+
+/// The team for an update of `n` elements: an element takes about as long as 30 of the
+/// fused kernels' multiply-adds (memory accesses, a division); 16 is on the safe side.
+fn members(n: usize) -> usize {
+    team::members_for(16 * n, n)
+}
+
+/// Runs `part` on `members` near-equal parts of `values` (each with its range of indices).
+/// Every element is computed alone, by separate multiplies and adds (never fused), so
+/// neither the split nor the instruction set changes a bit.
+fn in_parts<T: Real>(values: &mut [T], members: usize, part: impl Fn(&mut [T], Range<usize>) + Sync) {
+    let n = values.len();
+    let shared = Shared::new(values);
+    team::run(members, |m| {
+        let range = m.share(n);
+        // SAFETY: the members' ranges are disjoint.
+        part(unsafe { shared.part_mut(range.clone()) }, range)
+    });
 }
 
 impl InplaceOp2 for Moment {
@@ -102,9 +141,10 @@ impl InplaceOp2 for Moment {
     }
 
     fn cpu_fwd(&self, s1: &mut CpuStorage, l1: &Layout, s2: &CpuStorage, l2: &Layout) -> candle_core::Result<()> {
+        let members = members(l1.shape().elem_count());
         match (s1, s2) {
-            (CpuStorage::F32(m), CpuStorage::F32(g)) => self.apply(contiguous_mut(m, l1)?, contiguous(g, l2)?),
-            (CpuStorage::F64(m), CpuStorage::F64(g)) => self.apply(contiguous_mut(m, l1)?, contiguous(g, l2)?),
+            (CpuStorage::F32(m), CpuStorage::F32(g)) => self.apply(contiguous_mut(m, l1)?, contiguous(g, l2)?, members),
+            (CpuStorage::F64(m), CpuStorage::F64(g)) => self.apply(contiguous_mut(m, l1)?, contiguous(g, l2)?, members),
             _ => candle_core::bail!("adam: f32 or f64, both alike"),
         }
         Ok(())
@@ -120,10 +160,28 @@ struct Update {
 }
 
 impl Update {
-    fn apply<T: Real>(&self, p: &mut [T], m: &[T], v: &[T]) {
-        let (lr, c1, c2, eps) =
-            (T::from_f64(self.lr), T::from_f64(self.c1), T::from_f64(self.c2), T::from_f64(self.eps));
-        for ((p, &m), &v) in p.iter_mut().zip(m).zip(v) {
+    fn apply<T: Real>(&self, p: &mut [T], m: &[T], v: &[T], members: usize) {
+        in_parts(p, members, |p, range| {
+            dispatch_with(simd().isa, UpdatePart { op: self, p, m: &m[range.clone()], v: &v[range] })
+        });
+    }
+}
+
+struct UpdatePart<'a, T> {
+    op: &'a Update,
+    p: &'a mut [T],
+    m: &'a [T],
+    v: &'a [T],
+}
+
+impl<T: Real> Simd for UpdatePart<'_, T> {
+    type Output = ();
+
+    #[inline(always)]
+    fn run<const TILE: usize>(self) {
+        let op = self.op;
+        let (lr, c1, c2, eps) = (T::from_f64(op.lr), T::from_f64(op.c1), T::from_f64(op.c2), T::from_f64(op.eps));
+        for ((p, &m), &v) in self.p.iter_mut().zip(self.m).zip(self.v) {
             *p -= lr * (m / c1) / ((v / c2).sqrt() + eps);
         }
     }
@@ -143,12 +201,13 @@ impl InplaceOp3 for Update {
         s3: &CpuStorage,
         l3: &Layout,
     ) -> candle_core::Result<()> {
+        let members = members(l1.shape().elem_count());
         match (s1, s2, s3) {
             (CpuStorage::F32(p), CpuStorage::F32(m), CpuStorage::F32(v)) => {
-                self.apply(contiguous_mut(p, l1)?, contiguous(m, l2)?, contiguous(v, l3)?)
+                self.apply(contiguous_mut(p, l1)?, contiguous(m, l2)?, contiguous(v, l3)?, members)
             }
             (CpuStorage::F64(p), CpuStorage::F64(m), CpuStorage::F64(v)) => {
-                self.apply(contiguous_mut(p, l1)?, contiguous(m, l2)?, contiguous(v, l3)?)
+                self.apply(contiguous_mut(p, l1)?, contiguous(m, l2)?, contiguous(v, l3)?, members)
             }
             _ => candle_core::bail!("adam: f32 or f64, all alike"),
         }
@@ -199,5 +258,28 @@ mod tests {
         let got: Vec<f32> = var.as_tensor().to_vec1().unwrap();
         assert!((got[0] - 0.9).abs() < 1e-6 && (got[1] - 1.1).abs() < 1e-6 && got[2] == 1.0, "{got:?}");
         assert_eq!(adam.m[0].dtype(), DType::F32);
+    }
+
+    #[test]
+    fn the_bits_do_not_depend_on_the_member_count() {
+        // 1001 elements split 1, 2, 3 and 5 ways, in f32 and f64.
+        fn run<T: Real>(members: usize) -> [Vec<T>; 3] {
+            let values =
+                |seed: f64| -> Vec<T> { (0..1001).map(|k| T::from_f64((k as f64 * 0.618 + seed).sin())).collect() };
+            let (g, mut m, mut v, mut p) = (values(0.1), values(0.2), values(0.3), values(0.4));
+            for x in v.iter_mut() {
+                *x = *x * *x;
+            }
+            Moment { decay: 0.9, square: false }.apply(&mut m, &g, members);
+            Moment { decay: 0.999, square: true }.apply(&mut v, &g, members);
+            Update { lr: 0.01, c1: 0.19, c2: 0.002, eps: 1e-8 }.apply(&mut p, &m, &v, members);
+            [m, v, p]
+        }
+        let (one, one64) = (run::<f32>(1), run::<f64>(1));
+        assert!(one[2].iter().all(|x| x.is_finite()));
+        for members in [2, 3, 5] {
+            assert!(run::<f32>(members) == one, "f32, {members} members differ from one");
+            assert!(run::<f64>(members) == one64, "f64, {members} members differ from one");
+        }
     }
 }
