@@ -388,12 +388,14 @@ mod tests {
         fn both<const TILE: usize>(src: &[f64], inner: usize, ld: usize, ranges: &[Range<usize>], columns: &[usize]) {
             let expected = pack::<f64, TILE>(inner, columns.len(), |k, j| src[k * ld + columns[j]]);
             assert_eq!(pack_columns::<f64, TILE>(src, ld, inner, ranges), expected, "columns, tile {TILE}");
-            // The transpose of rows 2..8 of src read as (rows of length ld).
-            let expected = pack::<f64, TILE>(ld, 6, |k, j| src[(2 + j) * ld + k]);
-            assert_eq!(pack_transposed::<f64, TILE>(src, ld, 2..8), expected, "transposed, tile {TILE}");
+            // The transpose of rows 2..72 of src read as 75 rows of length `inner`: several
+            // tiles, the last padded.
+            let expected = pack::<f64, TILE>(inner, 70, |k, j| src[(2 + j) * inner + k]);
+            assert_eq!(pack_transposed::<f64, TILE>(src, inner, 2..72), expected, "transposed, tile {TILE}");
         }
         both::<8>(&src, inner, ld, &ranges, &columns);
         both::<16>(&src, inner, ld, &ranges, &columns);
+        both::<24>(&src, inner, ld, &ranges, &columns);
         both::<32>(&src, inner, ld, &ranges, &columns);
     }
 
