@@ -38,7 +38,7 @@ pub struct Threads {
 impl Threads {
     /// Every core this process may use (`available_parallelism`: its CPU affinity and
     /// cgroup quota), one training side by side per core. Trainings are independent and a
-    /// batch-4 step gains less from a second thread (1.6 to 1.8 times as fast:
+    /// batch-4 step gains less from a second thread (1.5 to 1.8 times as fast:
     /// docs/notes/2026-12-22-two-threads-and-cores.md) than a second training does, so
     /// cores go to trainings first, and to the threads of those running once fewer remain.
     pub fn all_cores() -> Self {
