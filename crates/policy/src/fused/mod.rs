@@ -5,10 +5,10 @@
 //! weight gradient per step. Here one op does the layer: the recurrence step by step
 //! (each step's input projection and recurrent product accumulated into its gates while
 //! they are in cache) with the activated gates and cell states saved, and backward step
-//! by step for the gate gradients, then the weight gradients of all steps in one product. The hidden units are split among the members
-//! of a [`team`](crate::team) (one per core): each computes its units' gates and states,
-//! and the members meet once per time step. It computes in the model's dtype (f32 for
-//! training, f64 for the gradient tests).
+//! by step for the gate gradients, then the weight gradients of all steps in one product.
+//! The hidden units are split among the members of a [`team`](crate::team) (one per core):
+//! each computes its units' gates and states, and the members meet once per time step. It
+//! computes in the model's dtype (f32 for training, f64 for the gradient tests).
 //!
 //! Both ops take a layer's parameters packed as one (I + H + 2, 4H) tensor: the rows of
 //! W_ih (I x 4H), of W_hh (H x 4H), then b_ih and b_hh (see `LstmLayer::packed`).
